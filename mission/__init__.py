@@ -1,0 +1,1 @@
+"""Missions: the TOML spec, the launcher of simulator + companions, metrics, plots and the `rendezvous` CLI."""

@@ -1,0 +1,190 @@
+"""UDP shell around `World`: one socket per vehicle (sends from and receives on it, PX4 SITL style).
+
+Telemetry goes to the configured companion port, the optional ground-station port, and every address that has
+sent this vehicle a valid MAVLink frame in the last `peer_ttl_s` seconds. Blocking sockets + `selectors`: a UDP
+round trip costs ~30 us this way against ~75-150 us with asyncio (design.md).
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import selectors
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.link.tlog import TlogWriter
+
+from .vehicle import VehicleCore
+from .world import World
+
+RCVBUF_BYTES = 4 << 20
+
+
+def bind_udp(host: str, port: int, what: str) -> socket.socket:
+    """A non-blocking UDP socket bound to host:port with a large receive buffer; a busy port says which."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise SystemExit(f"error: {what}: UDP port {host}:{port} is already in use") from None
+        raise SystemExit(f"error: {what}: cannot bind UDP {host}:{port}: {exc.strerror}") from None
+    sock.setblocking(False)
+    return sock
+
+
+class SitlServer:
+    """Runs a World over UDP until stopped."""
+
+    def __init__(
+        self,
+        world: World,
+        host: str = "127.0.0.1",
+        local_ports: list[int] | None = None,
+        companion_ports: list[int | None] | None = None,
+        gcs_port: int | None = None,
+        log_dir: Path | None = None,
+        peer_ttl_s: float = 10.0,
+    ) -> None:
+        n = len(world.vehicles)
+        self.world = world
+        self.host = host
+        self.peer_ttl_s = peer_ttl_s
+        local_ports = local_ports or [0] * n
+        self.socks = [bind_udp(host, local_ports[i], f"vehicle {i + 1}") for i in range(n)]
+        self.ports = [s.getsockname()[1] for s in self.socks]
+        cps = companion_ports or [None] * n
+        self.fixed_targets: list[list[tuple[str, int]]] = []
+        for i in range(n):
+            t = []
+            if cps[i]:
+                t.append((host, cps[i]))
+            if gcs_port:
+                t.append((host, gcs_port))
+            self.fixed_targets.append(t)
+        self.peers: list[dict[Any, float]] = [{} for _ in range(n)]
+        self.sel = selectors.DefaultSelector()
+        for i, s in enumerate(self.socks):
+            self.sel.register(s, selectors.EVENT_READ, i)
+        self.logs = [TlogWriter(log_dir / f"sitl_v{i + 1}.tlog") for i in range(n)] if log_dir else None
+        self.running = True
+        self.send_errors = 0
+
+    def describe(self) -> dict:
+        """Bound ports and targets, e.g. for a launcher that used ephemeral ports."""
+        return {
+            "vehicles": [
+                {"system_id": v.cfg.system_id, "port": self.ports[i],
+                 "targets": [list(t) for t in self.fixed_targets[i]]}
+                for i, v in enumerate(self.world.vehicles)
+            ]
+        }
+
+    def stop(self, *_: Any) -> None:
+        self.running = False
+
+    def _send(self, i: int, data: bytes, addr: Any, now: float) -> None:
+        if addr is None:
+            peers = self.peers[i]
+            for a in [a for a, t in peers.items() if now - t > self.peer_ttl_s]:
+                del peers[a]
+            targets = list(dict.fromkeys(self.fixed_targets[i] + list(peers)))
+        else:
+            targets = [addr]
+        for a in targets:
+            try:
+                self.socks[i].sendto(data, a)
+            except OSError:
+                self.send_errors += 1  # e.g. ECONNREFUSED from a closed port: never fatal
+        if self.logs:
+            _log_frames(self.logs[i], data)
+
+    def _receive(self, i: int, now: float) -> None:
+        sock = self.socks[i]
+        for _ in range(256):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue  # ICMP errors surface here on Linux; ignore
+            msgs = self.world.on_datagram(i, data, addr, now)
+            if msgs:
+                peers = self.peers[i]
+                if addr not in peers and len(peers) >= 16:
+                    del peers[min(peers, key=peers.__getitem__)]
+                peers[addr] = now
+                if self.logs:
+                    for m in msgs:
+                        self.logs[i].write(bytes(m.get_msgbuf()))
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve until `stop()` (or SIGINT/SIGTERM when installed) or `duration_s` of wall time."""
+        t_end = time.monotonic() + duration_s if duration_s else None
+        try:
+            while self.running:
+                now = time.monotonic()
+                if t_end and now >= t_end:
+                    break
+                out, wake = self.world.service(now)
+                for i, data, addr in out:
+                    self._send(i, data, addr, now)
+                if wake <= now:
+                    # poll without blocking, then service again
+                    for key, _ in self.sel.select(0):
+                        self._receive(key.data, time.monotonic())
+                    continue
+                for key, _ in self.sel.select(min(wake - now, 0.05)):
+                    self._receive(key.data, time.monotonic())
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self.logs:
+            for lg in self.logs:
+                lg.close()
+            self.logs = None
+        for s in self.socks:
+            try:
+                self.sel.unregister(s)
+            except (KeyError, ValueError):
+                pass
+            s.close()
+
+
+def _log_frames(log: TlogWriter, data: bytes) -> None:
+    """Split a datagram of concatenated MAVLink 2 frames we built ourselves and record each frame."""
+    i = 0
+    n = len(data)
+    while i + 12 <= n and data[i] == 0xFD:
+        length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        log.write(data[i:i + length])
+        i += length
+
+
+def serve_forever(server: SitlServer, ports_file: Path | None = None) -> int:
+    """Install signal handlers, announce ports, run; returns the exit code."""
+    signal.signal(signal.SIGINT, server.stop)
+    signal.signal(signal.SIGTERM, server.stop)
+    info = server.describe()
+    if ports_file:
+        tmp = ports_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps(info))
+        tmp.replace(ports_file)
+    for v in info["vehicles"]:
+        tgt = ", ".join(f"{h}:{p}" for h, p in v["targets"]) or "(replies only)"
+        print(f"vehicle sysid {v['system_id']}: udp 127.0.0.1:{v['port']} -> {tgt}", flush=True)
+    server.run()
+    print("simulator stopped", file=sys.stderr, flush=True)
+    return 0
+
+
+def build_vehicles(configs: list) -> list[VehicleCore]:
+    return [VehicleCore(c) for c in configs]

@@ -1,0 +1,158 @@
+"""N vehicles on one clock: lockstep barrier or real-time pacing, heartbeats by the wall clock.
+
+Sans-IO: the shell passes wall time in and gets datagrams out. `service(now_wall)` returns what to send and the
+wall time it next wants to be called; `on_datagram(...)` feeds one received datagram to its vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from companion.link.codec import MAV
+
+from .vehicle import VehicleCore
+
+Outgoing = tuple[int, bytes, Any]  # (vehicle index, datagram, address or None for every known peer)
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """How simulation time advances.
+
+    lockstep: one period per round once every gating vehicle (one whose setpoints are streaming) has sent its
+    setpoint for the current tick, or after `lockstep_timeout_s` of wall time; while no vehicle gates, time
+    follows the wall clock x `speedup`, except before `expect` vehicles have streamed (time then stays at 0).
+    realtime: simulation time = wall time x `speedup`.
+    """
+
+    mode: str = "lockstep"
+    speedup: float = 1.0
+    period_s: float = 0.02
+    expect: int = 0
+    lockstep_timeout_s: float = 0.5
+    heartbeat_period_s: float = 1.0
+    gate_silence_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be 'lockstep' or 'realtime', got {self.mode!r}")
+        if not (math.isfinite(self.speedup) and self.speedup > 0):
+            raise ValueError(f"speedup must be a positive number, got {self.speedup!r}")
+
+
+class World:
+    """The vehicles and the rule that moves simulation time."""
+
+    def __init__(self, vehicles: list[VehicleCore], clock: ClockConfig) -> None:
+        self.vehicles = vehicles
+        self.clock = clock
+        n = len(vehicles)
+        self.ticks = 0
+        self.started = clock.expect <= 0
+        self._last_setpoint_wall = [-math.inf] * n
+        self._timed_out = [False] * n
+        self._wall0: float | None = None
+        self._sim_at_wall0 = 0.0
+        self._next_heartbeat_wall = -math.inf
+        self._next_frozen_telemetry_wall = -math.inf
+        self._waiting_since_wall: float | None = None
+        self._telemetry_sent_for_tick = -1
+        self.lockstep_timeouts = 0
+
+    @property
+    def time_s(self) -> float:
+        return self.ticks * self.clock.period_s
+
+    @property
+    def tick_ms(self) -> int:
+        return int(round(self.time_s * 1000.0))
+
+    def on_datagram(self, index: int, data: bytes, addr: Any, now_wall: float) -> list:
+        """Feed a datagram to vehicle `index`; returns the messages it accepted."""
+        v = self.vehicles[index]
+        msgs = v.receive(data, addr, v.time_s)
+        if any(m.get_msgId() == MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET for m in msgs):
+            self._last_setpoint_wall[index] = now_wall
+            self._timed_out[index] = False
+        return msgs
+
+    def gating(self, now_wall: float) -> list[int]:
+        """Vehicles whose setpoint the lockstep barrier waits for."""
+        return [
+            i for i in range(len(self.vehicles))
+            if not self._timed_out[i] and now_wall - self._last_setpoint_wall[i] < self.clock.gate_silence_s
+        ]
+
+    def _step(self) -> None:
+        for v in self.vehicles:
+            v.advance(self.clock.period_s)
+        self.ticks += 1
+        self._waiting_since_wall = None
+
+    def _telemetry(self) -> list[Outgoing]:
+        self._telemetry_sent_for_tick = self.ticks
+        out: list[Outgoing] = []
+        for i, v in enumerate(self.vehicles):
+            out.append((i, b"".join(v.telemetry_frames()), None))
+        return out
+
+    def _replies(self) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        for i, v in enumerate(self.vehicles):
+            for frame, addr in v.take_outbox():
+                out.append((i, frame, addr))
+        return out
+
+    def service(self, now_wall: float) -> tuple[list[Outgoing], float]:
+        """Advance time as the clock rule allows; returns datagrams to send and the next wall time to call."""
+        out = self._replies()
+        c = self.clock
+        if now_wall >= self._next_heartbeat_wall:
+            self._next_heartbeat_wall = now_wall + c.heartbeat_period_s
+            for i, v in enumerate(self.vehicles):
+                out.append((i, b"".join(v.heartbeat_frames()), None))
+        if self._wall0 is None:
+            self._wall0 = now_wall
+        if self._telemetry_sent_for_tick < 0:
+            out += self._telemetry()
+        next_wake = self._next_heartbeat_wall
+        if c.mode == "lockstep":
+            gating = self.gating(now_wall)
+            if not self.started and len(gating) >= c.expect:
+                self.started = True
+            if not self.started:
+                # frozen at t = 0 until every expected companion streams; keep telemetry flowing by wall time
+                if now_wall >= self._next_frozen_telemetry_wall:
+                    self._next_frozen_telemetry_wall = now_wall + c.period_s
+                    out += self._telemetry()
+                return out, min(next_wake, self._next_frozen_telemetry_wall)
+            if gating:
+                tick_ms = self.tick_ms
+                ready = all(self.vehicles[i].has_setpoint_for(tick_ms) for i in gating)
+                if not ready:
+                    if self._waiting_since_wall is None:
+                        self._waiting_since_wall = now_wall
+                    if now_wall - self._waiting_since_wall < c.lockstep_timeout_s:
+                        return out, min(next_wake, self._waiting_since_wall + c.lockstep_timeout_s)
+                    for i in gating:
+                        if not self.vehicles[i].has_setpoint_for(tick_ms):
+                            self._timed_out[i] = True
+                    self.lockstep_timeouts += 1
+                self._step()
+                out += self._telemetry()
+                self._wall0, self._sim_at_wall0 = now_wall, self.time_s
+                return out, now_wall  # call again at once: the next tick may already be ready
+        # real-time pacing (also lockstep with no gating vehicle)
+        assert self._wall0 is not None
+        target_sim = self._sim_at_wall0 + (now_wall - self._wall0) * c.speedup
+        stepped = 0
+        while self.time_s + c.period_s <= target_sim + 1e-9 and stepped < 50:
+            self._step()
+            stepped += 1
+            out += self._telemetry()
+        if stepped == 50:  # far behind the wall clock: do not try to catch up forever
+            self._wall0, self._sim_at_wall0 = now_wall, self.time_s
+        next_tick_wall = self._wall0 + (self.time_s + c.period_s - self._sim_at_wall0) / c.speedup
+        return out, min(next_wake, next_tick_wall)
