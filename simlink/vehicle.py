@@ -338,9 +338,9 @@ class VehicleCore:
         steps = max(1, round(period_s * cfg.physics_rate_hz))
         inner_every = max(1, round(cfg.physics_rate_hz / cfg.attitude_rate_hz))
         self.setpoint_since_step = False
-        for i in range(steps):
+        for _ in range(steps):
             self._supervise()
-            if i % inner_every == 0:
+            if self._tick % inner_every == 0:  # by the global tick: the 500 Hz schedule survives any period
                 self.inputs = self._control()
             self._physics_step(dt)
             self._tick += 1

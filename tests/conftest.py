@@ -1,0 +1,120 @@
+"""Shared test helpers: an in-memory ground station codec and a `rendezvous sitl` subprocess launcher."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.frames import quat_from_euler
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+class Gcs:
+    """Encodes frames as a ground station would (default MAVSDK's ids 245/190) and decodes replies."""
+
+    def __init__(self, system_id: int = 245, component_id: int = 190) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+
+    def frame(self, msg: Any) -> bytes:
+        """One MAVLink 2 frame, advancing the sequence number."""
+        data = bytes(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def command(self, command: int, *params: float, target: int = 1, component: int = 1) -> bytes:
+        """COMMAND_LONG with up to 7 params (unused ones NaN, as MAVSDK sends them)."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        return self.frame(self.mav.command_long_encode(target, component, command, 0, *p))
+
+    def setpoint(self, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0, thrust: float = 0.5,
+                 time_ms: int = 0, mask: int = 0x07, target: int = 1,
+                 q: tuple[float, float, float, float] | None = None) -> bytes:
+        """SET_ATTITUDE_TARGET from NED/FRD roll, pitch, yaw [rad] (or an explicit quaternion) and thrust."""
+        quat = q if q is not None else quat_from_euler(roll, pitch, yaw)
+        return self.frame(self.mav.set_attitude_target_encode(time_ms, target, 1, mask, quat, 0.0, 0.0, 0.0, thrust))
+
+    @staticmethod
+    def parse(data: bytes) -> list[Any]:
+        """Every valid message in a datagram."""
+        rx = mavlink2.MAVLink(None)
+        rx.robust_parsing = True
+        return [m for m in (rx.parse_buffer(data) or []) if not isinstance(m, mavlink2.MAVLink_bad_data)]
+
+
+@pytest.fixture
+def gcs() -> Gcs:
+    """A fresh ground-station codec."""
+    return Gcs()
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago (bind 0, read it, close)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class SitlProcess:
+    """A running `rendezvous sitl` and the ports it bound."""
+
+    proc: subprocess.Popen
+    ports: list[int]
+    info: dict
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM the process by PID, then SIGKILL it if it lingers."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5.0)
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
+    """Factory: start `rendezvous sitl` on ephemeral ports with extra CLI args; stopped by PID at teardown."""
+    procs: list[subprocess.Popen] = []
+
+    def start(*args: str, timeout_s: float = 10.0) -> SitlProcess:
+        ports_file = tmp_path / f"ports{len(procs)}.json"
+        argv = [sys.executable, "-m", "mission.cli", "sitl", "--local-port", "0", "--gcs-port", "0",
+                "--ports-file", str(ports_file)]
+        if "--base-port" not in args:
+            argv += ["--base-port", "0"]
+        argv += list(args)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        err_path = tmp_path / f"sitl{len(procs)}.err"
+        with open(err_path, "wb") as err:
+            proc = subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        procs.append(proc)
+        deadline = time.monotonic() + timeout_s
+        while not ports_file.exists():
+            if proc.poll() is not None:
+                raise RuntimeError(f"sitl exited with {proc.returncode}: {err_path.read_text()}")
+            if time.monotonic() > deadline:
+                raise TimeoutError("sitl did not write its ports file")
+            time.sleep(0.02)
+        info = json.loads(ports_file.read_text())
+        return SitlProcess(proc, [v["port"] for v in info["vehicles"]], info)
+
+    yield start
+    for p in procs:
+        _stop(p)
