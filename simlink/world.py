@@ -110,7 +110,9 @@ class World:
         out = self._replies()
         c = self.clock
         if now_wall >= self._next_heartbeat_wall:
-            self._next_heartbeat_wall = now_wall + c.heartbeat_period_s
+            # on a fixed grid, so late service calls do not stretch the period (1 Hz stays 1 Hz under load)
+            nxt = self._next_heartbeat_wall + c.heartbeat_period_s
+            self._next_heartbeat_wall = nxt if nxt > now_wall else now_wall + c.heartbeat_period_s
             for i, v in enumerate(self.vehicles):
                 out.append((i, b"".join(v.heartbeat_frames()), None))
         if self._wall0 is None:
