@@ -44,6 +44,8 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: keep time at 0 until this many vehicles stream setpoints")
     p.add_argument("--log-dir", type=Path, help="write a tlog per vehicle here")
     p.add_argument("--ports-file", type=Path, help="write the bound ports here as JSON")
+    p.add_argument("--mission", type=Path,
+                   help="take vehicles (spawn), airframe, rates and clock from a mission file; ports become ephemeral")
     p.set_defaults(func=cmd_sitl)
 
 
@@ -52,6 +54,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     from simlink.vehicle import VehicleConfig, VehicleCore
     from simlink.world import ClockConfig, World
 
+    if args.mission:
+        return _sitl_from_mission(args)
     n = args.vehicles
     if args.spawn and len(args.spawn) != n:
         print(f"error: --spawn given {len(args.spawn)} times for {n} vehicles", file=sys.stderr)
@@ -66,6 +70,30 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     comp = [args.base_port + i if args.base_port else None for i in range(n)]
     server = SitlServer(world, local_ports=local, companion_ports=comp, gcs_port=args.gcs_port or None,
                         log_dir=args.log_dir)
+    return serve_forever(server, args.ports_file)
+
+
+def _sitl_from_mission(args: argparse.Namespace) -> int:
+    """The simulator of a mission: one vehicle per mission vehicle, the mission's clock, ephemeral ports."""
+    from mission.build import vehicle_configs
+    from mission.spec import MissionError, load
+    from simlink.server import SitlServer, serve_forever
+    from simlink.vehicle import VehicleCore
+    from simlink.world import ClockConfig, World
+
+    try:
+        m = load(args.mission)
+    except MissionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    cfgs = vehicle_configs(m)
+    world = World([VehicleCore(c) for c in cfgs],
+                  ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz,
+                              expect=args.expect))
+    n = len(cfgs)
+    base = m.vehicle_base_port
+    server = SitlServer(world, local_ports=[base + i if base else 0 for i in range(n)],
+                        companion_ports=[None] * n, gcs_port=None, log_dir=args.log_dir)
     return serve_forever(server, args.ports_file)
 
 

@@ -76,3 +76,15 @@ class Codec:
 def frames_of(msgs: list[MAVLinkMessage]) -> list[bytes]:
     """The raw frames of parsed messages (as received), e.g. for a tlog."""
     return [bytes(m.get_msgbuf()) for m in msgs]
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """Split a datagram of concatenated MAVLink 2 frames by their length fields (no CRC check: for logging)."""
+    out, i, n = [], 0, len(data)
+    while i + 12 <= n and data[i] == 0xFD:
+        length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        if i + length > n:
+            break
+        out.append(data[i:i + length])
+        i += length
+    return out

@@ -60,3 +60,27 @@ class TlogWriter:
             except OSError:
                 pass
             self._f.close()
+
+
+def read_tlog(path: str | Path) -> tuple[list[tuple[int, bytes]], int]:
+    """Records (stamp_us, frame) of a tlog, and the number of bytes skipped as unreadable.
+
+    A log cut mid-frame (a killed writer) is read up to the cut; garbage between records is skipped by
+    resynchronising on the next MAVLink 2 start byte that is preceded by a plausible stamp.
+    """
+    data = Path(path).read_bytes()
+    out: list[tuple[int, bytes]] = []
+    i, n, skipped = 0, len(data), 0
+    while i + 8 + 12 <= n:
+        if data[i + 8] == 0xFD:
+            length = 12 + data[i + 9] + (13 if data[i + 10] & 0x01 else 0)
+            if i + 8 + length <= n:
+                out.append((_STAMP.unpack_from(data, i)[0], data[i + 8:i + 8 + length]))
+                i += 8 + length
+                continue
+            skipped += n - i
+            return out, skipped
+        i += 1
+        skipped += 1
+    skipped += n - i
+    return out, skipped

@@ -1,0 +1,175 @@
+"""UDP shell around the sans-IO `Companion`: sockets, the wall clock, tlogs, signals.
+
+Vehicle URLs follow MAVSDK: `udpin://HOST:PORT` binds and replies to whoever sends (PX4 SITL sends to 14540+i),
+`udpout://HOST:PORT` sends to a vehicle listening there (our simulator's bound port) and learns nothing else.
+Blocking sockets + `selectors`; every datagram for one destination in one poll goes out as one datagram.
+"""
+
+from __future__ import annotations
+
+import selectors
+import signal
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+from .autopilot import Companion
+from .link.codec import split_frames
+from .link.tlog import TlogWriter
+
+RCVBUF_BYTES = 4 << 20
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    """('udpin'|'udpout', host, port) of a vehicle URL; raises ValueError with the reason."""
+    scheme, sep, rest = url.partition("://")
+    if not sep or scheme not in ("udpin", "udpout", "udp"):
+        raise ValueError(f"vehicle URL {url!r}: expected udpin://HOST:PORT or udpout://HOST:PORT")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise ValueError(f"vehicle URL {url!r}: expected HOST:PORT after '://'")
+    return ("udpout" if scheme == "udp" else scheme), host, int(port)
+
+
+def parse_addr(text: str) -> tuple[str, int]:
+    """HOST:PORT -> (host, port)."""
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"address {text!r}: expected HOST:PORT")
+    return host, int(port)
+
+
+def _udp(bind: tuple[str, int] | None = None, fd: int | None = None, what: str = "socket") -> socket.socket:
+    if fd is not None:
+        s = socket.socket(fileno=fd)
+    else:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        try:
+            s.bind(bind or ("127.0.0.1", 0))
+        except OSError as exc:
+            s.close()
+            raise SystemExit(f"error: {what}: cannot bind UDP {bind[0]}:{bind[1]}: {exc.strerror}") from None
+    s.setblocking(False)
+    return s
+
+
+class CompanionApp:
+    """Runs one Companion until stopped; records both links as tlogs."""
+
+    def __init__(
+        self,
+        core: Companion,
+        vehicle_url: str,
+        peers: list[tuple[str, int]],
+        listen: tuple[str, int] | None = None,
+        peer_fd: int | None = None,
+        monitor: tuple[str, int] | None = None,
+        log_dir: Path | None = None,
+    ) -> None:
+        self.core = core
+        kind, host, port = parse_url(vehicle_url)
+        if kind == "udpin":
+            self.vsock = _udp((host, port), what="vehicle link")
+            self.vehicle_addr: Any = None  # learnt from the first datagram
+        else:
+            self.vsock = _udp(("127.0.0.1" if host in ("127.0.0.1", "localhost") else "", 0), what="vehicle link")
+            self.vehicle_addr = (host, port)
+        self.psock = _udp(listen, fd=peer_fd, what="peer link") if (listen or peer_fd is not None) else None
+        self.peer_addrs = peers
+        self.monitor = monitor
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.vsock, selectors.EVENT_READ, "vehicle")
+        if self.psock:
+            self.sel.register(self.psock, selectors.EVENT_READ, "peers")
+        vid = core.cfg.vehicle_id
+        self.vlog = TlogWriter(log_dir / f"companion_v{vid}_vehicle.tlog") if log_dir else None
+        self.plog = TlogWriter(log_dir / f"companion_v{vid}_peers.tlog") if log_dir else None
+        self.running = True
+
+    def stop(self, *_: Any) -> None:
+        self.running = False
+
+    def _drain(self, which: str) -> None:
+        sock = self.vsock if which == "vehicle" else self.psock
+        assert sock is not None
+        for _ in range(512):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue
+            now = time.monotonic()
+            if which == "vehicle":
+                used = self.core.on_vehicle_datagram(data, now)
+                if used and self.vehicle_addr != addr:
+                    self.vehicle_addr = addr
+                if self.vlog:
+                    for m in used:
+                        self.vlog.write(bytes(m.get_msgbuf()))
+            else:
+                self.core.on_peer_datagram(data)
+                if self.plog:
+                    self.plog.write_all(split_frames(data))
+
+    def _send(self, out: list[tuple[str, bytes]]) -> None:
+        by_dest: dict[str, list[bytes]] = {}
+        logged: set[int] = set()
+        for dest, frame in out:
+            by_dest.setdefault(dest, []).append(frame)
+        for dest, frames in by_dest.items():
+            data = b"".join(frames)
+            if dest == "vehicle":
+                if self.vehicle_addr is None:
+                    continue
+                targets = [self.vehicle_addr]
+                sock = self.vsock
+                log = self.vlog
+            else:
+                targets = self.peer_addrs if dest == "peers" else ([self.monitor] if self.monitor else [])
+                sock = self.psock or self.vsock
+                log = self.plog
+            for a in targets:
+                try:
+                    sock.sendto(data, a)
+                except OSError:
+                    pass
+            if log:
+                for f in frames:
+                    if id(f) not in logged:  # the distance goes to peers and monitor: record it once
+                        logged.add(id(f))
+                        log.write(f)
+
+    def run(self) -> None:
+        """Serve until `stop()` is called (SIGINT/SIGTERM when installed)."""
+        try:
+            while self.running:
+                # peers first: their distances for this tick are usually already queued
+                for key, _ in sorted(self.sel.select(0), key=lambda kv: kv[0].data != "peers"):
+                    self._drain(key.data)
+                now = time.monotonic()
+                self._send(self.core.poll(now))
+                timeout = max(0.0, min(self.core.next_wake(now) - now, 0.05))
+                for key, _ in sorted(self.sel.select(timeout), key=lambda kv: kv[0].data != "peers"):
+                    self._drain(key.data)
+                self._send(self.core.poll(time.monotonic()))
+                for lg in (self.vlog, self.plog):
+                    if lg:
+                        lg.flush()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        for lg in (self.vlog, self.plog):
+            if lg:
+                lg.close()
+        for s in (self.vsock, self.psock):
+            if s:
+                s.close()
+
+
+def install_signals(app: CompanionApp) -> None:
+    signal.signal(signal.SIGINT, app.stop)
+    signal.signal(signal.SIGTERM, app.stop)

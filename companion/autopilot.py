@@ -1,0 +1,303 @@
+"""Sans-IO companion: the client state machine toward one vehicle plus the rendezvous control tick.
+
+Fed datagrams (`on_vehicle_datagram`, `on_peer_datagram`) and the wall time; `poll(now_wall)` returns what to
+send as `(destination, frame)` with destination "vehicle", "peers" or "monitor", and `next_wake(now_wall)` says
+when to call again. Behaviour runs on the vehicle's clock (telemetry time stamps); only link-level retries
+(command re-sends, our heartbeat) use the wall clock.
+
+Phases: CONNECTING (no heartbeat yet) -> STREAMING (hold setpoints, PX4 wants a stream before OFFBOARD) ->
+OFFBOARD (DO_SET_MODE until accepted) -> ARMING -> READY (hold until the mission start time) -> FLYING ->
+ARRIVED (keeps tracking the converged reference = holding at the goal) -> LANDING -> DONE.
+If the vehicle leaves OFFBOARD by itself (failsafe, pilot), the companion goes to INTERRUPTED: it keeps
+streaming (proof of life) but does not fight the pilot for OFFBOARD.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from . import rendezvous as rv
+from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
+from .link.codec import MAV, Codec, MAVLinkMessage
+from .peers import PeerTable, decode_distance, encode_distance
+from .translation import TranslationGains, VehicleModel, control
+
+Destination = Literal["vehicle", "peers", "monitor"]
+COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
+PX4_MAIN_OFFBOARD = 6
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """Everything one companion needs: its vehicle, peers, goal, gains and timing."""
+
+    vehicle_id: int
+    peer_ids: tuple[int, ...] = ()
+    goal_xy_m: tuple[float, float] = (0.0, 0.0)
+    altitude_m: float = 1.0
+    heading_rad: float | None = None  # None: initial unicycle heading points at the goal
+    start_s: float = 2.0  # mission start, vehicle time
+    control_rate_hz: float = 50.0
+    unicycle: rv.UnicycleGains = field(default_factory=rv.UnicycleGains)
+    translation: TranslationGains = field(default_factory=TranslationGains)
+    model: VehicleModel = field(default_factory=VehicleModel)
+    protocol: bool = True
+    peer_timeout_s: float = 1.0
+    lockstep: bool = False  # wait (bounded) for the peers' distances of the same tick: reproducible runs
+    peer_wait_s: float = 0.25  # wall-clock bound of that wait
+    arrival_radius_m: float = 0.1
+    land_after_s: float | None = None  # after arrival; None = hold forever
+    psi_d_rad: float = 0.0
+    setpoints_before_offboard: int = 5
+    command_retry_s: float = 0.5
+
+
+@dataclass
+class Telemetry:
+    """Latest vehicle state, converted to the paper frame."""
+
+    stamp_ms: int = -1
+    pos_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    phi_rad: float = 0.0
+    theta_rad: float = 0.0
+    psi_rad: float = 0.0
+    armed: bool = False
+    main_mode: int = 0
+    sub_mode: int = 0
+    heartbeat_wall: float = -math.inf
+
+
+class Companion:
+    """One UAV's flight software, I/O-free."""
+
+    def __init__(self, cfg: CompanionConfig) -> None:
+        self.cfg = cfg
+        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT)
+        self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
+        self.tel = Telemetry()
+        self.phase = "CONNECTING"
+        self.events: list[tuple[float, str]] = []
+        self._pending_tick = False
+        self._tick_wait_since: float | None = None
+        self._out: list[tuple[Destination, bytes]] = []
+        self._next_heartbeat_wall = -math.inf
+        self._setpoints_sent = 0
+        self._cmd: tuple[int, tuple[float, ...]] | None = None
+        self._cmd_next_wall = -math.inf
+        self._hold: tuple[float, float, float] | None = None
+        self.polar: rv.Polar | None = None
+        self.gain = 1.0
+        self._last_ctrl_ms: int | None = None
+        self.start_ms: int | None = None
+        self.arrived_ms: int | None = None
+        self.rho_m = math.nan
+        self.last_setpoint: tuple[tuple[float, float, float, float], float] | None = None
+        self.peer_dropped = self.peers.dropped
+
+    # ----------------------------------------------------------------- input
+    def on_vehicle_datagram(self, data: bytes, now_wall: float) -> list[MAVLinkMessage]:
+        """Telemetry, heartbeats and ACKs from the vehicle; returns the messages used."""
+        used = []
+        vid = self.cfg.vehicle_id
+        for m in self.codec.parse(data):
+            if m.get_srcSystem() != vid or m.get_srcComponent() != 1:
+                continue
+            used.append(m)
+            mid = m.get_msgId()
+            t = self.tel
+            if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                t.pos_m = ned_to_nwu(m.x, m.y, m.z)
+                t.vel_mps = ned_to_nwu(m.vx, m.vy, m.vz)
+                t.stamp_ms = int(m.time_boot_ms)
+                self._on_position(now_wall)
+            elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
+                t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(m.roll, m.pitch, m.yaw)
+            elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+                t.armed = bool(m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+                t.main_mode = (m.custom_mode >> 16) & 0xFF
+                t.sub_mode = (m.custom_mode >> 24) & 0xFF
+                t.heartbeat_wall = now_wall
+                if self.phase == "CONNECTING":
+                    self._to("STREAMING")
+                elif self.phase == "OFFBOARD" and t.main_mode == PX4_MAIN_OFFBOARD:
+                    self._cmd = None  # the ACK was lost but the heartbeat shows the mode
+                    self._to("ARMING")
+                    self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+                elif self.phase == "ARMING" and t.armed:
+                    self._cmd = None
+                    self._to("READY")
+            elif mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
+                self._on_ack(m)
+        return used
+
+    def on_peer_datagram(self, data: bytes) -> int:
+        """Distances from peers; returns how many were accepted as newest values."""
+        n = 0
+        for m in self.codec.parse(data):
+            d = decode_distance(m)
+            if d is None:
+                self.peers.dropped["not_a_distance"] += 1
+                continue
+            n += self.peers.update(*d)
+        return n
+
+    def _on_position(self, now_wall: float) -> None:
+        t = self.tel
+        gx, gy = self.cfg.goal_xy_m
+        self.rho_m = math.hypot(t.pos_m[0] - gx, t.pos_m[1] - gy)
+        frame = encode_distance(self.codec, t.stamp_ms, self.rho_m)
+        self._out.append(("peers", frame))
+        self._out.append(("monitor", frame))
+        self._pending_tick = True
+        self._tick_wait_since = now_wall
+
+    def _on_ack(self, m: MAVLinkMessage) -> None:
+        if m.target_system not in (0, self.cfg.vehicle_id) or self._cmd is None or m.command != self._cmd[0]:
+            return
+        if m.result == MAV.MAV_RESULT_ACCEPTED:
+            self._cmd = None
+            # the vehicle's next heartbeat will say so; heartbeats sent before the ACK arrived before it
+            if m.command == MAV.MAV_CMD_DO_SET_MODE:
+                self.tel.main_mode, self.tel.sub_mode = PX4_MAIN_OFFBOARD, 0
+            elif m.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.tel.armed = True
+            if self.phase == "OFFBOARD":
+                self._to("ARMING")
+                self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+            elif self.phase == "ARMING":
+                self._to("READY")
+        # any other result: poll re-sends the command at its retry time
+
+    # ------------------------------------------------------------ commands
+    def _command(self, command: int, params: tuple[float, ...]) -> None:
+        self._cmd = (command, params)
+        self._cmd_next_wall = -math.inf
+
+    def _send_command(self, now_wall: float) -> None:
+        if self._cmd is None or now_wall < self._cmd_next_wall:
+            return
+        command, p = self._cmd
+        p7 = tuple(p) + (0.0,) * (7 - len(p))
+        msg = self.codec.mav.command_long_encode(self.cfg.vehicle_id, 1, command, 0, *p7)
+        self._out.append(("vehicle", self.codec.pack(msg)))
+        self._cmd_next_wall = now_wall + self.cfg.command_retry_s
+
+    def _to(self, phase: str) -> None:
+        if phase != self.phase:
+            self.phase = phase
+            self.events.append((self.tel.stamp_ms / 1000.0, phase))
+            text = f"v{self.cfg.vehicle_id} {phase}".encode()[:50]
+            self._out.append(("monitor", self.codec.pack(self.codec.mav.statustext_encode(6, text))))
+
+    # ---------------------------------------------------------------- poll
+    def poll(self, now_wall: float) -> list[tuple[Destination, bytes]]:
+        """Run what is due and return the frames to send."""
+        if now_wall >= self._next_heartbeat_wall:
+            self._next_heartbeat_wall = now_wall + 1.0
+            hb = self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                 MAV.MAV_STATE_ACTIVE, 3)
+            self._out.append(("vehicle", self.codec.pack(hb)))
+        if self._pending_tick and self._tick_ready(now_wall):
+            self._pending_tick = False
+            self._control_tick()
+        self._send_command(now_wall)
+        out, self._out = self._out, []
+        # commands before the setpoint: in lockstep the setpoint releases the tick, the command must land first
+        out.sort(key=lambda d: d[0] != "vehicle" or not _is_command(d[1]))
+        return out
+
+    def next_wake(self, now_wall: float) -> float:
+        """Wall time of the next thing `poll` wants to do (for the shell's select timeout)."""
+        t = min(self._next_heartbeat_wall, self._cmd_next_wall if self._cmd else math.inf)
+        if self._pending_tick and self._tick_wait_since is not None:
+            t = min(t, self._tick_wait_since + self.cfg.peer_wait_s)
+        return t
+
+    def _tick_ready(self, now_wall: float) -> bool:
+        if not (self.cfg.lockstep and self.cfg.protocol and self.phase in ("FLYING", "ARRIVED")):
+            return True
+        slack = int(round(3000.0 / self.cfg.control_rate_hz))
+        if self.peers.synced(self.tel.stamp_ms, slack):
+            return True
+        return self._tick_wait_since is not None and now_wall - self._tick_wait_since >= self.cfg.peer_wait_s
+
+    # ------------------------------------------------------------- control
+    def _control_tick(self) -> None:
+        t = self.tel
+        if self.phase == "CONNECTING":
+            return
+        now_ms = t.stamp_ms
+        if self._hold is None:
+            self._hold = t.pos_m
+        in_offboard = t.main_mode == PX4_MAIN_OFFBOARD
+        if self.phase == "STREAMING" and self._setpoints_sent >= self.cfg.setpoints_before_offboard:
+            self._to("OFFBOARD")
+            base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if t.armed else 0)
+            self._command(MAV.MAV_CMD_DO_SET_MODE, (float(base), float(PX4_MAIN_OFFBOARD), 0.0))
+        if self.phase == "READY" and now_ms >= round(self.cfg.start_s * 1000):
+            self._start(now_ms)
+        if self.phase in ("FLYING", "ARRIVED", "LANDING") and not in_offboard and t.heartbeat_wall > -math.inf:
+            if self.phase != "LANDING":
+                self._to("INTERRUPTED")
+        if self.phase == "LANDING" and not t.armed:
+            self._to("DONE")
+        if self.phase in ("FLYING", "ARRIVED"):
+            att = self._fly(now_ms)
+        else:
+            hx, hy, hz = self._hold
+            att = control(t.pos_m, t.vel_mps, t.phi_rad, t.theta_rad, (hx, hy), (0.0, 0.0), (0.0, 0.0), hz,
+                          self.cfg.psi_d_rad, self.cfg.translation, self.cfg.model)
+        self._send_setpoint(now_ms, att.phi_rad, att.theta_rad, att.psi_rad, att.thrust_norm)
+
+    def _start(self, now_ms: int) -> None:
+        t = self.tel
+        hd = self.cfg.heading_rad
+        self.polar = rv.polar_from_start((t.pos_m[0], t.pos_m[1]), self.cfg.goal_xy_m, hd)
+        self.start_ms = now_ms
+        self._last_ctrl_ms = now_ms
+        self._to("FLYING")
+
+    def _fly(self, now_ms: int):
+        cfg = self.cfg
+        t = self.tel
+        assert self.polar is not None and self._last_ctrl_ms is not None
+        dt = (now_ms - self._last_ctrl_ms) / 1000.0
+        if dt > 0:
+            self.polar = rv.step(self.polar, self.gain, cfg.unicycle, dt)  # ZOH: the gain of the last tick
+        self._last_ctrl_ms = now_ms
+        if cfg.protocol:
+            self.gain = rv.paper_gain(self.rho_m, self.peers.fresh(now_ms).values())
+        else:
+            self.gain = 1.0
+        ref = rv.reference(self.polar, self.gain, cfg.unicycle, cfg.goal_xy_m)
+        if self.phase == "FLYING" and self.rho_m < cfg.arrival_radius_m:
+            self.arrived_ms = now_ms
+            self._to("ARRIVED")
+        if (self.phase == "ARRIVED" and cfg.land_after_s is not None and self.arrived_ms is not None
+                and now_ms - self.arrived_ms >= cfg.land_after_s * 1000):
+            self._to("LANDING")
+            self._command(MAV.MAV_CMD_NAV_LAND, ())
+        kr = self.codec.mav.named_value_float_encode(now_ms & 0xFFFFFFFF, b"kr", self.gain)
+        self._out.append(("monitor", self.codec.pack(kr)))
+        return control(t.pos_m, t.vel_mps, t.phi_rad, t.theta_rad, ref.pos_xy_m, ref.vel_xy_mps, ref.acc_xy_mps2,
+                       cfg.altitude_m, cfg.psi_d_rad, cfg.translation, cfg.model)
+
+    def _send_setpoint(self, now_ms: int, phi: float, theta: float, psi: float, thrust: float) -> None:
+        q = quat_from_euler(*euler_nwu_to_ned(phi, theta, psi))
+        if not (all(math.isfinite(v) for v in q) and math.isfinite(thrust)):
+            self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
+            return
+        msg = self.codec.mav.set_attitude_target_encode(
+            now_ms & 0xFFFFFFFF, self.cfg.vehicle_id, 1, 0x07, q, 0.0, 0.0, 0.0, thrust
+        )
+        self._out.append(("vehicle", self.codec.pack(msg)))
+        self._setpoints_sent += 1
+        self.last_setpoint = (q, thrust)
+
+
+def _is_command(frame: bytes) -> bool:
+    """True for a COMMAND_LONG frame (MAVLink 2 message id in bytes 7..9)."""
+    return len(frame) > 9 and int.from_bytes(frame[7:10], "little") == MAV.MAVLINK_MSG_ID_COMMAND_LONG

@@ -1,0 +1,80 @@
+"""Sans-IO distance exchange between companions. Pure.
+
+On the wire each companion publishes one thing: its horizontal distance to the goal, as a standard MAVLink
+NAMED_VALUE_FLOAT named "rho" whose time_boot_ms is the vehicle time of the measurement; the MAVLink header's
+system id says who sent it. Receivers keep, per peer, the value with the newest time stamp (never simply the
+last to arrive), so reordered or duplicated datagrams change nothing.
+
+Stale-peer policy: a peer whose newest value is older than `timeout_s` (in vehicle time, against the
+receiver's own current stamp) is absent: it leaves the gain's mean and max. With every peer absent the gain
+falls back to K = 1, i.e. the agent flies plain regulation and still arrives.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from .link.codec import MAV, Codec, MAVLinkMessage
+
+RHO_NAME = "rho"
+
+
+@dataclass
+class PeerValue:
+    """Newest distance heard from one peer."""
+
+    stamp_ms: int
+    rho_m: float
+
+
+class PeerTable:
+    """The neighbour table: newest distance per allowed peer system id, with staleness."""
+
+    def __init__(self, peer_ids: tuple[int, ...], timeout_s: float = 1.0) -> None:
+        self.peer_ids = frozenset(peer_ids)
+        self.timeout_ms = int(round(timeout_s * 1000))
+        self.values: dict[int, PeerValue] = {}
+        self.dropped: Counter[str] = Counter()
+
+    def update(self, system_id: int, stamp_ms: int, rho_m: float) -> bool:
+        """Offer one received distance; returns True if it became the peer's newest value."""
+        if system_id not in self.peer_ids:
+            self.dropped["unknown_sender"] += 1
+            return False
+        if not math.isfinite(rho_m) or rho_m < 0.0:
+            self.dropped["bad_distance"] += 1
+            return False
+        held = self.values.get(system_id)
+        if held is not None and stamp_ms <= held.stamp_ms:
+            self.dropped["not_newer"] += 1
+            return False
+        self.values[system_id] = PeerValue(stamp_ms, rho_m)
+        return True
+
+    def fresh(self, now_ms: int) -> dict[int, float]:
+        """Distances of the peers that are not stale at `now_ms`."""
+        return {i: v.rho_m for i, v in self.values.items() if now_ms - v.stamp_ms <= self.timeout_ms}
+
+    def synced(self, tick_ms: int, slack_ms: int) -> bool:
+        """Lockstep: every peer that kept up (newest stamp within `slack_ms` of the tick) has reached the tick."""
+        for v in self.values.values():
+            if tick_ms - slack_ms <= v.stamp_ms < tick_ms:
+                return False
+        return True
+
+
+def encode_distance(codec: Codec, stamp_ms: int, rho_m: float) -> bytes:
+    """The only frame a companion sends its peers."""
+    return codec.pack(codec.mav.named_value_float_encode(stamp_ms & 0xFFFFFFFF, RHO_NAME.encode(), rho_m))
+
+
+def decode_distance(msg: MAVLinkMessage) -> tuple[int, int, float] | None:
+    """(sender system id, stamp_ms, rho) of a distance message, or None for anything else."""
+    if msg.get_msgId() != MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+        return None
+    name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
+    if name.rstrip("\x00") != RHO_NAME:
+        return None
+    return msg.get_srcSystem(), int(msg.time_boot_ms), float(msg.value)

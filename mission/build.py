@@ -1,0 +1,58 @@
+"""Turn a Mission into the simulator's vehicle configs and each companion's config (the only place that knows both)."""
+
+from __future__ import annotations
+
+import math
+
+from companion.autopilot import CompanionConfig
+from companion.rendezvous import UnicycleGains
+from companion.translation import TranslationGains, VehicleModel
+from simlink.attitude import AttitudeGains
+from simlink.dynamics import Airframe
+from simlink.vehicle import VehicleConfig
+
+from .spec import Mission
+
+
+def sim_airframe(m: Mission) -> Airframe:
+    a = m.airframe
+    return Airframe(mass_kg=a.mass_kg, arm_m=a.arm_m, ix_kgm2=a.ix_kgm2, iy_kgm2=a.iy_kgm2, iz_kgm2=a.iz_kgm2,
+                    jr_kgm2=a.jr_kgm2, g_mps2=a.g_mps2)
+
+
+def vehicle_configs(m: Mission) -> list[VehicleConfig]:
+    """One simulated vehicle per mission vehicle, instance = id - 1 (system id = id), spawned at its start."""
+    af = sim_airframe(m)
+    gains = AttitudeGains(*m.gains.attitude_poles)
+    return [
+        VehicleConfig(instance=v.id - 1, airframe=af, attitude_gains=gains, spawn_pos_nwu_m=v.start_m,
+                      physics_rate_hz=m.rates.physics_hz, attitude_rate_hz=m.rates.attitude_hz,
+                      telemetry_rate_hz=m.rates.control_hz)
+        for v in m.vehicles
+    ]
+
+
+def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = None,
+                     lockstep: bool | None = None) -> CompanionConfig:
+    """The companion config of vehicle `vehicle_id` in mission `m`."""
+    v = next((v for v in m.vehicles if v.id == vehicle_id), None)
+    if v is None:
+        raise ValueError(f"--id {vehicle_id}: not a vehicle of mission {m.name!r} (ids {m.ids})")
+    a = m.airframe
+    return CompanionConfig(
+        vehicle_id=v.id,
+        peer_ids=tuple(i for i in m.ids if i != v.id),
+        goal_xy_m=m.goal_xy_m,
+        altitude_m=v.altitude_m,
+        heading_rad=None if v.heading_deg is None else math.radians(v.heading_deg),
+        start_s=m.start_s,
+        control_rate_hz=m.rates.control_hz,
+        unicycle=UnicycleGains(m.gains.k1, m.gains.k2, m.gains.k3),
+        translation=TranslationGains(m.gains.altitude_poles, m.gains.xy_poles, math.radians(m.gains.max_tilt_deg)),
+        model=VehicleModel(a.mass_kg, a.g_mps2, 2.0 * a.mass_kg * a.g_mps2),
+        protocol=m.protocol if protocol is None else protocol,
+        peer_timeout_s=m.peer_timeout_s,
+        lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
+        arrival_radius_m=min(m.radii_m),
+        land_after_s=m.land_after_s,
+    )

@@ -1,0 +1,120 @@
+"""Subcommands beyond `sitl`: `companion` (one UAV's flight software) and `run` (the whole mission)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from .spec import MissionError, load, random_mission
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser("companion", help="fly one vehicle (any MAVLink autopilot) in the rendezvous")
+    c.add_argument("--vehicle", required=True, help="udpin://HOST:PORT (bind) or udpout://HOST:PORT (send to)")
+    c.add_argument("--id", type=int, required=True, help="the vehicle's id (MAVLink system id) in the mission")
+    c.add_argument("--peers", default="", help="comma-separated HOST:PORT of the other companions' peer sockets")
+    c.add_argument("--listen", help="HOST:PORT to bind this companion's peer socket")
+    c.add_argument("--peer-fd", type=int, help=argparse.SUPPRESS)
+    c.add_argument("--monitor", help="HOST:PORT that receives progress (distance, K_r, phase)")
+    c.add_argument("--mission", type=Path, help="mission TOML (default: the embedded paper scenario)")
+    c.add_argument("--no-protocol", action="store_true", help="fly with K_r = 1 (baseline)")
+    c.add_argument("--realtime", action="store_true", help="do not wait for the peers' same-tick distances")
+    c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
+    c.set_defaults(func=cmd_companion)
+
+    r = sub.add_parser("run", help="simulator + one companion per UAV; prints results, writes logs and plots")
+    r.add_argument("mission", nargs="?", type=Path, help="mission TOML (default: the paper scenario)")
+    r.add_argument("--no-protocol", action="store_true", help="fly the baseline with K_r = 1")
+    r.add_argument("--compare", action="store_true", help="also fly the no-protocol baseline and compare")
+    r.add_argument("--uavs", type=int, help="random mission with N UAVs (with --seed)")
+    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--clock", choices=["lockstep", "realtime"])
+    r.add_argument("--speedup", type=float)
+    r.add_argument("--time-limit", type=float, help="simulated seconds after the start")
+    r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
+    r.add_argument("--quiet", action="store_true", help="no live progress")
+    r.set_defaults(func=cmd_run)
+
+
+def _mission(args: argparse.Namespace):
+    m = load(getattr(args, "mission", None))
+    return m
+
+
+def cmd_companion(args: argparse.Namespace) -> int:
+    from companion.app import CompanionApp, install_signals, parse_addr, parse_url
+    from companion.autopilot import Companion
+
+    from .build import companion_config
+
+    try:
+        m = _mission(args)
+        cfg = companion_config(m, args.id, protocol=False if args.no_protocol else None,
+                               lockstep=False if args.realtime else None)
+        parse_url(args.vehicle)
+        peers = [parse_addr(p) for p in args.peers.split(",") if p.strip()]
+        listen = parse_addr(args.listen) if args.listen else None
+        monitor = parse_addr(args.monitor) if args.monitor else None
+    except (MissionError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    app = CompanionApp(Companion(cfg), args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
+                       log_dir=args.log_dir)
+    install_signals(app)
+    app.run()
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from . import metrics as mx
+    from .launch import Launcher, RunError, spread_line
+
+    try:
+        m = _mission(args)
+        if args.uavs is not None:
+            if not 2 <= args.uavs <= 250:
+                raise MissionError(f"--uavs: must be in [2, 250], got {args.uavs}")
+            m = random_mission(m, args.uavs, args.seed)
+        if args.clock:
+            m = replace(m, clock=args.clock)
+        if args.speedup is not None:
+            if not args.speedup > 0:
+                raise MissionError(f"--speedup: must be > 0, got {args.speedup}")
+            m = replace(m, speedup=args.speedup)
+        if args.time_limit is not None:
+            if not args.time_limit > 0:
+                raise MissionError(f"--time-limit: must be > 0, got {args.time_limit}")
+            m = replace(m, time_limit_s=args.time_limit)
+    except MissionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path(m.out_dir)
+    variants = [(not args.no_protocol, out)]
+    if args.compare and not args.no_protocol:
+        variants = [(True, out / "protocol"), (False, out / "no_protocol")]
+    results = []
+    code = 0
+    for protocol, d in variants:
+        launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet)
+        try:
+            res = launcher.run()
+        except RunError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print(mx.table(res))
+        print(f"wrote {d}/metrics.json, {len(list(d.glob('*.tlog')))} tlogs, plots: "
+              + ", ".join(Path(p).name for p in res.get("plots", [])))
+        results.append(res)
+        if launcher.interrupted:
+            return 130
+        if res["failures"] or not res["arrived_all"]:
+            code = 1
+    if len(results) == 2:
+        line = spread_line(results[0], results[1])
+        print(line)
+        (out / "comparison.json").write_text(json.dumps({"protocol": results[0]["spread_s"],
+                                                          "no_protocol": results[1]["spread_s"]}, indent=2))
+    return code

@@ -1,0 +1,290 @@
+"""`rendezvous run`: the simulator + one companion process per UAV over UDP on loopback, supervised.
+
+Every port is ephemeral: the simulator binds port 0 and writes its ports to a file; the launcher binds each
+companion's peer socket (port 0) and hands it over as an inherited file descriptor, so all real ports are known
+before any process starts talking. Children die with the launcher (PR_SET_PDEATHSIG), Ctrl-C stops them all
+(each flushes and closes its tlogs), and the run still writes its metrics from what was recorded.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.link.codec import MAV, Codec
+
+from . import metrics as mx
+from .spec import Mission, to_toml
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+@dataclass
+class Progress:
+    """What the monitor socket has told us so far."""
+
+    rho: dict[int, tuple[int, float]] = field(default_factory=dict)
+    kr: dict[int, float] = field(default_factory=dict)
+    phase: dict[int, str] = field(default_factory=dict)
+    sim_ms: int = 0
+
+    def line(self, start_s: float) -> str:
+        t = self.sim_ms / 1000.0 - start_s
+        cells = []
+        for vid in sorted(self.rho):
+            k = self.kr.get(vid)
+            cells.append(f"rho{vid}={self.rho[vid][1]:6.2f}" + (f" K{vid}={k:.3f}" if k is not None else ""))
+        return f"t={t:7.2f}s  " + "  ".join(cells)
+
+
+class RunError(RuntimeError):
+    """The run could not start (a child failed before it was up)."""
+
+
+class Launcher:
+    """Starts, watches and stops the processes of one run."""
+
+    def __init__(self, mission: Mission, out_dir: Path, *, protocol: bool, quiet: bool = False,
+                 wall_limit_s: float | None = None) -> None:
+        self.m = mission
+        self.out = out_dir
+        self.protocol = protocol
+        self.quiet = quiet
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.progress = Progress()
+        self.failures: list[str] = []
+        self.interrupted = False
+        # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
+        budget = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
+        self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget)
+
+    # ------------------------------------------------------------ processes
+    def _spawn(self, name: str, argv: list[str], pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
+        log = open(self.out / f"{name}.log", "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, "-m", "mission.cli", *argv], stdout=log, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, pass_fds=pass_fds, env=env, preexec_fn=_die_with_parent)
+        log.close()
+        self.procs[name] = p
+        return p
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every child (companions first, so their last records land), then SIGKILL stragglers."""
+        order = sorted(self.procs, key=lambda n: n == "sitl")
+        for name in order:
+            p = self.procs[name]
+            if p.poll() is None:
+                try:
+                    p.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+            if name != "sitl":
+                continue
+        deadline = time.monotonic() + grace_s
+        for name in order:
+            p = self.procs[name]
+            try:
+                p.wait(timeout=max(0.05, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+                self.failures.append(f"{name} did not stop on SIGTERM and was killed")
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> dict:
+        """Fly the mission; returns the metrics (also written to metrics.json)."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        for old in self.out.glob("*.tlog"):
+            old.unlink()
+        mission_file = self.out / "mission.toml"
+        mission_file.write_text(to_toml(self.m))
+        ports_file = self.out / "ports.json"
+        ports_file.unlink(missing_ok=True)
+        t_wall0 = time.monotonic()
+        monitor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        monitor.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        monitor.bind(("127.0.0.1", 0))
+        monitor.setblocking(False)
+        peer_socks: list[socket.socket] = []
+        old_int = signal.getsignal(signal.SIGINT)
+        old_term = signal.getsignal(signal.SIGTERM)
+
+        def on_signal(*_):
+            self.interrupted = True
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+        try:
+            self._spawn("sitl", ["sitl", "--mission", str(mission_file), "--ports-file", str(ports_file),
+                                 "--log-dir", str(self.out), "--expect", str(len(self.m.vehicles))])
+            ports = self._wait_ports(ports_file)
+            for _ in self.m.vehicles:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+                s.bind(("127.0.0.1", self.m.peer_base_port + len(peer_socks) if self.m.peer_base_port else 0))
+                peer_socks.append(s)
+            peer_ports = [s.getsockname()[1] for s in peer_socks]
+            mon = f"127.0.0.1:{monitor.getsockname()[1]}"
+            for i, v in enumerate(self.m.vehicles):
+                peers = ",".join(f"127.0.0.1:{p}" for j, p in enumerate(peer_ports) if j != i)
+                argv = ["companion", "--mission", str(mission_file), "--id", str(v.id),
+                        "--vehicle", f"udpout://127.0.0.1:{ports[v.id]}", "--peer-fd", str(peer_socks[i].fileno()),
+                        "--peers", peers, "--monitor", mon, "--log-dir", str(self.out)]
+                if not self.protocol:
+                    argv.append("--no-protocol")
+                self._spawn(f"companion_v{v.id}", argv, pass_fds=(peer_socks[i].fileno(),))
+            for s in peer_socks:
+                s.close()
+            peer_socks = []
+            self._watch(monitor, t_wall0)
+        finally:
+            self.stop_all()
+            monitor.close()
+            for s in peer_socks:
+                s.close()
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+        wall = time.monotonic() - t_wall0
+        if self.interrupted:
+            self.failures.append("interrupted (Ctrl-C / SIGTERM): results cover what was recorded")
+        return self.finish(wall)
+
+    def _wait_ports(self, ports_file: Path) -> dict[int, int]:
+        deadline = time.monotonic() + 20.0
+        sitl = self.procs["sitl"]
+        while time.monotonic() < deadline and not self.interrupted:
+            if ports_file.exists():
+                info = json.loads(ports_file.read_text())
+                return {v["system_id"]: v["port"] for v in info["vehicles"]}
+            if sitl.poll() is not None:
+                tail = (self.out / "sitl.log").read_text(errors="replace").strip().splitlines()[-3:]
+                raise RunError("simulator exited before it was up: " + " | ".join(tail))
+            time.sleep(0.02)
+        raise RunError("simulator did not report its ports within 20 s" if not self.interrupted else "interrupted")
+
+    def _watch(self, monitor: socket.socket, t_wall0: float) -> None:
+        codec = Codec(255, 0)
+        sel = selectors.DefaultSelector()
+        sel.register(monitor, selectors.EVENT_READ)
+        m = self.m
+        smallest = min(m.radii_m)
+        start_ms = round(m.start_s * 1000)
+        end_ms = round((m.start_s + m.time_limit_s) * 1000)
+        arrived_at: dict[int, int] = {}
+        tail_ms = 500
+        next_print = 0.0
+        dead: set[str] = set()
+        tty = sys.stderr.isatty()
+        while not self.interrupted:
+            now = time.monotonic()
+            if now - t_wall0 > self.wall_limit_s:
+                self.failures.append(f"wall-clock limit of {self.wall_limit_s:.0f} s reached")
+                break
+            for name, p in self.procs.items():
+                if name not in dead and p.poll() is not None:
+                    dead.add(name)
+                    self.failures.append(f"{name} exited early with code {p.returncode}")
+            if "sitl" in dead:
+                break
+            if len(dead) == len(self.procs) - 1 and "sitl" not in dead:
+                break  # every companion is gone
+            for _ in sel.select(0.1):
+                for _ in range(1000):
+                    try:
+                        data = monitor.recv(65535)
+                    except BlockingIOError:
+                        break
+                    for msg in codec.parse(data):
+                        self._on_monitor(msg)
+            pr = self.progress
+            for vid, (stamp, rho) in pr.rho.items():
+                if stamp >= start_ms and rho < smallest and vid not in arrived_at and vid in pr.kr:
+                    arrived_at[vid] = stamp
+            if len(arrived_at) == len(m.vehicles) and pr.sim_ms >= max(arrived_at.values()) + tail_ms:
+                break
+            if pr.sim_ms >= end_ms:
+                self.failures.append(f"time limit of {m.time_limit_s:.0f} s (simulated) reached")
+                break
+            if not self.quiet and now >= next_print:
+                next_print = now + 0.5
+                line = pr.line(m.start_s)
+                print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+        if not self.quiet and tty:
+            print(file=sys.stderr)
+
+    def _on_monitor(self, msg) -> None:
+        pr = self.progress
+        sid = msg.get_srcSystem()
+        mid = msg.get_msgId()
+        if mid == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            name = mx._name(msg)
+            if name == "rho":
+                held = pr.rho.get(sid)
+                if held is None or msg.time_boot_ms >= held[0]:
+                    pr.rho[sid] = (msg.time_boot_ms, float(msg.value))
+                pr.sim_ms = max(pr.sim_ms, msg.time_boot_ms)
+            elif name == "kr":
+                pr.kr[sid] = float(msg.value)
+        elif mid == MAV.MAVLINK_MSG_ID_STATUSTEXT:
+            pr.phase[sid] = msg.text.split(" ")[-1] if isinstance(msg.text, str) else str(msg.text)
+
+    def finish(self, wall_time_s: float | None) -> dict:
+        """Metrics and plots from the logs in the output directory."""
+        result = report_from_logs(self.out, self.m, protocol=self.protocol, wall_time_s=wall_time_s,
+                                  failures=self.failures)
+        return result
+
+
+def report_from_logs(out: Path, m: Mission, *, protocol: bool, wall_time_s: float | None,
+                     failures: list[str] | None = None, plots: bool = True) -> dict:
+    """Recompute metrics.json (and the plots) of a run directory from its tlogs."""
+    from .plots import plot_run
+
+    traces: dict[int, mx.Trace] = {}
+    skipped = 0
+    for v in m.vehicles:
+        tr = mx.Trace()
+        sim_log = out / f"sitl_v{v.id}.tlog"
+        comp_log = out / f"companion_v{v.id}_vehicle.tlog"
+        src = sim_log if sim_log.exists() else comp_log
+        if src.exists():
+            skipped += mx.read_positions(src, v.id, m.goal_xy_m, tr)
+        peers_log = out / f"companion_v{v.id}_peers.tlog"
+        if peers_log.exists():
+            skipped += mx.read_gains(peers_log, v.id, tr)
+        traces[v.id] = tr
+    result = mx.compute(traces, start_s=m.start_s, radii_m=m.radii_m, protocol=protocol, law=m.law, clock=m.clock,
+                        mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
+                        wall_time_s=wall_time_s, failures=failures, skipped_bytes=skipped)
+    (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    if plots:
+        title = f"{m.name}: {'protocol' if protocol else 'no protocol'} ({m.clock})"
+        result_paths = plot_run(traces, m.start_s, m.goal_xy_m, out, title)
+        result["plots"] = [str(p) for p in result_paths]
+    return result
+
+
+def spread_line(with_p: dict, without_p: dict) -> str:
+    """One line comparing the protocol run against the no-protocol baseline at the smallest radius."""
+    key = mx.radius_key(min(with_p["radii_m"]))
+    a, b = with_p["spread_s"][key], without_p["spread_s"][key]
+    fmt = lambda s: "-" if s is None else f"{s * 1000:.1f} ms"  # noqa: E731
+    ratio = f" ({b / a:.0f}x smaller)" if a and b and math.isfinite(b / a) else ""
+    return f"spread at {key} m: protocol {fmt(a)} vs no protocol {fmt(b)}{ratio}"

@@ -1,0 +1,155 @@
+"""Arrival times, spreads and traces of a run, computed from its MAVLink logs alone.
+
+Sources: the simulator's tlogs (`sitl_v{id}.tlog`: LOCAL_POSITION_NED of every tick, the ground truth) or, for a
+flight without our simulator, the companions' vehicle-link tlogs; the companions' peer tlogs for K_r.
+Arrival at radius R = first time the horizontal distance to the goal drops below R, linearly interpolated
+between samples (at 50 Hz, no interpolation would add 10-20 ms of error), measured from the mission start.
+
+metrics.json (a documented interface, see README):
+  protocol, law, clock, mission, uavs, start_s, radii_m, arrival_s {radius: {id: s | null}},
+  spread_s {radius: s | null}, mean_arrival_s {radius: s | null}, final_altitude_m {id: m},
+  sim_time_s, wall_time_s, arrived_all, failures [text], skipped_bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.frames import ned_to_nwu
+from companion.link.codec import MAV, Codec
+from companion.link.tlog import read_tlog
+
+
+@dataclass
+class Trace:
+    """One UAV's samples: times (vehicle s), positions (paper frame), distance to goal, and its gain."""
+
+    t_s: list[float] = field(default_factory=list)
+    pos_m: list[tuple[float, float, float]] = field(default_factory=list)
+    rho_m: list[float] = field(default_factory=list)
+    kr_t_s: list[float] = field(default_factory=list)
+    kr: list[float] = field(default_factory=list)
+    setpoints: list[tuple[int, tuple[float, ...], float]] = field(default_factory=list)
+
+
+def radius_key(r: float) -> str:
+    """Radius as the JSON key, e.g. 0.1 -> "0.1"."""
+    return f"{float(r):g}"
+
+
+def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], trace: Trace) -> int:
+    """Append the LOCAL_POSITION_NED samples of `system_id` from a tlog (one per distinct stamp)."""
+    records, skipped = read_tlog(path)
+    codec = Codec(255, 0)
+    last_ms = None
+    for _, frame in records:
+        for m in codec.parse(frame):
+            if m.get_msgId() != MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED or m.get_srcSystem() != system_id:
+                continue
+            if last_ms is not None and m.time_boot_ms <= last_ms:
+                continue
+            last_ms = m.time_boot_ms
+            p = ned_to_nwu(m.x, m.y, m.z)
+            trace.t_s.append(m.time_boot_ms / 1000.0)
+            trace.pos_m.append(p)
+            trace.rho_m.append(math.hypot(p[0] - goal_xy_m[0], p[1] - goal_xy_m[1]))
+    return skipped
+
+
+def read_gains(path: Path, system_id: int, trace: Trace) -> int:
+    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) that companion `system_id` recorded."""
+    records, skipped = read_tlog(path)
+    codec = Codec(255, 0)
+    for _, frame in records:
+        for m in codec.parse(frame):
+            if (m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == system_id
+                    and _name(m) == "kr"):
+                trace.kr_t_s.append(m.time_boot_ms / 1000.0)
+                trace.kr.append(float(m.value))
+    return skipped
+
+
+def _name(m) -> str:
+    n = m.name
+    return (n.decode("ascii", "replace") if isinstance(n, bytes) else str(n)).rstrip("\x00")
+
+
+def first_crossing(t_s: list[float], rho_m: list[float], radius_m: float, t_from_s: float) -> float | None:
+    """First time at or after `t_from_s` where rho drops below `radius_m`, linearly interpolated."""
+    prev_t = prev_r = None
+    for t, r in zip(t_s, rho_m):
+        if t < t_from_s:
+            continue
+        if r < radius_m:
+            if prev_t is None or prev_r is None:
+                return t
+            return prev_t + (prev_r - radius_m) / (prev_r - r) * (t - prev_t)
+        prev_t, prev_r = t, r
+    return None
+
+
+def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, ...], protocol: bool, law: str,
+            clock: str, mission: str, altitudes_m: dict[int, float] | None = None,
+            wall_time_s: float | None = None, failures: list[str] | None = None, skipped_bytes: int = 0) -> dict:
+    """The metrics dictionary written as metrics.json."""
+    arrival: dict[str, dict[str, float | None]] = {}
+    spread: dict[str, float | None] = {}
+    mean: dict[str, float | None] = {}
+    for r in radii_m:
+        key = radius_key(r)
+        arr = {}
+        for vid, tr in sorted(traces.items()):
+            t = first_crossing(tr.t_s, tr.rho_m, r, start_s)
+            arr[str(vid)] = None if t is None else t - start_s
+        arrival[key] = arr
+        vals = [v for v in arr.values() if v is not None]
+        complete = len(vals) == len(arr) and vals
+        spread[key] = (max(vals) - min(vals)) if complete else None
+        mean[key] = (sum(vals) / len(vals)) if complete else None
+    sim_end = max((tr.t_s[-1] for tr in traces.values() if tr.t_s), default=start_s)
+    smallest = radius_key(min(radii_m))
+    return {
+        "mission": mission,
+        "protocol": protocol,
+        "law": law,
+        "clock": clock,
+        "uavs": sorted(traces),
+        "start_s": start_s,
+        "radii_m": list(radii_m),
+        "arrival_s": arrival,
+        "spread_s": spread,
+        "mean_arrival_s": mean,
+        "final_altitude_m": {str(v): (tr.pos_m[-1][2] if tr.pos_m else None) for v, tr in sorted(traces.items())},
+        "assigned_altitude_m": {str(k): v for k, v in (altitudes_m or {}).items()},
+        "arrived_all": spread[smallest] is not None,
+        "sim_time_s": max(0.0, sim_end - start_s),
+        "wall_time_s": wall_time_s,
+        "failures": failures or [],
+        "skipped_bytes": skipped_bytes,
+    }
+
+
+def table(metrics: dict) -> str:
+    """The human results table: arrival of each UAV at each radius, and the spread."""
+    radii = [radius_key(r) for r in metrics["radii_m"]]
+    head = "protocol" if metrics["protocol"] else "no protocol"
+    lines = [f"{metrics['mission']} ({head}, law {metrics['law']}, {metrics['clock']})",
+             "  UAV " + "".join(f"{'t(rho<' + r + ' m) [s]':>18}" for r in radii)]
+    for vid in metrics["uavs"]:
+        cells = []
+        for r in radii:
+            t = metrics["arrival_s"][r][str(vid)]
+            cells.append(f"{'-' if t is None else f'{t:.3f}':>18}")
+        lines.append(f"  {vid:>3} " + "".join(cells))
+    cells = []
+    for r in radii:
+        s = metrics["spread_s"][r]
+        cells.append(f"{'-' if s is None else f'{s * 1000:.1f} ms':>18}")
+    lines.append("spread " + "".join(cells)[1:])
+    if metrics.get("wall_time_s") is not None:
+        lines.append(f"sim {metrics['sim_time_s']:.1f} s in {metrics['wall_time_s']:.1f} s wall")
+    for f in metrics.get("failures", []):
+        lines.append(f"FAILURE: {f}")
+    return "\n".join(lines)
