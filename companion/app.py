@@ -86,6 +86,7 @@ class CompanionApp:
         vid = core.cfg.vehicle_id
         self.vlog = TlogWriter(log_dir / f"companion_v{vid}_vehicle.tlog") if log_dir else None
         self.plog = TlogWriter(log_dir / f"companion_v{vid}_peers.tlog") if log_dir else None
+        self.mlog = TlogWriter(log_dir / f"companion_v{vid}_monitor.tlog") if log_dir else None
         self.running = True
 
     def stop(self, *_: Any) -> None:
@@ -116,7 +117,6 @@ class CompanionApp:
 
     def _send(self, out: list[tuple[str, bytes]]) -> None:
         by_dest: dict[str, list[bytes]] = {}
-        logged: set[int] = set()
         for dest, frame in out:
             by_dest.setdefault(dest, []).append(frame)
         for dest, frames in by_dest.items():
@@ -130,17 +130,14 @@ class CompanionApp:
             else:
                 targets = self.peer_addrs if dest == "peers" else ([self.monitor] if self.monitor else [])
                 sock = self.psock or self.vsock
-                log = self.plog
+                log = self.plog if dest == "peers" else self.mlog
             for a in targets:
                 try:
                     sock.sendto(data, a)
                 except OSError:
                     pass
             if log:
-                for f in frames:
-                    if id(f) not in logged:  # the distance goes to peers and monitor: record it once
-                        logged.add(id(f))
-                        log.write(f)
+                log.write_all(frames)
 
     def run(self) -> None:
         """Serve until `stop()` is called (SIGINT/SIGTERM when installed)."""
@@ -155,14 +152,14 @@ class CompanionApp:
                 for key, _ in sorted(self.sel.select(timeout), key=lambda kv: kv[0].data != "peers"):
                     self._drain(key.data)
                 self._send(self.core.poll(time.monotonic()))
-                for lg in (self.vlog, self.plog):
+                for lg in (self.vlog, self.plog, self.mlog):
                     if lg:
                         lg.flush()
         finally:
             self.close()
 
     def close(self) -> None:
-        for lg in (self.vlog, self.plog):
+        for lg in (self.vlog, self.plog, self.mlog):
             if lg:
                 lg.close()
         for s in (self.vsock, self.psock):

@@ -36,6 +36,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--time-limit", type=float, help="simulated seconds after the start")
     r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
     r.add_argument("--quiet", action="store_true", help="no live progress")
+    r.add_argument("--batch", action="store_true",
+                   help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
 
 
@@ -98,6 +100,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     results = []
     code = 0
     for protocol, d in variants:
+        if args.batch:
+            from .batch import Batch
+
+            res = Batch(m, protocol=protocol).run()
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "metrics.json").write_text(json.dumps(res, indent=2))
+            print(mx.table(res))
+            results.append(res)
+            continue
         launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet)
         try:
             res = launcher.run()

@@ -266,9 +266,9 @@ def report_from_logs(out: Path, m: Mission, *, protocol: bool, wall_time_s: floa
         src = sim_log if sim_log.exists() else comp_log
         if src.exists():
             skipped += mx.read_positions(src, v.id, m.goal_xy_m, tr)
-        peers_log = out / f"companion_v{v.id}_peers.tlog"
-        if peers_log.exists():
-            skipped += mx.read_gains(peers_log, v.id, tr)
+        monitor_log = out / f"companion_v{v.id}_monitor.tlog"
+        if monitor_log.exists():
+            skipped += mx.read_gains(monitor_log, v.id, tr)
         traces[v.id] = tr
     result = mx.compute(traces, start_s=m.start_s, radii_m=m.radii_m, protocol=protocol, law=m.law, clock=m.clock,
                         mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
