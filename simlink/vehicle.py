@@ -123,10 +123,19 @@ class VehicleCore:
     def receive(self, data: bytes, addr: Any, now_s: float) -> list[MAVLinkMessage]:
         """Handle one datagram from `addr`; returns the messages that were valid and addressed to us."""
         handled = []
-        for msg in self.codec.parse(data):
+        codec_drops = self.codec.dropped.total()
+        msgs = self.codec.parse(data)
+        if not msgs and self.codec.dropped.total() == codec_drops:
+            self.dropped["no_frame"] += 1  # e.g. an empty datagram: nothing the codec could even count
+        for msg in msgs:
             if self._handle(msg, addr, now_s):
                 handled.append(msg)
         return handled
+
+    @property
+    def drop_count(self) -> int:
+        """Everything dropped so far: codec rejects (bad CRC, truncated, junk) plus ignored/refused messages."""
+        return self.codec.dropped.total() + self.dropped.total()
 
     def _for_me(self, msg: MAVLinkMessage) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -442,7 +451,9 @@ class VehicleCore:
             status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
         hb = mav.heartbeat_encode(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, self.custom_mode(), status, 3)
         sensors = SENSORS | PREARM_CHECK
-        sys_status = mav.sys_status_encode(sensors, sensors, sensors, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0)
+        # errors_comm: the drop counter, so a peer (or a test) can see that bad input is counted
+        errors = min(self.drop_count, 0xFFFF)
+        sys_status = mav.sys_status_encode(sensors, sensors, sensors, 100, 12600, -1, 100, 0, errors, 0, 0, 0, 0)
         return [self.codec.pack(hb), self.codec.pack(sys_status), self.codec.pack(self._extended_sys_state())]
 
     def _extended_sys_state(self) -> MAVLinkMessage:

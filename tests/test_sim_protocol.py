@@ -308,6 +308,12 @@ def test_garbage_is_dropped_and_counted(gcs: Gcs) -> None:
     d = v.codec.dropped
     assert d["truncated"] >= len(good) - 1 and d["bad_crc"] >= 1
     assert sum(d.values()) > 300
+    send(v, b"")
+    assert v.dropped["no_frame"] == 1
+    # every datagram above was counted at least once, and the count is published in SYS_STATUS.errors_comm
+    assert v.drop_count >= 300 + len(good) + 1
+    ss = next(m for f in v.heartbeat_frames() for m in gcs.parse(f) if m.get_type() == "SYS_STATUS")
+    assert ss.errors_comm == v.drop_count
     # a valid frame after the garbage still works
     assert ack(v, gcs, good).result == ACCEPTED
 
