@@ -83,6 +83,7 @@ class Launcher:
                              stdin=subprocess.DEVNULL, pass_fds=pass_fds, env=env, preexec_fn=_die_with_parent)
         log.close()
         self.procs[name] = p
+        (self.out / "pids.json").write_text(json.dumps({n: q.pid for n, q in self.procs.items()}))
         return p
 
     def stop_all(self, grace_s: float = 5.0) -> None:
