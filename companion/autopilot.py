@@ -222,7 +222,10 @@ class Companion:
         slack = int(round(3000.0 / self.cfg.control_rate_hz))
         if self.peers.synced(self.tel.stamp_ms, slack):
             return True
-        return self._tick_wait_since is not None and now_wall - self._tick_wait_since >= self.cfg.peer_wait_s
+        if self._tick_wait_since is not None and now_wall - self._tick_wait_since >= self.cfg.peer_wait_s:
+            self.peers.give_up(self.tel.stamp_ms, slack)
+            return True
+        return False
 
     # ------------------------------------------------------------- control
     def _control_tick(self) -> None:

@@ -36,6 +36,7 @@ class PeerTable:
         self.peer_ids = frozenset(peer_ids)
         self.timeout_ms = int(round(timeout_s * 1000))
         self.values: dict[int, PeerValue] = {}
+        self.lagging: dict[int, int] = {}  # peer -> tick it missed; not waited for until it reaches that tick
         self.dropped: Counter[str] = Counter()
 
     def update(self, system_id: int, stamp_ms: int, rho_m: float) -> bool:
@@ -51,18 +52,27 @@ class PeerTable:
             self.dropped["not_newer"] += 1
             return False
         self.values[system_id] = PeerValue(stamp_ms, rho_m)
+        if system_id in self.lagging and stamp_ms >= self.lagging[system_id]:
+            del self.lagging[system_id]
         return True
 
     def fresh(self, now_ms: int) -> dict[int, float]:
         """Distances of the peers that are not stale at `now_ms`."""
         return {i: v.rho_m for i, v in self.values.items() if now_ms - v.stamp_ms <= self.timeout_ms}
 
+    def behind(self, tick_ms: int, slack_ms: int) -> list[int]:
+        """Lockstep: peers that kept up so far (newest stamp within `slack_ms`, not lagging) but lack the tick."""
+        return [i for i, v in self.values.items()
+                if tick_ms - slack_ms <= v.stamp_ms < tick_ms and i not in self.lagging]
+
     def synced(self, tick_ms: int, slack_ms: int) -> bool:
-        """Lockstep: every peer that kept up (newest stamp within `slack_ms` of the tick) has reached the tick."""
-        for v in self.values.values():
-            if tick_ms - slack_ms <= v.stamp_ms < tick_ms:
-                return False
-        return True
+        """True when no peer that keeps up is missing this tick's distance."""
+        return not self.behind(tick_ms, slack_ms)
+
+    def give_up(self, tick_ms: int, slack_ms: int) -> None:
+        """The bounded wait for `tick_ms` expired: stop waiting for the late peers until they catch up."""
+        for i in self.behind(tick_ms, slack_ms):
+            self.lagging[i] = tick_ms
 
 
 def encode_distance(codec: Codec, stamp_ms: int, rho_m: float) -> bytes:

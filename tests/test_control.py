@@ -1,0 +1,213 @@
+"""Unit tests of the companion's pure cores: unicycle + gain, translational FL, peers, the client state machine."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from companion import rendezvous as rv
+from companion.autopilot import Companion, CompanionConfig
+from companion.frames import euler_from_quat, euler_ned_to_nwu
+from companion.link.codec import MAV, Codec
+from companion.peers import PeerTable, encode_distance
+from companion.translation import TranslationGains, VehicleModel, control
+
+G = rv.UnicycleGains()
+
+
+def test_paper_gain_is_eq_37_for_two_agents():
+    for a, b in [(20.4, 21.5), (3.0, 1.0), (0.0, 5.0)]:
+        assert rv.paper_gain(a, [b]) == pytest.approx(1 + (a - b) / max(a, b))
+    assert rv.paper_gain(0.0, [0.0]) == 1.0  # all at the goal: guarded
+    assert rv.paper_gain(5.0, []) == 1.0  # no peers: plain regulation
+    # N agents: mean of the others, normalised by the largest distance of all
+    assert rv.paper_gain(10.0, [20.0, 30.0]) == pytest.approx(1 + (10 - 25) / 30)
+
+
+def test_polar_integration_matches_cartesian_unicycle():
+    """The polar form (no 1/rho) integrates the same unicycle as x' = v cos h, y' = v sin h, h' = omega."""
+    goal = (1.0, -2.0)
+    s = rv.polar_from_start((9.0, 14.0), goal, heading_rad=0.3)
+    k = 1.3
+    x, y = goal[0] - s.rho_m * math.cos(s.delta_rad), goal[1] - s.rho_m * math.sin(s.delta_rad)
+    h = s.delta_rad - s.gamma_rad
+    dt = 1e-4  # explicit Euler on the Cartesian side: global error ~ 1 mm here, the polar RK4 is far tighter
+    for _ in range(50000):
+        ref = rv.reference(s, k, G, goal)
+        v = math.hypot(*ref.vel_xy_mps) * (1 if math.cos(s.gamma_rad) >= 0 else -1)
+        omega = k * (G.k2 * s.gamma_rad + G.k1 * rv.sincos_over(s.gamma_rad) * (s.gamma_rad + G.k3 * s.delta_rad))
+        x += v * math.cos(h) * dt
+        y += v * math.sin(h) * dt
+        h += omega * dt
+        s = rv.step(s, k, G, dt)
+    ref = rv.reference(s, k, G, goal)
+    assert ref.pos_xy_m[0] == pytest.approx(x, abs=3e-3) and ref.pos_xy_m[1] == pytest.approx(y, abs=3e-3)
+
+
+def test_reference_acceleration_is_derivative_of_velocity():
+    s = rv.polar_from_start((4.0, -20.0), (0.0, 0.0))
+    s = rv.step(s, 1.0, G, 1.0)
+    dt = 1e-5
+    a = rv.reference(s, 1.0, G, (0, 0))
+    b = rv.reference(rv.step(s, 1.0, G, dt), 1.0, G, (0, 0))
+    for i in range(2):
+        assert (b.vel_xy_mps[i] - a.vel_xy_mps[i]) / dt == pytest.approx(a.acc_xy_mps2[i], rel=1e-3, abs=1e-6)
+
+
+def test_rho_decays_as_exp_minus_k1_k_t_on_straight_line():
+    """Heading at the goal and delta = 0: gamma stays 0 and rho = rho0 exp(-K k1 t) exactly."""
+    s = rv.Polar(10.0, 0.0, 0.0)
+    for _ in range(100):
+        s = rv.step(s, 1.5, G, 0.02)
+    assert s.rho_m == pytest.approx(10.0 * math.exp(-1.5 * 0.2 * 2.0), rel=1e-9)
+    assert s.gamma_rad == 0.0
+
+
+def test_sincos_series_is_continuous():
+    for gam in (1e-4 * 0.999, 1e-4 * 1.001):
+        assert rv.sincos_over(gam) == pytest.approx(math.sin(gam) * math.cos(gam) / gam, rel=1e-12)
+
+
+MODEL = VehicleModel()
+TG = TranslationGains()
+
+
+def test_hover_gives_half_thrust_level():
+    att = control((1, 2, 3), (0, 0, 0), 0.0, 0.0, (1, 2), (0, 0), (0, 0), 3.0, 0.0, TG, MODEL)
+    assert att.thrust_norm == pytest.approx(0.5, abs=1e-12)
+    assert att.phi_rad == 0.0 and att.theta_rad == 0.0
+
+
+def test_inversion_is_exact_when_unsaturated():
+    """R e3 (ZYX of the desired angles) x U1/m reproduces the commanded horizontal acceleration."""
+    rng = random.Random(4)
+    for _ in range(50):
+        acc = (rng.uniform(-2, 2), rng.uniform(-2, 2))
+        psi = rng.uniform(-1, 1)
+        att = control((0, 0, 1), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, TG, MODEL)
+        u1 = att.thrust_norm * MODEL.max_thrust_n
+        ph, th = att.phi_rad, att.theta_rad
+        ux = math.cos(ph) * math.sin(th) * math.cos(psi) + math.sin(ph) * math.sin(psi)
+        uy = math.cos(ph) * math.sin(th) * math.sin(psi) - math.sin(ph) * math.cos(psi)
+        assert ux * u1 / MODEL.mass_kg == pytest.approx(acc[0], abs=1e-9)
+        assert uy * u1 / MODEL.mass_kg == pytest.approx(acc[1], abs=1e-9)
+
+
+def test_tilt_and_thrust_saturate():
+    att = control((0, 0, 0), (0, 0, -50), 0.0, 0.0, (100, -100), (9, 9), (0, 0), 10.0, 0.0, TG, MODEL)
+    assert abs(att.phi_rad) == pytest.approx(math.radians(30)) and abs(att.theta_rad) == pytest.approx(math.radians(30))
+    assert att.thrust_norm == 1.0
+    att = control((0, 0, 50), (0, 0, 50), 0.0, 0.0, (0, 0), (0, 0), (0, 0), 1.0, 0.0, TG, MODEL)
+    assert att.thrust_norm == 0.0 and math.isfinite(att.phi_rad)
+
+
+def test_altitude_has_no_steady_error():
+    """The corrected eq 30 holds altitude exactly at equilibrium (the printed sign left about -2g/K11)."""
+    att = control((0, 0, 1.5), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), (0, 0), 1.5, 0.0, TG, MODEL)
+    assert att.thrust_norm * MODEL.max_thrust_n == pytest.approx(MODEL.mass_kg * MODEL.g_mps2)
+
+
+def test_peer_table_keeps_newest_by_stamp_not_arrival():
+    t = PeerTable((2, 3), timeout_s=1.0)
+    assert t.update(2, 100, 5.0)
+    assert t.update(2, 300, 4.0)
+    assert not t.update(2, 200, 9.0)  # arrived later but older: ignored
+    assert not t.update(2, 300, 9.0)  # duplicate stamp
+    assert t.fresh(300) == {2: 4.0}
+    assert not t.update(7, 400, 1.0)  # not a mission vehicle
+    assert not t.update(3, 400, float("nan")) and not t.update(3, 400, -1.0)
+    assert t.dropped["unknown_sender"] == 1 and t.dropped["bad_distance"] == 2
+
+
+def test_stale_peer_is_absent_and_gain_falls_back_to_one():
+    t = PeerTable((2,), timeout_s=1.0)
+    t.update(2, 1000, 30.0)
+    assert t.fresh(2000) == {2: 30.0}
+    assert t.fresh(2001) == {}
+    assert rv.paper_gain(10.0, t.fresh(2001).values()) == 1.0
+
+
+def test_lockstep_sync_waits_only_for_peers_that_keep_up():
+    t = PeerTable((2, 3), timeout_s=1.0)
+    t.update(2, 980, 1.0)
+    t.update(3, 500, 1.0)  # fell behind long ago: not waited for
+    assert not t.synced(1000, slack_ms=60)
+    t.update(2, 1000, 1.0)
+    assert t.synced(1000, slack_ms=60)
+
+
+# --------------------------------------------------------- client state machine vs the sans-IO vehicle
+def _pair(**cfg):
+    from simlink.vehicle import VehicleConfig, VehicleCore
+
+    v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(5.0, 0.0, 2.0)))
+    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0, **cfg))
+    return v, c
+
+
+def _exchange(v, c, wall, ticks=1, peer_rho=None):
+    """Lockstep in memory: telemetry -> companion -> setpoint/commands -> vehicle -> one period."""
+    sent = []
+    peer = Codec(2, 191)
+    for _ in range(ticks):
+        data = b"".join(v.telemetry_frames())
+        if wall[0] % 1.0 < 0.02:
+            data = b"".join(v.heartbeat_frames()) + data
+        c.on_vehicle_datagram(data, wall[0])
+        if peer_rho is not None:
+            c.on_peer_datagram(encode_distance(peer, v.time_boot_ms, peer_rho))
+        for dest, frame in c.poll(wall[0]):
+            sent.append((dest, frame))
+            if dest == "vehicle":
+                v.receive(frame, ("c", 1), v.time_s)
+        for frame, _ in v.take_outbox():
+            c.on_vehicle_datagram(frame, wall[0])
+        v.advance(0.02)
+        wall[0] += 0.02
+    return sent
+
+
+def test_companion_streams_before_offboard_then_arms_and_flies():
+    v, c = _pair()
+    wall = [0.0]
+    sent = _exchange(v, c, wall, ticks=20, peer_rho=5.0)
+    kinds = []
+    codec = Codec(255, 0)
+    for dest, frame in sent:
+        if dest == "vehicle":
+            kinds += [m.get_type() for m in codec.parse(frame) if m.get_type() != "HEARTBEAT"]
+    first_cmd = kinds.index("COMMAND_LONG")
+    assert kinds[:first_cmd].count("SET_ATTITUDE_TARGET") >= 5  # PX4 wants a stream before OFFBOARD
+    assert v.mode_name == "OFFBOARD" and v.armed
+    assert c.phase == "READY"
+    _exchange(v, c, wall, ticks=60, peer_rho=5.0)
+    assert c.phase == "FLYING"
+    assert c.gain == pytest.approx(1 + (c.rho_m - 5.0) / max(c.rho_m, 5.0), abs=1e-3)  # eq 37 on live values
+    assert v.state[8] < 5.0  # it moves towards the goal
+
+
+def test_silent_peer_in_lockstep_costs_one_bounded_wait_then_k_is_one():
+    """A peer that falls silent: the companion waits at most peer_wait_s once, then flies on with K = 1."""
+    v, c = _pair(lockstep=True, peer_wait_s=0.25)
+    wall = [0.0]
+    _exchange(v, c, wall, ticks=80, peer_rho=4.0)
+    assert c.phase == "FLYING" and c.gain == pytest.approx(1 + (c.rho_m - 4.0) / max(c.rho_m, 4.0), abs=1e-3)
+    # now the peer is silent: the next tick waits (no setpoint yet) until the wall-clock bound
+    data = b"".join(v.telemetry_frames())
+    c.on_vehicle_datagram(data, wall[0])
+    out = c.poll(wall[0])
+    assert not any(d == "vehicle" for d, _ in out)
+    out = c.poll(wall[0] + 0.3)
+    assert any(d == "vehicle" for d, _ in out)
+    # later ticks do not wait again, and after peer_timeout_s the stale peer leaves the gain (K = 1)
+    for _ in range(60):
+        c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])
+        assert any(d == "vehicle" for d, _ in c.poll(wall[0]))
+        for frame, _ in v.take_outbox():
+            c.on_vehicle_datagram(frame, wall[0])
+        v.advance(0.02)
+        wall[0] += 0.02
+    assert c.gain == 1.0
