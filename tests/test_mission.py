@@ -1,0 +1,96 @@
+"""Mission files: the embedded default, validation with one clear line, round trip, and the dependency rule."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mission.spec import MissionError, load, parse, random_mission, to_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_default_is_the_paper_scenario():
+    m = load()
+    assert [v.start_m for v in m.vehicles] == [(4.0, -20.0, 0.1), (8.0, 20.0, 3.0)]
+    assert [v.altitude_m for v in m.vehicles] == [1.0, 1.5]
+    assert m.airframe.mass_kg == 0.65 and m.airframe.iz_kgm2 == 1.3e-2
+    assert m.gains.attitude_poles == (10.0, 15.0) and m.gains.altitude_poles == (2.0, 3.0)
+    assert (m.gains.k1, m.gains.k2, m.gains.k3) == (0.2, 1.0, 1.0)
+    assert m.rates.physics_hz == 1000.0 and m.rates.control_hz == 50.0
+
+
+def test_round_trip_through_toml(tmp_path):
+    m = random_mission(load(), 7, seed=11)
+    p = tmp_path / "m.toml"
+    p.write_text(to_toml(m))
+    assert load(p) == m
+
+
+BASE = '[[vehicles]]\nid = 1\nstart_m = [0, 0, 0]\naltitude_m = 1.0\n'
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[mission\n", "invalid TOML"),
+    ("[mission]\nbogus = 1\n" + BASE, "mission.bogus: unknown key"),
+    ("[clock]\nmode = 'fast'\n" + BASE, "clock.mode"),
+    ("[gains]\nk1 = -0.2\n" + BASE, "gains.k1"),
+    ("[gains]\nxy_poles = [2.0]\n" + BASE, "gains.xy_poles"),
+    ("[rates]\ncontrol_hz = 3000\n" + BASE, "rates.control_hz"),
+    ("[airframe]\nmass_kg = 'heavy'\n" + BASE, "airframe.mass_kg"),
+    ("[mission]\nradii_m = []\n" + BASE, "mission.radii_m"),
+    (BASE + BASE, "vehicles[1].id: 1 is used twice"),
+    ('[[vehicles]]\nid = 0\nstart_m = [0, 0, 0]\naltitude_m = 1.0\n', "vehicles[0].id"),
+    ('[[vehicles]]\nid = 1\nstart_m = [0, 0]\naltitude_m = 1.0\n', "vehicles[0].start_m"),
+    ('[[vehicles]]\nid = 1\nstart_m = [0, 0, 0]\n', "vehicles[0].altitude_m: missing"),
+    ("[ports]\nvehicle_base = 20000\npeer_base = 20001\n" + BASE + BASE.replace("id = 1", "id = 2"),
+     "ports.peer_base"),
+    ("", "vehicles: missing"),
+])
+def test_bad_file_names_field_and_problem(tmp_path, text, field):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(MissionError) as err:
+        load(p)
+    msg = str(err.value)
+    assert field in msg and "\n" not in msg
+
+
+def test_cli_reports_one_line_and_exit_2(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[gains]\nk2 = 'x'\n" + BASE)
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "companion", "--mission", str(p), "--id", "1",
+                           "--vehicle", "udpin://127.0.0.1:0"], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "gains.k2" in proc.stderr
+
+
+def test_parse_accepts_minimal_document():
+    m = parse({"vehicles": [{"id": 3, "start_m": [1, 2, 0], "altitude_m": 2}]})
+    assert m.ids == [3] and m.vehicles[0].heading_deg is None
+
+
+def _imports(pkg: str) -> set[str]:
+    found = set()
+    for f in (ROOT / pkg).rglob("*.py"):
+        tree = ast.parse(f.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                found |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module.split(".")[0])
+    return found
+
+
+def test_dependency_rule():
+    """companion imports neither simlink nor mission; simlink only companion.link and companion.frames."""
+    assert not _imports("companion") & {"simlink", "mission"}
+    assert "mission" not in _imports("simlink")
+    for f in (ROOT / "simlink").rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("companion"):
+                assert node.module.startswith(("companion.link", "companion.frames")), (f, node.module)
