@@ -14,7 +14,14 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from companion.frames import euler_from_quat, euler_ned_to_nwu, euler_nwu_to_ned, nwu_to_ned, quat_from_euler, quat_norm
+from companion.frames import (
+    euler_from_quat,
+    euler_ned_to_nwu,
+    euler_nwu_to_ned,
+    nwu_to_ned,
+    quat_from_euler,
+    quat_norm,
+)
 from companion.link.codec import MAV, Codec, MAVLinkMessage
 
 from .attitude import AttitudeGains, attitude_control

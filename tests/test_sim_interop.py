@@ -1,0 +1,329 @@
+"""Real clients over loopback against `rendezvous sitl --clock realtime`: MAVSDK-Python, MAVProxy, a fuzzer."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import random
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import pytest
+from conftest import free_udp_port
+
+if TYPE_CHECKING:
+    from conftest import Gcs, SitlProcess
+
+T = TypeVar("T")
+G = 9.81
+HOLD_WORD = (4 << 16) | (3 << 24)
+OFFBOARD_WORD = 6 << 16
+
+
+async def until(get: Callable[[], Awaitable[T]], ok: Callable[[T], bool], timeout_s: float, what: str) -> T:
+    """Poll an async getter every 50 ms until `ok(value)`; fail with `what` after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    last: Any = None
+    while time.monotonic() < deadline:
+        try:
+            last = await get()
+            if ok(last):
+                return last
+        except Exception as exc:  # a getter may raise until its first message arrived
+            last = exc
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; last value {last!r}")
+
+
+# ------------------------------------------------------------------------------------ MAVSDK
+def need_mavsdk() -> None:
+    """Skip when the MAVSDK-Python 4.x binding (with its embedded C++ core) cannot be loaded."""
+    pytest.importorskip("mavsdk.asyncio", reason="mavsdk (MAVSDK-Python 4.x) is not installed or cannot load")
+
+
+async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
+    """Discover, read telemetry, arm, OFFBOARD attitude climb, stop, land, disarm."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK did not discover the vehicle"
+        assert await system.get_system_id() == 1
+        tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+
+        # spawn (3, -4, 0) in the paper frame (north, west, up) is north 3, east 4, down 0 on the wire
+        pv = await until(tel.position_velocity_ned, lambda p: abs(p.position.north_m - 3.0) < 1e-3, 5.0,
+                         "position_velocity_ned")
+        assert pv.position.east_m == pytest.approx(4.0, abs=1e-3)
+        assert pv.position.down_m == pytest.approx(0.0, abs=1e-3)
+        att = await until(tel.attitude_euler, lambda a: a.timestamp_us > 0, 5.0, "attitude_euler")
+        assert abs(att.roll_deg) < 1e-3 and abs(att.pitch_deg) < 1e-3
+        assert abs(att.yaw_deg) < 1e-3
+        assert await tel.armed() is False
+        await until(tel.flight_mode, lambda m: m == FlightMode.HOLD, 5.0, "flight_mode HOLD")
+        await until(tel.health_all_ok, lambda ok: ok is True, 5.0, "health_all_ok")
+
+        await act.arm()
+        await until(tel.armed, lambda a: a is True, 3.0, "armed")
+
+        await off.set_attitude(Attitude(0.0, 0.0, 0.0, 0.7))
+        await off.start()
+        await until(tel.flight_mode, lambda m: m == FlightMode.OFFBOARD, 3.0, "flight_mode OFFBOARD")
+        pv = await until(tel.position_velocity_ned, lambda p: p.position.down_m < -1.5, 5.0, "climb to 1.5 m")
+        climb = -pv.position.down_m
+        v_up = -pv.velocity.down_m_s
+        # constant acceleration from rest: v^2 = 2 a h with a = (2 * 0.7 - 1) g = 0.4 g
+        accel = v_up * v_up / (2.0 * climb)
+        report.update(climb_m=climb, v_up_mps=v_up, accel_mps2=accel)
+        assert accel == pytest.approx(0.4 * G, rel=0.03), (climb, v_up)
+        att = await tel.attitude_euler()
+        assert abs(att.roll_deg) < 0.5 and abs(att.pitch_deg) < 0.5 and abs(att.yaw_deg) < 0.5
+        assert abs(pv.position.north_m - 3.0) < 0.05 and abs(pv.position.east_m - 4.0) < 0.05
+
+        await off.stop()
+        await until(tel.flight_mode, lambda m: m == FlightMode.HOLD, 3.0, "flight_mode HOLD after stop")
+        top = await until(tel.position_velocity_ned, lambda p: abs(p.velocity.down_m_s) < 0.3, 5.0, "braked")
+        report["hold_alt_m"] = -top.position.down_m
+
+        await act.land()
+        await until(tel.flight_mode, lambda m: m == FlightMode.LAND, 3.0, "flight_mode LAND")
+        await until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 20.0, "landed_state ON_GROUND")
+        await act.disarm()
+        await until(tel.armed, lambda a: a is False, 3.0, "disarmed")
+        pv = await tel.position_velocity_ned()
+        assert pv.position.down_m == pytest.approx(0.0, abs=1e-3)
+
+
+def test_mavsdk_discovers_and_flies_offboard_attitude(sitl: Callable[..., SitlProcess]) -> None:
+    """MAVSDK-Python discovers the vehicle, reads telemetry, arms, climbs in OFFBOARD, stops, lands, disarms."""
+    need_mavsdk()
+    port = free_udp_port()
+    sitl("--clock", "realtime", "--base-port", str(port), "--spawn", "3,-4,0")
+    report: dict[str, float] = {}
+    asyncio.run(asyncio.wait_for(mavsdk_flight(port, report), timeout=60.0))
+    print(f"MAVSDK flight: {report}")
+
+
+async def mavsdk_discover_udpout(port: int) -> None:
+    """udpout: MAVSDK sends first (its heartbeat) to the vehicle's own port; the vehicle answers the sender."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None
+        tel = TelemetryAsync(system)
+        await until(tel.health_all_ok, lambda ok: ok is True, 5.0, "health_all_ok over udpout")
+
+
+def test_mavsdk_udpout_to_the_vehicle_port(sitl: Callable[..., SitlProcess]) -> None:
+    """With no companion port configured, a client that talks first gets the telemetry (reply to sender)."""
+    need_mavsdk()
+    sim = sitl("--clock", "realtime")
+    asyncio.run(asyncio.wait_for(mavsdk_discover_udpout(sim.ports[0]), timeout=30.0))
+
+
+# ---------------------------------------------------------------------------------- MAVProxy
+def mavproxy_exe() -> Path:
+    """The mavproxy.py script of this interpreter's environment."""
+    exe = Path(sys.executable).parent / "mavproxy.py"
+    if not exe.exists():
+        pytest.skip("MAVProxy is not installed in this environment")
+    return exe
+
+
+class LineReader:
+    """Collects a subprocess's stdout lines in a thread, with a bounded wait for a pattern."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self._cv = threading.Condition()
+        self._t = threading.Thread(target=self._run, args=(proc,), daemon=True)
+        self._t.start()
+
+    def _run(self, proc: subprocess.Popen) -> None:
+        assert proc.stdout is not None
+        for raw in proc.stdout:
+            with self._cv:
+                self.lines.append(raw.decode(errors="replace").rstrip())
+                self._cv.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float) -> str:
+        """The first line containing `text`, waiting at most `timeout_s`."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while True:
+                for line in self.lines:
+                    if text in line:
+                        return line
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"no {text!r} from MAVProxy within {timeout_s} s:\n" + "\n".join(self.lines))
+                self._cv.wait(left)
+
+
+def test_mavproxy_connects_and_shows_the_mode(sitl: Callable[..., SitlProcess], tmp_path: Path, gcs: Gcs) -> None:
+    """MAVProxy connects on the GCS port, loads parameters, arms, and shows HOLD (as LOITER) then OFFBOARD."""
+    exe = mavproxy_exe()
+    gcs_port = free_udp_port()
+    sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path,
+                            env=env)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        out = LineReader(proc)
+        out.wait_for("Detected vehicle 1:1", 15.0)
+        out.wait_for("Mode LOITER", 5.0)  # pymavlink names PX4's AUTO/LOITER (Hold) "LOITER"
+        out.wait_for("Received 3 parameters", 10.0)  # FTP NAKed, PARAM_REQUEST_LIST fallback
+        assert proc.stdin is not None
+        proc.stdin.write(b"arm throttle\n")
+        proc.stdin.flush()
+        out.wait_for("COMPONENT_ARM_DISARM: ACCEPTED", 5.0)
+        out.wait_for("ARMED", 5.0)
+        # a companion streams setpoints on the vehicle port and switches to OFFBOARD; MAVProxy sees the mode
+        sock.bind(("127.0.0.1", 0))
+        gcs = type(gcs)(system_id=1, component_id=191)
+        vehicle = ("127.0.0.1", sim.ports[0])
+        for _ in range(10):
+            sock.sendto(gcs.setpoint(thrust=0.3), vehicle)
+            time.sleep(0.02)
+        sock.sendto(gcs.command(176, 129, 6, 0), vehicle)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not any("Mode OFFBOARD" in ln for ln in out.lines):
+            sock.sendto(gcs.setpoint(thrust=0.3), vehicle)
+            time.sleep(0.05)
+        out.wait_for("Mode OFFBOARD", 0.1)
+    finally:
+        sock.close()
+        if proc.poll() is None:
+            try:
+                proc.communicate(input=b"", timeout=10.0)  # stdin EOF: MAVProxy exits
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5.0)
+
+
+# ------------------------------------------------------------------------------------ fuzzing
+def fuzz_datagrams(rng: random.Random, gcs: Gcs) -> list[bytes]:
+    """One round of malformed input: junk, truncated frames, bad CRC, other systems, empty, oversized."""
+    good = gcs.command(400, 1, 0)
+    setpoint = gcs.setpoint(thrust=1.0)
+    bad_crc = bytearray(good)
+    bad_crc[-2] ^= 0x5A
+    corrupt = bytearray(setpoint)
+    corrupt[12] ^= 0x01
+    return [
+        bytes(rng.randrange(256) for _ in range(rng.randrange(1, 280))),
+        b"\xfd" + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 60))),
+        b"\xfe" + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 60))),
+        good[: rng.randrange(1, len(good))],
+        setpoint[: rng.randrange(1, len(setpoint))],
+        bytes(bad_crc),
+        bytes(corrupt),
+        gcs.command(400, 1, 0, target=2),  # valid frames for another system
+        gcs.setpoint(thrust=1.0, target=2),
+        gcs.command(176, 129, 6, 0, target=7),
+        b"",
+        bytes(rng.randrange(256) for _ in range(8000)),
+    ]
+
+
+def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], gcs: Gcs) -> None:
+    """A bounded stream of malformed datagrams: 1 Hz heartbeat (+-20 %) and state unchanged, drops counted."""
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(0.05)
+    try:
+        sim = sitl("--clock", "realtime", "--base-port", str(listener.getsockname()[1]))
+        vehicle = ("127.0.0.1", sim.ports[0])
+        stop = threading.Event()
+        sent = [0]
+
+        def fuzz() -> None:
+            rng = random.Random(11)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                while not stop.is_set() and sent[0] < 40000:
+                    for d in fuzz_datagrams(rng, gcs):
+                        s.sendto(d, vehicle)
+                        sent[0] += 1
+                    time.sleep(0.002)
+
+        beats: list[float] = []
+        status: list[Any] = []
+        positions: list[Any] = []
+        rx = gcs
+        baseline_errors = None
+        t_start = time.monotonic()
+        fuzzer = threading.Thread(target=fuzz, daemon=True)
+        fuzz_window = (1.5, 7.5)  # fuzz from 1.5 s to 7.5 s after the first heartbeat
+        t0: float | None = None
+        while time.monotonic() - t_start < 15.0:
+            try:
+                data, _ = listener.recvfrom(65535)
+            except TimeoutError:
+                data = b""
+            now = time.monotonic()
+            for m in rx.parse(data):
+                if m.get_srcSystem() != 1:
+                    continue
+                kind = m.get_type()
+                if kind == "HEARTBEAT":
+                    beats.append(now)
+                    status.append((m.base_mode, m.custom_mode))
+                    if t0 is None:
+                        t0 = now
+                elif kind == "SYS_STATUS" and t0 is not None:
+                    if baseline_errors is None:
+                        baseline_errors = m.errors_comm
+                    status.append(("errors", m.errors_comm))
+                elif kind == "LOCAL_POSITION_NED" and t0 is not None:
+                    positions.append((now - t0, m.x, m.y, m.z))
+            if t0 is not None:
+                el = now - t0
+                if el >= fuzz_window[0] and not fuzzer.is_alive() and not stop.is_set():
+                    fuzzer.start()
+                if el >= fuzz_window[1] and not stop.is_set():
+                    stop.set()
+                    fuzzer.join(timeout=5.0)
+                if el >= fuzz_window[1] + 1.5:
+                    break
+        assert t0 is not None, "no heartbeat from the simulator"
+        assert stop.is_set(), "the fuzz window never closed"
+        n_sent = sent[0]
+        assert n_sent > 5000, n_sent
+        during = [b - t0 for b in beats if fuzz_window[0] <= b - t0 <= fuzz_window[1] + 1.0]
+        gaps = [b - a for a, b in zip(beats, beats[1:])]
+        rate = (len(beats) - 1) / (beats[-1] - beats[0])
+        print(f"fuzz: {n_sent} datagrams in {fuzz_window[1] - fuzz_window[0]:.1f} s; heartbeat rate {rate:.3f} Hz, "
+              f"gaps {min(gaps):.3f}..{max(gaps):.3f} s; beats during fuzz {len(during)}")
+        assert 0.8 <= rate <= 1.2
+        assert all(0.8 <= g <= 1.2 for g in gaps), gaps
+        assert len(during) >= 6
+        modes = {s for s in status if s[0] != "errors"}
+        assert all(not (bm & 0x80) and cm == HOLD_WORD for bm, cm in modes), modes  # never armed, still HOLD
+        errors = [e for k, e in status if k == "errors"]
+        assert errors and baseline_errors is not None
+        # every malformed datagram counted (a few may be lost in the kernel); errors_comm saturates at 65535
+        assert errors[-1] - baseline_errors >= min(0.9 * n_sent, 65535 - baseline_errors), (errors[-1], n_sent)
+        # telemetry kept flowing at ~50 Hz through the fuzz and the vehicle never moved
+        in_fuzz = [p for p in positions if fuzz_window[0] <= p[0] <= fuzz_window[1]]
+        assert len(in_fuzz) >= 0.8 * 50 * (fuzz_window[1] - fuzz_window[0])
+        assert all(p[1] == 0.0 and p[2] == 0.0 and p[3] == 0.0 for p in positions)
+        assert sim.proc.poll() is None
+    finally:
+        listener.close()
