@@ -44,6 +44,8 @@ class CompanionConfig:
     translation: TranslationGains = field(default_factory=TranslationGains)
     model: VehicleModel = field(default_factory=VehicleModel)
     protocol: bool = True
+    law: str = "paper"  # "paper" (eq 37) or "logn" (rate-normalised log-distance consensus)
+    logn: rv.LognParams = field(default_factory=rv.LognParams)
     peer_timeout_s: float = 1.0
     lockstep: bool = False  # wait (bounded) for the peers' distances of the same tick: reproducible runs
     peer_wait_s: float = 0.25  # wall-clock bound of that wait
@@ -271,10 +273,7 @@ class Companion:
         if dt > 0:
             self.polar = rv.step(self.polar, self.gain, cfg.unicycle, dt)  # ZOH: the gain of the last tick
         self._last_ctrl_ms = now_ms
-        if cfg.protocol:
-            self.gain = rv.paper_gain(self.rho_m, self.peers.fresh(now_ms).values())
-        else:
-            self.gain = 1.0
+        self.gain = self._gain(now_ms)
         ref = rv.reference(self.polar, self.gain, cfg.unicycle, cfg.goal_xy_m)
         if self.phase == "FLYING" and self.rho_m < cfg.arrival_radius_m:
             self.arrived_ms = now_ms
@@ -287,6 +286,21 @@ class Companion:
         self._out.append(("monitor", self.codec.pack(kr)))
         return control(t.pos_m, t.vel_mps, t.phi_rad, t.theta_rad, ref.pos_xy_m, ref.vel_xy_mps, ref.acc_xy_mps2,
                        cfg.altitude_m, cfg.psi_d_rad, cfg.translation, cfg.model)
+
+    def _gain(self, now_ms: int) -> float:
+        """The rendezvous gain of this tick from the live peer distances (1 without the protocol)."""
+        cfg = self.cfg
+        if not cfg.protocol:
+            return 1.0
+        if cfg.law == "logn":
+            assert self.polar is not None
+            held = self.peers.fresh_with_age(now_ms)
+            if cfg.logn.aging:
+                rhos = [rv.aged(r, age, cfg.unicycle.k1) for r, age in held.values()]
+            else:
+                rhos = [r for r, _ in held.values()]
+            return rv.logn_gain(self.rho_m, rhos, self.polar.gamma_rad, cfg.logn)
+        return rv.paper_gain(self.rho_m, self.peers.fresh(now_ms).values())
 
     def _send_setpoint(self, now_ms: int, phi: float, theta: float, psi: float, thrust: float) -> None:
         q = quat_from_euler(*euler_nwu_to_ned(phi, theta, psi))

@@ -65,6 +65,11 @@ class PeerTable:
         return [i for i, v in self.values.items()
                 if tick_ms - slack_ms <= v.stamp_ms < tick_ms and i not in self.lagging]
 
+    def fresh_with_age(self, now_ms: int) -> dict[int, tuple[float, float]]:
+        """(distance, age in s) of the peers that are not stale at `now_ms`; age = now - the value's stamp."""
+        return {i: (v.rho_m, (now_ms - v.stamp_ms) / 1000.0) for i, v in self.values.items()
+                if now_ms - v.stamp_ms <= self.timeout_ms}
+
     def synced(self, tick_ms: int, slack_ms: int) -> bool:
         """True when no peer that keeps up is missing this tick's distance."""
         return not self.behind(tick_ms, slack_ms)

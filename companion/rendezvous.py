@@ -117,3 +117,39 @@ def paper_gain(rho_self_m: float, rho_peers_m: Iterable[float]) -> float:
     if not biggest > 0.0:
         return 1.0
     return 1.0 + (rho_self_m - sum(peers) / len(peers)) / biggest
+
+
+@dataclass(frozen=True)
+class LognParams:
+    """Rate-normalised log-distance consensus: gain c, clip range, guards, and peer-value aging."""
+
+    c: float = 5.0
+    k_min: float = 0.5
+    k_max: float = 1.6
+    cos2_min: float = 1e-3  # below this cos^2(gamma) the gain sits at its clip
+    rho_min_m: float = 1e-3  # ln guard at the goal
+    aging: bool = True
+
+
+def logn_gain(rho_self_m: float, rho_peers_m: Iterable[float], gamma_self_rad: float, p: LognParams) -> float:
+    """K_i = clip((1 + c (ln rho_i - mean_j ln rho_j)) / cos^2(gamma_i), K_min, K_max).
+
+    On the unicycle d(ln rho_i)/dt = -k1 K_i cos^2(gamma_i), so while no clip is active the disagreement
+    e_i = ln rho_i - mean_j ln rho_j obeys de/dt = -k1 c N/(N-1) e on any path: the distance ratios go to 1
+    and every radius is reached at the same instant. No peers: K = 1 / cos^2(gamma) (clipped), i.e. the agent
+    keeps the nominal log-rate -k1.
+    """
+    peers = [math.log(max(r, p.rho_min_m)) for r in rho_peers_m]
+    e = math.log(max(rho_self_m, p.rho_min_m)) - sum(peers) / len(peers) if peers else 0.0
+    cg = math.cos(gamma_self_rad)
+    cos2 = cg * cg
+    num = 1.0 + p.c * e
+    if cos2 < p.cos2_min:
+        return p.k_max if num > 0 else p.k_min
+    k = num / cos2
+    return p.k_min if k < p.k_min else p.k_max if k > p.k_max else k
+
+
+def aged(rho_m: float, age_s: float, k1: float) -> float:
+    """A held peer distance moved forward by its age at the nominal rate: rho exp(-k1 age)."""
+    return rho_m * math.exp(-k1 * max(0.0, age_s))

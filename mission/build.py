@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from companion.autopilot import CompanionConfig
-from companion.rendezvous import UnicycleGains
+from companion.rendezvous import LognParams, UnicycleGains
 from companion.translation import TranslationGains, VehicleModel
 from simlink.attitude import AttitudeGains
 from simlink.dynamics import Airframe
@@ -51,6 +51,8 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         translation=TranslationGains(m.gains.altitude_poles, m.gains.xy_poles, math.radians(m.gains.max_tilt_deg)),
         model=VehicleModel(a.mass_kg, a.g_mps2, 2.0 * a.mass_kg * a.g_mps2),
         protocol=m.protocol if protocol is None else protocol,
+        law=m.law,
+        logn=LognParams(c=m.logn_c, k_min=m.logn_k_min, k_max=m.logn_k_max, aging=m.logn_aging),
         peer_timeout_s=m.peer_timeout_s,
         lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
         arrival_radius_m=min(m.radii_m),

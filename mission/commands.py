@@ -28,6 +28,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="simulator + one companion per UAV; prints results, writes logs and plots")
     r.add_argument("mission", nargs="?", type=Path, help="mission TOML (default: the paper scenario)")
     r.add_argument("--no-protocol", action="store_true", help="fly the baseline with K_r = 1")
+    r.add_argument("--law", choices=["paper", "logn"], help="rendezvous law (default: the mission's)")
     r.add_argument("--compare", action="store_true", help="also fly the no-protocol baseline and compare")
     r.add_argument("--uavs", type=int, help="random mission with N UAVs (with --seed)")
     r.add_argument("--seed", type=int, default=1)
@@ -82,6 +83,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             m = random_mission(m, args.uavs, args.seed)
         if args.clock:
             m = replace(m, clock=args.clock)
+        if args.law:
+            m = replace(m, law=args.law)
         if args.speedup is not None:
             if not args.speedup > 0:
                 raise MissionError(f"--speedup: must be > 0, got {args.speedup}")

@@ -75,6 +75,10 @@ class Mission:
     gains: Gains = field(default_factory=Gains)
     protocol: bool = True
     law: str = "paper"
+    logn_c: float = 5.0
+    logn_k_min: float = 0.5
+    logn_k_max: float = 1.6
+    logn_aging: bool = True
     peer_timeout_s: float = 1.0
     vehicle_base_port: int = 0
     peer_base_port: int = 0
@@ -159,7 +163,8 @@ def parse(doc: dict, source: str = "mission") -> Mission:
     r = _table(doc.get("rates", {}), "rates", {"physics_hz", "attitude_hz", "control_hz"})
     a = _table(doc.get("airframe", {}), "airframe", set(Airframe.__dataclass_fields__))
     g = _table(doc.get("gains", {}), "gains", set(Gains.__dataclass_fields__))
-    z = _table(doc.get("rendezvous", {}), "rendezvous", {"protocol", "law", "peer_timeout_s"})
+    z = _table(doc.get("rendezvous", {}), "rendezvous", {"protocol", "law", "peer_timeout_s", "logn_c", "logn_k_min",
+                                                             "logn_k_max", "logn_aging"})
     p = _table(doc.get("ports", {}), "ports", {"vehicle_base", "peer_base"})
 
     radii = m.get("radii_m", [1.0, 0.5, 0.1])
@@ -217,6 +222,10 @@ def parse(doc: dict, source: str = "mission") -> Mission:
     for i, vid in enumerate(ids):
         if vid in ids[:i]:
             raise MissionError(f"vehicles[{i}].id: {vid} is used twice; ids must be unique")
+    k_min = _num(z, "logn_k_min", "rendezvous", 0.5, 0.0, 100.0, strict_lo=True)
+    k_max = _num(z, "logn_k_max", "rendezvous", 1.6, 0.0, 100.0, strict_lo=True)
+    if k_max < k_min:
+        raise MissionError(f"rendezvous.logn_k_max: must be >= logn_k_min ({k_min}), got {k_max}")
     vbase = _int(p, "vehicle_base", "ports", 0, 0, 65535)
     pbase = _int(p, "peer_base", "ports", 0, 0, 65535)
     n = len(vehicles)
@@ -240,7 +249,11 @@ def parse(doc: dict, source: str = "mission") -> Mission:
         airframe=airframe,
         gains=gains,
         protocol=_bool(z, "protocol", "rendezvous", True),
-        law=_str(z, "law", "rendezvous", "paper", ("paper",)),
+        law=_str(z, "law", "rendezvous", "paper", ("paper", "logn")),
+        logn_c=_num(z, "logn_c", "rendezvous", 5.0, 0.0, 1000.0, strict_lo=True),
+        logn_k_min=k_min,
+        logn_k_max=k_max,
+        logn_aging=_bool(z, "logn_aging", "rendezvous", True),
         peer_timeout_s=_num(z, "peer_timeout_s", "rendezvous", 1.0, 0.0, 3600.0, strict_lo=True),
         vehicle_base_port=vbase,
         peer_base_port=pbase,
@@ -305,6 +318,8 @@ def to_toml(m: Mission) -> str:
     lines += ["", "[airframe]"] + [f"{k} = {val(getattr(m.airframe, k))}" for k in Airframe.__dataclass_fields__]
     lines += ["", "[gains]"] + [f"{k} = {val(getattr(m.gains, k))}" for k in Gains.__dataclass_fields__]
     lines += ["", "[rendezvous]", f"protocol = {val(m.protocol)}", f"law = {val(m.law)}",
+              f"logn_c = {val(m.logn_c)}", f"logn_k_min = {val(m.logn_k_min)}", f"logn_k_max = {val(m.logn_k_max)}",
+              f"logn_aging = {val(m.logn_aging)}",
               f"peer_timeout_s = {val(m.peer_timeout_s)}", "", "[ports]",
               f"vehicle_base = {m.vehicle_base_port}", f"peer_base = {m.peer_base_port}"]
     for v in m.vehicles:
