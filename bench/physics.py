@@ -24,16 +24,18 @@ def flying_vehicles(n: int) -> list[VehicleCore]:
     for i in range(n):
         v = VehicleCore(VehicleConfig(instance=i, spawn_pos_nwu_m=(0.0, 2.0 * i, 10.0)))
         q = quat_from_euler(0.05, -0.03, 0.1)
-        for msg in (gcs.set_attitude_target_encode(0, i + 1, 1, 0x07, q, 0, 0, 0, 0.52),
-                    gcs.command_long_encode(i + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
-                    gcs.command_long_encode(i + 1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0)):
+        for msg in (
+            gcs.set_attitude_target_encode(0, i + 1, 1, 0x07, q, 0, 0, 0, 0.52),
+            gcs.command_long_encode(i + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+            gcs.command_long_encode(i + 1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0),
+        ):
             v.receive(bytes(msg.pack(gcs)), "bench", 0.0)
         out.append(v)
     return out
 
 
 def bench_world(n: int, sim_seconds: float) -> tuple[float, float]:
-    """(vehicle physics steps per wall second, simulated seconds per wall second) for a world of n vehicles."""
+    """(vehicle physics steps per wall second, simulated s per wall s) for a world of n vehicles."""
     w = World(flying_vehicles(n), ClockConfig(mode="lockstep", period_s=0.02))
     period = w.clock.period_s
     ticks = round(sim_seconds / period)
@@ -71,8 +73,10 @@ def main() -> None:
     print(f"model RK4 alone:        {max(bench_model(20000) for _ in range(3)):10.0f} steps/s")
     for n in (1, 10):
         sps, rtf = max(bench_world(n, 5.0 if n == 1 else 1.0) for _ in range(3))
-        print(f"{n:2d} vehicle(s), full step: {sps:10.0f} vehicle-steps/s  ({sps / n:8.0f} per vehicle; "
-              f"{rtf:5.1f}x real time at 1 kHz)")
+        print(
+            f"{n:2d} vehicle(s), full step: {sps:10.0f} vehicle-steps/s  ({sps / n:8.0f} per vehicle; "
+            f"{rtf:5.1f}x real time at 1 kHz)"
+        )
     tel = max(bench_telemetry(2000) for _ in range(3))
     print(f"telemetry packing:      {tel:10.0f} samples/s  ({1e6 / tel:.0f} us per 50 Hz sample)")
 

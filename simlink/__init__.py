@@ -1,1 +1,1 @@
-"""simlink: a MAVLink 2 software-in-the-loop quadrotor simulator with PX4 semantics (OFFBOARD attitude mode)."""
+"""simlink: a MAVLink 2 software-in-the-loop quadrotor simulator, PX4 semantics (OFFBOARD attitude)."""

@@ -1,7 +1,7 @@
 """12-state Bouabdallah quadrotor model (paper eq 2 with the errata), integrated by RK4.
 
-Frame: the paper's, x north, y west, z up. State order (paper): phi, phi', theta, theta', psi, psi', z, z', x, x',
-y, y'. Inputs: U1 total thrust [N], U2..U4 the roll/pitch/yaw inputs of eq 2.
+Frame: the paper's, x north, y west, z up. State order (paper): phi, phi', theta, theta', psi, psi',
+z, z', x, x', y, y'. Inputs: U1 total thrust [N], U2..U4 the roll/pitch/yaw inputs of eq 2.
 
 Implementation chosen by measurement (see bench/ and the README): scalar Python floats with the derivative
 inlined cost ~20 us per RK4 step, small numpy arrays ~25x more for one vehicle.
@@ -84,10 +84,11 @@ class Model:
         d = self.derivative
         k1 = d(s, u1, u2, u3, u4)
         h = 0.5 * dt
-        k2 = d(tuple(a + h * b for a, b in zip(s, k1)), u1, u2, u3, u4)  # type: ignore[arg-type]
-        k3 = d(tuple(a + h * b for a, b in zip(s, k2)), u1, u2, u3, u4)  # type: ignore[arg-type]
-        k4 = d(tuple(a + dt * b for a, b in zip(s, k3)), u1, u2, u3, u4)  # type: ignore[arg-type]
+        k2 = d(tuple(a + h * b for a, b in zip(s, k1, strict=False)), u1, u2, u3, u4)  # type: ignore[arg-type]
+        k3 = d(tuple(a + h * b for a, b in zip(s, k2, strict=False)), u1, u2, u3, u4)  # type: ignore[arg-type]
+        k4 = d(tuple(a + dt * b for a, b in zip(s, k3, strict=False)), u1, u2, u3, u4)  # type: ignore[arg-type]
         c = dt / 6.0
         return tuple(  # type: ignore[return-value]
-            a + c * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)
+            a + c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=False)
         )

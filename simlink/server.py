@@ -1,8 +1,8 @@
 """UDP shell around `World`: one socket per vehicle (sends from and receives on it, PX4 SITL style).
 
 Telemetry goes to the configured companion port, the optional ground-station port, and every address that has
-sent this vehicle a valid MAVLink frame in the last `peer_ttl_s` seconds. Blocking sockets + `selectors`: a UDP
-round trip costs ~30 us this way against ~75-150 us with asyncio (design.md).
+sent this vehicle a valid MAVLink frame in the last `peer_ttl_s` seconds. Blocking sockets + `selectors`: a
+UDP round trip costs ~30 us this way against ~75-150 us with asyncio (design.md).
 """
 
 from __future__ import annotations
@@ -81,8 +81,11 @@ class SitlServer:
         """Bound ports and targets, e.g. for a launcher that used ephemeral ports."""
         return {
             "vehicles": [
-                {"system_id": v.cfg.system_id, "port": self.ports[i],
-                 "targets": [list(t) for t in self.fixed_targets[i]]}
+                {
+                    "system_id": v.cfg.system_id,
+                    "port": self.ports[i],
+                    "targets": [list(t) for t in self.fixed_targets[i]],
+                }
                 for i, v in enumerate(self.world.vehicles)
             ]
         }
@@ -165,7 +168,7 @@ def _log_frames(log: TlogWriter, data: bytes) -> None:
     n = len(data)
     while i + 12 <= n and data[i] == 0xFD:
         length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-        log.write(data[i:i + length])
+        log.write(data[i : i + length])
         i += length
 
 

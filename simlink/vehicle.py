@@ -1,9 +1,9 @@
-"""Sans-IO MAVLink vehicle: one simulated quadrotor with PX4 semantics (arming, modes, OFFBOARD attitude, failsafe).
+"""Sans-IO MAVLink vehicle: one simulated quadrotor, PX4 semantics (arming, modes, OFFBOARD, failsafe).
 
 No sockets and no clocks: the shell feeds datagrams with `receive(data, addr, now_s)`, advances physics with
-`advance(period_s)`, and collects `(frame_bytes, addr_or_None)` from `take_outbox()` (None = every known peer).
-Simulation time is the only time used for behaviour (offboard-loss, failsafe, telemetry stamps); the wall clock
-only paces HEARTBEAT/SYS_STATUS, which the shell triggers with `heartbeat_frames()`.
+`advance(period_s)`, and collects `(frame_bytes, addr_or_None)` from `take_outbox()` (None = all peers).
+Simulation time is the only time used for behaviour (offboard-loss, failsafe, telemetry stamps); the wall
+clock only paces HEARTBEAT/SYS_STATUS, which the shell triggers with `heartbeat_frames()`.
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ class VehicleCore:
 
     @property
     def drop_count(self) -> int:
-        """Everything dropped so far: codec rejects (bad CRC, truncated, junk) plus ignored/refused messages."""
+        """Everything dropped so far: codec rejects (bad CRC, truncated, junk) plus ignored messages."""
         return self.codec.dropped.total() + self.dropped.total()
 
     def _for_me(self, msg: MAVLinkMessage) -> bool:
@@ -177,8 +177,10 @@ class VehicleCore:
             return True
         if mid == MAV.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
             pid = _param_id(msg.param_id)
-            idx = msg.param_index if msg.param_index >= 0 else (
-                self.PARAMS.index(pid) if pid in self.PARAMS else -1
+            idx = (
+                msg.param_index
+                if msg.param_index >= 0
+                else (self.PARAMS.index(pid) if pid in self.PARAMS else -1)
             )
             if 0 <= idx < len(self.PARAMS):
                 self._send_param(idx, addr)
@@ -220,7 +222,9 @@ class VehicleCore:
         return True
 
     # ---------------------------------------------------------------- commands
-    def _on_command(self, command: int, p: tuple[float, ...], msg: MAVLinkMessage, addr: Any, now_s: float) -> int:
+    def _on_command(
+        self, command: int, p: tuple[float, ...], msg: MAVLinkMessage, addr: Any, now_s: float
+    ) -> int:
         if command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm(p[0] == 1.0, p[1] == FORCE_MAGIC, now_s)
         if command == MAV.MAV_CMD_DO_SET_MODE:
@@ -311,7 +315,11 @@ class VehicleCore:
             self.cfg = replace(self.cfg, offboard_loss_timeout_s=float(value))
         else:
             af = self.cfg.airframe
-            af = replace(af, mass_kg=float(value)) if pid == "SIM_MASS" else replace(af, max_thrust_n=float(value))
+            af = (
+                replace(af, mass_kg=float(value))
+                if pid == "SIM_MASS"
+                else replace(af, max_thrust_n=float(value))
+            )
             self.cfg = replace(self.cfg, airframe=af)
             self.model = Model(af)
         self._send_param(self.PARAMS.index(pid), addr)
@@ -327,7 +335,11 @@ class VehicleCore:
     def _send_param(self, idx: int, addr: Any) -> None:
         self._send(
             self.codec.mav.param_value_encode(
-                self.PARAMS[idx].encode(), self._param_value(idx), MAV.MAV_PARAM_TYPE_REAL32, len(self.PARAMS), idx
+                self.PARAMS[idx].encode(),
+                self._param_value(idx),
+                MAV.MAV_PARAM_TYPE_REAL32,
+                len(self.PARAMS),
+                idx,
             ),
             addr,
         )
@@ -342,7 +354,9 @@ class VehicleCore:
         struct.pack_into("<HBBBBB", payload, 0, (seq + 1) & 0xFFFF, session, 129, 1, opcode, 0)
         payload[12] = 10 if opcode in (4, 5, 6, 7, 8) else 7  # FileNotFound / UnknownCommand
         self._send(
-            self.codec.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), payload),
+            self.codec.mav.file_transfer_protocol_encode(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), payload
+            ),
             addr,
         )
 
@@ -372,13 +386,17 @@ class VehicleCore:
             self.failsafe_since_s = now
             self._enter_mode(MODE_HOLD, now)
             self._event(now, "failsafe: offboard setpoints lost")
-        if self.failsafe and self.mode == MODE_HOLD and now - self.failsafe_since_s >= self.cfg.failsafe_hold_s:
+        if (
+            self.failsafe
+            and self.mode == MODE_HOLD
+            and now - self.failsafe_since_s >= self.cfg.failsafe_hold_s
+        ):
             self._enter_mode(MODE_LAND, now)
         if self.mode == MODE_LAND and self.landed and now - self.landed_since_s >= 1.0:
             self._disarm(now)
 
     def _control(self) -> tuple[float, float, float, float]:
-        """U1..U4 for the current mode: OFFBOARD tracks the setpoint, HOLD/LAND use the internal controller."""
+        """U1..U4 for the current mode: OFFBOARD tracks the setpoint, HOLD/LAND the internal controller."""
         af = self.cfg.airframe
         if not self.armed or self.pinned:
             return 0.0, 0.0, 0.0, 0.0
@@ -456,23 +474,29 @@ class VehicleCore:
             status = MAV.MAV_STATE_CRITICAL
         else:
             status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
-        hb = mav.heartbeat_encode(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, self.custom_mode(), status, 3)
+        hb = mav.heartbeat_encode(
+            MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, self.custom_mode(), status, 3
+        )
         sensors = SENSORS | PREARM_CHECK
         # errors_comm: the drop counter, so a peer (or a test) can see that bad input is counted
         errors = min(self.drop_count, 0xFFFF)
-        sys_status = mav.sys_status_encode(sensors, sensors, sensors, 100, 12600, -1, 100, 0, errors, 0, 0, 0, 0)
+        sys_status = mav.sys_status_encode(
+            sensors, sensors, sensors, 100, 12600, -1, 100, 0, errors, 0, 0, 0, 0
+        )
         return [self.codec.pack(hb), self.codec.pack(sys_status), self.codec.pack(self._extended_sys_state())]
 
     def _extended_sys_state(self) -> MAVLinkMessage:
         self._last_landed_reported = self.landed_state()
-        return self.codec.mav.extended_sys_state_encode(MAV.MAV_VTOL_STATE_UNDEFINED, self._last_landed_reported)
+        return self.codec.mav.extended_sys_state_encode(
+            MAV.MAV_VTOL_STATE_UNDEFINED, self._last_landed_reported
+        )
 
     def telemetry_due(self) -> bool:
         """True when the telemetry schedule (in simulation time) wants a new sample."""
         return self.time_s + 1e-9 >= self._next_telemetry_s
 
     def telemetry_frames(self) -> list[bytes]:
-        """One sample of the streamed telemetry, stamped with simulation time; LOCAL_POSITION_NED comes last."""
+        """One sample of the streamed telemetry, stamped with simulation time; LOCAL_POSITION_NED last."""
         self._next_telemetry_s = self.time_s + 1.0 / self.cfg.telemetry_rate_hz
         mav = self.codec.mav
         s = self.state
@@ -489,38 +513,69 @@ class VehicleCore:
         ]
         if self.last_setpoint_s > -math.inf:
             sp = self.setpoint
-            out.append(mav.attitude_target_encode(t_ms, sp.type_mask, sp.q_wxyz, 0.0, 0.0, 0.0, sp.thrust_norm))
+            out.append(
+                mav.attitude_target_encode(t_ms, sp.type_mask, sp.q_wxyz, 0.0, 0.0, 0.0, sp.thrust_norm)
+            )
         if self._last_landed_reported != self.landed_state():
             out.append(self._extended_sys_state())
         out.append(mav.local_position_ned_encode(t_ms, n, e, d, vn, ve, vd))
         return [self.codec.pack(m) for m in out]
 
-    def _global_position(self, t_ms: int, n: float, e: float, d: float, vn: float, ve: float, vd: float,
-                         yaw: float) -> MAVLinkMessage:
+    def _global_position(
+        self, t_ms: int, n: float, e: float, d: float, vn: float, ve: float, vd: float, yaw: float
+    ) -> MAVLinkMessage:
         lat, lon = self._latlon(n, e)
         hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
         return self.codec.mav.global_position_int_encode(
-            t_ms, lat, lon, int(round((self.cfg.home_alt_m - d) * 1000)), int(round(-d * 1000)),
-            int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)), hdg,
+            t_ms,
+            lat,
+            lon,
+            int(round((self.cfg.home_alt_m - d) * 1000)),
+            int(round(-d * 1000)),
+            int(round(vn * 100)),
+            int(round(ve * 100)),
+            int(round(vd * 100)),
+            hdg,
         )
 
     def _latlon(self, n: float, e: float) -> tuple[int, int]:
-        """Flat-earth offset from home, in degE7 (consistent with LOCAL_POSITION_NED to well under 1 cm here)."""
+        """Flat-earth offset from home, in degE7 (agrees with LOCAL_POSITION_NED to well under 1 cm here)."""
         lat = self.cfg.home_lat_deg + math.degrees(n / EARTH_RADIUS_M)
-        lon = self.cfg.home_lon_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(self.cfg.home_lat_deg))))
+        lon = self.cfg.home_lon_deg + math.degrees(
+            e / (EARTH_RADIUS_M * math.cos(math.radians(self.cfg.home_lat_deg)))
+        )
         return int(round(lat * 1e7)), int(round(lon * 1e7))
 
     def _home_position(self) -> MAVLinkMessage:
         c = self.cfg
         return self.codec.mav.home_position_encode(
-            int(round(c.home_lat_deg * 1e7)), int(round(c.home_lon_deg * 1e7)), int(round(c.home_alt_m * 1000)),
-            0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(self.time_s * 1e6),
+            int(round(c.home_lat_deg * 1e7)),
+            int(round(c.home_lon_deg * 1e7)),
+            int(round(c.home_alt_m * 1000)),
+            0.0,
+            0.0,
+            0.0,
+            (1.0, 0.0, 0.0, 0.0),
+            0.0,
+            0.0,
+            0.0,
+            int(self.time_s * 1e6),
         )
 
     def _autopilot_version(self) -> MAVLinkMessage:
         uid = 0x5253494D00000000 + self.cfg.system_id  # "RSIM" + system id: unique per instance
         return self.codec.mav.autopilot_version_encode(
-            CAPABILITIES, PX4_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0x26AC, 0x0011, uid,
+            CAPABILITIES,
+            PX4_VERSION,
+            0,
+            0,
+            0,
+            bytes(8),
+            bytes(8),
+            bytes(8),
+            0x26AC,
+            0x0011,
+            uid,
         )
 
     def _message_by_id(self, msg_id: int, request: MAVLinkMessage) -> MAVLinkMessage | None:
@@ -546,7 +601,7 @@ class VehicleCore:
 
     # ------------------------------------------------------------ lockstep
     def has_setpoint_for(self, tick_ms: int) -> bool:
-        """A setpoint for the current lockstep tick arrived (stamped with it, or unstamped since the last step)."""
+        """A setpoint for the current lockstep tick arrived (stamped with it, or unstamped)."""
         if not self.setpoint_since_step:
             return False
         st = self.setpoint.stamp_ms

@@ -1,7 +1,7 @@
 """N vehicles on one clock: lockstep barrier or real-time pacing, heartbeats by the wall clock.
 
-Sans-IO: the shell passes wall time in and gets datagrams out. `service(now_wall)` returns what to send and the
-wall time it next wants to be called; `on_datagram(...)` feeds one received datagram to its vehicle.
+Sans-IO: the shell passes wall time in and gets datagrams out. `service(now_wall)` returns what to send and
+the wall time it next wants to be called; `on_datagram(...)` feeds one received datagram to its vehicle.
 """
 
 from __future__ import annotations
@@ -81,7 +81,8 @@ class World:
     def gating(self, now_wall: float) -> list[int]:
         """Vehicles whose setpoint the lockstep barrier waits for."""
         return [
-            i for i in range(len(self.vehicles))
+            i
+            for i in range(len(self.vehicles))
             if not self._timed_out[i] and now_wall - self._last_setpoint_wall[i] < self.clock.gate_silence_s
         ]
 

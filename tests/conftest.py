@@ -40,12 +40,22 @@ class Gcs:
         p = list(params) + [math.nan] * (7 - len(params))
         return self.frame(self.mav.command_long_encode(target, component, command, 0, *p))
 
-    def setpoint(self, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0, thrust: float = 0.5,
-                 time_ms: int = 0, mask: int = 0x07, target: int = 1,
-                 q: tuple[float, float, float, float] | None = None) -> bytes:
+    def setpoint(
+        self,
+        roll: float = 0.0,
+        pitch: float = 0.0,
+        yaw: float = 0.0,
+        thrust: float = 0.5,
+        time_ms: int = 0,
+        mask: int = 0x07,
+        target: int = 1,
+        q: tuple[float, float, float, float] | None = None,
+    ) -> bytes:
         """SET_ATTITUDE_TARGET from NED/FRD roll, pitch, yaw [rad] (or an explicit quaternion) and thrust."""
         quat = q if q is not None else quat_from_euler(roll, pitch, yaw)
-        return self.frame(self.mav.set_attitude_target_encode(time_ms, target, 1, mask, quat, 0.0, 0.0, 0.0, thrust))
+        return self.frame(
+            self.mav.set_attitude_target_encode(time_ms, target, 1, mask, quat, 0.0, 0.0, 0.0, thrust)
+        )
 
     @staticmethod
     def parse(data: bytes) -> list[Any]:
@@ -95,8 +105,18 @@ def sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
 
     def start(*args: str, timeout_s: float = 10.0) -> SitlProcess:
         ports_file = tmp_path / f"ports{len(procs)}.json"
-        argv = [sys.executable, "-m", "mission.cli", "sitl", "--local-port", "0", "--gcs-port", "0",
-                "--ports-file", str(ports_file)]
+        argv = [
+            sys.executable,
+            "-m",
+            "mission.cli",
+            "sitl",
+            "--local-port",
+            "0",
+            "--gcs-port",
+            "0",
+            "--ports-file",
+            str(ports_file),
+        ]
         if "--base-port" not in args:
             argv += ["--base-port", "0"]
         argv += list(args)

@@ -1,4 +1,4 @@
-"""Real clients over loopback against `rendezvous sitl --clock realtime`: MAVSDK-Python, MAVProxy, a fuzzer."""
+"""Real clients over loopback against `rendezvous sitl --clock realtime`: MAVSDK, MAVProxy, a fuzzer."""
 
 from __future__ import annotations
 
@@ -63,8 +63,12 @@ async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
 
         # spawn (3, -4, 0) in the paper frame (north, west, up) is north 3, east 4, down 0 on the wire
-        pv = await until(tel.position_velocity_ned, lambda p: abs(p.position.north_m - 3.0) < 1e-3, 5.0,
-                         "position_velocity_ned")
+        pv = await until(
+            tel.position_velocity_ned,
+            lambda p: abs(p.position.north_m - 3.0) < 1e-3,
+            5.0,
+            "position_velocity_ned",
+        )
         assert pv.position.east_m == pytest.approx(4.0, abs=1e-3)
         assert pv.position.down_m == pytest.approx(0.0, abs=1e-3)
         att = await until(tel.attitude_euler, lambda a: a.timestamp_us > 0, 5.0, "attitude_euler")
@@ -106,7 +110,7 @@ async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
 
 
 def test_mavsdk_discovers_and_flies_offboard_attitude(sitl: Callable[..., SitlProcess]) -> None:
-    """MAVSDK-Python discovers the vehicle, reads telemetry, arms, climbs in OFFBOARD, stops, lands, disarms."""
+    """MAVSDK-Python discovers the vehicle, reads telemetry, arms, climbs in OFFBOARD, lands, disarms."""
     need_mavsdk()
     port = free_udp_port()
     sitl("--clock", "realtime", "--base-port", str(port), "--spawn", "3,-4,0")
@@ -116,7 +120,7 @@ def test_mavsdk_discovers_and_flies_offboard_attitude(sitl: Callable[..., SitlPr
 
 
 async def mavsdk_discover_udpout(port: int) -> None:
-    """udpout: MAVSDK sends first (its heartbeat) to the vehicle's own port; the vehicle answers the sender."""
+    """udpout: MAVSDK sends first (its heartbeat) to the vehicle's port; the vehicle answers the sender."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
@@ -171,19 +175,28 @@ class LineReader:
                         return line
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise AssertionError(f"no {text!r} from MAVProxy within {timeout_s} s:\n" + "\n".join(self.lines))
+                    raise AssertionError(
+                        f"no {text!r} from MAVProxy within {timeout_s} s:\n" + "\n".join(self.lines)
+                    )
                 self._cv.wait(left)
 
 
-def test_mavproxy_connects_and_shows_the_mode(sitl: Callable[..., SitlProcess], tmp_path: Path, gcs: Gcs) -> None:
+def test_mavproxy_connects_and_shows_the_mode(
+    sitl: Callable[..., SitlProcess], tmp_path: Path, gcs: Gcs
+) -> None:
     """MAVProxy connects on the GCS port, loads parameters, arms, and shows HOLD (as LOITER) then OFFBOARD."""
     exe = mavproxy_exe()
     gcs_port = free_udp_port()
     sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path,
-                            env=env)
+    proc = subprocess.Popen(
+        [sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        cwd=tmp_path,
+        env=env,
+    )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         out = LineReader(proc)
@@ -307,10 +320,13 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
         n_sent = sent[0]
         assert n_sent > 5000, n_sent
         during = [b - t0 for b in beats if fuzz_window[0] <= b - t0 <= fuzz_window[1] + 1.0]
-        gaps = [b - a for a, b in zip(beats, beats[1:])]
+        gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
         rate = (len(beats) - 1) / (beats[-1] - beats[0])
-        print(f"fuzz: {n_sent} datagrams in {fuzz_window[1] - fuzz_window[0]:.1f} s; heartbeat rate {rate:.3f} Hz, "
-              f"gaps {min(gaps):.3f}..{max(gaps):.3f} s; beats during fuzz {len(during)}")
+        print(
+            f"fuzz: {n_sent} datagrams in {fuzz_window[1] - fuzz_window[0]:.1f} s; "
+            f"heartbeat rate {rate:.3f} Hz, "
+            f"gaps {min(gaps):.3f}..{max(gaps):.3f} s; beats during fuzz {len(during)}"
+        )
         assert 0.8 <= rate <= 1.2
         assert all(0.8 <= g <= 1.2 for g in gaps), gaps
         assert len(during) >= 6
@@ -319,7 +335,10 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
         errors = [e for k, e in status if k == "errors"]
         assert errors and baseline_errors is not None
         # every malformed datagram counted (a few may be lost in the kernel); errors_comm saturates at 65535
-        assert errors[-1] - baseline_errors >= min(0.9 * n_sent, 65535 - baseline_errors), (errors[-1], n_sent)
+        assert errors[-1] - baseline_errors >= min(0.9 * n_sent, 65535 - baseline_errors), (
+            errors[-1],
+            n_sent,
+        )
         # telemetry kept flowing at ~50 Hz through the fuzz and the vehicle never moved
         in_fuzz = [p for p in positions if fuzz_window[0] <= p[0] <= fuzz_window[1]]
         assert len(in_fuzz) >= 0.8 * 50 * (fuzz_window[1] - fuzz_window[0])
@@ -327,3 +346,46 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
         assert sim.proc.poll() is None
     finally:
         listener.close()
+
+
+# ------------------------------------------------------------------------------ lockstep over UDP
+def test_lockstep_over_udp_runs_as_fast_as_the_companion(sitl: Callable[..., SitlProcess], gcs: Gcs) -> None:
+    """Lockstep: one 20 ms tick per stamped setpoint (faster than real time), a bounded freeze when silent."""
+    lis = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    lis.bind(("127.0.0.1", 0))
+    lis.settimeout(0.01)
+    try:
+        base = lis.getsockname()[1]
+        sim = sitl("--clock", "lockstep", "--vehicles", "2", "--base-port", str(base))
+        assert [v["system_id"] for v in sim.info["vehicles"]] == [1, 2]
+        vehicle = ("127.0.0.1", sim.ports[0])
+        t0 = time.monotonic()
+        samples: list[tuple[float, int]] = []
+        answer_until = 1.0
+        while time.monotonic() - t0 < answer_until + 1.2:
+            try:
+                data, _ = lis.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for m in gcs.parse(data):
+                if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1:
+                    now = time.monotonic() - t0
+                    samples.append((now, m.time_boot_ms))
+                    if now < answer_until:
+                        lis.sendto(gcs.setpoint(thrust=0.5, time_ms=m.time_boot_ms), vehicle)
+        answered = [ms for t, ms in samples if t < answer_until]
+        steps = [b - a for a, b in zip(answered, answered[1:], strict=False)]
+        assert len(answered) > 100 and steps.count(20) >= 0.95 * len(steps), steps[:50]
+        sim_at_stop = answered[-1] / 1000.0
+        assert sim_at_stop > 2.0 * answer_until  # faster than real time
+        # after the companion falls silent: frozen for the 0.5 s bounded wait, then wall-clock pacing
+        after = [(t, ms / 1000.0) for t, ms in samples if t >= answer_until]
+        frozen = [s for t, s in after if t < answer_until + 0.4]
+        assert frozen and max(frozen) - sim_at_stop <= 0.04
+        resumed = [s for t, s in after if t > answer_until + 0.9]
+        assert resumed and 0.2 < max(resumed) - sim_at_stop < 1.0
+        # SIGTERM stops the simulator cleanly
+        sim.proc.terminate()
+        assert sim.proc.wait(timeout=5.0) == 0
+    finally:
+        lis.close()

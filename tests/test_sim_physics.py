@@ -1,4 +1,4 @@
-"""Physics of the simulated vehicle: model equations, hover, free fall and ground, inner loop poles, frames."""
+"""Physics of the simulated vehicle: model, hover, free fall, ground, inner loop poles, frames."""
 
 from __future__ import annotations
 
@@ -36,11 +36,13 @@ def rot_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
 def rot_from_quat(q: tuple[float, float, float, float]) -> np.ndarray:
     """Rotation matrix of a unit quaternion w, x, y, z (body to world)."""
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def airborne_offboard(gcs: Gcs, z0: float, sp: bytes) -> VehicleCore:
@@ -62,10 +64,19 @@ def test_model_translational_acceleration_is_r_e3_thrust_minus_gravity() -> None
         phi, theta = rng.uniform(-1.4, 1.4, 2)
         psi = rng.uniform(-math.pi, math.pi)
         u1 = rng.uniform(0.0, AF.max_thrust_n)
-        s = (phi, *rng.normal(size=1), theta, *rng.normal(size=1), psi, *rng.normal(size=1),
-             *rng.normal(size=6))
+        s = (
+            phi,
+            *rng.normal(size=1),
+            theta,
+            *rng.normal(size=1),
+            psi,
+            *rng.normal(size=1),
+            *rng.normal(size=6),
+        )
         d = model.derivative(tuple(float(v) for v in s), float(u1), 0.0, 0.0, 0.0)  # type: ignore[arg-type]
-        expected = rot_zyx(phi, theta, psi) @ np.array([0.0, 0.0, 1.0]) * u1 / AF.mass_kg - np.array([0, 0, G])
+        expected = rot_zyx(phi, theta, psi) @ np.array([0.0, 0.0, 1.0]) * u1 / AF.mass_kg - np.array(
+            [0, 0, G]
+        )
         got = np.array([d[9], d[11], d[7]])  # x'', y'', z''
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
         # kinematic rows: position derivatives are the velocities
@@ -73,7 +84,7 @@ def test_model_translational_acceleration_is_r_e3_thrust_minus_gravity() -> None
 
 
 def test_model_rotational_rows_use_the_corrected_coefficients() -> None:
-    """phi'', theta'', psi'' follow eq 2 with the errata's a1..a5, b1..b3 (Omega_r nonzero to exercise a2, a4)."""
+    """phi'', theta'', psi'' follow eq 2 with the errata's a1..a5, b1..b3 (Omega_r nonzero: a2, a4 too)."""
     af = Airframe(omega_r_radps=30.0)
     model = Model(af)
     ix, iy, iz, jr, l = af.ix_kgm2, af.iy_kgm2, af.iz_kgm2, af.jr_kgm2, af.arm_m
@@ -87,7 +98,7 @@ def test_model_rotational_rows_use_the_corrected_coefficients() -> None:
 
 
 def test_model_free_fall_rk4_matches_parabola() -> None:
-    """With U1 = 0 the model falls as z0 - g t^2 / 2 (RK4 is exact for a quadratic, so only rounding remains)."""
+    """With U1 = 0 the model falls as z0 - g t^2 / 2 (RK4 is exact for a quadratic: only rounding)."""
     model = Model(AF)
     z0 = 10.0
     s = (0.0,) * 6 + (z0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -134,7 +145,7 @@ def test_disarmed_vehicle_spawned_in_the_air_is_pinned() -> None:
 
 
 def test_free_fall_then_rests_on_the_ground(gcs: Gcs) -> None:
-    """Armed at zero thrust: z = z0 - g t^2/2 until touchdown, then z = 0 exactly, no bounce, landed reported."""
+    """Armed at zero thrust: z = z0 - g t^2/2 until touchdown, then z = 0, no bounce, landed reported."""
     z0 = 3.0
     v = airborne_offboard(gcs, z0, gcs.setpoint(thrust=0.0))
     t0 = v.time_s
@@ -155,8 +166,12 @@ def test_free_fall_then_rests_on_the_ground(gcs: Gcs) -> None:
             assert z == 0.0 and v.state[7] == 0.0  # no sinking, no bouncing
             assert v.landed
     assert touchdown is not None and touchdown == pytest.approx(t_fall, abs=2 * DT)
-    ext = [m for f in v.telemetry_frames() + v.heartbeat_frames() for m in gcs.parse(f)
-           if m.get_type() == "EXTENDED_SYS_STATE"]
+    ext = [
+        m
+        for f in v.telemetry_frames() + v.heartbeat_frames()
+        for m in gcs.parse(f)
+        if m.get_type() == "EXTENDED_SYS_STATE"
+    ]
     assert ext and ext[-1].landed_state == 1  # MAV_LANDED_STATE_ON_GROUND
 
 
@@ -185,7 +200,7 @@ def analytic_roll(t: np.ndarray, phi_d: float, d1: float = 10.0, d2: float = 15.
 
 
 def test_attitude_step_response_matches_the_poles(gcs: Gcs) -> None:
-    """Roll step of the 500 Hz inner loop follows phi_d (1 - (15 e^-10t - 10 e^-15t)/5) within the ZOH bound."""
+    """Roll step of the 500 Hz inner loop follows phi_d (1 - (15 e^-10t - 10 e^-15t)/5) to the ZOH bound."""
     phi_d = math.radians(10.0)
     v = airborne_offboard(gcs, 20.0, gcs.setpoint(roll=phi_d, thrust=0.5))
     t0 = v.time_s
@@ -210,7 +225,7 @@ def test_attitude_step_response_matches_the_poles(gcs: Gcs) -> None:
     assert phi[-1] == pytest.approx(phi_d, abs=1e-4)  # settled after 1 s (slowest pole e^-10)
     assert np.max(phi) <= phi_d * (1 + 1e-3)  # real distinct poles: no overshoot
 
-    # exact discretisation of the sampled loop (ZOH at h, closed by the state feedback) matches to RK4 accuracy
+    # exact discretisation of the sampled loop (ZOH at h + state feedback) matches to RK4 accuracy
     a = np.array([[0.0, 1.0], [0.0, 0.0]])
     b = np.array([[0.0], [1.0]])
     m = scipy.linalg.expm(np.block([[a, b], [np.zeros((1, 3))]]) * h)
@@ -253,7 +268,9 @@ def test_example_quaternion_roll_10_yaw_90() -> None:
     """roll 10 deg, yaw 90 deg (NED) -> q = [0.7044, 0.0616, 0.0616, 0.7044]."""
     q = frames.quat_from_euler(math.radians(10), 0.0, math.radians(90))
     np.testing.assert_allclose(q, [0.7044, 0.0616, 0.0616, 0.7044], atol=5e-5)
-    np.testing.assert_allclose(frames.euler_from_quat(q), (math.radians(10), 0.0, math.radians(90)), atol=1e-12)
+    np.testing.assert_allclose(
+        frames.euler_from_quat(q), (math.radians(10), 0.0, math.radians(90)), atol=1e-12
+    )
 
 
 def test_ned_quaternion_is_the_paper_rotation_flipped_about_x() -> None:
@@ -264,17 +281,22 @@ def test_ned_quaternion_is_the_paper_rotation_flipped_about_x() -> None:
         phi, theta, psi = rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-3.1, 3.1)
         q = frames.quat_from_euler(*frames.euler_nwu_to_ned(phi, theta, psi))
         np.testing.assert_allclose(rot_from_quat(q), f @ rot_zyx(phi, theta, psi) @ f, atol=1e-12)
-        np.testing.assert_allclose(frames.euler_ned_to_nwu(*frames.euler_from_quat(q)), (phi, theta, psi),
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            frames.euler_ned_to_nwu(*frames.euler_from_quat(q)), (phi, theta, psi), atol=1e-9
+        )
 
 
 def test_vehicle_reports_and_accepts_yaw_through_the_frames(gcs: Gcs) -> None:
-    """Spawned at paper yaw 90 deg the vehicle reports NED yaw -90 deg; a NED yaw 90 setpoint is paper -90 deg."""
+    """Spawned at paper yaw 90 deg it reports NED yaw -90 deg; a NED yaw 90 setpoint is paper -90."""
     v = VehicleCore(VehicleConfig(spawn_yaw_rad=math.pi / 2))
     msgs = {m.get_type(): m for f in v.telemetry_frames() for m in gcs.parse(f)}
     assert msgs["ATTITUDE"].yaw == pytest.approx(-math.pi / 2, abs=1e-6)
-    q = (msgs["ATTITUDE_QUATERNION"].q1, msgs["ATTITUDE_QUATERNION"].q2, msgs["ATTITUDE_QUATERNION"].q3,
-         msgs["ATTITUDE_QUATERNION"].q4)
+    q = (
+        msgs["ATTITUDE_QUATERNION"].q1,
+        msgs["ATTITUDE_QUATERNION"].q2,
+        msgs["ATTITUDE_QUATERNION"].q3,
+        msgs["ATTITUDE_QUATERNION"].q4,
+    )
     np.testing.assert_allclose(q, [math.sqrt(0.5), 0, 0, -math.sqrt(0.5)], atol=1e-6)
     v.receive(gcs.setpoint(roll=math.radians(10), yaw=math.pi / 2, thrust=0.5), "gcs", 0.0)
     assert v.setpoint.psi_rad == pytest.approx(-math.pi / 2, abs=1e-6)

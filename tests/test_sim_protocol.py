@@ -77,7 +77,7 @@ def test_arm_disarm_ack_addressed_to_the_requester(gcs: Gcs) -> None:
 
 
 def test_heartbeat_identifies_a_px4_quadrotor(gcs: Gcs) -> None:
-    """HEARTBEAT from (sysid, 1): quadrotor, PX4, custom mode enabled, HOLD word; SYS_STATUS healthy + prearm."""
+    """HEARTBEAT from (sysid, 1): quadrotor, PX4, custom mode, HOLD word; SYS_STATUS healthy + prearm."""
     v = VehicleCore(VehicleConfig(instance=2))
     msgs = {m.get_type(): m for f in v.heartbeat_frames() for m in gcs.parse(f)}
     hb = msgs["HEARTBEAT"]
@@ -107,7 +107,7 @@ def test_offboard_refused_without_setpoint_stream_and_accepted_with_one(gcs: Gcs
 
 
 def test_offboard_loss_failsafe_hold_then_land_then_disarm(gcs: Gcs) -> None:
-    """Over 1 s of simulation time without setpoints: HOLD (level, altitude kept), then LAND, landed, disarmed."""
+    """Over 1 s of simulation time without setpoints: HOLD (level, altitude kept), LAND, disarmed."""
     v = VehicleCore(VehicleConfig())
     fly_offboard(v, gcs, thrust=0.6, seconds=1.0)
     assert v.state[6] > 0.5 and v.mode == MODE_OFFBOARD
@@ -181,10 +181,12 @@ def test_unknown_command_is_unsupported(gcs: Gcs) -> None:
 
 
 def test_request_message_home_position_and_autopilot_version(gcs: Gcs) -> None:
-    """REQUEST_MESSAGE 242 and 148 are answered (message + ACK); uid differs per instance; capabilities set."""
+    """REQUEST_MESSAGE 242 and 148 are answered (message + ACK); unique uid; capabilities."""
     uids = set()
     for instance in (0, 1, 2):
-        v = VehicleCore(VehicleConfig(instance=instance, home_lat_deg=47.0, home_lon_deg=8.5, home_alt_m=500.0))
+        v = VehicleCore(
+            VehicleConfig(instance=instance, home_lat_deg=47.0, home_lon_deg=8.5, home_alt_m=500.0)
+        )
         send(v, gcs.command(mav.MAV_CMD_REQUEST_MESSAGE, 242, target=instance + 1))
         msgs = out_msgs(v, gcs)
         home = next(m for m in msgs if m.get_type() == "HOME_POSITION")
@@ -209,7 +211,7 @@ def test_set_message_interval_accepted(gcs: Gcs) -> None:
 
 
 def test_parameter_protocol(gcs: Gcs) -> None:
-    """PARAM_REQUEST_LIST lists all, READ by name and index, SET changes behaviour and echoes, bad SET refused."""
+    """PARAM_REQUEST_LIST lists all, READ by name/index, SET changes behaviour, bad SET refused."""
     v = VehicleCore(VehicleConfig())
     send(v, gcs.frame(gcs.mav.param_request_list_encode(1, 1)))
     values = out_msgs(v, gcs, "PARAM_VALUE")
@@ -339,12 +341,14 @@ def test_telemetry_is_stamped_with_simulation_time_and_consistent(gcs: Gcs) -> N
 # ------------------------------------------------------------------------------ world clock
 def make_world(n: int = 1, timeout_s: float = 0.5) -> World:
     """A lockstep world of n vehicles at 50 Hz."""
-    return World([VehicleCore(VehicleConfig(instance=i)) for i in range(n)],
-                 ClockConfig(mode="lockstep", period_s=0.02, lockstep_timeout_s=timeout_s))
+    return World(
+        [VehicleCore(VehicleConfig(instance=i)) for i in range(n)],
+        ClockConfig(mode="lockstep", period_s=0.02, lockstep_timeout_s=timeout_s),
+    )
 
 
 def test_lockstep_waits_for_the_gating_vehicle_then_times_out(gcs: Gcs) -> None:
-    """Time advances one tick per setpoint for the tick; without one it waits, then steps after the bounded wait."""
+    """One tick per setpoint for the tick; without one it waits, then steps after a bounded wait."""
     w = make_world()
     w.service(0.0)
     w.on_datagram(0, gcs.setpoint(thrust=0.5, time_ms=0), "gcs", 0.001)
@@ -390,7 +394,7 @@ def test_lockstep_waits_for_every_gating_vehicle(gcs: Gcs) -> None:
 
 
 def run_scripted_world(gcs_cls: type) -> tuple[list[tuple[float, ...]], list[bytes]]:
-    """A fixed input script through a lockstep world: arm, offboard, varying setpoints, a gap; returns outputs."""
+    """A fixed input script through a lockstep world: arm, offboard, varying setpoints, a gap."""
     gcs = gcs_cls()
     w = make_world(timeout_s=0.1)
     wall = 0.0
