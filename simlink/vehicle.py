@@ -226,6 +226,8 @@ class VehicleCore:
         self, command: int, p: tuple[float, ...], msg: MAVLinkMessage, addr: Any, now_s: float
     ) -> int:
         if command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] not in (0.0, 1.0):
+                return MAV.MAV_RESULT_DENIED  # NaN or junk is neither arm nor disarm
             return self._arm(p[0] == 1.0, p[1] == FORCE_MAGIC, now_s)
         if command == MAV.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p, now_s)

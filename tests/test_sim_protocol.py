@@ -172,6 +172,16 @@ def test_duplicate_commands_are_idempotent(gcs: Gcs) -> None:
     assert [e for _, e in v.events].count("disarmed") == 1
 
 
+def test_arm_with_a_non_boolean_param_is_denied(gcs: Gcs) -> None:
+    """ARM with param1 NaN or 0.5 is DENIED: a malformed arm must neither arm nor disarm (in the air)."""
+    v = VehicleCore(VehicleConfig(spawn_pos_nwu_m=(0.0, 0.0, 5.0)))
+    assert ack(v, gcs, gcs.command(ARM, math.nan, 0)).result == mav.MAV_RESULT_DENIED and not v.armed
+    ack(v, gcs, gcs.command(ARM, 1, 0))
+    for junk in (math.nan, 0.5, math.inf):
+        assert ack(v, gcs, gcs.command(ARM, junk, 21196)).result == mav.MAV_RESULT_DENIED
+        assert v.armed
+
+
 def test_unknown_command_is_unsupported(gcs: Gcs) -> None:
     """An unknown command gets UNSUPPORTED (and is counted), the vehicle state unchanged."""
     v = VehicleCore(VehicleConfig())
