@@ -1,17 +1,62 @@
-"""Standard tlog writer: each record is an 8-byte big-endian microsecond wall-clock stamp + one raw frame.
+"""Standard tlog writer and tolerant reader: each record is an 8-byte big-endian microsecond stamp + one raw frame.
 
-Stamps are forced monotonic. The file is flushed at least every `flush_interval_s` of wall time (and on close),
-so a killed process loses at most that much.
+Writer: stamps are wall-clock microseconds, forced strictly increasing. Buffered data reaches the OS at least
+every `flush_interval_s` (default 50 ms) of wall time even when the writer is idle: a single background thread
+per process flushes every open writer, so a process killed with SIGKILL loses at most ~that much. `close()`
+(called by the shells on SIGINT/SIGTERM) flushes, fsyncs and closes.
+
+Reader: MAVLink 2 and MAVLink 1 records; each record of a known message must pass its CRC. Anything else (a cut
+last record, garbage, a corrupt frame) is skipped and counted, resynchronising on the next valid record.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import struct
+import threading
 import time
+import weakref
+from dataclasses import dataclass, field
 from pathlib import Path
 
+from pymavlink.dialects.v20 import common as _mavlink2
+
 _STAMP = struct.Struct(">Q")
+_MAGIC = re.compile(rb"[\xfd\xfe]")
+_EPOCH_2001_US = 978_307_200_000_000
+_EPOCH_2100_US = 4_102_444_800_000_000
+_DAY_US = 86_400_000_000
+
+
+class _Flusher:
+    """One daemon thread per process that flushes every live TlogWriter at a fixed wall-clock period."""
+
+    def __init__(self) -> None:
+        self._writers: weakref.WeakSet[TlogWriter] = weakref.WeakSet()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._period_s = 0.05
+
+    def add(self, w: TlogWriter) -> None:
+        """Register a writer (starting the thread on first use)."""
+        with self._lock:
+            self._writers.add(w)
+            self._period_s = min(self._period_s, w.flush_interval_s)
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="tlog-flusher", daemon=True)
+                self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            time.sleep(self._period_s)
+            with self._lock:
+                writers = list(self._writers)
+            for w in writers:
+                w.flush_if_dirty()
+
+
+_FLUSHER = _Flusher()
 
 
 class TlogWriter:
@@ -21,66 +66,188 @@ class TlogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "ab", buffering=1 << 16)
+        self._lock = threading.Lock()
         self._last_us = 0
-        self._flush_interval_s = flush_interval_s
+        self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
+        self._dirty = False
         self.records = 0
+        _FLUSHER.add(self)
 
     def write(self, frame: bytes, stamp_us: int | None = None) -> None:
         """Record one frame with the wall-clock time (or `stamp_us`), keeping stamps strictly increasing."""
-        if self._f.closed:
-            return
-        us = int(time.time() * 1e6) if stamp_us is None else stamp_us
-        if us <= self._last_us:
-            us = self._last_us + 1
-        self._last_us = us
-        self._f.write(_STAMP.pack(us) + frame)
-        self.records += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_interval_s:
-            self.flush(now)
+        with self._lock:
+            if self._f.closed:
+                return
+            us = int(time.time() * 1e6) if stamp_us is None else stamp_us
+            if us <= self._last_us:
+                us = self._last_us + 1
+            self._last_us = us
+            self._f.write(_STAMP.pack(us) + frame)
+            self._dirty = True
+            self.records += 1
+            now = time.monotonic()
+            if now - self._last_flush >= self.flush_interval_s:
+                self._flush_locked(now)
 
     def write_all(self, frames: list[bytes]) -> None:
         """Record several frames."""
         for fr in frames:
             self.write(fr)
 
+    def _flush_locked(self, now: float | None = None) -> None:
+        if not self._f.closed:
+            if self._dirty:
+                self._f.flush()
+                self._dirty = False
+            self._last_flush = time.monotonic() if now is None else now
+
     def flush(self, now: float | None = None) -> None:
         """Push buffered records to the OS (survives the death of this process)."""
-        if not self._f.closed:
-            self._f.flush()
-            self._last_flush = time.monotonic() if now is None else now
+        with self._lock:
+            self._flush_locked(now)
+
+    def flush_if_dirty(self) -> None:
+        """Flush if records are buffered (the background flusher's call); never raises."""
+        if not self._dirty:
+            return
+        try:
+            self.flush()
+        except (OSError, ValueError):
+            pass
+
+    @property
+    def closed(self) -> bool:
+        """True once `close()` ran."""
+        return self._f.closed
 
     def close(self) -> None:
         """Flush, fsync and close; safe to call twice."""
-        if not self._f.closed:
-            self._f.flush()
-            try:
-                os.fsync(self._f.fileno())
-            except OSError:
-                pass
-            self._f.close()
+        with self._lock:
+            if not self._f.closed:
+                self._f.flush()
+                try:
+                    os.fsync(self._f.fileno())
+                except OSError:
+                    pass
+                self._f.close()
+
+
+@dataclass
+class TlogScan:
+    """What a tolerant read of one tlog found."""
+
+    records: list[tuple[int, bytes]] = field(default_factory=list)
+    size: int = 0
+    skipped: int = 0  # bytes not part of any valid record
+    tail: int = 0  # bytes of an incomplete last record (the log was cut mid-frame), part of `skipped`
+    mavlink1: int = 0  # records holding MAVLink 1 frames
+    unknown: int = 0  # records whose message id the common dialect does not know (CRC unchecked)
+    first_bad_offset: int | None = None
+
+    def problem(self) -> str | None:
+        """One line describing why the log is unusable or imperfect, or None for a clean log."""
+        if self.size == 0:
+            return "empty log (0 bytes)"
+        if not self.records:
+            return f"no MAVLink records found ({self.skipped} of {self.size} bytes unreadable)"
+        parts = []
+        if self.tail:
+            parts.append(f"cut mid-record: last {self.tail} bytes incomplete")
+        if self.skipped - self.tail:
+            parts.append(f"{self.skipped - self.tail} unreadable bytes skipped (first at offset "
+                         f"{self.first_bad_offset})")
+        if self.mavlink1:
+            parts.append(f"{self.mavlink1} MAVLink 1 records")
+        if self.unknown:
+            parts.append(f"{self.unknown} records of messages unknown to the common dialect")
+        return "; ".join(parts) or None
+
+
+def _frame_length(data: bytes, j: int) -> int:
+    """Length of the MAVLink frame starting at data[j] (magic byte known), from its header."""
+    if data[j] == 0xFD:
+        return 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
+    return 8 + data[j + 1]
+
+
+def _crc_ok(frame: bytes) -> bool | None:
+    """True/False: the frame's CRC checks or not; None: unknown message id (cannot check)."""
+    if frame[0] == 0xFD:
+        n, msgid, hdr = frame[1], int.from_bytes(frame[7:10], "little"), 10
+    else:
+        n, msgid, hdr = frame[1], frame[5], 6
+    cls = _mavlink2.mavlink_map.get(msgid)
+    if cls is None:
+        return None
+    crc = _mavlink2.x25crc(frame[1:hdr + n])
+    crc.accumulate(struct.pack("B", cls.crc_extra))
+    return crc.crc == int.from_bytes(frame[hdr + n:hdr + n + 2], "little")
+
+
+def scan_bytes(data: bytes) -> TlogScan:
+    """Tolerant parse of tlog bytes (see `scan_tlog`)."""
+    scan = TlogScan(size=len(data))
+    i, n = 0, len(data)
+    last_us: int | None = None
+    bad_from: int | None = None  # start of the current run of unreadable bytes
+
+    def mark_bad(at: int) -> None:
+        if scan.first_bad_offset is None:
+            scan.first_bad_offset = at
+
+    while i < n:
+        ok = False
+        if i + 8 + 8 <= n and data[i + 8] in (0xFD, 0xFE) and (data[i + 8] == 0xFE or i + 8 + 12 <= n):
+            length = _frame_length(data, i + 8)
+            if i + 8 + length <= n:
+                us = _STAMP.unpack_from(data, i)[0]
+                frame = data[i + 8:i + 8 + length]
+                crc = _crc_ok(frame)
+                if frame[0] == 0xFD and frame[2] & 0xFE:
+                    ok = False  # an incompatibility flag no receiver knows: not a MAVLink 2 frame we can use
+                elif crc is None:  # unknown message (another dialect): only the stamp can vouch for it
+                    if last_us is not None:
+                        ok = abs(us - last_us) < _DAY_US
+                    else:
+                        ok = frame[0] == 0xFD and _EPOCH_2001_US <= us < _EPOCH_2100_US
+                else:
+                    ok = crc
+                if ok:
+                    if bad_from is not None:
+                        scan.skipped += i - bad_from
+                        bad_from = None
+                    scan.records.append((us, frame))
+                    scan.mavlink1 += frame[0] == 0xFE
+                    scan.unknown += crc is None
+                    last_us = us
+                    i += 8 + length
+                    continue
+        if bad_from is None:
+            bad_from = i
+            mark_bad(i)
+        # jump to the next position whose byte 8 further on is a MAVLink start byte
+        m = _MAGIC.search(data, i + 9)
+        i = n if m is None else m.start() - 8
+    if bad_from is not None:
+        scan.skipped += n - bad_from
+        # an incomplete last record: the unreadable run starts with a record that runs past the end
+        j = bad_from + 8
+        if j < n and data[j] in (0xFD, 0xFE) and (j + 3 > n or j + _frame_length(data, j) > n):
+            scan.tail = n - bad_from
+    return scan
+
+
+def scan_tlog(path: str | Path) -> TlogScan:
+    """Tolerant read of a tlog file: valid records in order plus counts of what was skipped and why."""
+    return scan_bytes(Path(path).read_bytes())
 
 
 def read_tlog(path: str | Path) -> tuple[list[tuple[int, bytes]], int]:
     """Records (stamp_us, frame) of a tlog, and the number of bytes skipped as unreadable.
 
     A log cut mid-frame (a killed writer) is read up to the cut; garbage between records is skipped by
-    resynchronising on the next MAVLink 2 start byte that is preceded by a plausible stamp.
+    resynchronising on the next record that is a valid MAVLink frame (CRC checked for known messages).
     """
-    data = Path(path).read_bytes()
-    out: list[tuple[int, bytes]] = []
-    i, n, skipped = 0, len(data), 0
-    while i + 8 + 12 <= n:
-        if data[i + 8] == 0xFD:
-            length = 12 + data[i + 9] + (13 if data[i + 10] & 0x01 else 0)
-            if i + 8 + length <= n:
-                out.append((_STAMP.unpack_from(data, i)[0], data[i + 8:i + 8 + length]))
-                i += 8 + length
-                continue
-            skipped += n - i
-            return out, skipped
-        i += 1
-        skipped += 1
-    skipped += n - i
-    return out, skipped
+    scan = scan_tlog(path)
+    return scan.records, scan.skipped
