@@ -16,6 +16,7 @@ from simlink.world import ClockConfig, World
 
 from . import metrics as mx
 from .build import companion_config, vehicle_configs
+from .impair import Impairer, Impairment
 from .spec import Mission
 
 
@@ -23,7 +24,7 @@ class Batch:
     """One mission flown in memory; `run()` returns metrics like `rendezvous run` writes."""
 
     def __init__(self, m: Mission, *, protocol: bool = True, drop_peer: int | None = None,
-                 drop_after_s: float = math.inf) -> None:
+                 drop_after_s: float = math.inf, peer_impairment: Impairment | None = None) -> None:
         self.m = m
         self.protocol = protocol
         self.vehicles = [VehicleCore(c) for c in vehicle_configs(m)]
@@ -36,6 +37,9 @@ class Batch:
         self.drop_peer = drop_peer  # a companion that falls silent (stops everything) at drop_after_s
         self.drop_after_s = drop_after_s
         self.wall = 0.0
+        n = len(m.vehicles)
+        imp = peer_impairment if peer_impairment is not None and peer_impairment.active else None
+        self.links = {(a, b): Impairer(imp, 1000 * a + b) for a in range(n) for b in range(n) if a != b} if imp else {}
 
     def _alive(self, i: int) -> bool:
         return not (self.drop_peer == self.m.vehicles[i].id and self.world.time_s >= self.drop_after_s)
@@ -51,6 +55,11 @@ class Batch:
             tr.t_s.append(round(t * 1000) / 1000.0)
             tr.pos_m.append((s[8], s[10], s[6]))
             tr.rho_m.append(math.hypot(s[8] - gx, s[10] - gy))
+            tr.tilt_t_s.append(tr.t_s[-1])
+            tr.tilt_deg.append(mx.tilt_deg(s[0], s[2]))
+            sp = vs.setpoint
+            tr.limit_t_s.append(tr.t_s[-1])
+            tr.at_limit.append(max(abs(sp.phi_rad), abs(sp.theta_rad)) >= mx.TILT_LIMIT_RAD - 1e-4)
 
     def _route(self, i: int, out) -> bool:
         busy = False
@@ -60,7 +69,11 @@ class Batch:
                 self.world.on_datagram(i, frame, ("companion", i), self.wall)
             elif dest == "peers":
                 for j, c in enumerate(self.companions):
-                    if j != i and self._alive(j):
+                    if j == i:
+                        continue
+                    if self.links:  # impaired peer link: delays run in simulation time
+                        self.links[(i, j)].submit(frame, self.world.time_s)
+                    elif self._alive(j):
                         c.on_peer_datagram(frame)
             elif dest == "monitor" and frame[7] == 251:  # NAMED_VALUE_FLOAT: keep K_r for the plots
                 c = self.companions[i]
@@ -85,6 +98,10 @@ class Batch:
             if any(data.startswith(b"\xfd") for _, data, _ in out):
                 self._record()
             busy = False
+            for (_, j), lk in self.links.items():
+                for frame in lk.due(self.world.time_s):
+                    if self._alive(j):
+                        self.companions[j].on_peer_datagram(frame)
             for _ in range(3):  # distances out, then the control ticks that waited for them
                 for i in range(n):
                     if self._alive(i):

@@ -8,6 +8,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from .impair import parse_impairment
 from .spec import MissionError, load, random_mission
 
 
@@ -21,7 +22,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--monitor", help="HOST:PORT that receives progress (distance, K_r, phase)")
     c.add_argument("--mission", type=Path, help="mission TOML (default: the embedded paper scenario)")
     c.add_argument("--no-protocol", action="store_true", help="fly with K_r = 1 (baseline)")
-    c.add_argument("--realtime", action="store_true", help="do not wait for the peers' same-tick distances")
+    c.add_argument("--no-peer-wait", action="store_true",
+                   help="lockstep: do not wait for the peers' same-tick distances (impaired peer links)")
     c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
     c.set_defaults(func=cmd_companion)
 
@@ -35,6 +37,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--clock", choices=["lockstep", "realtime"])
     r.add_argument("--speedup", type=float)
     r.add_argument("--time-limit", type=float, help="simulated seconds after the start")
+    r.add_argument("--impair", action="append", default=[], metavar="LINK:k=v,...",
+                   help="impair a link, e.g. peers:loss=0.3,delay=100ms,jitter=5ms,dup=0.01,reorder=0.05,seed=1")
     r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
     r.add_argument("--quiet", action="store_true", help="no live progress")
     r.add_argument("--batch", action="store_true",
@@ -56,7 +60,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     try:
         m = _mission(args)
         cfg = companion_config(m, args.id, protocol=False if args.no_protocol else None,
-                               lockstep=False if args.realtime else None)
+                               lockstep=False if args.no_peer_wait else None)
         parse_url(args.vehicle)
         peers = [parse_addr(p) for p in args.peers.split(",") if p.strip()]
         listen = parse_addr(args.listen) if args.listen else None
@@ -93,7 +97,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             if not args.time_limit > 0:
                 raise MissionError(f"--time-limit: must be > 0, got {args.time_limit}")
             m = replace(m, time_limit_s=args.time_limit)
-    except MissionError as exc:
+        impair = {}
+        for text in args.impair:
+            link, spec = parse_impairment(text)
+            if link != "peers":
+                raise MissionError(f"--impair {text!r}: only the 'peers' link can be impaired so far")
+            impair[link] = spec
+    except (MissionError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = args.out or Path(m.out_dir)
@@ -106,13 +116,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.batch:
             from .batch import Batch
 
-            res = Batch(m, protocol=protocol).run()
+            res = Batch(m, protocol=protocol, peer_impairment=impair.get("peers")).run()
             d.mkdir(parents=True, exist_ok=True)
             (d / "metrics.json").write_text(json.dumps(res, indent=2))
             print(mx.table(res))
             results.append(res)
             continue
-        launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet)
+        launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair)
         try:
             res = launcher.run()
         except RunError as exc:

@@ -24,6 +24,7 @@ from pathlib import Path
 from companion.link.codec import MAV, Codec
 
 from . import metrics as mx
+from .impair import Impairment, PeerHub
 from .spec import Mission, to_toml
 
 _PR_SET_PDEATHSIG = 1
@@ -62,8 +63,9 @@ class Launcher:
     """Starts, watches and stops the processes of one run."""
 
     def __init__(self, mission: Mission, out_dir: Path, *, protocol: bool, quiet: bool = False,
-                 wall_limit_s: float | None = None) -> None:
+                 wall_limit_s: float | None = None, impair: dict[str, Impairment] | None = None) -> None:
         self.m = mission
+        self.impair = {k: v for k, v in (impair or {}).items() if v.active}
         self.out = out_dir
         self.protocol = protocol
         self.quiet = quiet
@@ -71,6 +73,7 @@ class Launcher:
         self.progress = Progress()
         self.failures: list[str] = []
         self.interrupted = False
+        self.hub: PeerHub | None = None
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
         self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget)
@@ -143,13 +146,24 @@ class Launcher:
                 peer_socks.append(s)
             peer_ports = [s.getsockname()[1] for s in peer_socks]
             mon = f"127.0.0.1:{monitor.getsockname()[1]}"
+            if "peers" in self.impair:
+                hub = PeerHub(self.impair["peers"],
+                              {v.id: ("127.0.0.1", peer_ports[i]) for i, v in enumerate(self.m.vehicles)},
+                              lockstep=self.m.clock == "lockstep")
+                hub.start()
+                self.hub = hub
             for i, v in enumerate(self.m.vehicles):
-                peers = ",".join(f"127.0.0.1:{p}" for j, p in enumerate(peer_ports) if j != i)
+                if self.hub:
+                    peers = f"127.0.0.1:{self.hub.port}"
+                else:
+                    peers = ",".join(f"127.0.0.1:{p}" for j, p in enumerate(peer_ports) if j != i)
                 argv = ["companion", "--mission", str(mission_file), "--id", str(v.id),
                         "--vehicle", f"udpout://127.0.0.1:{ports[v.id]}", "--peer-fd", str(peer_socks[i].fileno()),
                         "--peers", peers, "--monitor", mon, "--log-dir", str(self.out)]
                 if not self.protocol:
                     argv.append("--no-protocol")
+                if self.hub:
+                    argv.append("--no-peer-wait")  # delayed or lost distances never arrive on the same tick
                 self._spawn(f"companion_v{v.id}", argv, pass_fds=(peer_socks[i].fileno(),))
             for s in peer_socks:
                 s.close()
@@ -157,6 +171,8 @@ class Launcher:
             self._watch(monitor, t_wall0)
         finally:
             self.stop_all()
+            if self.hub:
+                self.hub.stop()
             monitor.close()
             for s in peer_socks:
                 s.close()

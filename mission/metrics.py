@@ -17,9 +17,17 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from companion.frames import ned_to_nwu
+from companion.frames import euler_from_quat, ned_to_nwu
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
+
+
+TILT_LIMIT_RAD = math.radians(30.0)  # the reference parameter set's per-angle clip
+
+
+def tilt_deg(roll_rad: float, pitch_rad: float) -> float:
+    """Angle between the body z axis and the vertical."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll_rad) * math.cos(pitch_rad)))))
 
 
 @dataclass
@@ -31,7 +39,10 @@ class Trace:
     rho_m: list[float] = field(default_factory=list)
     kr_t_s: list[float] = field(default_factory=list)
     kr: list[float] = field(default_factory=list)
-    setpoints: list[tuple[int, tuple[float, ...], float]] = field(default_factory=list)
+    tilt_t_s: list[float] = field(default_factory=list)
+    tilt_deg: list[float] = field(default_factory=list)  # measured tilt from the vertical
+    limit_t_s: list[float] = field(default_factory=list)
+    at_limit: list[bool] = field(default_factory=list)  # commanded roll or pitch at the tilt clip
 
 
 def radius_key(r: float) -> str:
@@ -44,9 +55,24 @@ def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], t
     records, skipped = read_tlog(path)
     codec = Codec(255, 0)
     last_ms = None
+    last_att_ms = last_tgt_ms = -1
     for _, frame in records:
         for m in codec.parse(frame):
-            if m.get_msgId() != MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED or m.get_srcSystem() != system_id:
+            mid = m.get_msgId()
+            if m.get_srcSystem() != system_id:
+                continue
+            if mid == MAV.MAVLINK_MSG_ID_ATTITUDE and m.time_boot_ms > last_att_ms:
+                last_att_ms = m.time_boot_ms
+                trace.tilt_t_s.append(m.time_boot_ms / 1000.0)
+                trace.tilt_deg.append(tilt_deg(m.roll, m.pitch))
+                continue
+            if mid == MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET and m.time_boot_ms > last_tgt_ms:
+                last_tgt_ms = m.time_boot_ms
+                roll, pitch, _ = euler_from_quat(m.q)
+                trace.limit_t_s.append(m.time_boot_ms / 1000.0)
+                trace.at_limit.append(max(abs(roll), abs(pitch)) >= TILT_LIMIT_RAD - 1e-4)
+                continue
+            if mid != MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 continue
             if last_ms is not None and m.time_boot_ms <= last_ms:
                 continue
@@ -124,11 +150,29 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
         "final_altitude_m": {str(v): (tr.pos_m[-1][2] if tr.pos_m else None) for v, tr in sorted(traces.items())},
         "assigned_altitude_m": {str(k): v for k, v in (altitudes_m or {}).items()},
         "arrived_all": spread[smallest] is not None,
+        "peak_tilt_deg": {str(v): _peak(tr, start_s) for v, tr in sorted(traces.items())},
+        "time_at_tilt_limit_s": {str(v): _at_limit(tr, start_s) for v, tr in sorted(traces.items())},
         "sim_time_s": max(0.0, sim_end - start_s),
         "wall_time_s": wall_time_s,
         "failures": failures or [],
         "skipped_bytes": skipped_bytes,
     }
+
+
+def _peak(tr: Trace, start_s: float) -> float | None:
+    vals = [d for t, d in zip(tr.tilt_t_s, tr.tilt_deg) if t >= start_s]
+    return max(vals) if vals else None
+
+
+def _at_limit(tr: Trace, start_s: float) -> float | None:
+    """Time the commanded roll or pitch sat at the clip (sample-and-hold over the setpoint samples)."""
+    if len(tr.limit_t_s) < 2:
+        return None
+    total = 0.0
+    for k in range(len(tr.limit_t_s) - 1):
+        if tr.at_limit[k] and tr.limit_t_s[k] >= start_s:
+            total += tr.limit_t_s[k + 1] - tr.limit_t_s[k]
+    return total
 
 
 def table(metrics: dict) -> str:
