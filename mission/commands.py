@@ -44,6 +44,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
+    __import__("mission.replay", fromlist=["add_replay_parsers"]).add_replay_parsers(sub)  # report/replay/verify
 
 
 def _mission(args: argparse.Namespace):
