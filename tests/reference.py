@@ -117,8 +117,23 @@ def gains_paper(rhos: list[float], protocol: bool) -> list[float]:
     return [1.0 + (r - (sum(rhos) - r) / (n - 1)) / big for r in rhos]
 
 
+def gains_logn(rhos: list[float], gammas: list[float], c: float = 5.0, k_min: float = 0.5,
+               k_max: float = 1.6) -> list[float]:
+    """K_i = clip((1 + c (ln rho_i - mean_{j != i} ln rho_j)) / cos^2 gamma_i, K_min, K_max)."""
+    logs = [math.log(max(r, 1e-3)) for r in rhos]
+    n = len(rhos)
+    out = []
+    for i in range(n):
+        e = logs[i] - (sum(logs) - logs[i]) / (n - 1)
+        c2 = math.cos(gammas[i]) ** 2
+        k = (k_max if 1 + c * e > 0 else k_min) if c2 < 1e-3 else (1 + c * e) / c2
+        out.append(min(max(k, k_min), k_max))
+    return out
+
+
 def simulate(starts: list[tuple[float, float, float]], altitudes: list[float], *, protocol: bool = True,
-             t_end: float = 32.0, goal: tuple[float, float] = (0.0, 0.0), p: RefParams = RefParams()):
+             t_end: float = 32.0, goal: tuple[float, float] = (0.0, 0.0), p: RefParams = RefParams(),
+             law: str = "paper"):
     """Closed loop of N agents from rest at `starts`; returns (t [s since start], rho [N x samples], z)."""
     n = len(starts)
     dt = 1.0 / p.rate_hz
@@ -138,7 +153,10 @@ def simulate(starts: list[tuple[float, float, float]], altitudes: list[float], *
         z_hist[:, k] = [x[6] for x in xs]
         if k == steps:
             break
-        kr = gains_paper(rhos, protocol)
+        if law == "logn" and protocol:
+            kr = gains_logn(rhos, [pol[1] for pol in polars])
+        else:
+            kr = gains_paper(rhos, protocol)
         cmds = [_outer(xs[i], _reference(polars[i], kr[i], p, goal), altitudes[i], p) for i in range(n)]
         state = np.concatenate([np.concatenate([xs[i], polars[i]]) for i in range(n)])
 
