@@ -74,7 +74,7 @@ class Mission:
     airframe: Airframe = field(default_factory=Airframe)
     gains: Gains = field(default_factory=Gains)
     protocol: bool = True
-    law: str = "paper"
+    law: str = "logn"
     logn_c: float = 5.0
     logn_k_min: float = 0.5
     logn_k_max: float = 1.6
@@ -249,7 +249,7 @@ def parse(doc: dict, source: str = "mission") -> Mission:
         airframe=airframe,
         gains=gains,
         protocol=_bool(z, "protocol", "rendezvous", True),
-        law=_str(z, "law", "rendezvous", "paper", ("paper", "logn")),
+        law=_str(z, "law", "rendezvous", "logn", ("paper", "logn")),
         logn_c=_num(z, "logn_c", "rendezvous", 5.0, 0.0, 1000.0, strict_lo=True),
         logn_k_min=k_min,
         logn_k_max=k_max,

@@ -34,7 +34,7 @@ def run_cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
 def paper_runs(tmp_path_factory):
     """The paper scenario in lockstep, with and without the protocol (one `--compare` run)."""
     out = tmp_path_factory.mktemp("paper")
-    proc = run_cli("run", "--compare", "--quiet", "--out", str(out))
+    proc = run_cli("run", "--compare", "--law", "paper", "--quiet", "--out", str(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out, proc.stdout
 
@@ -178,7 +178,8 @@ def test_bad_mission_file_exits_2_naming_the_field(tmp_path):
 @pytest.mark.parametrize("n", [5, 10])
 def test_random_missions_complete(tmp_path, n):
     """N = 5 and N = 10 random missions arrive with the protocol; spreads are reported in metrics.json."""
-    proc = run_cli("run", "--uavs", str(n), "--seed", "3", "--quiet", "--out", str(tmp_path / "r"), timeout=400)
+    proc = run_cli("run", "--uavs", str(n), "--seed", "3", "--law", "paper", "--quiet", "--out", str(tmp_path / "r"),
+                   timeout=400)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     m = _metrics(tmp_path / "r")
     assert m["uavs"] == list(range(1, n + 1))
@@ -188,7 +189,8 @@ def test_random_missions_complete(tmp_path, n):
 
 def test_realtime_1x_arrives_together(tmp_path):
     """Real time at 1x (about 31 s of wall time): spread at 0.1 m <= 50 ms."""
-    proc = run_cli("run", "--clock", "realtime", "--quiet", "--out", str(tmp_path / "rt"), timeout=200)
+    proc = run_cli("run", "--clock", "realtime", "--law", "paper", "--quiet", "--out", str(tmp_path / "rt"),
+                   timeout=200)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     m = _metrics(tmp_path / "rt")
     assert m["clock"] == "realtime"

@@ -1,0 +1,111 @@
+"""Law comparison: paper (eq 37) vs logn, per scenario and link condition, from three independent computations
+measured side by side in one run: the full MAVLink stack (`rendezvous run`, lockstep, processes + UDP), the
+in-process batch mode (same cores, no sockets) and, on ideal links, the scipy reference of tests/reference.py.
+
+Run: .venv/bin/python bench/laws.py [--seeds 5] [--quick] [--json bench/laws.json]
+Prints a table: spread at 0.1 m (ms), mean arrival (s), peak tilt (deg) and time at the tilt limit (s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from mission.batch import Batch  # noqa: E402
+from mission.impair import Impairment  # noqa: E402
+from mission.spec import load, random_mission  # noqa: E402
+
+LOSSY = "peers:loss=0.3,delay=100ms,seed=7"
+
+
+def stack(law: str, scenario: tuple[str, int], lossy: bool) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        args = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--law", law, "--out", d]
+        if scenario[0] == "n10":
+            args += ["--uavs", "10", "--seed", str(scenario[1])]
+        if lossy:
+            args += ["--impair", LOSSY]
+        subprocess.run(args, check=False, capture_output=True, timeout=900)
+        return json.loads((Path(d) / "metrics.json").read_text())
+
+
+def batch(law: str, scenario: tuple[str, int], lossy: bool) -> dict:
+    m = replace(load(), law=law)
+    if scenario[0] == "n10":
+        m = random_mission(m, 10, scenario[1])
+    imp = Impairment(loss=0.3, delay_s=0.1, seed=7) if lossy else None
+    return Batch(m, peer_impairment=imp).run()
+
+
+def reference(law: str, scenario: tuple[str, int]) -> float | None:
+    import reference as ref
+
+    m = load() if scenario[0] == "paper" else random_mission(load(), 10, scenario[1])
+    ts, rho, _ = ref.simulate([v.start_m for v in m.vehicles], [v.altitude_m for v in m.vehicles], law=law,
+                              t_end=30.0)
+    t = [ref.crossing(ts, r, 0.1) for r in rho]
+    return None if None in t else max(t) - min(t)
+
+
+def summary(runs: list[dict]) -> dict:
+    spreads = [r["spread_s"]["0.1"] for r in runs]
+    ok = [s for s in spreads if s is not None]
+    return {
+        "spread_ms": statistics.mean(ok) * 1e3 if len(ok) == len(spreads) else None,
+        "mean_arrival_s": statistics.mean(r["mean_arrival_s"]["0.1"] for r in runs if r["mean_arrival_s"]["0.1"]),
+        "peak_tilt_deg": max(max(v for v in r["peak_tilt_deg"].values() if v) for r in runs),
+        "at_limit_s": statistics.mean(max(v for v in r["time_at_tilt_limit_s"].values() if v is not None)
+                                      for r in runs),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="batch + reference only (no processes)")
+    ap.add_argument("--no-reference-n10", action="store_true", help="skip the (slow) scipy reference for N = 10")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "laws.json")
+    a = ap.parse_args()
+    scenarios = {"paper": [("paper", 0)], "n10": [("n10", s) for s in range(1, a.seeds + 1)]}
+    rows = []
+    for name, group in scenarios.items():
+        for lossy in (False, True):
+            for law in ("paper", "logn"):
+                row = {"scenario": name, "link": "30% loss, 100 ms" if lossy else "ideal", "law": law}
+                row["batch"] = summary([batch(law, sc, lossy) for sc in group])
+                if not a.quick:
+                    row["stack"] = summary([stack(law, sc, lossy) for sc in group])
+                if not lossy and not (name == "n10" and a.no_reference_n10):
+                    refs = [reference(law, sc) for sc in group]
+                    row["reference_spread_ms"] = statistics.mean(refs) * 1e3 if None not in refs else None
+                rows.append(row)
+                print(_fmt(row), flush=True)
+    a.json.write_text(json.dumps(rows, indent=2))
+    print(f"wrote {a.json}")
+    return 0
+
+
+def _fmt(row: dict) -> str:
+    def f(v, p=2):
+        return "-" if v is None else f"{v:.{p}f}"
+
+    st = row.get("stack", {})
+    b = row["batch"]
+    return (f"{row['scenario']:>6} | {row['link']:>16} | {row['law']:>5} | spread ms: stack {f(st.get('spread_ms'))}"
+            f" batch {f(b['spread_ms'])} ref {f(row.get('reference_spread_ms'))} | mean arrival "
+            f"{f(st.get('mean_arrival_s', b['mean_arrival_s']))} s | peak tilt "
+            f"{f(st.get('peak_tilt_deg', b['peak_tilt_deg']), 1)} deg | at limit "
+            f"{f(st.get('at_limit_s', b['at_limit_s']))} s")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
