@@ -159,6 +159,7 @@ class CompanionApp:
             self.close()
 
     def close(self) -> None:
+        self.core.codec.close()
         for lg in (self.vlog, self.plog, self.mlog):
             if lg:
                 lg.close()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 from . import rendezvous as rv
@@ -53,6 +54,8 @@ class CompanionConfig:
     land_after_s: float | None = None  # after arrival; None = hold forever
     psi_d_rad: float = 0.0
     setpoints_before_offboard: int = 5
+    signing_key: bytes | None = None  # MAVLink 2 signing on the vehicle and peer links
+    signing_stamp_file: str | None = None
     command_retry_s: float = 0.5
 
 
@@ -77,7 +80,8 @@ class Companion:
 
     def __init__(self, cfg: CompanionConfig) -> None:
         self.cfg = cfg
-        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT)
+        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key,
+                           Path(cfg.signing_stamp_file) if cfg.signing_stamp_file else None)
         self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
         self.tel = Telemetry()
         self.phase = "CONNECTING"

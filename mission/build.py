@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from companion.autopilot import CompanionConfig
+from companion.link.signing import load_key
 from companion.rendezvous import LognParams, UnicycleGains
 from companion.translation import TranslationGains, VehicleModel
 from simlink.attitude import AttitudeGains
@@ -20,14 +21,25 @@ def sim_airframe(m: Mission) -> Airframe:
                     jr_kgm2=a.jr_kgm2, g_mps2=a.g_mps2)
 
 
+def signing_key(m: Mission) -> bytes | None:
+    """The mission's signing key (None: signing off). Raises KeyError_ with one line."""
+    return load_key(m.key_file) if m.key_file else None
+
+
+def _stamp_file(m: Mission, role: str) -> str | None:
+    return f"{m.key_file}.{role}.stamp" if m.key_file else None
+
+
 def vehicle_configs(m: Mission) -> list[VehicleConfig]:
     """One simulated vehicle per mission vehicle, instance = id - 1 (system id = id), spawned at its start."""
     af = sim_airframe(m)
+    key = signing_key(m)
     gains = AttitudeGains(*m.gains.attitude_poles)
     return [
         VehicleConfig(instance=v.id - 1, airframe=af, attitude_gains=gains, spawn_pos_nwu_m=v.start_m,
                       physics_rate_hz=m.rates.physics_hz, attitude_rate_hz=m.rates.attitude_hz,
-                      telemetry_rate_hz=m.rates.control_hz)
+                      telemetry_rate_hz=m.rates.control_hz, signing_key=key,
+                      signing_stamp_file=_stamp_file(m, f"sitl-v{v.id}"))
         for v in m.vehicles
     ]
 
@@ -57,4 +69,6 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
         arrival_radius_m=min(m.radii_m),
         land_after_s=m.land_after_s,
+        signing_key=signing_key(m),
+        signing_stamp_file=_stamp_file(m, f"companion-v{v.id}"),
     )

@@ -81,12 +81,14 @@ def _sitl_from_mission(args: argparse.Namespace) -> int:
     from simlink.vehicle import VehicleCore
     from simlink.world import ClockConfig, World
 
+    from companion.link.signing import KeyError_
+
     try:
         m = load(args.mission)
-    except MissionError as exc:
+        cfgs = vehicle_configs(m)
+    except (MissionError, KeyError_) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    cfgs = vehicle_configs(m)
     world = World([VehicleCore(c) for c in cfgs],
                   ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz,
                               expect=args.expect))

@@ -25,6 +25,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--no-peer-wait", action="store_true",
                    help="lockstep: do not wait for the peers' same-tick distances (impaired peer links)")
     c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
+    c.add_argument("--key", type=Path, help="MAVLink 2 signing key file (overrides the mission's)")
     c.set_defaults(func=cmd_companion)
 
     r = sub.add_parser("run", help="simulator + one companion per UAV; prints results, writes logs and plots")
@@ -41,14 +42,45 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="impair a link, e.g. peers:loss=0.3,delay=100ms,jitter=5ms,dup=0.01,reorder=0.05,seed=1")
     r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
     r.add_argument("--quiet", action="store_true", help="no live progress")
+    r.add_argument("--key", type=Path, help="sign every link with this key file (see `rendezvous keygen`)")
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
     __import__("mission.replay", fromlist=["add_replay_parsers"]).add_replay_parsers(sub)  # report/replay/verify
 
 
+    k = sub.add_parser("keygen", help="write a new 32-byte MAVLink signing key (mode 600)")
+    k.add_argument("path", type=Path)
+    k.set_defaults(func=cmd_keygen)
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from companion.link.signing import keygen
+
+    try:
+        p = keygen(args.path)
+    except FileExistsError:
+        print(f"error: {args.path} exists; refusing to overwrite a key", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {args.path}: {exc.strerror}", file=sys.stderr)
+        return 2
+    print(f"wrote {p} (32-byte key, mode 600)")
+    return 0
+
+
 def _mission(args: argparse.Namespace):
+    """The mission of the command line, with --key applied and the key checked (errors are one line)."""
+    from companion.link.signing import KeyError_, load_key
+
     m = load(getattr(args, "mission", None))
+    if getattr(args, "key", None):
+        m = replace(m, key_file=str(args.key.resolve()))
+    if m.key_file:
+        try:
+            load_key(m.key_file)
+        except KeyError_ as exc:
+            raise MissionError(str(exc)) from None
     return m
 
 

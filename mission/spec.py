@@ -82,6 +82,7 @@ class Mission:
     peer_timeout_s: float = 1.0
     vehicle_base_port: int = 0
     peer_base_port: int = 0
+    key_file: str | None = None  # MAVLink 2 signing on every link when set
 
     @property
     def ids(self) -> list[int]:
@@ -156,7 +157,9 @@ def _str(d: dict, key: str, path: str, default: str, choices: tuple[str, ...] | 
 # ----------------------------------------------------------------------- parsing
 def parse(doc: dict, source: str = "mission") -> Mission:
     """Validate a TOML document and build the Mission."""
-    _table(doc, source, {"mission", "clock", "rates", "airframe", "gains", "rendezvous", "ports", "vehicles"})
+    _table(doc, source, {"mission", "clock", "rates", "airframe", "gains", "rendezvous", "ports", "vehicles",
+                         "security"})
+    sec = _table(doc.get("security", {}), "security", {"key_file"})
     m = _table(doc.get("mission", {}), "mission",
                {"name", "goal_xy_m", "start_s", "time_limit_s", "radii_m", "land_after_s", "out_dir"})
     c = _table(doc.get("clock", {}), "clock", {"mode", "speedup"})
@@ -257,6 +260,7 @@ def parse(doc: dict, source: str = "mission") -> Mission:
         peer_timeout_s=_num(z, "peer_timeout_s", "rendezvous", 1.0, 0.0, 3600.0, strict_lo=True),
         vehicle_base_port=vbase,
         peer_base_port=pbase,
+        key_file=_str(sec, "key_file", "security", "") or None,
     )
 
 
@@ -277,9 +281,12 @@ def load(path: str | Path | None = None) -> Mission:
     except tomllib.TOMLDecodeError as exc:
         raise MissionError(f"{source}: invalid TOML: {exc}") from None
     try:
-        return parse(doc, source)
+        m = parse(doc, source)
     except MissionError as exc:
         raise MissionError(f"{source}: {exc}") from None
+    if m.key_file and path is not None and not Path(m.key_file).is_absolute():
+        m = replace(m, key_file=str((Path(path).parent / m.key_file).resolve()))  # relative to the mission file
+    return m
 
 
 def random_mission(base: Mission, n: int, seed: int) -> Mission:
@@ -322,6 +329,8 @@ def to_toml(m: Mission) -> str:
               f"logn_aging = {val(m.logn_aging)}",
               f"peer_timeout_s = {val(m.peer_timeout_s)}", "", "[ports]",
               f"vehicle_base = {m.vehicle_base_port}", f"peer_base = {m.peer_base_port}"]
+    if m.key_file:
+        lines += ["", "[security]", f"key_file = {val(m.key_file)}"]
     for v in m.vehicles:
         lines += ["", "[[vehicles]]", f"id = {v.id}", f"start_m = {val(v.start_m)}", f"altitude_m = {val(v.altitude_m)}",
                   f"heading_deg = {val('goal' if v.heading_deg is None else v.heading_deg)}"]

@@ -150,6 +150,8 @@ class SitlServer:
             self.close()
 
     def close(self) -> None:
+        for v in self.world.vehicles:
+            v.codec.close()
         if self.logs:
             for lg in self.logs:
                 lg.close()

@@ -12,6 +12,7 @@ import math
 import struct
 from collections import Counter
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from companion.frames import (
@@ -72,6 +73,8 @@ class VehicleConfig:
     attitude_rate_hz: float = 500.0
     telemetry_rate_hz: float = 50.0
     offboard_loss_timeout_s: float = 1.0
+    signing_key: bytes | None = None  # MAVLink 2 signing: sign everything, accept unsigned HEARTBEAT only
+    signing_stamp_file: str | None = None
     failsafe_hold_s: float = 2.0
     land_speed_mps: float = 0.7
     max_tilt_internal_rad: float = math.radians(20.0)
@@ -101,7 +104,8 @@ class VehicleCore:
 
     def __init__(self, cfg: VehicleConfig) -> None:
         self.cfg = cfg
-        self.codec = Codec(cfg.system_id, 1)
+        self.codec = Codec(cfg.system_id, 1, cfg.signing_key,
+                           Path(cfg.signing_stamp_file) if cfg.signing_stamp_file else None)
         self.model = Model(cfg.airframe)
         x, y, z = cfg.spawn_pos_nwu_m
         self.state: State = (0.0, 0.0, 0.0, 0.0, cfg.spawn_yaw_rad, 0.0, z, 0.0, x, 0.0, y, 0.0)

@@ -7,9 +7,12 @@ and keeps globals). Each UDP datagram is parsed on its own: a truncated frame ne
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from .signing import Signer, Verifier
 
 MAV = mavlink2
 MAVLinkMessage = mavlink2.MAVLink_message
@@ -18,11 +21,18 @@ MAVLinkMessage = mavlink2.MAVLink_message
 class Codec:
     """Packs outgoing messages with a rolling sequence number and parses incoming datagrams robustly."""
 
-    def __init__(self, system_id: int, component_id: int) -> None:
+    def __init__(self, system_id: int, component_id: int, key: bytes | None = None,
+                 stamp_file: Path | None = None) -> None:
         self.system_id = system_id
         self.component_id = component_id
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        self.signer = Signer(key, state_file=stamp_file) if key is not None else None
+        self.verifier = Verifier(key) if key is not None else None
+        if self.signer is not None:
+            self._mav.signing.secret_key = key
+            self._mav.signing.sign_outgoing = True
+            self._mav.signing.link_id = self.signer.link_id
         self._rx = mavlink2.MAVLink(None)
         self._rx.robust_parsing = True
         self.dropped: Counter[str] = Counter()
@@ -34,7 +44,9 @@ class Codec:
         return self._mav
 
     def pack(self, msg: MAVLinkMessage) -> bytes:
-        """Serialise one message as a MAVLink 2 frame and advance the sequence number."""
+        """Serialise one message as a MAVLink 2 frame (signed when a key is set), advance the sequence number."""
+        if self.signer is not None:
+            self._mav.signing.timestamp = self.signer.next_stamp()
         frame = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(frame)
@@ -50,6 +62,10 @@ class Codec:
         """All valid MAVLink 2 messages in one datagram, in order; bad bytes are counted in `dropped`."""
         self._reset_rx()
         out: list[MAVLinkMessage] = []
+        if self.verifier is not None:
+            datagram = self._verified(datagram)
+            if not datagram:
+                return out
         try:
             msgs = self._rx.parse_buffer(datagram) or []
         except Exception as exc:  # pymavlink raises on some malformed headers even in robust mode
@@ -71,6 +87,28 @@ class Codec:
             self.dropped["truncated"] += 1
         self.received += len(out)
         return out
+
+
+    def _verified(self, datagram: bytes) -> bytes:
+        """Only the frames that pass the signing policy; every other frame is counted by reason."""
+        assert self.verifier is not None
+        frames = split_frames(datagram)
+        rest = len(datagram) - sum(len(f) for f in frames)
+        if rest:
+            self.dropped["bad_data"] += 1
+        keep = []
+        for f in frames:
+            reason = self.verifier.check(f)
+            if reason is None:
+                keep.append(f)
+            else:
+                self.dropped[reason] += 1
+        return b"".join(keep)
+
+    def close(self) -> None:
+        """Persist the signing clock (so a restart never reuses a time stamp)."""
+        if self.signer is not None:
+            self.signer.save()
 
 
 def frames_of(msgs: list[MAVLinkMessage]) -> list[bytes]:

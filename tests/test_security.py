@@ -1,0 +1,187 @@
+"""MAVLink 2 signing: keys, the verifier's policy, the vehicle and companion behind it, and a signed run."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.link.codec import Codec, split_frames
+from companion.link.signing import KeyError_, Signer, Verifier, keygen, load_key, wall_stamp
+from companion.link.tlog import read_tlog
+
+KEY = bytes(range(32))
+
+
+def _signed(key: bytes, sysid: int, msg_factory, stamp: int | None = None) -> bytes:
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=191)
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = wall_stamp() if stamp is None else stamp
+    return bytes(msg_factory(mav).pack(mav))
+
+
+def test_keygen_writes_private_key_and_refuses_overwrite(tmp_path):
+    p = keygen(tmp_path / "k")
+    assert oct(p.stat().st_mode & 0o777) == "0o600"
+    assert len(load_key(p)) == 32
+    with pytest.raises(FileExistsError):
+        keygen(p)
+    os.chmod(p, 0o644)
+    with pytest.raises(KeyError_, match="readable by others"):
+        load_key(p)
+
+
+def test_verifier_policy():
+    v = Verifier(KEY)
+    nvf = lambda m: m.named_value_float_encode(1, b"rho", 2.0)  # noqa: E731
+    good = _signed(KEY, 2, nvf)
+    assert v.check(good) is None
+    assert v.check(good) == "replayed"
+    assert v.check(_signed(bytes(32), 2, nvf)) == "bad_signature"
+    unsigned = bytes(mavlink2.MAVLink(None, 2, 1).named_value_float_encode(1, b"rho", 2.0).pack(
+        mavlink2.MAVLink(None, 2, 1)))
+    assert v.check(unsigned) == "unsigned"
+    hb = mavlink2.MAVLink(None, 2, 1)
+    assert v.check(bytes(hb.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(hb))) is None  # PX4 allows unsigned HEARTBEAT
+    old = _signed(KEY, 3, nvf, stamp=wall_stamp() - 120 * 100_000)
+    assert v.check(old) == "replayed"  # a new stream that starts two minutes in the past: a captured replay
+    tampered = bytearray(_signed(KEY, 2, nvf))
+    tampered[14] ^= 0x40
+    assert v.check(bytes(tampered)) == "bad_signature"
+
+
+def test_forged_far_future_frame_does_not_lock_out_the_genuine_stream():
+    """pymavlink records a stream's stamp before checking the signature; ours checks first."""
+    v = Verifier(KEY)
+    nvf = lambda m: m.named_value_float_encode(1, b"rho", 2.0)  # noqa: E731
+    assert v.check(_signed(KEY, 2, nvf)) is None
+    forged = _signed(os.urandom(32), 2, nvf, stamp=wall_stamp() + 10**12)
+    forged = forged[:-13] + _signed(KEY, 2, nvf)[-13:-6] + forged[-6:]  # genuine-looking link id + future stamp
+    assert v.check(forged) == "bad_signature"
+    time.sleep(0.001)
+    assert v.check(_signed(KEY, 2, nvf)) is None  # the genuine stream still flows
+
+
+def test_signing_stamp_survives_restart_even_if_clock_steps_back(tmp_path, monkeypatch):
+    state = tmp_path / "stamp"
+    s1 = Signer(KEY, state_file=state)
+    last = max(s1.next_stamp() for _ in range(5))
+    s1.save()
+    import companion.link.signing as sg
+
+    monkeypatch.setattr(sg, "wall_stamp", lambda now_s=None: 1)  # the clock went back to 2015
+    s2 = Signer(KEY, state_file=state)
+    assert s2.next_stamp() > last
+
+
+def _vehicle(key):
+    from simlink.vehicle import VehicleConfig, VehicleCore
+
+    return VehicleCore(VehicleConfig(instance=0, signing_key=key))
+
+
+def _acks(frames: list[tuple[bytes, object]]) -> list:
+    c = Codec(255, 0)
+    return [m for f, _ in frames for m in c.parse(f) if m.get_type() == "COMMAND_ACK"]
+
+
+def test_vehicle_obeys_only_the_key_holder():
+    v = _vehicle(KEY)
+    arm = lambda m: m.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # noqa: E731
+    gcs = mavlink2.MAVLink(None, 245, 190)
+    v.receive(bytes(arm(gcs).pack(gcs)), ("x", 1), 0.0)
+    v.receive(_signed(os.urandom(32), 245, arm), ("x", 1), 0.0)
+    assert not v.armed and _acks(v.take_outbox()) == []  # nothing acknowledged, nothing changed
+    assert v.codec.dropped["unsigned"] == 1 and v.codec.dropped["bad_signature"] == 1
+    v.receive(_signed(KEY, 245, arm), ("x", 1), 0.0)
+    assert v.armed
+    out = v.take_outbox()
+    assert _acks(out)[0].result == 0
+    assert all(f[2] & 1 for f, _ in out)  # its replies are signed
+
+
+def test_companion_accepts_only_signed_distances_from_mission_ids():
+    from companion.autopilot import Companion, CompanionConfig
+
+    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), signing_key=KEY))
+    nvf = lambda m: m.named_value_float_encode(100, b"rho", 7.0)  # noqa: E731
+    u = mavlink2.MAVLink(None, 2, 191)
+    assert c.on_peer_datagram(bytes(nvf(u).pack(u))) == 0
+    assert c.on_peer_datagram(_signed(KEY, 9, nvf)) == 0  # signed, but not a vehicle of the mission
+    assert c.on_peer_datagram(_signed(KEY, 2, nvf)) == 1
+    assert c.peers.fresh(100) == {2: 7.0}
+    assert c.codec.dropped["unsigned"] == 1 and c.peers.dropped["unknown_sender"] == 1
+
+
+def test_signed_run_signs_every_link_and_rejects_unsigned(tmp_path):
+    """A full signed run arrives; every frame recorded on every link is signed; an unsigned ARM sent to the
+    running simulator is not acknowledged."""
+    key = keygen(tmp_path / "key")
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--quiet", "--key", str(key), "--out",
+                           str(out)], capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["arrived_all"] and m["spread_s"]["0.1"] <= 0.001
+    counted = 0
+    for log in out.glob("*.tlog"):
+        records, skipped = read_tlog(log)
+        assert skipped == 0
+        for _, frame in records:
+            assert frame[2] & 1, (log.name, frame[:12].hex())
+            counted += 1
+    assert counted > 10000
+
+
+def test_running_signed_simulator_ignores_unsigned_commands(tmp_path):
+    key = keygen(tmp_path / "key")
+    mission = tmp_path / "m.toml"
+    mission.write_text(f'[security]\nkey_file = "{key}"\n[[vehicles]]\nid = 1\nstart_m = [0, 0, 0]\n'
+                       'altitude_m = 1.0\n[clock]\nmode = "realtime"\n')
+    ports = tmp_path / "ports.json"
+    p = subprocess.Popen([sys.executable, "-m", "mission.cli", "sitl", "--mission", str(mission), "--ports-file",
+                          str(ports)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        deadline = time.monotonic() + 20
+        while not ports.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        port = json.loads(ports.read_text())["vehicles"][0]["port"]
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(0.2)
+        gcs = mavlink2.MAVLink(None, 245, 190)
+        for _ in range(20):
+            # an unsigned HEARTBEAT is allowed (PX4 does too): it makes us a peer that receives telemetry
+            s.sendto(bytes(gcs.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(gcs)), ("127.0.0.1", port))
+            s.sendto(bytes(gcs.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)),
+                     ("127.0.0.1", port))
+            time.sleep(0.05)
+        c = Codec(255, 0)
+        armed = acks = hb = 0
+        t_end = time.monotonic() + 2.5
+        while time.monotonic() < t_end:
+            try:
+                data = s.recv(65535)
+            except TimeoutError:
+                continue
+            for f in split_frames(data):
+                assert f[2] & 1  # everything the vehicle sends is signed
+            for msg in c.parse(data):
+                if msg.get_type() == "COMMAND_ACK":
+                    acks += 1
+                if msg.get_type() == "HEARTBEAT":
+                    hb += 1
+                    armed += bool(msg.base_mode & 128)
+        assert hb >= 2 and armed == 0 and acks == 0
+    finally:
+        s.close()
+        p.terminate()
+        p.wait(timeout=10)
