@@ -6,11 +6,12 @@ accelerations (the outer loop produces angles only). Poles at -d1, -d2 per axis:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.frames import wrap_pi
 
-from .dynamics import Model, State
+from .dynamics import Model, State, _rk4
 
 
 @dataclass(frozen=True)
@@ -40,3 +41,44 @@ def attitude_control(
     u3 = (-model.a3 * p * r - model.a4 * p * om - k1 * (s[2] - theta_d) - k2 * q) / model.b2
     u4 = (-model.a5 * p * q - k1 * wrap_pi(s[4] - psi_d) - k2 * r) / model.b3
     return u2, u3, u4
+
+
+def fly_attitude(
+    model: Model, gains: AttitudeGains, s: State, inputs: tuple[float, float, float, float], u1: float,
+    phi_d: float, theta_d: float, psi_d: float, tick: int, steps: int, inner_every: int, dt: float,
+    last_setpoint_s: float, loss_timeout_s: float,
+) -> tuple[State, tuple[float, float, float, float], int, bool]:
+    """Fused OFFBOARD loop: up to `steps` physics steps tracking one attitude setpoint (the hot path).
+
+    Per step, exactly as VehicleCore's generic path: the offboard-loss check at the step's start
+    time (tick * dt), the inner loop on ticks divisible by `inner_every` (eqs 25-27 with the thrust `u1`),
+    then RK4. Stops early before a step whose supervisor would act (offboard loss) and after a step that
+    touches the ground (z <= 0), so the caller's generic path handles both.
+    Returns (state, inputs, tick, touched ground).
+    """
+    a1, a2, a3, a4, a5 = model.a1, model.a2, model.a3, model.a4, model.a5
+    b1, b2, b3 = model.b1, model.b2, model.b3
+    om, inv_m, g = model.omega_r, model.inv_m, model.g
+    k1, k2 = gains.k1, gains.k2
+    na1, na3, na5 = -a1, -a3, -a5
+    pi, two_pi = math.pi, 2.0 * math.pi
+    u1_, u2, u3, u4 = inputs
+    bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1_ * inv_m
+    rk4 = _rk4
+    end = tick + steps
+    while tick < end:
+        if tick * dt - last_setpoint_s > loss_timeout_s:
+            break  # the supervisor fails safe at this step: the generic path runs it
+        phi, p, th, q, psi, r, z, vz, x, vx, y, vy = s
+        if tick % inner_every == 0:
+            # attitude_control(), inlined: same operations, same order
+            u2 = (na1 * q * r + a2 * q * om - k1 * (phi - phi_d) - k2 * p) / b1
+            u3 = (na3 * p * r - a4 * p * om - k1 * (th - theta_d) - k2 * q) / b2
+            u4 = (na5 * p * q - k1 * ((psi - psi_d + pi) % two_pi - pi) - k2 * r) / b3
+            u1_ = u1
+            bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1 * inv_m
+        s = rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt)
+        tick += 1
+        if s[6] <= 0.0:
+            return s, (u1_, u2, u3, u4), tick, True
+    return s, (u1_, u2, u3, u4), tick, False

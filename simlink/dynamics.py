@@ -4,7 +4,8 @@ Frame: the paper's, x north, y west, z up. State order (paper): phi, phi', theta
 z, z', x, x', y, y'. Inputs: U1 total thrust [N], U2..U4 the roll/pitch/yaw inputs of eq 2.
 
 Implementation chosen by measurement (see bench/ and the README): scalar Python floats with the derivative
-inlined cost ~20 us per RK4 step, small numpy arrays ~25x more for one vehicle.
+inlined cost ~20 us per RK4 step, small numpy arrays ~25x more for one vehicle; the hand-inlined `_rk4` on
+local floats ~5 us (bench/run.py measures all three).
 """
 
 from __future__ import annotations
@@ -80,15 +81,75 @@ class Model:
         )
 
     def rk4(self, s: State, u1: float, u2: float, u3: float, u4: float, dt: float) -> State:
-        """One classical Runge-Kutta step with the inputs held over the step."""
-        d = self.derivative
-        k1 = d(s, u1, u2, u3, u4)
-        h = 0.5 * dt
-        k2 = d(tuple(a + h * b for a, b in zip(s, k1, strict=False)), u1, u2, u3, u4)  # type: ignore[arg-type]
-        k3 = d(tuple(a + h * b for a, b in zip(s, k2, strict=False)), u1, u2, u3, u4)  # type: ignore[arg-type]
-        k4 = d(tuple(a + dt * b for a, b in zip(s, k3, strict=False)), u1, u2, u3, u4)  # type: ignore[arg-type]
-        c = dt / 6.0
-        return tuple(  # type: ignore[return-value]
-            a + c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=False)
-        )
+        """One classical Runge-Kutta step with the inputs held over the step.
+
+        Hand-inlined on local floats (no tuples, zips or calls per stage): the same operations in the same
+        order as four `derivative` calls, so the result is bit-identical to the textbook form, ~2.5x faster.
+        """
+        phi, p, th, q, psi, r, z, vz, x, vx, y, vy = s
+        return _rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, self.a1, self.a2, self.a3, self.a4, self.a5,
+                    self.omega_r, self.b1 * u2, self.b2 * u3, self.b3 * u4, u1 * self.inv_m, self.g, dt)
+
+
+def _rk4(phi: float, p: float, th: float, q: float, psi: float, r: float, z: float, vz: float, x: float,
+         vx: float, y: float, vy: float, a1: float, a2: float, a3: float, a4: float, a5: float, om: float,
+         bu2: float, bu3: float, bu4: float, f: float, g: float, dt: float) -> State:
+    """RK4 of eq 2 on scalars: bu2..bu4 = b1 U2, b2 U3, b3 U4 and f = U1 / m (held over the step)."""
+    cos, sin = math.cos, math.sin
+    h = 0.5 * dt
+    # k1 = derivative(s)
+    cphi, sphi, cth, sth, cpsi, spsi = cos(phi), sin(phi), cos(th), sin(th), cos(psi), sin(psi)
+    k1p = a1 * q * r - a2 * q * om + bu2
+    k1q = a3 * p * r + a4 * p * om + bu3
+    k1r = a5 * p * q + bu4
+    k1vz = -g + cphi * cth * f
+    k1vx = (cphi * sth * cpsi + sphi * spsi) * f
+    k1vy = (cphi * sth * spsi - sphi * cpsi) * f
+    # k2 = derivative(s + h k1)
+    phi2, p2, th2, q2, psi2, r2 = phi + h * p, p + h * k1p, th + h * q, q + h * k1q, psi + h * r, r + h * k1r
+    vz2, vx2, vy2 = vz + h * k1vz, vx + h * k1vx, vy + h * k1vy
+    cphi, sphi, cth, sth, cpsi, spsi = cos(phi2), sin(phi2), cos(th2), sin(th2), cos(psi2), sin(psi2)
+    k2p = a1 * q2 * r2 - a2 * q2 * om + bu2
+    k2q = a3 * p2 * r2 + a4 * p2 * om + bu3
+    k2r = a5 * p2 * q2 + bu4
+    k2vz = -g + cphi * cth * f
+    k2vx = (cphi * sth * cpsi + sphi * spsi) * f
+    k2vy = (cphi * sth * spsi - sphi * cpsi) * f
+    # k3 = derivative(s + h k2)
+    phi3, p3, th3, q3, psi3, r3 = (phi + h * p2, p + h * k2p, th + h * q2, q + h * k2q, psi + h * r2,
+                                   r + h * k2r)
+    vz3, vx3, vy3 = vz + h * k2vz, vx + h * k2vx, vy + h * k2vy
+    cphi, sphi, cth, sth, cpsi, spsi = cos(phi3), sin(phi3), cos(th3), sin(th3), cos(psi3), sin(psi3)
+    k3p = a1 * q3 * r3 - a2 * q3 * om + bu2
+    k3q = a3 * p3 * r3 + a4 * p3 * om + bu3
+    k3r = a5 * p3 * q3 + bu4
+    k3vz = -g + cphi * cth * f
+    k3vx = (cphi * sth * cpsi + sphi * spsi) * f
+    k3vy = (cphi * sth * spsi - sphi * cpsi) * f
+    # k4 = derivative(s + dt k3)
+    phi4, p4, th4, q4, psi4, r4 = (phi + dt * p3, p + dt * k3p, th + dt * q3, q + dt * k3q, psi + dt * r3,
+                                   r + dt * k3r)
+    vz4, vx4, vy4 = vz + dt * k3vz, vx + dt * k3vx, vy + dt * k3vy
+    cphi, sphi, cth, sth, cpsi, spsi = cos(phi4), sin(phi4), cos(th4), sin(th4), cos(psi4), sin(psi4)
+    k4p = a1 * q4 * r4 - a2 * q4 * om + bu2
+    k4q = a3 * p4 * r4 + a4 * p4 * om + bu3
+    k4r = a5 * p4 * q4 + bu4
+    k4vz = -g + cphi * cth * f
+    k4vx = (cphi * sth * cpsi + sphi * spsi) * f
+    k4vy = (cphi * sth * spsi - sphi * cpsi) * f
+    c = dt / 6.0
+    # (phi, p, th, q, psi, r, z, vz, x, vx, y, vy)' = (p, k.p, q, k.q, r, k.r, vz, k.vz, vx, k.vx, vy, k.vy)
+    return (
+        phi + c * (p + 2.0 * p2 + 2.0 * p3 + p4),
+        p + c * (k1p + 2.0 * k2p + 2.0 * k3p + k4p),
+        th + c * (q + 2.0 * q2 + 2.0 * q3 + q4),
+        q + c * (k1q + 2.0 * k2q + 2.0 * k3q + k4q),
+        psi + c * (r + 2.0 * r2 + 2.0 * r3 + r4),
+        r + c * (k1r + 2.0 * k2r + 2.0 * k3r + k4r),
+        z + c * (vz + 2.0 * vz2 + 2.0 * vz3 + vz4),
+        vz + c * (k1vz + 2.0 * k2vz + 2.0 * k3vz + k4vz),
+        x + c * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4),
+        vx + c * (k1vx + 2.0 * k2vx + 2.0 * k3vx + k4vx),
+        y + c * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4),
+        vy + c * (k1vy + 2.0 * k2vy + 2.0 * k3vy + k4vy),
+    )

@@ -25,7 +25,7 @@ from companion.frames import (
 )
 from companion.link.codec import MAV, Codec, MAVLinkMessage
 
-from .attitude import AttitudeGains, attitude_control
+from .attitude import AttitudeGains, attitude_control, fly_attitude
 from .dynamics import Airframe, Model, State
 
 # PX4 custom modes: custom_mode = main << 16 | sub << 24
@@ -368,19 +368,43 @@ class VehicleCore:
 
     # ------------------------------------------------------------- physics
     def advance(self, period_s: float) -> None:
-        """Integrate physics over `period_s` (RK4 at the physics rate, inner loop at the attitude rate)."""
+        """Integrate physics over `period_s` (RK4 at the physics rate, inner loop at the attitude rate).
+
+        Flying OFFBOARD (the hot path) runs in `fly_attitude`, a fused loop on local floats; every other
+        case, and the steps where the supervisor acts or the vehicle touches the ground, take the generic
+        per-step path. Both do the same operations in the same order (tests/test_perf.py, bench/run.py).
+        """
         cfg = self.cfg
         dt = 1.0 / cfg.physics_rate_hz
         steps = max(1, round(period_s * cfg.physics_rate_hz))
         inner_every = max(1, round(cfg.physics_rate_hz / cfg.attitude_rate_hz))
         self.setpoint_since_step = False
-        for _ in range(steps):
+        while steps > 0:
+            if self.armed and self.mode == MODE_OFFBOARD and not self.pinned and not self.landed:
+                sp = self.setpoint
+                tick0 = self._tick
+                s, self.inputs, tick, touched = fly_attitude(
+                    self.model, cfg.attitude_gains, self.state, self.inputs,
+                    sp.thrust_norm * cfg.airframe.max_thrust_n, sp.phi_rad, sp.theta_rad, sp.psi_rad,
+                    tick0, steps, inner_every, dt, self.last_setpoint_s, cfg.offboard_loss_timeout_s,
+                )
+                steps -= tick - tick0
+                if touched:  # as _physics_step: landed at the step's start time, state on the ground
+                    self.landed = True
+                    self.landed_since_s = (tick - 1) * dt
+                    s = (0.0, 0.0, 0.0, 0.0, s[4], 0.0, 0.0, 0.0, s[8], 0.0, s[10], 0.0)
+                self.state = s
+                self._tick = tick
+                self.time_s = tick * dt
+                if steps <= 0:
+                    break
             self._supervise()
             if self._tick % inner_every == 0:  # by the global tick: the 500 Hz schedule survives any period
                 self.inputs = self._control()
             self._physics_step(dt)
             self._tick += 1
             self.time_s = self._tick * dt
+            steps -= 1
 
     def _supervise(self) -> None:
         """Mode logic that runs in simulation time: offboard-loss failsafe, failsafe land, auto-disarm."""
