@@ -25,6 +25,7 @@ from companion.frames import (
 )
 from companion.link.codec import MAV, Codec, MAVLinkMessage
 
+from . import wire
 from .attitude import AttitudeGains, attitude_control, fly_attitude
 from .dynamics import Airframe, Model, State
 
@@ -526,7 +527,48 @@ class VehicleCore:
         return self.time_s + 1e-9 >= self._next_telemetry_s
 
     def telemetry_frames(self) -> list[bytes]:
-        """One sample of the streamed telemetry, stamped with simulation time; LOCAL_POSITION_NED last."""
+        """One sample of the streamed telemetry, stamped with simulation time; LOCAL_POSITION_NED last.
+
+        Framed by `simlink.wire` (the same bytes as pymavlink, ~3x cheaper); signed links use pymavlink.
+        """
+        mav = self.codec.mav
+        if mav.signing.sign_outgoing:
+            return self.telemetry_frames_pymavlink()
+        self._next_telemetry_s = self.time_s + 1.0 / self.cfg.telemetry_rate_hz
+        phi, p, th, q, psi, r, z, vz, x, vx, y, vy = self.state
+        t_ms = int(round(self.time_s * 1000.0))
+        # euler_nwu_to_ned, _body_rates_ned, nwu_to_ned inlined (sign flips only)
+        roll, pitch, yaw = phi, -th, -psi
+        q_ned, r_ned = -q, -r
+        qw = quat_from_euler(roll, pitch, yaw)
+        n, e, d = x, -y, -z
+        vn, ve, vd = vx, -vy, -vz
+        lat, lon = self._latlon(n, e)
+        home_alt_m = self.cfg.home_alt_m
+        out = [
+            wire.ATTITUDE.frame(mav, t_ms, roll, pitch, yaw, p, q_ned, r_ned),
+            wire.ATTITUDE_QUATERNION.frame(mav, t_ms, qw[0], qw[1], qw[2], qw[3], p, q_ned, r_ned,
+                                           0, 0, 0, 0),
+            wire.GLOBAL_POSITION_INT.frame(
+                mav, t_ms, lat, lon, int(round((home_alt_m - d) * 1000)), int(round(-d * 1000)),
+                int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)),
+                int(round(math.degrees(yaw) % 360.0 * 100)) % 36000,
+            ),
+        ]
+        if self.last_setpoint_s > -math.inf:
+            sp = self.setpoint
+            sq = sp.q_wxyz
+            out.append(wire.ATTITUDE_TARGET.frame(mav, t_ms, sq[0], sq[1], sq[2], sq[3], 0.0, 0.0, 0.0,
+                                                  sp.thrust_norm, sp.type_mask))
+        landed = self.landed_state()
+        if self._last_landed_reported != landed:
+            self._last_landed_reported = landed
+            out.append(wire.EXTENDED_SYS_STATE.frame(mav, MAV.MAV_VTOL_STATE_UNDEFINED, landed))
+        out.append(wire.LOCAL_POSITION_NED.frame(mav, t_ms, n, e, d, vn, ve, vd))
+        return out
+
+    def telemetry_frames_pymavlink(self) -> list[bytes]:
+        """`telemetry_frames` through pymavlink's message objects (signed links; the reference in tests)."""
         self._next_telemetry_s = self.time_s + 1.0 / self.cfg.telemetry_rate_hz
         mav = self.codec.mav
         s = self.state
