@@ -54,6 +54,7 @@ class CompanionConfig:
     land_after_s: float | None = None  # after arrival; None = hold forever
     psi_d_rad: float = 0.0
     setpoints_before_offboard: int = 5
+    link_timeout_s: float = 3.0  # wall time without anything from the vehicle -> LINK_LOST
     signing_key: bytes | None = None  # MAVLink 2 signing on the vehicle and peer links
     signing_stamp_file: str | None = None
     command_retry_s: float = 0.5
@@ -72,7 +73,9 @@ class Telemetry:
     armed: bool = False
     main_mode: int = 0
     sub_mode: int = 0
+    failsafe: bool = False  # HEARTBEAT system_status CRITICAL: the vehicle's own failsafe is active
     heartbeat_wall: float = -math.inf
+    rx_wall: float = -math.inf
 
 
 class Companion:
@@ -114,7 +117,12 @@ class Companion:
             used.append(m)
             mid = m.get_msgId()
             t = self.tel
+            t.rx_wall = now_wall
+            if self.phase == "LINK_LOST":
+                self._reacquire("vehicle link back")
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                if t.stamp_ms >= 0 and m.time_boot_ms + 1000 < t.stamp_ms:
+                    self._reacquire("vehicle time went back: the vehicle restarted", reset=True)
                 t.pos_m = ned_to_nwu(m.x, m.y, m.z)
                 t.vel_mps = ned_to_nwu(m.vx, m.vy, m.vz)
                 t.stamp_ms = int(m.time_boot_ms)
@@ -125,6 +133,7 @@ class Companion:
                 t.armed = bool(m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
                 t.main_mode = (m.custom_mode >> 16) & 0xFF
                 t.sub_mode = (m.custom_mode >> 24) & 0xFF
+                t.failsafe = m.system_status == MAV.MAV_STATE_CRITICAL
                 t.heartbeat_wall = now_wall
                 if self.phase == "CONNECTING":
                     self._to("STREAMING")
@@ -191,6 +200,22 @@ class Companion:
         self._out.append(("vehicle", self.codec.pack(msg)))
         self._cmd_next_wall = now_wall + self.cfg.command_retry_s
 
+    def _reacquire(self, why: str, reset: bool = False) -> None:
+        """Start the acquisition again (stream, OFFBOARD, arm); the flight resumes from where the UAV is."""
+        self.events.append((self.tel.stamp_ms / 1000.0, why))
+        self._setpoints_sent = 0
+        self._cmd = None
+        self._hold = None
+        self.polar = None
+        self.gain = 1.0
+        if reset:  # a restarted vehicle: its clock, and so the mission, start over
+            self.start_ms = None
+            self.arrived_ms = None
+            self.tel.stamp_ms = -1
+            self.tel.main_mode = 0
+            self.tel.armed = False
+        self._to("STREAMING")
+
     def _to(self, phase: str) -> None:
         if phase != self.phase:
             self.phase = phase
@@ -201,6 +226,12 @@ class Companion:
     # ---------------------------------------------------------------- poll
     def poll(self, now_wall: float) -> list[tuple[Destination, bytes]]:
         """Run what is due and return the frames to send."""
+        if (self.phase not in ("CONNECTING", "LINK_LOST", "DONE")
+                and now_wall - self.tel.rx_wall > self.cfg.link_timeout_s):
+            self.events.append((self.tel.stamp_ms / 1000.0, "vehicle link lost"))
+            self._to("LINK_LOST")  # no telemetry, no setpoints: the vehicle's own failsafe takes over
+            self._pending_tick = False
+            self._cmd = None
         if now_wall >= self._next_heartbeat_wall:
             self._next_heartbeat_wall = now_wall + 1.0
             hb = self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -239,8 +270,6 @@ class Companion:
         if self.phase == "CONNECTING":
             return
         now_ms = t.stamp_ms
-        if self._hold is None:
-            self._hold = t.pos_m
         in_offboard = t.main_mode == PX4_MAIN_OFFBOARD
         if self.phase == "STREAMING" and self._setpoints_sent >= self.cfg.setpoints_before_offboard:
             self._to("OFFBOARD")
@@ -248,14 +277,18 @@ class Companion:
             self._command(MAV.MAV_CMD_DO_SET_MODE, (float(base), float(PX4_MAIN_OFFBOARD), 0.0))
         if self.phase == "READY" and now_ms >= round(self.cfg.start_s * 1000):
             self._start(now_ms)
-        if self.phase in ("FLYING", "ARRIVED", "LANDING") and not in_offboard and t.heartbeat_wall > -math.inf:
-            if self.phase != "LANDING":
-                self._to("INTERRUPTED")
+        if self.phase in ("FLYING", "ARRIVED", "INTERRUPTED") and not in_offboard and t.heartbeat_wall > -math.inf:
+            if t.failsafe:
+                self._reacquire("vehicle failsafe: taking it back")  # our stream was lost; resume the flight
+            elif self.phase != "INTERRUPTED":
+                self._to("INTERRUPTED")  # someone else changed the mode: do not fight them
         if self.phase == "LANDING" and not t.armed:
             self._to("DONE")
         if self.phase in ("FLYING", "ARRIVED"):
             att = self._fly(now_ms)
         else:
+            if self._hold is None:
+                self._hold = t.pos_m  # hold where the UAV is until the flight (re)starts
             hx, hy, hz = self._hold
             att = control(t.pos_m, t.vel_mps, t.phi_rad, t.theta_rad, (hx, hy), (0.0, 0.0), (0.0, 0.0), hz,
                           self.cfg.psi_d_rad, self.cfg.translation, self.cfg.model)

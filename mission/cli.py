@@ -34,7 +34,7 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speedup", type=_positive(float), default=1.0, help="simulated seconds per wall second")
     p.add_argument("--base-port", type=int, default=14540,
                    help="vehicle i sends to companion port base+i (PX4 SITL style); 0 disables")
-    p.add_argument("--local-port", type=int, default=14580,
+    p.add_argument("--local-port", type=int, default=None,
                    help="vehicle i binds local port local+i; 0 = ephemeral ports (see --ports-file)")
     p.add_argument("--gcs-port", type=int, default=14550, help="ground-station output port; 0 disables")
     p.add_argument("--telemetry-rate", type=_positive(float), default=50.0, help="telemetry rate [Hz]")
@@ -45,7 +45,8 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-dir", type=Path, help="write a tlog per vehicle here")
     p.add_argument("--ports-file", type=Path, help="write the bound ports here as JSON")
     p.add_argument("--mission", type=Path,
-                   help="take vehicles (spawn), airframe, rates and clock from a mission file; ports become ephemeral")
+                   help="take vehicles (spawn), airframe, rates, clock and key from a mission file "
+                        "(local ports: the mission's [ports] vehicle_base, 0 = ephemeral, unless --local-port)")
     p.set_defaults(func=cmd_sitl)
 
 
@@ -66,7 +67,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     world = World([VehicleCore(c) for c in cfgs],
                   ClockConfig(mode=args.clock, speedup=args.speedup, period_s=1.0 / args.telemetry_rate,
                               expect=args.expect))
-    local = [args.local_port + i if args.local_port else 0 for i in range(n)]
+    lp = 14580 if args.local_port is None else args.local_port
+    local = [lp + i if lp else 0 for i in range(n)]
     comp = [args.base_port + i if args.base_port else None for i in range(n)]
     server = SitlServer(world, local_ports=local, companion_ports=comp, gcs_port=args.gcs_port or None,
                         log_dir=args.log_dir)
@@ -93,7 +95,7 @@ def _sitl_from_mission(args: argparse.Namespace) -> int:
                   ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz,
                               expect=args.expect))
     n = len(cfgs)
-    base = m.vehicle_base_port
+    base = m.vehicle_base_port if args.local_port is None else args.local_port
     server = SitlServer(world, local_ports=[base + i if base else 0 for i in range(n)],
                         companion_ports=[None] * n, gcs_port=None, log_dir=args.log_dir)
     return serve_forever(server, args.ports_file)

@@ -43,6 +43,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
     r.add_argument("--quiet", action="store_true", help="no live progress")
     r.add_argument("--key", type=Path, help="sign every link with this key file (see `rendezvous keygen`)")
+    r.add_argument("--restart-companions", type=int, default=0, metavar="N",
+                   help="start a companion that died again, up to N times")
+    r.add_argument("--kill", action="append", default=[], metavar="NAME@T",
+                   help="fault injection: SIGKILL process NAME (e.g. companion_v2, sitl) at mission time T s")
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
@@ -130,6 +134,15 @@ def cmd_run(args: argparse.Namespace) -> int:
             if not args.time_limit > 0:
                 raise MissionError(f"--time-limit: must be > 0, got {args.time_limit}")
             m = replace(m, time_limit_s=args.time_limit)
+        kills = []
+        for text in args.kill:
+            name, _, at = text.partition("@")
+            try:
+                kills.append((name, float(at) + m.start_s))
+            except ValueError:
+                raise MissionError(f"--kill {text!r}: expected NAME@SECONDS, e.g. companion_v2@8") from None
+            if name != "sitl" and name not in {f"companion_v{i}" for i in m.ids}:
+                raise MissionError(f"--kill {text!r}: no process named {name!r} (sitl, companion_v<id>)")
         impair = {}
         for text in args.impair:
             link, spec = parse_impairment(text)
@@ -155,7 +168,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(mx.table(res))
             results.append(res)
             continue
-        launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair)
+        launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair,
+                            restart_companions=args.restart_companions, kills=kills)
         try:
             res = launcher.run()
         except RunError as exc:

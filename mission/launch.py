@@ -63,8 +63,13 @@ class Launcher:
     """Starts, watches and stops the processes of one run."""
 
     def __init__(self, mission: Mission, out_dir: Path, *, protocol: bool, quiet: bool = False,
-                 wall_limit_s: float | None = None, impair: dict[str, Impairment] | None = None) -> None:
+                 wall_limit_s: float | None = None, impair: dict[str, Impairment] | None = None,
+                 restart_companions: int = 0, kills: list[tuple[str, float]] | None = None) -> None:
         self.m = mission
+        self.restart_companions = restart_companions  # how many times a dead companion is started again
+        self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, sim time s)
+        self._argv: dict[str, tuple[list[str], tuple[int, ...]]] = {}
+        self.restarts: dict[str, int] = {}
         self.impair = {k: v for k, v in (impair or {}).items() if v.active}
         self.out = out_dir
         self.protocol = protocol
@@ -80,7 +85,8 @@ class Launcher:
 
     # ------------------------------------------------------------ processes
     def _spawn(self, name: str, argv: list[str], pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
-        log = open(self.out / f"{name}.log", "wb")
+        self._argv[name] = (argv, pass_fds)
+        log = open(self.out / f"{name}.log", "ab")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, "-m", "mission.cli", *argv], stdout=log, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, pass_fds=pass_fds, env=env, preexec_fn=_die_with_parent)
@@ -165,9 +171,10 @@ class Launcher:
                 if self.hub:
                     argv.append("--no-peer-wait")  # delayed or lost distances never arrive on the same tick
                 self._spawn(f"companion_v{v.id}", argv, pass_fds=(peer_socks[i].fileno(),))
-            for s in peer_socks:
-                s.close()
-            peer_socks = []
+            if not self.restart_companions:
+                for s in peer_socks:
+                    s.close()  # the companions own them now (kept open only to restart a companion)
+                peer_socks = []
             self._watch(monitor, t_wall0)
         finally:
             self.stop_all()
@@ -214,11 +221,24 @@ class Launcher:
             if now - t_wall0 > self.wall_limit_s:
                 self.failures.append(f"wall-clock limit of {self.wall_limit_s:.0f} s reached")
                 break
-            for name, p in self.procs.items():
+            pr = self.progress
+            while self.kills and pr.sim_ms >= self.kills[0][1] * 1000:
+                name, at = self.kills.pop(0)
+                if name in self.procs and self.procs[name].poll() is None:
+                    self.procs[name].kill()
+                    self.failures.append(f"fault injected: {name} killed (SIGKILL) at t={at - m.start_s:.1f} s")
+            for name, p in list(self.procs.items()):
                 if name not in dead and p.poll() is not None:
-                    dead.add(name)
                     self.failures.append(f"{name} exited early with code {p.returncode}")
+                    if name != "sitl" and self.restarts.get(name, 0) < self.restart_companions:
+                        self.restarts[name] = self.restarts.get(name, 0) + 1
+                        argv, fds = self._argv[name]
+                        self._spawn(name, argv, fds)
+                        self.failures.append(f"{name} restarted ({self.restarts[name]})")
+                    else:
+                        dead.add(name)
             if "sitl" in dead:
+                self.failures.append("the simulator died: run aborted")
                 break
             if len(dead) == len(self.procs) - 1 and "sitl" not in dead:
                 break  # every companion is gone
@@ -234,8 +254,10 @@ class Launcher:
             for vid, (stamp, rho) in pr.rho.items():
                 if stamp >= start_ms and rho < smallest and vid not in arrived_at and vid in pr.kr:
                     arrived_at[vid] = stamp
-            if len(arrived_at) == len(m.vehicles) and pr.sim_ms >= max(arrived_at.values()) + tail_ms:
-                break
+            live = {v.id for v in m.vehicles if f"companion_v{v.id}" not in dead}
+            if (live and live <= set(arrived_at)
+                    and pr.sim_ms >= max(arrived_at[i] for i in live) + tail_ms):
+                break  # every UAV whose companion is alive has arrived
             if pr.sim_ms >= end_ms:
                 self.failures.append(f"time limit of {m.time_limit_s:.0f} s (simulated) reached")
                 break

@@ -497,17 +497,21 @@ class VehicleCore:
             return MAV.MAV_LANDED_STATE_LANDING
         return MAV.MAV_LANDED_STATE_IN_AIR
 
-    def heartbeat_frames(self) -> list[bytes]:
-        """HEARTBEAT + SYS_STATUS + EXTENDED_SYS_STATE (the shell sends these at 1 Hz of wall time)."""
-        mav = self.codec.mav
+    def _heartbeat(self) -> MAVLinkMessage:
+        """HEARTBEAT: quadrotor, PX4, armed flag, PX4 custom mode, CRITICAL while a failsafe is active."""
         base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
         if self.failsafe:
             status = MAV.MAV_STATE_CRITICAL
         else:
             status = MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
-        hb = mav.heartbeat_encode(
+        return self.codec.mav.heartbeat_encode(
             MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, self.custom_mode(), status, 3
         )
+
+    def heartbeat_frames(self) -> list[bytes]:
+        """HEARTBEAT + SYS_STATUS + EXTENDED_SYS_STATE (the shell sends these at 1 Hz of wall time)."""
+        mav = self.codec.mav
+        hb = self._heartbeat()
         sensors = SENSORS | PREARM_CHECK
         # errors_comm: the drop counter, so a peer (or a test) can see that bad input is counted
         errors = min(self.drop_count, 0xFFFF)
@@ -669,7 +673,12 @@ class VehicleCore:
         return out
 
     def _event(self, now_s: float, text: str) -> None:
+        """Record a state change and announce it at once: HEARTBEAT (mode/armed) + STATUSTEXT, to every peer."""
         self.events.append((now_s, text))
+        mav = self.codec.mav
+        sev = MAV.MAV_SEVERITY_WARNING if "failsafe" in text else MAV.MAV_SEVERITY_INFO
+        self._outbox.append((self.codec.pack(self._heartbeat()), None))
+        self._outbox.append((self.codec.pack(mav.statustext_encode(sev, text.encode()[:50])), None))
 
     # ------------------------------------------------------------ lockstep
     def has_setpoint_for(self, tick_ms: int) -> bool:

@@ -205,9 +205,32 @@ def test_silent_peer_in_lockstep_costs_one_bounded_wait_then_k_is_one():
     # later ticks do not wait again, and after peer_timeout_s the stale peer leaves the gain (K = 1)
     for _ in range(60):
         c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])
-        assert any(d == "vehicle" for d, _ in c.poll(wall[0]))
+        out = c.poll(wall[0])
+        assert any(d == "vehicle" for d, _ in out)
+        for d, frame in out:
+            if d == "vehicle":
+                v.receive(frame, ("c", 1), v.time_s)
         for frame, _ in v.take_outbox():
             c.on_vehicle_datagram(frame, wall[0])
         v.advance(0.02)
         wall[0] += 0.02
     assert c.gain == 1.0
+
+
+def test_fresh_companion_takes_back_a_vehicle_in_failsafe():
+    """A restarted companion finds its vehicle armed in the offboard-loss failsafe (HOLD), streams, switches it
+    back to OFFBOARD and flies on from where the UAV is."""
+    v, c = _pair()
+    wall = [0.0]
+    _exchange(v, c, wall, ticks=80, peer_rho=5.0)
+    assert c.phase == "FLYING" and v.mode_name == "OFFBOARD"
+    for _ in range(60):  # the companion died: 1.2 s without setpoints
+        v.telemetry_frames()
+        v.advance(0.02)
+    assert v.failsafe and v.mode_name == "HOLD" and v.armed
+    x_fail = v.state[8]
+    c2 = Companion(c.cfg)
+    _exchange(v, c2, wall, ticks=30, peer_rho=5.0)
+    assert v.mode_name == "OFFBOARD" and not v.failsafe and c2.phase == "FLYING"
+    _exchange(v, c2, wall, ticks=50, peer_rho=5.0)
+    assert v.state[8] < x_fail - 0.05  # moving towards the goal again
