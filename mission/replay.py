@@ -6,7 +6,9 @@ report  RUN_DIR_OR_TLOGS   recompute metrics.json and the plots from tlogs, no s
                            as `rendezvous run`, so on a run directory the numbers are identical.
 replay  TLOG --to URL      re-send a tlog's frames at the recorded pace times `--speed`, one frame per datagram.
                            `udpout://H:P` sends to a ground station listening on P; `udpin://H:P` binds P and sends
-                           to whoever has talked to it (first waits, bounded, for someone to talk).
+                           to whoever has talked to it (first waits, bounded, for someone to talk). A link log holds
+                           both directions: `--from 1:1` keeps what vehicle 1 sent (MAVProxy otherwise also takes
+                           the companion's heartbeat, base_mode 0, for the vehicle's and misses ARMED).
 verify  RUN_DIR            per companion: merge its vehicle-link and peer-link tlogs by stamp (= its wall-clock
                            order), feed every received frame to a fresh `Companion` core built from the run's
                            mission.toml, poll at every frame it sent (now_wall = that record's stamp), and compare
@@ -361,15 +363,25 @@ def cmd_replay(args: argparse.Namespace) -> int:
         scan = _scan(path, warnings)
         if not scan.records:
             raise InputError(f"{path}: {scan.problem()}")
+        records = scan.records
+        if args.sender:
+            sysid, _, compid = args.sender.partition(":")
+            if not sysid.isdigit() or (compid and not compid.isdigit()):
+                raise InputError(f"--from {args.sender!r}: expected SYSID or SYSID:COMPID")
+            want = (int(sysid), int(compid) if compid else None)
+            records = [(us, f) for us, f in records
+                       if frame_header(f)[0] == want[0] and want[1] in (None, frame_header(f)[1])]
+            if not records:
+                raise InputError(f"{path}: no frames from {args.sender}")
         for w in warnings:
             print(f"warning: {w}", file=sys.stderr)
-        stats = replay(scan.records, args.to, speed=args.speed, wait_s=args.wait, max_duration_s=args.max_duration,
+        stats = replay(records, args.to, speed=args.speed, wait_s=args.wait, max_duration_s=args.max_duration,
                        announce=lambda s: print(s, file=sys.stderr, flush=True))
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     what = "interrupted after" if stats.interrupted else "replayed"
-    print(f"{what} {stats.frames} of {len(scan.records)} frames ({stats.log_span_s:.2f} s of log) in "
+    print(f"{what} {stats.frames} of {len(records)} frames ({stats.log_span_s:.2f} s of log) in "
           f"{stats.wall_s:.2f} s" + (f", skipped {scan.skipped} unreadable bytes" if scan.skipped else ""),
           flush=True)
     return 130 if stats.interrupted else 0
@@ -401,16 +413,17 @@ def _describe_setpoint(msg: Any) -> str:
 
 def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, bytes]],
                      peer_records: list[tuple[int, bytes]], *, protocol: bool,
-                     tolerance: float | None = None) -> VerifyResult:
+                     tolerance: float | None = None, peer_wait: bool | None = None) -> VerifyResult:
     """Feed one companion's recorded inputs through a fresh core and compare its setpoints with the recorded ones.
 
     `tolerance` None: exact (payload bytes equal); otherwise time_boot_ms equal and q, thrust within it.
+    `peer_wait` None: the lockstep same-tick wait as the mission's clock implies (False = `--no-peer-wait`).
     """
     from companion.autopilot import Companion
 
     from .build import companion_config
 
-    core = Companion(companion_config(m, vid, protocol=protocol))
+    core = Companion(companion_config(m, vid, protocol=protocol, lockstep=peer_wait))
     dec = Codec(255, 0)
     res = VerifyResult(vid)
     merged = sorted([(s, 0, i, fr) for i, (s, fr) in enumerate(vehicle_records)]
@@ -474,8 +487,14 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
 
 
 def verify(run_dir: Path, *, mission_file: Path | None = None, protocol: str = "auto",
-           tolerance: float | None = None, vehicle: int | None = None) -> tuple[list[VerifyResult], list[str], bool]:
-    """Verify every companion of a run directory; returns (results, warnings, exact). Raises InputError."""
+           tolerance: float | None = None, vehicle: int | None = None,
+           peer_wait: str = "auto") -> tuple[list[VerifyResult], list[str], bool]:
+    """Verify every companion of a run directory; returns (results, warnings, exact). Raises InputError.
+
+    `peer_wait` "auto": the mission's (lockstep waits for the peers' same tick); if that diverges, the other
+    setting is tried too (a companion started with `--no-peer-wait`, e.g. behind an impaired peer link), and the
+    run passes if it reproduces every setpoint; "on"/"off" force it.
+    """
     if not run_dir.is_dir():
         raise InputError(f"{run_dir}: not a run directory")
     m = _load_mission(mission_file, run_dir)
@@ -495,12 +514,23 @@ def verify(run_dir: Path, *, mission_file: Path | None = None, protocol: str = "
         vscan = _scan(vpath, warnings)
         if not vscan.records:
             raise InputError(f"{vpath}: {vscan.problem()}")
+        if not any(frame_header(f)[:3] == (vid, COMPANION_COMPONENT, MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET)
+                   for _, f in vscan.records):
+            raise InputError(f"{vpath}: no SET_ATTITUDE_TARGET sent by companion {vid} in the log"
+                             + (f" ({vscan.problem()})" if vscan.problem() else ""))
         pscan = _scan(ppath, warnings) if ppath.exists() else TlogScan()
         if not ppath.exists() and len(m.vehicles) > 1:
             warnings.append(f"{ppath.name}: missing; verifying without peer distances")
-        res = verify_companion(m, vid, vscan.records, pscan.records, protocol=proto, tolerance=tol)
-        if res.compared == 0 and res.divergence is None:
-            res.divergence = "no recorded SET_ATTITUDE_TARGET to compare"
+        primary = m.clock == "lockstep" if peer_wait == "auto" else peer_wait == "on"
+        res = verify_companion(m, vid, vscan.records, pscan.records, protocol=proto, tolerance=tol,
+                               peer_wait=primary)
+        if res.divergence and peer_wait == "auto" and m.clock == "lockstep":
+            alt = verify_companion(m, vid, vscan.records, pscan.records, protocol=proto, tolerance=tol,
+                                   peer_wait=not primary)
+            if alt.divergence is None and alt.compared:
+                alt.notes.append(f"reproduced with the lockstep peer wait {'on' if not primary else 'off'} "
+                                 f"(with it {'on' if primary else 'off'}: {res.divergence})")
+                res = alt
         results.append(res)
     return results, warnings, exact
 
@@ -512,13 +542,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
         return 2
     try:
         results, warnings, exact = verify(args.run_dir, mission_file=args.mission, protocol=args.protocol,
-                                          tolerance=args.tolerance, vehicle=args.vehicle)
+                                          tolerance=args.tolerance, vehicle=args.vehicle, peer_wait=args.peer_wait)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    tol = "exact (lockstep)" if exact else f"tolerance {args.tolerance or REALTIME_TOLERANCE:g} on q and thrust"
+    tol_value = REALTIME_TOLERANCE if args.tolerance is None else args.tolerance
+    tol = "exact (lockstep)" if exact else f"tolerance {tol_value:g} on q and thrust"
     print(f"verify {args.run_dir}: {tol}")
     for r in results:
         print(r.line(exact))
@@ -558,6 +589,9 @@ def add_replay_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait", type=_positive_float, default=30.0,
                    help="udpin: seconds to wait for someone to talk first")
     p.add_argument("--max-duration", type=_positive_float, help="stop after this many wall seconds")
+    p.add_argument("--from", dest="sender", metavar="SYSID[:COMPID]",
+                   help="only frames sent by this system (component), e.g. 1:1 = what vehicle 1 sent; a ground "
+                        "station then sees just the vehicle, as on its own link")
     p.set_defaults(func=cmd_replay)
 
     v = sub.add_parser("verify", help="re-run each companion's control core on its logs; compare the setpoints")
@@ -569,4 +603,6 @@ def add_replay_parsers(sub: argparse._SubParsersAction) -> None:
                    help=f"compare q and thrust within this (default: exact in lockstep, {REALTIME_TOLERANCE:g} "
                         "otherwise)")
     v.add_argument("--vehicle", type=int, help="only this vehicle id")
+    v.add_argument("--peer-wait", choices=["auto", "on", "off"], default="auto",
+                   help="the companions' lockstep same-tick peer wait (auto: the mission's, else the other)")
     v.set_defaults(func=cmd_verify)
