@@ -21,8 +21,9 @@ def flying_vehicles(n: int) -> list[VehicleCore]:
     """n vehicles airborne in OFFBOARD with a slightly tilted hover setpoint."""
     gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     out = []
-    for i in range(n):
-        v = VehicleCore(VehicleConfig(instance=i, spawn_pos_nwu_m=(0.0, 2.0 * i, 10.0)))
+    for k in range(n):
+        i = k % 250  # MAVLink system ids are one byte
+        v = VehicleCore(VehicleConfig(instance=i, spawn_pos_nwu_m=(0.0, 2.0 * k, 10.0)))
         q = quat_from_euler(0.05, -0.03, 0.1)
         for msg in (
             gcs.set_attitude_target_encode(0, i + 1, 1, 0x07, q, 0, 0, 0, 0.52),

@@ -51,6 +51,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
     __import__("mission.replay", fromlist=["add_replay_parsers"]).add_replay_parsers(sub)  # report/replay/verify
+    __import__("mission.sweep", fromlist=["add_sweep_parser"]).add_sweep_parser(sub)  # many missions, one table
 
 
     k = sub.add_parser("keygen", help="write a new 32-byte MAVLink signing key (mode 600)")

@@ -1,0 +1,446 @@
+"""The benchmark suite (not a test): speed of the whole stack, batch mode, physics, real-time latency, memory.
+
+    .venv/bin/python bench/run.py            # full: repeats 3, N = 2 (paper), 5, 10, 20, 50; ~15-25 min
+    .venv/bin/python bench/run.py --quick    # short: repeat 1, paper + N = 5, 10; realtime N = 2; ~2 min
+    options: --repeats R  --uavs 5,10,20,50  --seed S  --timeout S (per run)  --json bench/results.json
+
+Everything is measured in this one run, side by side, as medians over the repeats:
+- lockstep `rendezvous run` as a whole process (startup, flight, metrics and plots included): real-time factor
+  = simulated s / wall s of the process (`rtf`), and of the flight alone (`rtf_flight`: metrics' wall_time_s);
+- the same mission with `--batch` (same cores wired in memory): rtf of the process and of the flight loop, and
+  the ratio batch / full stack;
+- physics cost per vehicle-step (one 1 kHz RK4 step + the 500 Hz inner loop, OFFBOARD) for N = 1, 10, 100,
+  1000: the simulator's implementation (VehicleCore.advance -> fused scalar loop), the textbook tuple/zip RK4
+  it replaced (bare RK4 only), and a vectorised numpy fleet (bench/npphysics.py);
+- real time at 1x (N = 2 and 10): setpoint-to-applied latency = the simulator's tlog stamp of a received
+  SET_ATTITUDE_TARGET (written after the vehicle accepted it) minus the companion's tlog stamp of the same
+  frame (written right after sendto), p50/p99/max; telemetry age = the companion's receive stamp of a
+  LOCAL_POSITION_NED frame minus the simulator's send stamp of the same frame; frames lost on either link;
+- peak memory (VmHWM) per process: launcher, simulator, each companion (max over companions).
+Frames are matched by their bytes (sequence number + time stamp make them unique). Both ends stamp with the
+wall clock of this machine, so the differences are one-machine latencies.
+Writes the numbers to bench/results.json (or --json) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+RENDEZVOUS = [sys.executable, "-m", "mission.cli"]
+SET_ATTITUDE_TARGET = 82
+LOCAL_POSITION_NED = 32
+
+
+# ------------------------------------------------------------------ processes and memory
+def _vmhwm_kib(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def run_process(argv: list[str], out: Path, timeout_s: float) -> dict:
+    """Run `rendezvous ...` to completion; wall time of the whole process and peak memory per process role."""
+    out.mkdir(parents=True, exist_ok=True)
+    peak: dict[str, int] = {}
+    t0 = time.perf_counter()
+    p = subprocess.Popen(
+        RENDEZVOUS + argv,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+    )
+    pids_file = out / "pids.json"
+    deadline = t0 + timeout_s
+    timed_out = False
+    while p.poll() is None:
+        if time.perf_counter() > deadline:
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+            timed_out = True
+            break
+        roles = {"launcher": p.pid}
+        try:
+            roles.update(json.loads(pids_file.read_text()))
+        except (OSError, ValueError):
+            pass
+        for name, pid in roles.items():
+            kib = _vmhwm_kib(pid)
+            role = "companion" if name.startswith("companion") else name
+            if kib is not None:
+                peak[role] = max(peak.get(role, 0), kib)
+        time.sleep(0.05)
+    wall = time.perf_counter() - t0
+    text = p.stdout.read().decode(errors="replace") if p.stdout else ""
+    metrics = {}
+    try:
+        metrics = json.loads((out / "metrics.json").read_text())
+    except (OSError, ValueError):
+        pass
+    return {
+        "wall_s": wall,
+        "code": p.returncode,
+        "timed_out": timed_out,
+        "metrics": metrics,
+        "peak_kib": peak,
+        "tail": text.strip().splitlines()[-3:],
+    }
+
+
+def mission_args(n: int | None, seed: int) -> list[str]:
+    return [] if n is None else ["--uavs", str(n), "--seed", str(seed)]
+
+
+def label(n: int | None) -> str:
+    return "paper (N=2)" if n is None else f"N={n}"
+
+
+def med(xs: list[float]) -> float | None:
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    return statistics.median(xs) if xs else None
+
+
+def bench_missions(
+    ns: list[int | None], seed: int, repeats: int, timeout_s: float, tmp: Path, log
+) -> list[dict]:
+    rows = []
+    for n in ns:
+        row: dict = {"mission": label(n), "uavs": 2 if n is None else n}
+        for mode, extra in (("full", []), ("batch", ["--batch"])):
+            runs = []
+            reps = repeats if (n or 2) <= 20 else 1  # N = 50: one run of each (slow)
+            for k in range(reps):
+                d = tmp / f"{mode}_{label(n).replace(' ', '_')}_{k}"
+                log(f"  {mode:5s} {label(n):12s} run {k + 1}/{reps} ...")
+                r = run_process(
+                    ["run", "--quiet", "--out", str(d), *mission_args(n, seed), *extra], d, timeout_s
+                )
+                m = r["metrics"]
+                sim = m.get("sim_time_s")
+                r["rtf"] = sim / r["wall_s"] if sim and not r["timed_out"] else None
+                r["rtf_flight"] = sim / m["wall_time_s"] if sim and m.get("wall_time_s") else None
+                runs.append(r)
+                log(
+                    f" {r['wall_s']:.1f} s wall, rtf {r['rtf'] or 0:.1f}x"
+                    + f" (flight {r['rtf_flight'] or 0:.1f}x)"
+                    + (" TIMEOUT" if r["timed_out"] else "")
+                    + (f" exit {r['code']}" if r["code"] else "")
+                    + "\n"
+                )
+            last = runs[-1]["metrics"]
+            spread = (last.get("spread_s") or {}).get("0.1")
+            row[mode] = {
+                "rtf": med([r["rtf"] for r in runs]),
+                "rtf_flight": med([r["rtf_flight"] for r in runs]),
+                "wall_s": med([r["wall_s"] for r in runs]),
+                "sim_s": last.get("sim_time_s"),
+                "repeats": len(runs),
+                "arrived_all": last.get("arrived_all"),
+                "spread_0.1_ms": spread * 1e3 if spread is not None else None,
+                "failures": last.get("failures"),
+                "timed_out": any(r["timed_out"] for r in runs),
+                "peak_mib": {k: v / 1024 for k, v in runs[-1]["peak_kib"].items()},
+            }
+        f, b = row["full"]["rtf"], row["batch"]["rtf"]
+        row["batch_over_full"] = b / f if f and b else None
+        rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------ physics per vehicle-step
+def textbook_rk4(model, s, u1, u2, u3, u4, dt):
+    """The RK4 the simulator used before (tuple/zip generators around Model.derivative), for comparison."""
+    d = model.derivative
+    k1 = d(s, u1, u2, u3, u4)
+    h = 0.5 * dt
+    k2 = d(tuple(a + h * b for a, b in zip(s, k1, strict=False)), u1, u2, u3, u4)
+    k3 = d(tuple(a + h * b for a, b in zip(s, k2, strict=False)), u1, u2, u3, u4)
+    k4 = d(tuple(a + dt * b for a, b in zip(s, k3, strict=False)), u1, u2, u3, u4)
+    c = dt / 6.0
+    return tuple(
+        a + c * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=False)
+    )
+
+
+def bench_physics(ns: list[int], budget_steps: int, repeats: int) -> list[dict]:
+    import numpy as np
+    from npphysics import VectorFleet
+    from physics import flying_vehicles
+
+    from simlink.attitude import AttitudeGains
+    from simlink.dynamics import Airframe, Model
+
+    model = Model(Airframe())
+    rows = []
+    for n in ns:
+        ticks = max(2, budget_steps // (20 * n))
+        # the simulator: VehicleCore.advance (supervisor + fused inner loop + RK4), OFFBOARD
+        vs = flying_vehicles(n)
+        sim_us = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            for _ in range(ticks):
+                for v in vs:
+                    v.last_setpoint_s = v.time_s
+                    v.advance(0.02)
+            sim_us.append((time.perf_counter() - t) / (ticks * 20 * n) * 1e6)
+        # textbook RK4 alone (what the simulator did per step before, without the inner loop)
+        s0 = (0.05, 0.0, -0.03, 0.0, 0.1, 0.0, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        old_us = []
+        steps = max(200, min(budget_steps, 20000))
+        for _ in range(repeats):
+            s = s0
+            t = time.perf_counter()
+            for _ in range(steps):
+                s = textbook_rk4(model, s, 6.4, 0.001, -0.001, 0.0, 0.001)
+            old_us.append((time.perf_counter() - t) / steps * 1e6)
+        new_us = []
+        for _ in range(repeats):
+            s = s0
+            t = time.perf_counter()
+            for _ in range(steps):
+                s = model.rk4(s, 6.4, 0.001, -0.001, 0.0, 0.001)
+            new_us.append((time.perf_counter() - t) / steps * 1e6)
+        # vectorised numpy fleet, same closed loop
+        st = np.array([v.state for v in vs]).T
+        fleet = VectorFleet(model, AttitudeGains(), st)
+        u1 = np.full(n, 0.52 * model.airframe.max_thrust_n)
+        phi_d, th_d, psi_d = np.full(n, 0.05), np.full(n, 0.03), np.full(n, -0.1)
+        np_ticks = max(2, min(ticks, 50))
+        np_us = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            for _ in range(np_ticks):
+                fleet.advance(20, 0.001, 2, u1, phi_d, th_d, psi_d)
+            np_us.append((time.perf_counter() - t) / (np_ticks * 20 * n) * 1e6)
+        rows.append(
+            {
+                "n": n,
+                "simulator_us": med(sim_us),
+                "rk4_textbook_us": med(old_us),
+                "rk4_inlined_us": med(new_us),
+                "numpy_fleet_us": med(np_us),
+            }
+        )
+    return rows
+
+
+def bench_telemetry(repeats: int) -> dict:
+    from physics import flying_vehicles
+
+    (v,) = flying_vehicles(1)
+    out = {}
+    for name, fn in (("wire_us", v.telemetry_frames), ("pymavlink_us", v.telemetry_frames_pymavlink)):
+        xs = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            for _ in range(2000):
+                fn()
+            xs.append((time.perf_counter() - t) / 2000 * 1e6)
+        out[name] = med(xs)
+    return out
+
+
+# ------------------------------------------------------------------ real time at 1x
+def _pct(xs: list[float], p: float) -> float | None:
+    if not xs:
+        return None
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, max(0, math.ceil(p / 100.0 * len(xs)) - 1))]
+
+
+def latency_from_logs(d: Path, n: int) -> dict:
+    from companion.link.tlog import read_tlog
+
+    lat, age = [], []
+    sent_sp = recv_sp = sent_tel = recv_tel = 0
+    for vid in range(1, n + 1):
+        comp, _ = read_tlog(d / f"companion_v{vid}_vehicle.tlog")
+        sim, _ = read_tlog(d / f"sitl_v{vid}.tlog")
+        sim_rx = {f: t for t, f in sim if len(f) > 9 and f[7] == SET_ATTITUDE_TARGET}
+        sim_tx = {f: t for t, f in sim if len(f) > 9 and f[7] == LOCAL_POSITION_NED}
+        for t, f in comp:
+            if len(f) < 10:
+                continue
+            if f[7] == SET_ATTITUDE_TARGET:  # only the companion sends these
+                sent_sp += 1
+                if f in sim_rx:
+                    recv_sp += 1
+                    lat.append((sim_rx[f] - t) / 1e3)
+            elif f[7] == LOCAL_POSITION_NED and f in sim_tx:
+                recv_tel += 1
+                age.append((t - sim_tx[f]) / 1e3)
+        sent_tel += len(sim_tx)
+    return {
+        "setpoint_ms": {
+            "p50": _pct(lat, 50),
+            "p99": _pct(lat, 99),
+            "max": max(lat) if lat else None,
+            "n": len(lat),
+        },
+        "telemetry_age_ms": {
+            "p50": _pct(age, 50),
+            "p99": _pct(age, 99),
+            "max": max(age) if age else None,
+            "n": len(age),
+        },
+        "setpoints_lost": sent_sp - recv_sp,
+        "telemetry_lost": sent_tel - recv_tel,
+    }
+
+
+def bench_realtime(ns: list[int], seconds: float, seed: int, tmp: Path, log) -> list[dict]:
+    rows = []
+    for n in ns:
+        d = tmp / f"realtime_{n}"
+        log(f"  realtime 1x N={n} ({seconds:.0f} s after the start) ...")
+        r = run_process(
+            [
+                "run",
+                "--quiet",
+                "--clock",
+                "realtime",
+                "--time-limit",
+                str(seconds),
+                "--out",
+                str(d),
+                *mission_args(None if n == 2 else n, seed),
+            ],
+            d,
+            seconds + 120,
+        )
+        res = latency_from_logs(d, n)
+        res.update({"n": n, "peak_mib": {k: v / 1024 for k, v in r["peak_kib"].items()}})
+        log(f" p99 setpoint {res['setpoint_ms']['p99'] or float('nan'):.2f} ms\n")
+        rows.append(res)
+    return rows
+
+
+# ------------------------------------------------------------------ table
+def fmt(x, spec=".1f", unit=""):
+    return "-" if x is None else f"{x:{spec}}{unit}"
+
+
+def table(res: dict) -> str:
+    lines = [
+        f"rendezvous benchmarks  ({res['machine']}, {res['date']}, repeats {res['repeats']}, medians)",
+        "",
+    ]
+    lines.append("lockstep, real-time factor (sim s / wall s); whole process | flight loop only")
+    lines.append(
+        f"{'mission':14s} {'sim s':>6s} {'full stack':>17s} {'batch':>17s} {'batch/full':>10s} "
+        f"{'spread@0.1m':>11s} {'peak MiB sim/comp/launch':>25s}"
+    )
+    for r in res["missions"]:
+        f, b = r["full"], r["batch"]
+        pk = f["peak_mib"]
+        mem = "/".join(fmt(pk.get(k), ".0f") for k in ("sitl", "companion", "launcher"))
+        ok = "" if f["arrived_all"] else " (not all arrived)"
+        lines.append(
+            f"{r['mission']:14s} {fmt(f['sim_s']):>6s} {fmt(f['rtf'], '.1f', 'x'):>8s} | "
+            f"{fmt(f['rtf_flight'], '.1f', 'x'):>6s} {fmt(b['rtf'], '.1f', 'x'):>8s} | "
+            f"{fmt(b['rtf_flight'], '.1f', 'x'):>6s} {fmt(r['batch_over_full'], '.1f', 'x'):>10s} "
+            f"{fmt(f['spread_0.1_ms'], '.2f', ' ms'):>11s} {mem:>25s}{ok}"
+        )
+    lines += ["", "physics per vehicle-step (1 kHz RK4 + 500 Hz inner loop, OFFBOARD), microseconds"]
+    lines.append(
+        f"{'N':>5s} {'simulator':>10s} {'numpy fleet':>12s} {'bare RK4 inlined':>17s} "
+        f"{'bare RK4 textbook':>18s}"
+    )
+    for r in res["physics"]:
+        lines.append(
+            f"{r['n']:5d} {fmt(r['simulator_us'], '.2f'):>10s} {fmt(r['numpy_fleet_us'], '.2f'):>12s} "
+            f"{fmt(r['rk4_inlined_us'], '.2f'):>17s} {fmt(r['rk4_textbook_us'], '.2f'):>18s}"
+        )
+    t = res["telemetry"]
+    lines.append(
+        f"telemetry sample (5-6 frames): {fmt(t['wire_us'])} us (simlink.wire) vs "
+        f"{fmt(t['pymavlink_us'])} us (pymavlink)"
+    )
+    lines += ["", "real time at 1x: setpoint-to-applied and telemetry age, ms"]
+    lines.append(
+        f"{'N':>3s} {'setpoint p50':>12s} {'p99':>7s} {'max':>7s} {'telemetry age p50':>18s} {'p99':>7s} "
+        f"{'lost sp/tel':>11s}"
+    )
+    for r in res["realtime"]:
+        s, a = r["setpoint_ms"], r["telemetry_age_ms"]
+        lines.append(
+            f"{r['n']:3d} {fmt(s['p50'], '.2f'):>12s} {fmt(s['p99'], '.2f'):>7s} {fmt(s['max'], '.2f'):>7s} "
+            f"{fmt(a['p50'], '.2f'):>18s} {fmt(a['p99'], '.2f'):>7s} "
+            f"{r['setpoints_lost']:>5d}/{r['telemetry_lost']:<5d}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--quick", action="store_true", help="short version: 1 repeat, N = 2, 5, 10; realtime N = 2"
+    )
+    ap.add_argument("--repeats", type=int)
+    ap.add_argument(
+        "--uavs", default=None, help="comma-separated N besides the paper scenario (default 5,10,20,50)"
+    )
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--timeout", type=float, default=900.0, help="wall-clock bound per run [s]")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results.json")
+    ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
+    args = ap.parse_args(argv)
+    repeats = args.repeats or (1 if args.quick else 3)
+    ns = [int(x) for x in (args.uavs or ("5,10" if args.quick else "5,10,20,50")).split(",") if x]
+
+    def log(text: str) -> None:
+        print(text, end="", file=sys.stderr, flush=True)
+
+    tmp = Path(tempfile.mkdtemp(prefix="rendezvous-bench-"))
+    res: dict = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}",
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+        "repeats": repeats,
+        "quick": args.quick,
+        "load_avg_start": os.getloadavg(),
+    }
+    log("physics ...\n")
+    res["physics"] = bench_physics([1, 10, 100, 1000], 20000 if args.quick else 60000, repeats)
+    res["telemetry"] = bench_telemetry(repeats)
+    log("missions (lockstep full stack and batch) ...\n")
+    res["missions"] = bench_missions([None, *ns], args.seed, repeats, args.timeout, tmp, log)
+    log("real time ...\n")
+    res["realtime"] = bench_realtime(
+        [2] if args.quick else [2, 10], 4.0 if args.quick else 8.0, args.seed, tmp, log
+    )
+    res["load_avg_end"] = os.getloadavg()
+    args.json.write_text(json.dumps(res, indent=2))
+    print(table(res))
+    print(f"\nwrote {args.json}" + (f"; runs in {tmp}" if args.keep else ""))
+    if not args.keep:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
