@@ -1,0 +1,110 @@
+"""Determinism of the fast paths: two lockstep runs (and two batch runs) of one mission are the same run.
+
+No timing assertions here: speed is measured by bench/run.py, not tested.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.link.tlog import read_tlog
+from mission.batch import Batch
+from mission.spec import load, random_mission
+
+# streamed telemetry (simulation-time paced) and the setpoints received by the simulator
+STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT",
+            83: "ATTITUDE_TARGET", 82: "SET_ATTITUDE_TARGET"}
+
+
+def _run(out: Path) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--quiet", "--time-limit", "3", "--out",
+                           str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1: the time limit (3 s) is reached
+    return json.loads((out / "metrics.json").read_text())
+
+
+def _streamed_payloads(path: Path) -> list[tuple[int, bytes]]:
+    """(msgid, payload) of the streamed messages after t = 0, in order; no tlog stamp, sequence or CRC.
+
+    Before every companion streams, time is frozen at 0 and telemetry is paced by the wall clock, so t = 0
+    frames (and heartbeats, paced by the wall clock throughout) differ in number between runs by design.
+    """
+    records, skipped = read_tlog(path)
+    assert skipped == 0
+    out = []
+    for _stamp, frame in records:
+        assert frame[0] == 0xFD
+        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        if msgid not in STREAMED:
+            continue
+        payload = frame[10 : 10 + frame[1]]
+        payload += bytes(4 - len(payload)) if len(payload) < 4 else b""  # trailing zeros stripped on the wire
+        if struct.unpack_from("<I", payload)[0] == 0:
+            continue
+        out.append((msgid, payload))
+    return out
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    a, b = tmp_path_factory.mktemp("run_a"), tmp_path_factory.mktemp("run_b")
+    return (a, _run(a)), (b, _run(b))
+
+
+def test_two_lockstep_runs_give_identical_metrics(two_runs):
+    (_, ma), (_, mb) = two_runs
+    ma, mb = dict(ma), dict(mb)
+    assert ma["sim_time_s"] >= 2.5
+    for m in (ma, mb):
+        m.pop("wall_time_s")
+        m.pop("plots", None)
+    assert ma == mb
+
+
+def test_two_lockstep_runs_give_identical_mavlink_payloads(two_runs):
+    (a, _), (b, _) = two_runs
+    for vid in (1, 2):
+        pa = _streamed_payloads(a / f"sitl_v{vid}.tlog")
+        pb = _streamed_payloads(b / f"sitl_v{vid}.tlog")
+        kinds = {STREAMED[k] for k, _ in pa}
+        assert {"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_TARGET", "SET_ATTITUDE_TARGET"} <= kinds
+        assert len(pa) > 500
+        assert pa == pb, f"vehicle {vid}: first difference at frame {next(i for i, (x, y) in enumerate(zip(pa, pb)) if x != y) if len(pa) == len(pb) else 'count'}"  # noqa: E501
+
+
+def test_two_batch_runs_give_identical_metrics():
+    m = random_mission(load(None), 3, 5)
+    from dataclasses import replace
+
+    m = replace(m, time_limit_s=3.0)
+    ra, rb = Batch(m).run(), Batch(m).run()
+    assert ra["sim_time_s"] >= 2.5
+    ra.pop("wall_time_s")
+    rb.pop("wall_time_s")
+    assert ra == rb
+
+
+def test_fast_telemetry_framing_matches_pymavlink():
+    """simlink.wire builds the very bytes pymavlink would, sequence numbers included, in every state."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    from physics import flying_vehicles
+
+    vs = flying_vehicles(2)
+    for k in range(200):
+        for v in vs:
+            v.last_setpoint_s = v.time_s
+            v.advance(0.02)
+            if k % 50 == 0:
+                v.landed = not v.landed  # EXTENDED_SYS_STATE appears when the landed state changes
+            seq, reported = v.codec.mav.seq, v._last_landed_reported
+            ref = v.telemetry_frames_pymavlink()
+            after_ref = (v.codec.mav.seq, v._last_landed_reported, v._next_telemetry_s)
+            v.codec.mav.seq, v._last_landed_reported = seq, reported
+            assert v.telemetry_frames() == ref
+            assert (v.codec.mav.seq, v._last_landed_reported, v._next_telemetry_s) == after_ref
