@@ -105,6 +105,7 @@ class Companion:
         self.rho_m = math.nan
         self.last_setpoint: tuple[tuple[float, float, float, float], float] | None = None
         self.peer_dropped = self.peers.dropped
+        self._mode_seq: int | None = None
 
     # ----------------------------------------------------------------- input
     def on_vehicle_datagram(self, data: bytes, now_wall: float) -> list[MAVLinkMessage]:
@@ -130,6 +131,8 @@ class Companion:
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
                 t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(m.roll, m.pitch, m.yaw)
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+                if not self._newer(m.get_seq()):
+                    continue  # reordered on the way: older than what we know of the mode already
                 t.armed = bool(m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
                 t.main_mode = (m.custom_mode >> 16) & 0xFF
                 t.sub_mode = (m.custom_mode >> 24) & 0xFF
@@ -174,6 +177,7 @@ class Companion:
             return
         if m.result == MAV.MAV_RESULT_ACCEPTED:
             self._cmd = None
+            self._newer(m.get_seq())
             # the vehicle's next heartbeat will say so; heartbeats sent before the ACK arrived before it
             if m.command == MAV.MAV_CMD_DO_SET_MODE:
                 self.tel.main_mode, self.tel.sub_mode = PX4_MAIN_OFFBOARD, 0
@@ -200,6 +204,14 @@ class Companion:
         self._out.append(("vehicle", self.codec.pack(msg)))
         self._cmd_next_wall = now_wall + self.cfg.command_retry_s
 
+    def _newer(self, seq: int) -> bool:
+        """True (and remembered) if a vehicle frame's sequence number is newer than the newest seen for mode
+        information: MAVLink's 8-bit seq, newer = 1..127 ahead modulo 256."""
+        if self._mode_seq is None or 0 < (seq - self._mode_seq) % 256 < 128:
+            self._mode_seq = seq
+            return True
+        return False
+
     def _reacquire(self, why: str, reset: bool = False) -> None:
         """Start the acquisition again (stream, OFFBOARD, arm); the flight resumes from where the UAV is."""
         self.events.append((self.tel.stamp_ms / 1000.0, why))
@@ -209,6 +221,7 @@ class Companion:
         self.polar = None
         self.gain = 1.0
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
+            self._mode_seq = None
             self.start_ms = None
             self.arrived_ms = None
             self.tel.stamp_ms = -1

@@ -43,6 +43,8 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--expect", type=int, default=0,
                    help="lockstep: keep time at 0 until this many vehicles stream setpoints")
     p.add_argument("--log-dir", type=Path, help="write a tlog per vehicle here")
+    p.add_argument("--lockstep-timeout", type=_positive(float), default=0.5,
+                   help="lockstep: wall seconds to wait for a missing setpoint before stepping anyway")
     p.add_argument("--ports-file", type=Path, help="write the bound ports here as JSON")
     p.add_argument("--mission", type=Path,
                    help="take vehicles (spawn), airframe, rates, clock and key from a mission file "
@@ -93,7 +95,7 @@ def _sitl_from_mission(args: argparse.Namespace) -> int:
         return 2
     world = World([VehicleCore(c) for c in cfgs],
                   ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz,
-                              expect=args.expect))
+                              expect=args.expect, lockstep_timeout_s=args.lockstep_timeout))
     n = len(cfgs)
     base = m.vehicle_base_port if args.local_port is None else args.local_port
     server = SitlServer(world, local_ports=[base + i if base else 0 for i in range(n)],

@@ -147,8 +147,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         impair = {}
         for text in args.impair:
             link, spec = parse_impairment(text)
-            if link != "peers":
-                raise MissionError(f"--impair {text!r}: only the 'peers' link can be impaired so far")
             impair[link] = spec
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -163,6 +161,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.batch:
             from .batch import Batch
 
+            if "vehicle" in impair:
+                print("error: --batch has no vehicle link to impair (peers only)", file=sys.stderr)
+                return 2
             res = Batch(m, protocol=protocol, peer_impairment=impair.get("peers")).run()
             d.mkdir(parents=True, exist_ok=True)
             (d / "metrics.json").write_text(json.dumps(res, indent=2))

@@ -182,3 +182,73 @@ class PeerHub:
                     except OSError:
                         pass
         sel.close()
+
+
+class VehicleLinkRelay:
+    """Impairs every companion <-> vehicle link: companion i talks to `front_ports[i]`, the relay talks to the
+    vehicle from its own socket, and each direction has its own seeded Impairer. Wall-clock time."""
+
+    def __init__(self, spec: Impairment, vehicle_addrs: list[tuple[str, int]]) -> None:
+        self.spec = spec
+        self.vehicles = vehicle_addrs
+        self.front: list[socket.socket] = []
+        self.back: list[socket.socket] = []
+        for _ in vehicle_addrs:
+            for group in (self.front, self.back):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+                s.bind(("127.0.0.1", 0))
+                s.setblocking(False)
+                group.append(s)
+        self.front_ports = [s.getsockname()[1] for s in self.front]
+        n = len(vehicle_addrs)
+        self.up = [Impairer(spec, 2 * i) for i in range(n)]  # companion -> vehicle
+        self.down = [Impairer(spec, 2 * i + 1) for i in range(n)]  # vehicle -> companion
+        self.companion: list[tuple[str, int] | None] = [None] * n
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vehicle-relay", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        for s in self.front + self.back:
+            s.close()
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        for i, s in enumerate(self.front):
+            sel.register(s, selectors.EVENT_READ, ("up", i))
+        for i, s in enumerate(self.back):
+            sel.register(s, selectors.EVENT_READ, ("down", i))
+        while not self._stop.is_set():
+            nxt = min(min(lk.next_due() for lk in self.up + self.down), time.monotonic() + 0.05)
+            for key, _ in sel.select(max(0.0, nxt - time.monotonic())):
+                direction, i = key.data
+                for _ in range(1000):
+                    try:
+                        data, addr = key.fileobj.recvfrom(65535)
+                    except (BlockingIOError, OSError):
+                        break
+                    if direction == "up":
+                        self.companion[i] = addr
+                        self.up[i].submit(data, time.monotonic())
+                    else:
+                        self.down[i].submit(data, time.monotonic())
+            now = time.monotonic()
+            for i in range(len(self.vehicles)):
+                for d in self.up[i].due(now):
+                    try:
+                        self.back[i].sendto(d, self.vehicles[i])
+                    except OSError:
+                        pass
+                dest = self.companion[i]
+                for d in self.down[i].due(now):
+                    if dest is not None:
+                        try:
+                            self.front[i].sendto(d, dest)
+                        except OSError:
+                            pass
+        sel.close()

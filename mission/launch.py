@@ -24,7 +24,7 @@ from pathlib import Path
 from companion.link.codec import MAV, Codec
 
 from . import metrics as mx
-from .impair import Impairment, PeerHub
+from .impair import Impairment, PeerHub, VehicleLinkRelay
 from .spec import Mission, to_toml
 
 _PR_SET_PDEATHSIG = 1
@@ -79,6 +79,7 @@ class Launcher:
         self.failures: list[str] = []
         self.interrupted = False
         self.hub: PeerHub | None = None
+        self.relay: VehicleLinkRelay | None = None
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
         self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget)
@@ -142,9 +143,17 @@ class Launcher:
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
         try:
-            self._spawn("sitl", ["sitl", "--mission", str(mission_file), "--ports-file", str(ports_file),
-                                 "--log-dir", str(self.out), "--expect", str(len(self.m.vehicles))])
+            sitl_argv = ["sitl", "--mission", str(mission_file), "--ports-file", str(ports_file),
+                         "--log-dir", str(self.out), "--expect", str(len(self.m.vehicles))]
+            if "vehicle" in self.impair:
+                sitl_argv += ["--lockstep-timeout", "0.05"]  # a lost datagram costs one short bounded wait
+            self._spawn("sitl", sitl_argv)
             ports = self._wait_ports(ports_file)
+            if "vehicle" in self.impair:
+                ids = [v.id for v in self.m.vehicles]
+                self.relay = VehicleLinkRelay(self.impair["vehicle"], [("127.0.0.1", ports[i]) for i in ids])
+                self.relay.start()
+                ports = dict(zip(ids, self.relay.front_ports))
             for _ in self.m.vehicles:
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
@@ -180,6 +189,8 @@ class Launcher:
             self.stop_all()
             if self.hub:
                 self.hub.stop()
+            if self.relay:
+                self.relay.stop()
             monitor.close()
             for s in peer_socks:
                 s.close()
