@@ -68,7 +68,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
             for i in range(n)]
     world = World([VehicleCore(c) for c in cfgs],
                   ClockConfig(mode=args.clock, speedup=args.speedup, period_s=1.0 / args.telemetry_rate,
-                              expect=args.expect))
+                              expect=args.expect, lockstep_timeout_s=args.lockstep_timeout))
     lp = 14580 if args.local_port is None else args.local_port
     local = [lp + i if lp else 0 for i in range(n)]
     comp = [args.base_port + i if args.base_port else None for i in range(n)]
