@@ -9,6 +9,7 @@ import json
 import struct
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -23,8 +24,8 @@ STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED",
 
 
 def _run(out: Path) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--quiet", "--time-limit", "3", "--out",
-                           str(out)], capture_output=True, text=True, timeout=120)
+    argv = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--time-limit", "3", "--out", str(out)]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1: the time limit (3 s) is reached
     return json.loads((out / "metrics.json").read_text())
 
@@ -75,14 +76,12 @@ def test_two_lockstep_runs_give_identical_mavlink_payloads(two_runs):
         kinds = {STREAMED[k] for k, _ in pa}
         assert {"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_TARGET", "SET_ATTITUDE_TARGET"} <= kinds
         assert len(pa) > 500
-        assert pa == pb, f"vehicle {vid}: first difference at frame {next(i for i, (x, y) in enumerate(zip(pa, pb)) if x != y) if len(pa) == len(pb) else 'count'}"  # noqa: E501
+        first = next((i for i, (x, y) in enumerate(zip(pa, pb, strict=False)) if x != y), min(len(pa), len(pb)))
+        assert pa == pb, f"vehicle {vid}: first difference at streamed frame {first} of {len(pa)}/{len(pb)}"
 
 
 def test_two_batch_runs_give_identical_metrics():
-    m = random_mission(load(None), 3, 5)
-    from dataclasses import replace
-
-    m = replace(m, time_limit_s=3.0)
+    m = replace(random_mission(load(None), 3, 5), time_limit_s=3.0)
     ra, rb = Batch(m).run(), Batch(m).run()
     assert ra["sim_time_s"] >= 2.5
     ra.pop("wall_time_s")
