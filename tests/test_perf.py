@@ -76,7 +76,8 @@ def test_two_lockstep_runs_give_identical_mavlink_payloads(two_runs):
         kinds = {STREAMED[k] for k, _ in pa}
         assert {"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_TARGET", "SET_ATTITUDE_TARGET"} <= kinds
         assert len(pa) > 500
-        first = next((i for i, (x, y) in enumerate(zip(pa, pb, strict=False)) if x != y), min(len(pa), len(pb)))
+        pairs = enumerate(zip(pa, pb, strict=False))
+        first = next((i for i, (x, y) in pairs if x != y), min(len(pa), len(pb)))
         assert pa == pb, f"vehicle {vid}: first difference at streamed frame {first} of {len(pa)}/{len(pb)}"
 
 
