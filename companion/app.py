@@ -92,6 +92,17 @@ class CompanionApp:
     def stop(self, *_: Any) -> None:
         self.running = False
 
+    def ports(self) -> dict:
+        """The bound local ports (vehicle link, peer link), e.g. for a caller that asked for port 0."""
+        return {"vehicle": self.vsock.getsockname()[1], "peers": self.psock.getsockname()[1] if self.psock else None}
+
+    def summary(self) -> str:
+        """One line of counters: what was dropped, by reason, on each link."""
+        c = self.core
+        vehicle = dict(c.codec.dropped)
+        return (f"companion v{c.cfg.vehicle_id}: phase {c.phase}; dropped on the links {vehicle or 'nothing'}; "
+                f"peer values rejected {dict(c.peers.dropped) or 'none'}")
+
     def _drain(self, which: str) -> None:
         sock = self.vsock if which == "vehicle" else self.psock
         assert sock is not None

@@ -26,6 +26,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: do not wait for the peers' same-tick distances (impaired peer links)")
     c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
     c.add_argument("--key", type=Path, help="MAVLink 2 signing key file (overrides the mission's)")
+    c.add_argument("--ports-file", type=Path, help="write the bound local ports here as JSON")
     c.set_defaults(func=cmd_companion)
 
     r = sub.add_parser("run", help="simulator + one companion per UAV; prints results, writes logs and plots")
@@ -109,7 +110,12 @@ def cmd_companion(args: argparse.Namespace) -> int:
     app = CompanionApp(Companion(cfg), args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
                        log_dir=args.log_dir)
     install_signals(app)
+    if args.ports_file:
+        tmp = args.ports_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps(app.ports()))
+        tmp.replace(args.ports_file)
     app.run()
+    print(app.summary(), file=sys.stderr, flush=True)
     return 0
 
 
