@@ -130,7 +130,7 @@ def bench_missions(
         row: dict = {"mission": label(n), "uavs": 2 if n is None else n}
         for mode, extra in (("full", []), ("batch", ["--batch"])):
             runs = []
-            reps = repeats if (n or 2) <= 20 else 1  # N = 50: one run of each (slow)
+            reps = repeats if (n or 2) < 20 else 1  # N = 20, 50: one run of each (slow)
             for k in range(reps):
                 d = tmp / f"{mode}_{label(n).replace(' ', '_')}_{k}"
                 log(f"  {mode:5s} {label(n):12s} run {k + 1}/{reps} ...")
@@ -281,18 +281,25 @@ def latency_from_logs(d: Path, n: int) -> dict:
         sim, _ = read_tlog(d / f"sitl_v{vid}.tlog")
         sim_rx = {f: t for t, f in sim if len(f) > 9 and f[7] == SET_ATTITUDE_TARGET}
         sim_tx = {f: t for t, f in sim if len(f) > 9 and f[7] == LOCAL_POSITION_NED}
-        for t, f in comp:
-            if len(f) < 10:
-                continue
-            if f[7] == SET_ATTITUDE_TARGET:  # only the companion sends these
-                sent_sp += 1
-                if f in sim_rx:
-                    recv_sp += 1
-                    lat.append((sim_rx[f] - t) / 1e3)
-            elif f[7] == LOCAL_POSITION_NED and f in sim_tx:
-                recv_tel += 1
-                age.append((t - sim_tx[f]) / 1e3)
-        sent_tel += len(sim_tx)
+        comp_tx = [(t, f) for t, f in comp if len(f) > 9 and f[7] == SET_ATTITUDE_TARGET]  # companion-sent
+        comp_rx = {f: t for t, f in comp if len(f) > 9 and f[7] == LOCAL_POSITION_NED and f in sim_tx}
+        for t, f in comp_tx:
+            if f in sim_rx:
+                lat.append((sim_rx[f] - t) / 1e3)
+        for f, t in comp_rx.items():
+            age.append((t - sim_tx[f]) / 1e3)
+        # lost = sent while the other end was demonstrably listening (between its first and last receipt)
+        if sim_rx:
+            lo, hi = min(sim_rx.values()), max(sim_rx.values())
+            window = [f for t, f in comp_tx if lo <= t <= hi]
+            sent_sp += len(window)
+            recv_sp += sum(1 for f in window if f in sim_rx)
+        if comp_rx:
+            first = min(sim_tx[f] for f in comp_rx)
+            last = max(sim_tx[f] for f in comp_rx)
+            window = [f for f, t in sim_tx.items() if first <= t <= last]
+            sent_tel += len(window)
+            recv_tel += sum(1 for f in window if f in comp_rx)
     return {
         "setpoint_ms": {
             "p50": _pct(lat, 50),
