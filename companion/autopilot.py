@@ -49,7 +49,8 @@ class CompanionConfig:
     logn: rv.LognParams = field(default_factory=rv.LognParams)
     peer_timeout_s: float = 1.0
     lockstep: bool = False  # wait (bounded) for the peers' distances of the same tick: reproducible runs
-    peer_wait_s: float = 0.25  # wall-clock bound of that wait
+    peer_wait_s: float = 1.0  # wall-clock bound of that wait (long enough for a loaded machine, paid once per
+    # peer that falls silent; shorter than the simulator's lockstep timeout, so a waiting companion is not dropped)
     arrival_radius_m: float = 0.1
     land_after_s: float | None = None  # after arrival; None = hold forever
     psi_d_rad: float = 0.0
@@ -267,7 +268,8 @@ class Companion:
         return t
 
     def _tick_ready(self, now_wall: float) -> bool:
-        if not (self.cfg.lockstep and self.cfg.protocol and self.phase in ("FLYING", "ARRIVED")):
+        starting = self.phase == "READY" and self.tel.stamp_ms >= round(self.cfg.start_s * 1000)
+        if not (self.cfg.lockstep and self.cfg.protocol and (starting or self.phase in ("FLYING", "ARRIVED"))):
             return True
         slack = int(round(3000.0 / self.cfg.control_rate_hz))
         if self.peers.synced(self.tel.stamp_ms, slack):

@@ -43,7 +43,7 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--expect", type=int, default=0,
                    help="lockstep: keep time at 0 until this many vehicles stream setpoints")
     p.add_argument("--log-dir", type=Path, help="write a tlog per vehicle here")
-    p.add_argument("--lockstep-timeout", type=_positive(float), default=0.5,
+    p.add_argument("--lockstep-timeout", type=_positive(float), default=2.0,
                    help="lockstep: wall seconds to wait for a missing setpoint before stepping anyway")
     p.add_argument("--ports-file", type=Path, help="write the bound ports here as JSON")
     p.add_argument("--mission", type=Path,

@@ -31,7 +31,7 @@ class ClockConfig:
     speedup: float = 1.0
     period_s: float = 0.02
     expect: int = 0
-    lockstep_timeout_s: float = 0.5
+    lockstep_timeout_s: float = 2.0
     heartbeat_period_s: float = 1.0
     gate_silence_s: float = 1.0
 
