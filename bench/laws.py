@@ -57,14 +57,18 @@ def reference(law: str, scenario: tuple[str, int]) -> float | None:
 
 
 def summary(runs: list[dict]) -> dict:
+    """Means over the runs (spread only if every run arrived); tilt figures over what was recorded."""
     spreads = [r["spread_s"]["0.1"] for r in runs]
     ok = [s for s in spreads if s is not None]
+    means = [r["mean_arrival_s"]["0.1"] for r in runs if r["mean_arrival_s"]["0.1"] is not None]
+    tilts = [v for r in runs for v in r["peak_tilt_deg"].values() if v is not None]
+    limits = [max(vals) for r in runs if (vals := [v for v in r["time_at_tilt_limit_s"].values() if v is not None])]
     return {
-        "spread_ms": statistics.mean(ok) * 1e3 if len(ok) == len(spreads) else None,
-        "mean_arrival_s": statistics.mean(r["mean_arrival_s"]["0.1"] for r in runs if r["mean_arrival_s"]["0.1"]),
-        "peak_tilt_deg": max(max(v for v in r["peak_tilt_deg"].values() if v) for r in runs),
-        "at_limit_s": statistics.mean(max(v for v in r["time_at_tilt_limit_s"].values() if v is not None)
-                                      for r in runs),
+        "spread_ms": statistics.mean(ok) * 1e3 if ok and len(ok) == len(spreads) else None,
+        "arrived": f"{len(ok)}/{len(spreads)}",
+        "mean_arrival_s": statistics.mean(means) if means else None,
+        "peak_tilt_deg": max(tilts) if tilts else None,
+        "at_limit_s": statistics.mean(limits) if limits else None,
     }
 
 
@@ -100,7 +104,8 @@ def _fmt(row: dict) -> str:
 
     st = row.get("stack", {})
     b = row["batch"]
-    return (f"{row['scenario']:>6} | {row['link']:>16} | {row['law']:>5} | spread ms: stack {f(st.get('spread_ms'))}"
+    return (f"{row['scenario']:>6} | {row['link']:>16} | {row['law']:>5} | arrived {st.get('arrived', b['arrived'])}"
+            f" | spread ms: stack {f(st.get('spread_ms'))}"
             f" batch {f(b['spread_ms'])} ref {f(row.get('reference_spread_ms'))} | mean arrival "
             f"{f(st.get('mean_arrival_s', b['mean_arrival_s']))} s | peak tilt "
             f"{f(st.get('peak_tilt_deg', b['peak_tilt_deg']), 1)} deg | at limit "
