@@ -187,6 +187,10 @@ def serve_forever(server: SitlServer, ports_file: Path | None = None) -> int:
         tgt = ", ".join(f"{h}:{p}" for h, p in v["targets"]) or "(replies only)"
         print(f"vehicle sysid {v['system_id']}: udp 127.0.0.1:{v['port']} -> {tgt}", flush=True)
     server.run()
+    for v in server.world.vehicles:
+        dropped = dict(v.dropped) | {f"link:{k}": n for k, n in v.codec.dropped.items() if n}
+        print(f"vehicle sysid {v.cfg.system_id}: {v.mode_name}, {'armed' if v.armed else 'disarmed'}; "
+              f"dropped {dropped or 'nothing'}", file=sys.stderr, flush=True)
     print("simulator stopped", file=sys.stderr, flush=True)
     return 0
 
