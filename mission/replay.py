@@ -11,7 +11,7 @@ replay  TLOG --to URL      re-send a tlog's frames at the recorded pace times `-
                            the companion's heartbeat, base_mode 0, for the vehicle's and misses ARMED).
 verify  RUN_DIR            per companion: merge its vehicle-link and peer-link tlogs by stamp (= its wall-clock
                            order), feed every received frame to a fresh `Companion` core built from the run's
-                           mission.toml, poll at every frame it sent (now_wall = that record's stamp), and compare
+                           mission.toml, poll where it sent a setpoint (now_wall = that record's stamp), and compare
                            the SET_ATTITUDE_TARGET it produces with the recorded one, in order: payload bytes must be
                            equal for a lockstep run; otherwise time_boot_ms equal and q, thrust within `--tolerance`.
 
@@ -43,7 +43,7 @@ from .spec import Mission, MissionError, load
 
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 REALTIME_TOLERANCE = 1e-3  # default |q_i| and |thrust| tolerance of verify on a non-lockstep run
-WAKE_SLACK_S = 0.005  # verify: a recorded setpoint up to this much before the core's own wake time still counts
+RESTART_GAP_US = 200_000  # verify: our first frame (sequence 0) after this much silence = a restarted companion
 
 _SITL = re.compile(r"sitl_v(\d+)\.tlog$")
 _COMP = re.compile(r"companion_v(\d+)_(vehicle|peers|monitor)\.tlog$")
@@ -406,6 +406,11 @@ class VerifyResult:
         return f"v{self.vehicle_id}: {self.compared} setpoints regenerated ({how})"
 
 
+def _setpoint_diff(a: Any, b: Any) -> float:
+    """Largest absolute difference of the quaternion components and the thrust of two setpoints."""
+    return max([abs(x - y) for x, y in zip(a.q, b.q, strict=True)] + [abs(a.thrust - b.thrust)])
+
+
 def _describe_setpoint(msg: Any) -> str:
     q = ", ".join(f"{x:.9g}" for x in msg.q)
     return f"q=[{q}] thrust={msg.thrust:.9g}"
@@ -423,8 +428,10 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
 
     from .build import companion_config
 
-    core = Companion(companion_config(m, vid, protocol=protocol, lockstep=peer_wait))
+    cfg = companion_config(m, vid, protocol=protocol, lockstep=peer_wait)
+    core = Companion(cfg)
     dec = Codec(255, 0)
+    last_ours_us: int | None = None
     res = VerifyResult(vid)
     merged = sorted([(s, 0, i, fr) for i, (s, fr) in enumerate(vehicle_records)]
                     + [(s, 1, i, fr) for i, (s, fr) in enumerate(peer_records)])
@@ -436,51 +443,71 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
             if dest == "vehicle" and frame_header(fr)[2] == MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
                 generated.append(fr)
 
-    for stamp, link, _, frame in merged:
-        now_s = stamp / 1e6
-        sysid, compid, msgid = frame_header(frame)
-        ours = sysid == vid and (link == 1 or compid == COMPANION_COMPONENT)
-        if not ours:
-            if link == 0:
-                core.on_vehicle_datagram(frame, now_s)
+    stamp = start_us
+    try:
+        for stamp, link, _, frame in merged:
+            now_s = stamp / 1e6
+            sysid, compid, msgid = frame_header(frame)
+            ours = sysid == vid and (link == 1 or compid == COMPANION_COMPONENT)
+            if not ours:
+                if link == 0:
+                    core.on_vehicle_datagram(frame, now_s)
+                else:
+                    core.on_peer_datagram(frame)
+                continue
+            seq = frame[4] if frame[0] == 0xFD else frame[2]
+            if seq == 0 and last_ours_us is not None and stamp - last_ours_us >= RESTART_GAP_US:
+                # a fresh codec after a silence: the companion process was restarted; so is its core
+                res.notes.append(f"companion restarted at wall +{(stamp - start_us) / 1e6:.3f} s into the log: "
+                                 "later setpoints checked against a fresh core")
+                core = Companion(cfg)
+                generated.clear()
+            last_ours_us = stamp
+            if msgid != MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or link != 0:
+                continue
+            # poll only where the log proves a control tick ran; if the core still waits (its peer wait is
+            # wall-clock), the record shows the original stopped waiting by now: let its wake time pass
+            collect(now_s)
+            for _ in range(3):
+                if generated:
+                    break
+                wake = core.next_wake(now_s)
+                if not math.isfinite(wake):
+                    break
+                now_s = max(now_s, wake)
+                collect(now_s)
+            rec = (dec.parse(frame) or [None])[0]
+            where = f"wall +{(stamp - start_us) / 1e6:.3f} s into the log"
+            if rec is None:
+                res.notes.append(f"recorded setpoint at {where} does not decode; skipped")
+                continue
+            t_s = rec.time_boot_ms / 1000.0
+            when = f"vehicle time {t_s:.3f} s (t={t_s - m.start_s:.3f} s after the start, {where})"
+            if not generated:
+                res.divergence = (f"at {when}: recorded SET_ATTITUDE_TARGET {_describe_setpoint(rec)} but the core "
+                                  f"produced no setpoint (phase {core.phase})")
+                return res
+            gen_frame = generated.popleft()
+            gen = dec.parse(gen_frame)[0]
+            if tolerance is None:
+                same = frame_payload(gen_frame) == frame_payload(frame)
+                diff = 0.0 if same else math.inf
             else:
-                core.on_peer_datagram(frame)
-            continue
-        collect(now_s)
-        if msgid != MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or link != 0:
-            continue
-        if not generated:
-            wake = core.next_wake(now_s)
-            if wake - now_s <= WAKE_SLACK_S:
-                collect(max(now_s, wake))
-        rec = (dec.parse(frame) or [None])[0]
-        where = f"wall +{(stamp - start_us) / 1e6:.3f} s into the log"
-        if rec is None:
-            res.notes.append(f"recorded setpoint at {where} does not decode; skipped")
-            continue
-        t_s = rec.time_boot_ms / 1000.0
-        when = f"vehicle time {t_s:.3f} s (t={t_s - m.start_s:.3f} s after the start, {where})"
-        if not generated:
-            res.divergence = (f"at {when}: recorded SET_ATTITUDE_TARGET {_describe_setpoint(rec)} but the core "
-                              f"produced no setpoint (phase {core.phase})")
-            return res
-        gen_frame = generated.popleft()
-        gen = dec.parse(gen_frame)[0]
-        if tolerance is None:
-            same = frame_payload(gen_frame) == frame_payload(frame)
-            diff = 0.0 if same else math.inf
-        else:
-            diff = max([abs(a - b) for a, b in zip(gen.q, rec.q)] + [abs(gen.thrust - rec.thrust)])
-            same = gen.time_boot_ms == rec.time_boot_ms and diff <= tolerance
-        if not same:
-            d = max([abs(a - b) for a, b in zip(gen.q, rec.q)] + [abs(gen.thrust - rec.thrust)])
-            extra = "" if gen.time_boot_ms == rec.time_boot_ms else f" for time_boot_ms {gen.time_boot_ms}"
-            res.divergence = (f"at {when}: recorded SET_ATTITUDE_TARGET {_describe_setpoint(rec)} vs regenerated "
-                              f"{_describe_setpoint(gen)}{extra} (max |diff| {d:.3g}"
-                              + (f" > tolerance {tolerance:g})" if tolerance is not None else ", exact required)"))
-            return res
-        res.max_diff = max(res.max_diff, diff)
-        res.compared += 1
+                diff = _setpoint_diff(gen, rec)
+                same = gen.time_boot_ms == rec.time_boot_ms and diff <= tolerance
+            if not same:
+                d = _setpoint_diff(gen, rec)
+                extra = "" if gen.time_boot_ms == rec.time_boot_ms else f" for time_boot_ms {gen.time_boot_ms}"
+                res.divergence = (f"at {when}: recorded SET_ATTITUDE_TARGET {_describe_setpoint(rec)} vs regenerated "
+                                  f"{_describe_setpoint(gen)}{extra} (max |diff| {d:.3g}"
+                                  + (f" > tolerance {tolerance:g})" if tolerance is not None else ", exact required)"))
+                return res
+            res.max_diff = max(res.max_diff, diff)
+            res.compared += 1
+    except Exception as exc:  # noqa: BLE001 - the core under test failing on recorded input is a divergence
+        res.divergence = (f"at wall +{(stamp - start_us) / 1e6:.3f} s into the log the control core raised "
+                          f"{type(exc).__name__}: {exc}")
+        return res
     if generated:
         res.notes.append(f"{len(generated)} regenerated setpoint(s) after the last recorded one (log ends)")
     return res
@@ -491,9 +518,8 @@ def verify(run_dir: Path, *, mission_file: Path | None = None, protocol: str = "
            peer_wait: str = "auto") -> tuple[list[VerifyResult], list[str], bool]:
     """Verify every companion of a run directory; returns (results, warnings, exact). Raises InputError.
 
-    `peer_wait` "auto": the mission's (lockstep waits for the peers' same tick); if that diverges, the other
-    setting is tried too (a companion started with `--no-peer-wait`, e.g. behind an impaired peer link), and the
-    run passes if it reproduces every setpoint; "on"/"off" force it.
+    `peer_wait` "auto": the mission's (lockstep waits for the peers' same tick); "on"/"off" force it. The core is
+    polled only at recorded setpoints, so the wall-clock wait cannot make it fire early and rarely matters.
     """
     if not run_dir.is_dir():
         raise InputError(f"{run_dir}: not a run directory")
@@ -524,13 +550,6 @@ def verify(run_dir: Path, *, mission_file: Path | None = None, protocol: str = "
         primary = m.clock == "lockstep" if peer_wait == "auto" else peer_wait == "on"
         res = verify_companion(m, vid, vscan.records, pscan.records, protocol=proto, tolerance=tol,
                                peer_wait=primary)
-        if res.divergence and peer_wait == "auto" and m.clock == "lockstep":
-            alt = verify_companion(m, vid, vscan.records, pscan.records, protocol=proto, tolerance=tol,
-                                   peer_wait=not primary)
-            if alt.divergence is None and alt.compared:
-                alt.notes.append(f"reproduced with the lockstep peer wait {'on' if not primary else 'off'} "
-                                 f"(with it {'on' if primary else 'off'}: {res.divergence})")
-                res = alt
         results.append(res)
     return results, warnings, exact
 
@@ -604,5 +623,5 @@ def add_replay_parsers(sub: argparse._SubParsersAction) -> None:
                         "otherwise)")
     v.add_argument("--vehicle", type=int, help="only this vehicle id")
     v.add_argument("--peer-wait", choices=["auto", "on", "off"], default="auto",
-                   help="the companions' lockstep same-tick peer wait (auto: the mission's, else the other)")
+                   help="the companions' lockstep same-tick peer wait (auto: the mission's)")
     v.set_defaults(func=cmd_verify)

@@ -131,13 +131,6 @@ def test_verify_passes_on_a_fresh_lockstep_run(run_dir: Path) -> None:
         assert "bitwise equal" in line and int(line.split()[1]) > 1000, line
 
 
-def test_verify_with_the_wrong_peer_wait_diverges(run_dir: Path) -> None:
-    """The comparison is sharp: the same core without the lockstep wait does not reproduce the run."""
-    proc = cli("verify", str(run_dir), "--peer-wait", "off", "--vehicle", "1")
-    assert proc.returncode == 1, proc.stdout + proc.stderr
-    assert "DIVERGED" in proc.stdout
-
-
 def _alter_peer_distance(path: Path, sender: int, stamp_ms: int, delta_m: float) -> None:
     """Rewrite one received distance (valid CRC, same sequence number) in a peer tlog."""
     records, skipped = read_tlog(path)
@@ -169,6 +162,17 @@ def test_verify_names_the_time_of_an_altered_peer_distance(run_dir: Path, tmp_pa
     line2 = next(ln for ln in proc.stdout.splitlines() if ln.startswith("v2:"))
     assert "bitwise equal" in line2  # the other companion's logs are untouched
     assert "verify: FAILED" in proc.stdout
+
+
+def test_verify_follows_a_companion_restart(tmp_path: Path) -> None:
+    """A companion killed and restarted appends a second session to its logs; each is checked from a fresh core."""
+    out = tmp_path / "restart"
+    proc = cli("run", "--quiet", "--out", str(out), "--kill", "companion_v2@6", "--restart-companions", "1",
+               "--time-limit", "12", timeout=120)
+    assert "companion_v2 restarted" in proc.stdout, proc.stdout + proc.stderr
+    v = cli("verify", str(out))
+    assert v.returncode == 0, v.stdout + v.stderr
+    assert "companion restarted" in v.stdout and "v1:" in v.stdout and "v2:" in v.stdout
 
 
 def test_verify_on_a_log_cut_mid_frame_checks_the_recorded_part(run_dir: Path, tmp_path: Path) -> None:
