@@ -23,6 +23,13 @@ STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED",
             83: "ATTITUDE_TARGET", 82: "SET_ATTITUDE_TARGET"}
 
 
+# The launcher stops the processes once it sees the time limit (start 2 s + 3 s), by wall clock: how far past
+# it the simulator got is a race by design. Up to one tick before the limit every frame was sent and consumed
+# (lockstep only advanced past a tick once every setpoint for it had been received).
+LAST_MS = 5000 - 20
+TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots")
+
+
 def _run(out: Path) -> dict:
     argv = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--time-limit", "3", "--out", str(out)]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
@@ -31,7 +38,7 @@ def _run(out: Path) -> dict:
 
 
 def _streamed_payloads(path: Path) -> list[tuple[int, bytes]]:
-    """(msgid, payload) of the streamed messages after t = 0, in order; no tlog stamp, sequence or CRC.
+    """(msgid, payload) of the streamed messages in 0 < t <= LAST_MS, in order; no tlog stamp, sequence, CRC.
 
     Before every companion streams, time is frozen at 0 and telemetry is paced by the wall clock, so t = 0
     frames (and heartbeats, paced by the wall clock throughout) differ in number between runs by design.
@@ -46,7 +53,8 @@ def _streamed_payloads(path: Path) -> list[tuple[int, bytes]]:
             continue
         payload = frame[10 : 10 + frame[1]]
         payload += bytes(4 - len(payload)) if len(payload) < 4 else b""  # trailing zeros stripped on the wire
-        if struct.unpack_from("<I", payload)[0] == 0:
+        t_ms = struct.unpack_from("<I", payload)[0]
+        if t_ms == 0 or t_ms > LAST_MS:
             continue
         out.append((msgid, payload))
     return out
@@ -63,9 +71,9 @@ def test_two_lockstep_runs_give_identical_metrics(two_runs):
     ma, mb = dict(ma), dict(mb)
     assert ma["sim_time_s"] >= 2.5
     for m in (ma, mb):
-        m.pop("wall_time_s")
-        m.pop("plots", None)
-    assert ma == mb
+        for key in TAIL_DEPENDENT:
+            m.pop(key, None)
+    assert ma == mb, {k: (ma.get(k), mb.get(k)) for k in ma.keys() | mb.keys() if ma.get(k) != mb.get(k)}
 
 
 def test_two_lockstep_runs_give_identical_mavlink_payloads(two_runs):
@@ -76,6 +84,9 @@ def test_two_lockstep_runs_give_identical_mavlink_payloads(two_runs):
         kinds = {STREAMED[k] for k, _ in pa}
         assert {"LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_TARGET", "SET_ATTITUDE_TARGET"} <= kinds
         assert len(pa) > 500
+        # sent telemetry and received setpoints each in order (how the two interleave in one log is a race)
+        pa = [x for x in pa if x[0] != 82] + [x for x in pa if x[0] == 82]
+        pb = [x for x in pb if x[0] != 82] + [x for x in pb if x[0] == 82]
         pairs = enumerate(zip(pa, pb, strict=False))
         first = next((i for i, (x, y) in pairs if x != y), min(len(pa), len(pb)))
         assert pa == pb, f"vehicle {vid}: first difference at streamed frame {first} of {len(pa)}/{len(pb)}"
