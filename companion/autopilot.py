@@ -92,7 +92,8 @@ class Companion:
         self.events: list[tuple[float, str]] = []
         self._pending_tick = False
         self._tick_wait_since: float | None = None
-        self._out: list[tuple[Destination, bytes]] = []
+        self._out: list[tuple[Destination, bytes]] = []  # peer and monitor frames, packed
+        self._vehicle_out: list[MAVLinkMessage] = []  # vehicle-bound messages, packed by poll in sending order
         self._next_heartbeat_wall = -math.inf
         self._setpoints_sent = 0
         self._cmd: tuple[int, tuple[float, ...]] | None = None
@@ -202,7 +203,7 @@ class Companion:
         command, p = self._cmd
         p7 = tuple(p) + (0.0,) * (7 - len(p))
         msg = self.codec.mav.command_long_encode(self.cfg.vehicle_id, 1, command, 0, *p7)
-        self._out.append(("vehicle", self.codec.pack(msg)))
+        self._vehicle_out.append(msg)
         self._cmd_next_wall = now_wall + self.cfg.command_retry_s
 
     def _newer(self, seq: int) -> bool:
@@ -250,14 +251,17 @@ class Companion:
             self._next_heartbeat_wall = now_wall + 1.0
             hb = self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
                                                  MAV.MAV_STATE_ACTIVE, 3)
-            self._out.append(("vehicle", self.codec.pack(hb)))
+            self._vehicle_out.append(hb)
         if self._pending_tick and self._tick_ready(now_wall):
             self._pending_tick = False
             self._control_tick()
         self._send_command(now_wall)
-        out, self._out = self._out, []
-        # commands before the setpoint: in lockstep the setpoint releases the tick, the command must land first
-        out.sort(key=lambda d: d[0] != "vehicle" or not _is_command(d[1]))
+        # commands before the setpoint: in lockstep the setpoint releases the tick, so the command must land
+        # first; packed only now, in sending order, so signed time stamps never go backwards on the link
+        msgs = sorted(self._vehicle_out, key=lambda m: m.get_msgId() != MAV.MAVLINK_MSG_ID_COMMAND_LONG)
+        self._vehicle_out = []
+        out = self._out + [("vehicle", self.codec.pack(m)) for m in msgs]
+        self._out = []
         return out
 
     def next_wake(self, now_wall: float) -> float:
@@ -362,11 +366,6 @@ class Companion:
         msg = self.codec.mav.set_attitude_target_encode(
             now_ms & 0xFFFFFFFF, self.cfg.vehicle_id, 1, 0x07, q, 0.0, 0.0, 0.0, thrust
         )
-        self._out.append(("vehicle", self.codec.pack(msg)))
+        self._vehicle_out.append(msg)
         self._setpoints_sent += 1
         self.last_setpoint = (q, thrust)
-
-
-def _is_command(frame: bytes) -> bool:
-    """True for a COMMAND_LONG frame (MAVLink 2 message id in bytes 7..9)."""
-    return len(frame) > 9 and int.from_bytes(frame[7:10], "little") == MAV.MAVLINK_MSG_ID_COMMAND_LONG

@@ -9,8 +9,8 @@ sin(gamma)cos(gamma)/gamma uses its series near 0. No angle wrapping (delta is c
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 
 @dataclass(frozen=True)

@@ -79,13 +79,12 @@ def cmd_sitl(args: argparse.Namespace) -> int:
 
 def _sitl_from_mission(args: argparse.Namespace) -> int:
     """The simulator of a mission: one vehicle per mission vehicle, the mission's clock, ephemeral ports."""
+    from companion.link.signing import KeyError_
     from mission.build import vehicle_configs
     from mission.spec import MissionError, load
     from simlink.server import SitlServer, serve_forever
     from simlink.vehicle import VehicleCore
     from simlink.world import ClockConfig, World
-
-    from companion.link.signing import KeyError_
 
     try:
         m = load(args.mission)

@@ -171,7 +171,7 @@ class PeerHub:
                     stamp = _stamp_s(data)
                     if stamp is not None and stamp > self._clock:
                         self._clock = stamp
-                    for (a, b), lk in self.links.items():
+                    for (a, _), lk in self.links.items():
                         if a == sender:
                             lk.submit(data, self._now())
             now = self._now()

@@ -21,7 +21,6 @@ from companion.frames import euler_from_quat, ned_to_nwu
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
 
-
 TILT_LIMIT_RAD = math.radians(30.0)  # the reference parameter set's per-angle clip
 
 

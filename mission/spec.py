@@ -182,11 +182,14 @@ def parse(doc: dict, source: str = "mission") -> Mission:
         control_hz=_num(r, "control_hz", "rates", 50.0, 1.0, 1000.0),
     )
     if rates.attitude_hz > rates.physics_hz:
-        raise MissionError(f"rates.attitude_hz: must be <= rates.physics_hz ({rates.physics_hz}), got {rates.attitude_hz}")
+        raise MissionError(f"rates.attitude_hz: must be <= rates.physics_hz ({rates.physics_hz}), "
+                           f"got {rates.attitude_hz}")
     if rates.control_hz > rates.attitude_hz:
-        raise MissionError(f"rates.control_hz: must be <= rates.attitude_hz ({rates.attitude_hz}), got {rates.control_hz}")
+        raise MissionError(f"rates.control_hz: must be <= rates.attitude_hz ({rates.attitude_hz}), "
+                           f"got {rates.control_hz}")
     if abs(rates.physics_hz / rates.control_hz - round(rates.physics_hz / rates.control_hz)) > 1e-9:
-        raise MissionError(f"rates.control_hz: must divide rates.physics_hz ({rates.physics_hz}), got {rates.control_hz}")
+        raise MissionError(f"rates.control_hz: must divide rates.physics_hz ({rates.physics_hz}), "
+                           f"got {rates.control_hz}")
     airframe = Airframe(**{k: _num(a, k, "airframe", getattr(Airframe(), k), 0.0, strict_lo=(k != "jr_kgm2"))
                            for k in Airframe.__dataclass_fields__})
     gains = Gains(
@@ -332,6 +335,7 @@ def to_toml(m: Mission) -> str:
     if m.key_file:
         lines += ["", "[security]", f"key_file = {val(m.key_file)}"]
     for v in m.vehicles:
-        lines += ["", "[[vehicles]]", f"id = {v.id}", f"start_m = {val(v.start_m)}", f"altitude_m = {val(v.altitude_m)}",
+        lines += ["", "[[vehicles]]", f"id = {v.id}", f"start_m = {val(v.start_m)}",
+                  f"altitude_m = {val(v.altitude_m)}",
                   f"heading_deg = {val('goal' if v.heading_deg is None else v.heading_deg)}"]
     return "\n".join(lines) + "\n"

@@ -94,7 +94,9 @@ class World:
 
     def _telemetry(self) -> list[Outgoing]:
         self._telemetry_sent_for_tick = self.ticks
-        out: list[Outgoing] = []
+        # frames queued during the step (state-change HEARTBEAT/STATUSTEXT) go first: they were packed, and with
+        # signing stamped, before this telemetry; a receiver must never see a stream's stamps go backwards
+        out: list[Outgoing] = self._replies()
         for i, v in enumerate(self.vehicles):
             out.append((i, b"".join(v.telemetry_frames()), None))
         return out

@@ -42,8 +42,8 @@ def _plant_rhs(x: np.ndarray, cmd: tuple[float, float, float, float], p: RefPara
     """Eq 2 (errata) with the inner attitude FL loop closed continuously; cmd = (U1, phi_d, theta_d, psi_d)."""
     phi, dphi, th, dth, psi, dpsi = x[0:6]
     u1, phi_d, th_d, psi_d = cmd
-    a1, a2 = (p.iy - p.iz) / p.ix, p.jr / p.ix
-    a3, a4 = (p.iz - p.ix) / p.iy, p.jr / p.iy
+    a1 = (p.iy - p.iz) / p.ix  # a2 = a4 = Jr/I multiply Omega_r, which is 0 in the reference parameter set
+    a3 = (p.iz - p.ix) / p.iy
     a5 = (p.ix - p.iy) / p.iz
     b1, b2, b3 = p.l / p.ix, p.l / p.iy, 1.0 / p.iz
     K1, K2 = p.att_d[0] * p.att_d[1], p.att_d[0] + p.att_d[1]

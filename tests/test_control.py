@@ -5,13 +5,11 @@ from __future__ import annotations
 import math
 import random
 
-import numpy as np
 import pytest
 
 from companion import rendezvous as rv
 from companion.autopilot import Companion, CompanionConfig
-from companion.frames import euler_from_quat, euler_ned_to_nwu
-from companion.link.codec import MAV, Codec
+from companion.link.codec import Codec
 from companion.peers import PeerTable, encode_distance
 from companion.translation import TranslationGains, VehicleModel, control
 

@@ -8,7 +8,6 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -63,8 +62,7 @@ def test_forged_far_future_frame_does_not_lock_out_the_genuine_stream():
     v = Verifier(KEY)
     nvf = lambda m: m.named_value_float_encode(1, b"rho", 2.0)  # noqa: E731
     assert v.check(_signed(KEY, 2, nvf)) is None
-    forged = _signed(os.urandom(32), 2, nvf, stamp=wall_stamp() + 10**12)
-    forged = forged[:-13] + _signed(KEY, 2, nvf)[-13:-6] + forged[-6:]  # genuine-looking link id + future stamp
+    forged = _signed(os.urandom(32), 2, nvf, stamp=wall_stamp() + 10**12)  # same stream, stamp 115 days ahead
     assert v.check(forged) == "bad_signature"
     time.sleep(0.001)
     assert v.check(_signed(KEY, 2, nvf)) is None  # the genuine stream still flows
@@ -185,3 +183,18 @@ def test_running_signed_simulator_ignores_unsigned_commands(tmp_path):
         s.close()
         p.terminate()
         p.wait(timeout=10)
+
+
+def test_signed_batch_run_drops_nothing(tmp_path):
+    """Every frame is packed in sending order, so no signed stream ever goes backwards: a signed flight loses
+    nothing to the replay check (frames queued during a step used to overtake, and be overtaken by, newer ones)."""
+    from dataclasses import replace
+
+    from mission.batch import Batch
+    from mission.spec import load
+
+    b = Batch(replace(load(), key_file=str(keygen(tmp_path / "k"))))
+    r = b.run()
+    assert r["arrived_all"] and r["spread_s"]["0.1"] <= 0.001
+    assert all(not c.codec.dropped for c in b.companions)
+    assert all(not v.codec.dropped for v in b.vehicles)
