@@ -17,8 +17,7 @@ from typing import Any
 from .autopilot import Companion
 from .link.codec import split_frames
 from .link.tlog import TlogWriter
-
-RCVBUF_BYTES = 4 << 20
+from .link.udp import bind_udp
 
 
 def parse_url(url: str) -> tuple[str, str, int]:
@@ -40,21 +39,6 @@ def parse_addr(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _udp(bind: tuple[str, int] | None = None, fd: int | None = None, what: str = "socket") -> socket.socket:
-    if fd is not None:
-        s = socket.socket(fileno=fd)
-    else:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-        try:
-            s.bind(bind or ("127.0.0.1", 0))
-        except OSError as exc:
-            s.close()
-            raise SystemExit(f"error: {what}: cannot bind UDP {bind[0]}:{bind[1]}: {exc.strerror}") from None
-    s.setblocking(False)
-    return s
-
-
 class CompanionApp:
     """Runs one Companion until stopped; records both links as tlogs."""
 
@@ -71,12 +55,16 @@ class CompanionApp:
         self.core = core
         kind, host, port = parse_url(vehicle_url)
         if kind == "udpin":
-            self.vsock = _udp((host, port), what="vehicle link")
+            self.vsock = bind_udp(host, port, what="vehicle link")
             self.vehicle_addr: Any = None  # learnt from the first datagram
         else:
-            self.vsock = _udp(("127.0.0.1" if host in ("127.0.0.1", "localhost") else "", 0), what="vehicle link")
+            self.vsock = bind_udp("127.0.0.1" if host in ("127.0.0.1", "localhost") else "", 0, what="vehicle link")
             self.vehicle_addr = (host, port)
-        self.psock = _udp(listen, fd=peer_fd, what="peer link") if (listen or peer_fd is not None) else None
+        if listen or peer_fd is not None:
+            lh, lp = listen or ("127.0.0.1", 0)
+            self.psock: socket.socket | None = bind_udp(lh, lp, what="peer link", fd=peer_fd)
+        else:
+            self.psock = None
         self.peer_addrs = peers
         self.monitor = monitor
         self.sel = selectors.DefaultSelector()

@@ -18,6 +18,8 @@ import threading
 import time
 from dataclasses import dataclass, fields
 
+from companion.link.udp import bind_udp
+
 _UNITS = {"ms": 1e-3, "s": 1.0, "us": 1e-6}
 
 
@@ -131,10 +133,7 @@ class PeerHub:
         self.spec = spec
         self.members = members
         self.lockstep = lockstep
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.setblocking(False)
+        self.sock = bind_udp(what="peer hub")
         self.port = self.sock.getsockname()[1]
         ids = sorted(members)
         self.links = {(a, b): Impairer(spec, 1000 * a + b) for a in ids for b in ids if a != b}
@@ -195,11 +194,7 @@ class VehicleLinkRelay:
         self.back: list[socket.socket] = []
         for _ in vehicle_addrs:
             for group in (self.front, self.back):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-                s.bind(("127.0.0.1", 0))
-                s.setblocking(False)
-                group.append(s)
+                group.append(bind_udp(what="vehicle-link relay"))
         self.front_ports = [s.getsockname()[1] for s in self.front]
         n = len(vehicle_addrs)
         self.up = [Impairer(spec, 2 * i) for i in range(n)]  # companion -> vehicle

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.link.codec import MAV, Codec
+from companion.link.udp import bind_udp
 
 from . import metrics as mx
 from .impair import Impairment, PeerHub, VehicleLinkRelay
@@ -129,10 +130,7 @@ class Launcher:
         ports_file = self.out / "ports.json"
         ports_file.unlink(missing_ok=True)
         t_wall0 = time.monotonic()
-        monitor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        monitor.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        monitor.bind(("127.0.0.1", 0))
-        monitor.setblocking(False)
+        monitor = bind_udp(what="launcher monitor")
         peer_socks: list[socket.socket] = []
         old_int = signal.getsignal(signal.SIGINT)
         old_term = signal.getsignal(signal.SIGTERM)
@@ -154,11 +152,9 @@ class Launcher:
                 self.relay = VehicleLinkRelay(self.impair["vehicle"], [("127.0.0.1", ports[i]) for i in ids])
                 self.relay.start()
                 ports = dict(zip(ids, self.relay.front_ports))
-            for _ in self.m.vehicles:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-                s.bind(("127.0.0.1", self.m.peer_base_port + len(peer_socks) if self.m.peer_base_port else 0))
-                peer_socks.append(s)
+            for v in self.m.vehicles:
+                port = self.m.peer_base_port + len(peer_socks) if self.m.peer_base_port else 0
+                peer_socks.append(bind_udp("127.0.0.1", port, what=f"peer link of vehicle {v.id}"))
             peer_ports = [s.getsockname()[1] for s in peer_socks]
             mon = f"127.0.0.1:{monitor.getsockname()[1]}"
             if "peers" in self.impair:

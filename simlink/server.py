@@ -7,37 +7,19 @@ UDP round trip costs ~30 us this way against ~75-150 us with asyncio (design.md)
 
 from __future__ import annotations
 
-import errno
 import json
 import selectors
 import signal
-import socket
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from companion.link.tlog import TlogWriter
+from companion.link.udp import bind_udp
 
 from .vehicle import VehicleCore
 from .world import World
-
-RCVBUF_BYTES = 4 << 20
-
-
-def bind_udp(host: str, port: int, what: str) -> socket.socket:
-    """A non-blocking UDP socket bound to host:port with a large receive buffer; a busy port says which."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-        sock.bind((host, port))
-    except OSError as exc:
-        sock.close()
-        if exc.errno == errno.EADDRINUSE:
-            raise SystemExit(f"error: {what}: UDP port {host}:{port} is already in use") from None
-        raise SystemExit(f"error: {what}: cannot bind UDP {host}:{port}: {exc.strerror}") from None
-    sock.setblocking(False)
-    return sock
 
 
 class SitlServer:

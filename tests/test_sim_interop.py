@@ -356,7 +356,7 @@ def test_lockstep_over_udp_runs_as_fast_as_the_companion(sitl: Callable[..., Sit
     lis.settimeout(0.01)
     try:
         base = lis.getsockname()[1]
-        sim = sitl("--clock", "lockstep", "--vehicles", "2", "--base-port", str(base))
+        sim = sitl("--clock", "lockstep", "--vehicles", "2", "--base-port", str(base), "--lockstep-timeout", "0.5")
         assert [v["system_id"] for v in sim.info["vehicles"]] == [1, 2]
         vehicle = ("127.0.0.1", sim.ports[0])
         t0 = time.monotonic()
