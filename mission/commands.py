@@ -51,8 +51,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
-    __import__("mission.replay", fromlist=["add_replay_parsers"]).add_replay_parsers(sub)  # report/replay/verify
-    __import__("mission.sweep", fromlist=["add_sweep_parser"]).add_sweep_parser(sub)  # many missions, one table
+    from .replay import add_replay_parsers
+    from .sweep import add_sweep_parser
+
+    add_replay_parsers(sub)  # report, replay, verify
+    add_sweep_parser(sub)  # many missions over the cores, one table
 
 
     k = sub.add_parser("keygen", help="write a new 32-byte MAVLink signing key (mode 600)")
