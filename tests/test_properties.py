@@ -136,3 +136,37 @@ def test_mission_parser_fails_only_with_mission_errors(doc):
         parse(doc)
     except MissionError as exc:
         assert "\n" not in str(exc)
+
+
+_f32 = st.floats(width=32, allow_nan=False)
+
+
+@SETTINGS
+@given(st.integers(0, 2**32 - 1), _f32, _f32, _f32, _f32, st.integers(1, 255), st.text("abcrho", max_size=10),
+       st.booleans(), st.integers(0, 255))
+def test_fast_decoder_builds_exactly_what_pymavlink_builds(t, a, b, c, d, sysid, name, signed, seq):
+    """The per-tick fast path of Codec.parse must be indistinguishable from pymavlink's parser."""
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=191)
+    mav.seq = seq
+    if signed:
+        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = bytes(32), True, 1000
+    msgs = [mav.local_position_ned_encode(t, a, b, c, d, a, b), mav.attitude_encode(t, a, b, c, d, a, b),
+            mav.named_value_float_encode(t, name.encode(), a),
+            mav.set_attitude_target_encode(t, sysid, 1, 7, (a, b, c, d), 0, 0, 0, a),
+            mav.attitude_target_encode(t, 7, (a, b, c, d), a, b, c, d),
+            mav.heartbeat_encode(2, 12, sysid, t, 4, 3)]
+    data = b"".join(bytes(m.pack(mav)) for m in msgs)
+    fast = Codec(9, 9).parse(data)
+    slow_codec = Codec(9, 9)
+    slow_codec._parse_fast = lambda _d: None
+    slow = slow_codec.parse(data)
+    assert len(fast) == len(slow) == len(msgs)
+    for x, y in zip(fast, slow):
+        assert type(x) is type(y)
+        assert x.__dict__.keys() == y.__dict__.keys()
+        for k in x.__dict__:
+            if k == "_header":
+                assert x._header.__dict__ == y._header.__dict__
+            else:
+                xv, yv = x.__dict__[k], y.__dict__[k]
+                assert xv == yv or (xv != xv and yv != yv), k  # NaN-safe equality
