@@ -15,6 +15,7 @@ streaming (proof of life) but does not fight the pilot for OFFBOARD.
 from __future__ import annotations
 
 import math
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -108,6 +109,9 @@ class Companion:
         self.last_setpoint: tuple[tuple[float, float, float, float], float] | None = None
         self.peer_dropped = self.peers.dropped
         self._mode_seq: int | None = None
+        # random per process: our HEARTBEAT's custom_mode (free for an onboard controller) marks the session, so a
+        # log reader can tell a restarted companion from a seq wrap-around
+        self.session_id = secrets.randbits(32)
 
     # ----------------------------------------------------------------- input
     def on_vehicle_datagram(self, data: bytes, now_wall: float) -> list[MAVLinkMessage]:
@@ -249,8 +253,8 @@ class Companion:
             self._cmd = None
         if now_wall >= self._next_heartbeat_wall:
             self._next_heartbeat_wall = now_wall + 1.0
-            hb = self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                 MAV.MAV_STATE_ACTIVE, 3)
+            hb = self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0,
+                                                 self.session_id, MAV.MAV_STATE_ACTIVE, 3)
             self._vehicle_out.append(hb)
         if self._pending_tick and self._tick_ready(now_wall):
             self._pending_tick = False

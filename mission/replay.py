@@ -43,7 +43,6 @@ from .spec import Mission, MissionError, load
 
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 REALTIME_TOLERANCE = 1e-3  # default |q_i| and |thrust| tolerance of verify on a non-lockstep run
-RESTART_GAP_US = 200_000  # verify: our first frame (sequence 0) after this much silence = a restarted companion
 
 _SITL = re.compile(r"sitl_v(\d+)\.tlog$")
 _COMP = re.compile(r"companion_v(\d+)_(vehicle|peers|monitor)\.tlog$")
@@ -416,6 +415,12 @@ def _describe_setpoint(msg: Any) -> str:
     return f"q=[{q}] thrust={msg.thrust:.9g}"
 
 
+def _session_of(frame: bytes) -> int | None:
+    """custom_mode of a HEARTBEAT frame (the companion's session nonce), or None if it does not decode."""
+    msgs = Codec(255, 0).parse(frame)
+    return msgs[0].custom_mode if msgs and msgs[0].get_msgId() == MAV.MAVLINK_MSG_ID_HEARTBEAT else None
+
+
 def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, bytes]],
                      peer_records: list[tuple[int, bytes]], *, protocol: bool,
                      tolerance: float | None = None, peer_wait: bool | None = None) -> VerifyResult:
@@ -431,7 +436,7 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
     cfg = companion_config(m, vid, protocol=protocol, lockstep=peer_wait)
     core = Companion(cfg)
     dec = Codec(255, 0)
-    last_ours_us: int | None = None
+    session_id: int | None = None  # our HEARTBEAT's custom_mode: a new value = a restarted companion process
     res = VerifyResult(vid)
     merged = sorted([(s, 0, i, fr) for i, (s, fr) in enumerate(vehicle_records)]
                     + [(s, 1, i, fr) for i, (s, fr) in enumerate(peer_records)])
@@ -455,14 +460,15 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
                 else:
                     core.on_peer_datagram(frame)
                 continue
-            seq = frame[4] if frame[0] == 0xFD else frame[2]
-            if seq == 0 and last_ours_us is not None and stamp - last_ours_us >= RESTART_GAP_US:
+            session = _session_of(frame) if msgid == MAV.MAVLINK_MSG_ID_HEARTBEAT and link == 0 else None
+            if session is not None and session_id is not None and session != session_id:
                 # a fresh codec after a silence: the companion process was restarted; so is its core
                 res.notes.append(f"companion restarted at wall +{(stamp - start_us) / 1e6:.3f} s into the log: "
                                  "later setpoints checked against a fresh core")
                 core = Companion(cfg)
                 generated.clear()
-            last_ours_us = stamp
+            if session is not None:
+                session_id = session
             if msgid != MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or link != 0:
                 continue
             # poll only where the log proves a control tick ran; if the core still waits (its peer wait is
