@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import random
 import socket
@@ -16,6 +17,8 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import pytest
 from conftest import free_udp_port
+
+from companion.link.codec import Codec
 
 if TYPE_CHECKING:
     from conftest import Gcs, SitlProcess
@@ -251,6 +254,9 @@ def fuzz_datagrams(rng: random.Random, gcs: Gcs) -> list[bytes]:
         gcs.command(400, 1, 0, target=2),  # valid frames for another system
         gcs.setpoint(thrust=1.0, target=2),
         gcs.command(176, 129, 6, 0, target=7),
+        gcs.setpoint(q=(math.nan, 0.0, 0.0, 0.0), thrust=0.6),  # NaN / inf / huge setpoints: rejected
+        gcs.setpoint(thrust=math.inf),
+        gcs.setpoint(q=(1e30, 1e30, 0.0, 0.0), thrust=0.6),
         b"",
         bytes(rng.randrange(256) for _ in range(8000)),
     ]
@@ -267,14 +273,25 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
         stop = threading.Event()
         sent = [0]
 
+        accepted_acks = [0]
+
         def fuzz() -> None:
             rng = random.Random(11)
+            ack_codec = Codec(255, 0)
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.setblocking(False)
                 while not stop.is_set() and sent[0] < 40000:
                     for d in fuzz_datagrams(rng, gcs):
                         s.sendto(d, vehicle)
                         sent[0] += 1
                     time.sleep(0.002)
+                    while True:  # whatever the vehicle answers the fuzzer: no command may be accepted
+                        try:
+                            reply = s.recv(65535)
+                        except BlockingIOError:
+                            break
+                        accepted_acks[0] += sum(m.get_type() == "COMMAND_ACK" and m.result == 0
+                                                for m in ack_codec.parse(reply))
 
         beats: list[float] = []
         status: list[Any] = []
@@ -327,6 +344,7 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
             f"heartbeat rate {rate:.3f} Hz, "
             f"gaps {min(gaps):.3f}..{max(gaps):.3f} s; beats during fuzz {len(during)}"
         )
+        assert accepted_acks[0] == 0
         assert 0.8 <= rate <= 1.2
         assert all(0.8 <= g <= 1.2 for g in gaps), gaps
         assert len(during) >= 6
