@@ -106,8 +106,6 @@ class Companion:
         self.start_ms: int | None = None
         self.arrived_ms: int | None = None
         self.rho_m = math.nan
-        self.last_setpoint: tuple[tuple[float, float, float, float], float] | None = None
-        self.peer_dropped = self.peers.dropped
         self._mode_seq: int | None = None
         # random per process: our HEARTBEAT's custom_mode (free for an onboard controller) marks the session, so a
         # log reader can tell a restarted companion from a seq wrap-around
@@ -372,4 +370,3 @@ class Companion:
         )
         self._vehicle_out.append(msg)
         self._setpoints_sent += 1
-        self.last_setpoint = (q, thrust)

@@ -107,8 +107,6 @@ class Launcher:
                     p.send_signal(signal.SIGTERM)
                 except ProcessLookupError:
                     pass
-            if name != "sitl":
-                continue
         deadline = time.monotonic() + grace_s
         for name in order:
             p = self.procs[name]
