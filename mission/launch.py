@@ -319,7 +319,7 @@ def report_from_logs(out: Path, m: Mission, *, protocol: bool, wall_time_s: floa
                         wall_time_s=wall_time_s, failures=failures, skipped_bytes=skipped)
     (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=False))
     if plots:
-        title = f"{m.name}: {'protocol' if protocol else 'no protocol'} ({m.clock})"
+        title = f"{m.name}: {f'law {m.law}' if protocol else 'no protocol'} ({m.clock})"
         result_paths = plot_run(traces, m.start_s, m.goal_xy_m, out, title)
         result["plots"] = [str(p) for p in result_paths]
     return result
