@@ -9,16 +9,9 @@ from companion.link.signing import load_key
 from companion.rendezvous import LognParams, UnicycleGains
 from companion.translation import TranslationGains, VehicleModel
 from simlink.attitude import AttitudeGains
-from simlink.dynamics import Airframe
 from simlink.vehicle import VehicleConfig
 
 from .spec import Mission
-
-
-def sim_airframe(m: Mission) -> Airframe:
-    a = m.airframe
-    return Airframe(mass_kg=a.mass_kg, arm_m=a.arm_m, ix_kgm2=a.ix_kgm2, iy_kgm2=a.iy_kgm2, iz_kgm2=a.iz_kgm2,
-                    jr_kgm2=a.jr_kgm2, g_mps2=a.g_mps2)
 
 
 def signing_key(m: Mission) -> bytes | None:
@@ -32,7 +25,7 @@ def _stamp_file(m: Mission, role: str) -> str | None:
 
 def vehicle_configs(m: Mission) -> list[VehicleConfig]:
     """One simulated vehicle per mission vehicle, instance = id - 1 (system id = id), spawned at its start."""
-    af = sim_airframe(m)
+    af = m.airframe
     key = signing_key(m)
     gains = AttitudeGains(*m.gains.attitude_poles)
     return [
@@ -61,7 +54,7 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         control_rate_hz=m.rates.control_hz,
         unicycle=UnicycleGains(m.gains.k1, m.gains.k2, m.gains.k3),
         translation=TranslationGains(m.gains.altitude_poles, m.gains.xy_poles, math.radians(m.gains.max_tilt_deg)),
-        model=VehicleModel(a.mass_kg, a.g_mps2, 2.0 * a.mass_kg * a.g_mps2),
+        model=VehicleModel(a.mass_kg, a.g_mps2, a.max_thrust_n),
         protocol=m.protocol if protocol is None else protocol,
         law=m.law,
         logn=LognParams(c=m.logn_c, k_min=m.logn_k_min, k_max=m.logn_k_max, aging=m.logn_aging),

@@ -14,6 +14,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from simlink.dynamics import Airframe  # one airframe type for the mission and the simulator
+
 DEFAULT_MISSION = "paper.toml"
 
 
@@ -27,17 +29,6 @@ class VehicleSpec:
     start_m: tuple[float, float, float]
     altitude_m: float
     heading_deg: float | None  # None: pointing at the goal
-
-
-@dataclass(frozen=True)
-class Airframe:
-    mass_kg: float = 0.65
-    arm_m: float = 0.23
-    ix_kgm2: float = 7.5e-3
-    iy_kgm2: float = 7.5e-3
-    iz_kgm2: float = 1.3e-2
-    jr_kgm2: float = 6e-5
-    g_mps2: float = 9.81
 
 
 @dataclass(frozen=True)
@@ -190,7 +181,10 @@ def parse(doc: dict, source: str = "mission") -> Mission:
     if abs(rates.physics_hz / rates.control_hz - round(rates.physics_hz / rates.control_hz)) > 1e-9:
         raise MissionError(f"rates.control_hz: must divide rates.physics_hz ({rates.physics_hz}), "
                            f"got {rates.control_hz}")
-    airframe = Airframe(**{k: _num(a, k, "airframe", getattr(Airframe(), k), 0.0, strict_lo=(k != "jr_kgm2"))
+    # every airframe parameter is overridable; Jr, Omega_r may be 0 and max_thrust_n = 0 means 2 m g
+    may_be_zero = {"jr_kgm2", "omega_r_radps", "max_thrust_n"}
+    airframe = Airframe(**{k: _num(a, k, "airframe", Airframe.__dataclass_fields__[k].default, 0.0,
+                                   strict_lo=k not in may_be_zero)
                            for k in Airframe.__dataclass_fields__})
     gains = Gains(
         attitude_poles=_vec(g, "attitude_poles", "gains", 2, Gains.attitude_poles, positive=True),
