@@ -232,3 +232,23 @@ def test_fresh_companion_takes_back_a_vehicle_in_failsafe():
     assert v.mode_name == "OFFBOARD" and not v.failsafe and c2.phase == "FLYING"
     _exchange(v, c2, wall, ticks=50, peer_rho=5.0)
     assert v.state[8] < x_fail - 0.05  # moving towards the goal again
+
+
+def test_after_arrival_it_holds_then_lands_when_the_mission_says_so():
+    """land_after_s: hold at the goal for that long after arrival, then NAV_LAND; the vehicle lands, disarms."""
+    from simlink.vehicle import VehicleConfig, VehicleCore
+
+    v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(0.6, 0.0, 1.0)))
+    c = Companion(CompanionConfig(vehicle_id=1, altitude_m=1.0, start_s=0.5, arrival_radius_m=0.3,
+                                  land_after_s=1.0))
+    wall = [0.0]
+    phases = []
+    for _ in range(1500):  # bounded: 30 s of simulated time
+        _exchange(v, c, wall, ticks=1)
+        if not phases or phases[-1] != c.phase:
+            phases.append(c.phase)
+        if c.phase == "DONE":
+            break
+    assert phases[-3:] == ["ARRIVED", "LANDING", "DONE"], phases
+    assert not v.armed and v.landed and v.state[6] == 0.0
+    assert math.hypot(v.state[8], v.state[10]) < 0.3  # it landed at the rendezvous point
