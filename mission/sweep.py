@@ -59,6 +59,12 @@ def build_mission(
     return m
 
 
+def _failed_row(why: str) -> dict:
+    """The table row of a run that produced no metrics."""
+    return {"arrived_all": False, "spread_s": None, "mean_arrival_s": None, "sim_time_s": None,
+            "flight_wall_s": None, "failures": why}
+
+
 def _summary_of(metrics: dict) -> dict:
     radii = metrics.get("radii_m") or []
     key = _rkey(min(radii)) if radii else None
@@ -94,14 +100,7 @@ def run_batch_job(job: dict) -> dict:
             (d / "metrics.json").write_text(json.dumps(res, indent=2))
         row = _summary_of(res)
     except Exception as exc:  # one bad run must not stop the sweep
-        row = {
-            "arrived_all": False,
-            "spread_s": None,
-            "mean_arrival_s": None,
-            "sim_time_s": None,
-            "flight_wall_s": None,
-            "failures": f"{type(exc).__name__}: {exc}",
-        }
+        row = _failed_row(f"{type(exc).__name__}: {exc}")
     row["wall_s"] = time.perf_counter() - t
     return row
 
@@ -145,14 +144,7 @@ def run_full_job(job: dict) -> dict:
     try:
         row = _summary_of(json.loads((d / "metrics.json").read_text()))
     except (OSError, ValueError):
-        row = {
-            "arrived_all": False,
-            "spread_s": None,
-            "mean_arrival_s": None,
-            "sim_time_s": None,
-            "flight_wall_s": None,
-            "failures": "",
-        }
+        row = _failed_row("")
     if code is None:
         row["failures"] = (
             row["failures"] + "; " if row["failures"] else ""
