@@ -142,18 +142,13 @@ class CompanionApp:
         """Serve until `stop()` is called (SIGINT/SIGTERM when installed)."""
         try:
             while self.running:
-                # peers first: their distances for this tick are usually already queued
-                for key, _ in sorted(self.sel.select(0), key=lambda kv: kv[0].data != "peers"):
-                    self._drain(key.data)
                 now = time.monotonic()
-                self._send(self.core.poll(now))
                 timeout = max(0.0, min(self.core.next_wake(now) - now, 0.05))
+                # peers first: their distances for this tick are usually already queued
                 for key, _ in sorted(self.sel.select(timeout), key=lambda kv: kv[0].data != "peers"):
                     self._drain(key.data)
                 self._send(self.core.poll(time.monotonic()))
-                for lg in (self.vlog, self.plog, self.mlog):
-                    if lg:
-                        lg.flush()
+                # no flush here: the tlog writers' background flusher bounds what a kill can lose (50 ms)
         finally:
             self.close()
 
