@@ -88,8 +88,9 @@ class CompanionApp:
         """One line of counters: what was dropped, by reason, on each link."""
         c = self.core
         vehicle = dict(c.codec.dropped)
+        held = ",".join(str(i) for i in sorted(c.peers.values)) or "none"
         return (f"companion v{c.cfg.vehicle_id}: phase {c.phase}; dropped on the links {vehicle or 'nothing'}; "
-                f"peer values rejected {dict(c.peers.dropped) or 'none'}")
+                f"peer values rejected {dict(c.peers.dropped) or 'none'}; peers held {held}")
 
     def _drain(self, which: str) -> None:
         sock = self.vsock if which == "vehicle" else self.psock

@@ -29,6 +29,7 @@ from .translation import TranslationGains, VehicleModel, control
 Destination = Literal["vehicle", "peers", "monitor"]
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 PX4_MAIN_OFFBOARD = 6
+PEER_WAIT_TIMEOUT_TEXT = "peer wait timeout"  # monitor STATUSTEXT when the bounded lockstep peer wait expired
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,7 @@ class Companion:
         self.arrived_ms: int | None = None
         self.rho_m = math.nan
         self._mode_seq: int | None = None
+        self.peer_wait_timeouts = 0
         # random per process: our HEARTBEAT's custom_mode (free for an onboard controller) marks the session, so a
         # log reader can tell a restarted companion from a seq wrap-around
         self.session_id = secrets.randbits(32)
@@ -163,7 +165,7 @@ class Companion:
             if d is None:
                 self.peers.dropped["not_a_distance"] += 1
                 continue
-            n += self.peers.update(*d)
+            n += self.peers.update(*d, now_ms=self.tel.stamp_ms)
         return n
 
     def _on_position(self, now_wall: float) -> None:
@@ -281,7 +283,14 @@ class Companion:
         if self.peers.synced(self.tel.stamp_ms, slack):
             return True
         if self._tick_wait_since is not None and now_wall - self._tick_wait_since >= self.cfg.peer_wait_s:
+            late = self.peers.behind(self.tel.stamp_ms, slack)
             self.peers.give_up(self.tel.stamp_ms, slack)
+            self.peer_wait_timeouts += 1
+            # DEBUG severity: not a phase change; mission.metrics counts these (a run whose wait fired is not
+            # the deterministic lockstep run)
+            text = f"v{self.cfg.vehicle_id} {PEER_WAIT_TIMEOUT_TEXT} {','.join(map(str, late))}".encode()[:50]
+            self._out.append(("monitor", self.codec.pack(self.codec.mav.statustext_encode(
+                MAV.MAV_SEVERITY_DEBUG, text))))
             return True
         return False
 

@@ -8,6 +8,15 @@ last to arrive), so reordered or duplicated datagrams change nothing.
 Stale-peer policy: a peer whose newest value is older than `timeout_s` (in vehicle time, against the
 receiver's own current stamp) is absent: it leaves the gain's mean and max. With every peer absent the gain
 falls back to K = 1, i.e. the agent flies plain regulation and still arrives.
+
+Admission window (hostile or buggy peers): a value is judged against the receiver's own clock `now_ms` (its
+newest telemetry stamp). Stamps more than `future_s` (0.5 s) ahead of it are rejected, so one forged frame
+with a far-future stamp cannot make every genuine value "not newer" afterwards; stamps already older than
+`timeout_s` are rejected as stale (they could never be used). A held value that has ended up beyond the window
+(our own clock went back: the vehicle restarted) no longer blocks newer ones, so no lockout outlives the
+window. Distances above `max_rho_m` (10 km) are implausible and rejected. Every rejection is counted by reason.
+The legitimate lead of a peer is one control tick (lockstep: it may publish tick k before we read our own
+tick k) plus link jitter, far inside 0.5 s.
 """
 
 from __future__ import annotations
@@ -32,29 +41,45 @@ class PeerValue:
 class PeerTable:
     """The neighbour table: newest distance per allowed peer system id, with staleness."""
 
-    def __init__(self, peer_ids: tuple[int, ...], timeout_s: float = 1.0) -> None:
+    def __init__(self, peer_ids: tuple[int, ...], timeout_s: float = 1.0, future_s: float = 0.5,
+                 max_rho_m: float = 10_000.0) -> None:
         self.peer_ids = frozenset(peer_ids)
         self.timeout_ms = int(round(timeout_s * 1000))
+        self.future_ms = int(round(future_s * 1000))
+        self.max_rho_m = max_rho_m
         self.values: dict[int, PeerValue] = {}
         self.lagging: dict[int, int] = {}  # peer -> tick it missed; not waited for until it reaches that tick
         self.dropped: Counter[str] = Counter()
 
-    def update(self, system_id: int, stamp_ms: int, rho_m: float) -> bool:
-        """Offer one received distance; returns True if it became the peer's newest value."""
-        if system_id not in self.peer_ids:
-            self.dropped["unknown_sender"] += 1
-            return False
-        if not math.isfinite(rho_m) or rho_m < 0.0:
-            self.dropped["bad_distance"] += 1
-            return False
-        held = self.values.get(system_id)
-        if held is not None and stamp_ms <= held.stamp_ms:
-            self.dropped["not_newer"] += 1
+    def update(self, system_id: int, stamp_ms: int, rho_m: float, now_ms: int) -> bool:
+        """Offer one distance received when our own clock reads `now_ms` (-1: no telemetry yet); returns True if
+        it became the peer's newest value."""
+        reason = self._reject_reason(system_id, stamp_ms, rho_m, now_ms)
+        if reason:
+            self.dropped[reason] += 1
             return False
         self.values[system_id] = PeerValue(stamp_ms, rho_m)
         if system_id in self.lagging and stamp_ms >= self.lagging[system_id]:
             del self.lagging[system_id]
         return True
+
+    def _reject_reason(self, system_id: int, stamp_ms: int, rho_m: float, now_ms: int) -> str | None:
+        if system_id not in self.peer_ids:
+            return "unknown_sender"
+        if not math.isfinite(rho_m) or rho_m < 0.0:
+            return "bad_distance"
+        if rho_m > self.max_rho_m:
+            return "implausible_distance"
+        if now_ms < 0:
+            return "before_own_clock"
+        if stamp_ms > now_ms + self.future_ms:
+            return "future_stamp"
+        if stamp_ms < now_ms - self.timeout_ms:
+            return "stale_stamp"
+        held = self.values.get(system_id)
+        if held is not None and held.stamp_ms <= now_ms + self.future_ms and stamp_ms <= held.stamp_ms:
+            return "not_newer"
+        return None
 
     def fresh(self, now_ms: int) -> dict[int, float]:
         """Distances of the peers that are not stale at `now_ms`."""

@@ -87,12 +87,14 @@ class Impairer:
         self.rng = random.Random(spec.seed * 1_000_003 + stream)
         self._queue: list[tuple[float, int, bytes]] = []
         self._n = 0
+        self.submitted = 0
         self.dropped = 0
         self.duplicated = 0
 
     def submit(self, data: bytes, now: float) -> None:
         s = self.spec
         rng = self.rng
+        self.submitted += 1
         if s.loss and rng.random() < s.loss:
             self.dropped += 1
             return
@@ -114,6 +116,12 @@ class Impairer:
 
     def next_due(self) -> float:
         return self._queue[0][0] if self._queue else float("inf")
+
+
+def link_counts(impairers: list[Impairer]) -> dict[str, int]:
+    """What a set of impaired directions did, summed: for metrics.json (proof that the impairment ran)."""
+    return {"submitted": sum(i.submitted for i in impairers), "dropped": sum(i.dropped for i in impairers),
+            "duplicated": sum(i.duplicated for i in impairers)}
 
 
 def _stamp_s(frame: bytes) -> float | None:

@@ -25,7 +25,7 @@ from companion.link.codec import MAV, Codec
 from companion.link.udp import bind_udp
 
 from . import metrics as mx
-from .impair import Impairment, PeerHub, VehicleLinkRelay
+from .impair import Impairment, PeerHub, VehicleLinkRelay, link_counts
 from .spec import Mission, to_toml
 
 _PR_SET_PDEATHSIG = 1
@@ -286,19 +286,24 @@ class Launcher:
                 pr.sim_ms = max(pr.sim_ms, msg.time_boot_ms)
             elif name == "kr":
                 pr.kr[sid] = float(msg.value)
-        elif mid == MAV.MAVLINK_MSG_ID_STATUSTEXT:
+        elif mid == MAV.MAVLINK_MSG_ID_STATUSTEXT and msg.severity != MAV.MAV_SEVERITY_DEBUG:
             pr.phase[sid] = msg.text.split(" ")[-1] if isinstance(msg.text, str) else str(msg.text)
 
     def finish(self, wall_time_s: float | None) -> dict:
         """Metrics and plots from the logs in the output directory."""
-        result = report_from_logs(self.out, self.m, protocol=self.protocol, wall_time_s=wall_time_s,
-                                  failures=self.failures)
-        return result
+        counts = {}
+        if self.hub:
+            counts["peers"] = link_counts(list(self.hub.links.values()))
+        if self.relay:
+            counts["vehicle"] = link_counts(self.relay.up + self.relay.down)
+        return report_from_logs(self.out, self.m, protocol=self.protocol, wall_time_s=wall_time_s,
+                                failures=self.failures, extra={"impairment": counts} if counts else None)
 
 
 def report_from_logs(out: Path, m: Mission, *, protocol: bool, wall_time_s: float | None,
-                     failures: list[str] | None = None, plots: bool = True) -> dict:
-    """Recompute metrics.json (and the plots) of a run directory from its tlogs."""
+                     failures: list[str] | None = None, plots: bool = True, extra: dict | None = None) -> dict:
+    """Recompute metrics.json (and the plots) of a run directory from its tlogs (`extra`: keys only the live run
+    knows, e.g. the impairment relays' counters)."""
     from .plots import plot_run
 
     traces: dict[int, mx.Trace] = {}
@@ -317,6 +322,7 @@ def report_from_logs(out: Path, m: Mission, *, protocol: bool, wall_time_s: floa
     result = mx.compute(traces, start_s=m.start_s, radii_m=m.radii_m, protocol=protocol, law=m.law, clock=m.clock,
                         mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
                         wall_time_s=wall_time_s, failures=failures, skipped_bytes=skipped)
+    result.update(extra or {})
     (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=False))
     if plots:
         title = f"{m.name}: {f'law {m.law}' if protocol else 'no protocol'} ({m.clock})"

@@ -8,7 +8,8 @@ between samples (at 50 Hz, no interpolation would add 10-20 ms of error), measur
 metrics.json (a documented interface, see README):
   protocol, law, clock, mission, uavs, start_s, radii_m, arrival_s {radius: {id: s | null}},
   spread_s {radius: s | null}, mean_arrival_s {radius: s | null}, final_altitude_m {id: m},
-  sim_time_s, wall_time_s, arrived_all, failures [text], skipped_bytes.
+  sim_time_s, wall_time_s, arrived_all, failures [text], skipped_bytes,
+  lockstep_timeouts {simulator: n, peer_wait: n} (bounded lockstep waits that fired; 0 in a reproducible run).
 """
 
 from __future__ import annotations
@@ -17,9 +18,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion.autopilot import PEER_WAIT_TIMEOUT_TEXT
 from companion.frames import euler_from_quat, ned_to_nwu
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
+from simlink.vehicle import LOCKSTEP_TIMEOUT_TEXT
 
 TILT_LIMIT_RAD = math.radians(30.0)  # the reference parameter set's per-angle clip
 
@@ -42,6 +45,8 @@ class Trace:
     tilt_deg: list[float] = field(default_factory=list)  # measured tilt from the vertical
     limit_t_s: list[float] = field(default_factory=list)
     at_limit: list[bool] = field(default_factory=list)  # commanded roll or pitch at the tilt clip
+    simulator_timeouts: int = 0  # lockstep barrier stepped without this vehicle's setpoint
+    peer_wait_timeouts: int = 0  # this companion's bounded wait for its peers' distances expired
 
 
 def radius_key(r: float) -> str:
@@ -59,6 +64,9 @@ def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], t
         for m in codec.parse(frame):
             mid = m.get_msgId()
             if m.get_srcSystem() != system_id:
+                continue
+            if mid == MAV.MAVLINK_MSG_ID_STATUSTEXT:
+                trace.simulator_timeouts += _text(m).startswith(LOCKSTEP_TIMEOUT_TEXT)
                 continue
             if mid == MAV.MAVLINK_MSG_ID_ATTITUDE and m.time_boot_ms > last_att_ms:
                 last_att_ms = m.time_boot_ms
@@ -84,16 +92,25 @@ def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], t
 
 
 def read_gains(path: Path, system_id: int, trace: Trace) -> int:
-    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) that companion `system_id` recorded."""
+    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) that companion `system_id` recorded, and count its
+    expired peer waits."""
     records, skipped = read_tlog(path)
     codec = Codec(255, 0)
     for _, frame in records:
         for m in codec.parse(frame):
+            if m.get_msgId() == MAV.MAVLINK_MSG_ID_STATUSTEXT and m.get_srcSystem() == system_id:
+                trace.peer_wait_timeouts += PEER_WAIT_TIMEOUT_TEXT in _text(m)
+                continue
             if (m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == system_id
                     and _name(m) == "kr"):
                 trace.kr_t_s.append(m.time_boot_ms / 1000.0)
                 trace.kr.append(float(m.value))
     return skipped
+
+
+def _text(m) -> str:
+    t = m.text
+    return t.decode("ascii", "replace") if isinstance(t, bytes) else str(t)
 
 
 def _name(m) -> str:
@@ -155,6 +172,9 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
         "wall_time_s": wall_time_s,
         "failures": failures or [],
         "skipped_bytes": skipped_bytes,
+        # bounded lockstep waits that fired: a run with any is not the reproducible lockstep run
+        "lockstep_timeouts": {"simulator": sum(tr.simulator_timeouts for tr in traces.values()),
+                              "peer_wait": sum(tr.peer_wait_timeouts for tr in traces.values())},
     }
 
 

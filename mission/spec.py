@@ -20,7 +20,16 @@ DEFAULT_MISSION = "paper.toml"
 
 
 class MissionError(ValueError):
-    """A mission file problem, phrased as one line: `field: problem`."""
+    """A mission file problem, phrased as one line: `field: problem` (control characters that came from the
+    user's file are escaped, so the message never spans lines)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("".join(c if c.isprintable() else repr(c)[1:-1] for c in message))
+
+
+def _quoted(key: object) -> str:
+    """A user-given key as it appears in an error: bare if it is a plain name, else its repr."""
+    return key if isinstance(key, str) and key.isidentifier() else repr(key)
 
 
 @dataclass(frozen=True)
@@ -84,9 +93,9 @@ class Mission:
 def _table(d: Any, path: str, allowed: set[str]) -> dict:
     if not isinstance(d, dict):
         raise MissionError(f"{path}: must be a table, got {type(d).__name__}")
-    unknown = sorted(set(d) - allowed)
+    unknown = sorted(set(d) - allowed, key=str)
     if unknown:
-        raise MissionError(f"{path}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+        raise MissionError(f"{path}.{_quoted(unknown[0])}: unknown key (allowed: {', '.join(sorted(allowed))})")
     return d
 
 

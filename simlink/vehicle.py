@@ -58,6 +58,9 @@ IGNORE_THRUST = 0x40
 IGNORE_ATTITUDE = 0x80
 
 
+LOCKSTEP_TIMEOUT_TEXT = "lockstep timeout"  # prefix of the STATUSTEXT; mission.metrics counts it
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
     """Everything that defines one simulated vehicle; all fields overridable."""
@@ -681,6 +684,13 @@ class VehicleCore:
         self._outbox.append((self.codec.pack(mav.statustext_encode(sev, text.encode()[:50])), None))
 
     # ------------------------------------------------------------ lockstep
+    def note_lockstep_timeout(self) -> None:
+        """The lockstep barrier stepped without this vehicle's setpoint: say so (DEBUG STATUSTEXT, also in the
+        tlog), so a run whose bounded wait fired is recognisable from its logs as not the deterministic run."""
+        text = f"{LOCKSTEP_TIMEOUT_TEXT} t={self.time_s:.3f}"
+        self._outbox.append((self.codec.pack(self.codec.mav.statustext_encode(MAV.MAV_SEVERITY_DEBUG,
+                                                                                text.encode())), None))
+
     def has_setpoint_for(self, tick_ms: int) -> bool:
         """A setpoint for the current lockstep tick arrived (stamped with it, or unstamped)."""
         if not self.setpoint_since_step:

@@ -144,6 +144,7 @@ class World:
                     for i in gating:
                         if not self.vehicles[i].has_setpoint_for(tick_ms):
                             self._timed_out[i] = True
+                            self.vehicles[i].note_lockstep_timeout()
                     self.lockstep_timeouts += 1
                 self._step()
                 out += self._telemetry()

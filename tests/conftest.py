@@ -16,11 +16,23 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, settings
+from hypothesis.configuration import set_hypothesis_home_dir
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.frames import quat_from_euler
 
 REPO = Path(__file__).resolve().parent.parent
+
+# Hypothesis: on CI (CI=true) every run draws the same examples (derandomized: CI never fails at random, and a
+# failure replays exactly with the same command); elsewhere examples are random and a failure prints the
+# `@reproduce_failure` blob and the seed to replay it (`pytest --hypothesis-seed=N`). No example database in
+# the checkout either way: CI keeps none, a developer's (and hypothesis's caches) live in the user cache directory.
+set_hypothesis_home_dir(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rendezvous-hypothesis")
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("dev", print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "dev"))
 
 
 class Gcs:
@@ -138,3 +150,13 @@ def sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
     yield start
     for p in procs:
         _stop(p)
+
+
+def assert_clean_lockstep(metrics: dict) -> None:
+    """Fail loudly if any bounded lockstep wait fired: such a run (a starved process on a loaded machine) is not
+    the deterministic run, so its numbers must not be compared with a reference or another run."""
+    counts = metrics.get("lockstep_timeouts")
+    assert counts is not None, "metrics.json has no lockstep_timeouts (written by an older version?)"
+    fired = {k: n for k, n in counts.items() if n}
+    assert not fired, (f"bounded lockstep waits fired {fired} (simulator: stepped without a setpoint; peer_wait: "
+                       "a companion stopped waiting for a peer): not the reproducible run, numbers not compared")

@@ -110,19 +110,66 @@ def test_altitude_has_no_steady_error():
 
 def test_peer_table_keeps_newest_by_stamp_not_arrival():
     t = PeerTable((2, 3), timeout_s=1.0)
-    assert t.update(2, 100, 5.0)
-    assert t.update(2, 300, 4.0)
-    assert not t.update(2, 200, 9.0)  # arrived later but older: ignored
-    assert not t.update(2, 300, 9.0)  # duplicate stamp
+    assert t.update(2, 100, 5.0, now_ms=100)
+    assert t.update(2, 300, 4.0, now_ms=300)
+    assert not t.update(2, 200, 9.0, now_ms=300)  # arrived later but older: ignored
+    assert not t.update(2, 300, 9.0, now_ms=300)  # duplicate stamp
     assert t.fresh(300) == {2: 4.0}
-    assert not t.update(7, 400, 1.0)  # not a mission vehicle
-    assert not t.update(3, 400, float("nan")) and not t.update(3, 400, -1.0)
-    assert t.dropped["unknown_sender"] == 1 and t.dropped["bad_distance"] == 2
+    assert not t.update(7, 400, 1.0, now_ms=400)  # not a mission vehicle
+    assert not t.update(3, 400, float("nan"), now_ms=400) and not t.update(3, 400, -1.0, now_ms=400)
+    assert t.dropped == {"unknown_sender": 1, "bad_distance": 2, "not_newer": 2}
+
+
+def test_forged_far_future_stamp_cannot_lock_a_peer_out():
+    """The defect: one frame 'from peer 2' with a stamp 1000 s ahead used to become the newest value, so every
+    genuine value was 'not newer' for 1000 s. Now stamps beyond the 0.5 s window of our own clock are refused,
+    as are implausible distances, each counted; the genuine stream goes on being accepted."""
+    t = PeerTable((2,), timeout_s=1.0)
+    assert t.update(2, 5000, 12.0, now_ms=5000)
+    assert not t.update(2, 5000 + 1_000_000, 1e30, now_ms=5000)  # the exact frame of the issue
+    assert not t.update(2, 5000 + 1_000_000, 0.5, now_ms=5000)  # plausible distance, far-future stamp
+    assert not t.update(2, 5020, 2e4, now_ms=5020)  # beyond 10 km
+    assert t.update(2, 5000 + 500, 11.0, now_ms=5000)  # the edge of the window is still inside
+    assert not t.update(2, 5000 + 501 + 20, 11.0, now_ms=5020)  # 501 ms ahead of the receiver at 5020
+    assert not t.update(2, 3000, 11.0, now_ms=5020)  # older than timeout_s: could never be used
+    assert t.dropped == {"implausible_distance": 2, "future_stamp": 2, "stale_stamp": 1}
+    assert t.values[2].stamp_ms == 5500 and t.values[2].rho_m == 11.0
+    for now in range(5520, 7000, 20):  # the genuine stream resumes on every tick after the window
+        assert t.update(2, now, 10.0, now_ms=now)
+    assert not t.update(2, 100, 1.0, now_ms=-1)  # no own clock yet: nothing to judge a stamp by
+    assert t.dropped["before_own_clock"] == 1
+
+
+def test_a_held_value_beyond_the_window_never_outlives_it():
+    """Our own clock went back (vehicle restarted): a value held from before is now 'from the future'; it must
+    not block the fresh values of the restarted run."""
+    t = PeerTable((2,), timeout_s=1.0)
+    assert t.update(2, 20_000, 3.0, now_ms=20_000)
+    assert t.update(2, 100, 14.0, now_ms=100)  # held 20 s stamp is beyond 100 + 500 ms: replaced
+    assert t.fresh(100) == {2: 14.0}
+
+
+def test_forged_frames_leave_k_r_untouched_on_the_companion():
+    """On the companion core: forged far-future / implausible distances from a mission peer id change neither
+    the peer table nor K_r, and the genuine peer's next value is used."""
+    v, c = _pair()
+    wall = [0.0]
+    forger = Codec(2, 191)
+    _exchange(v, c, wall, ticks=80, peer_rho=4.0)
+    assert c.phase == "FLYING"
+    held = dict(c.peers.values)
+    for stamp, rho in [(v.time_boot_ms + 1_000_000, 1e30), (v.time_boot_ms + 1_000_000, 0.5),
+                       (v.time_boot_ms, 1e30), (v.time_boot_ms, float("inf"))]:
+        assert c.on_peer_datagram(encode_distance(forger, stamp, rho)) == 0
+    assert c.peers.values == held
+    _exchange(v, c, wall, ticks=1, peer_rho=4.0)
+    assert c.peers.values[2].stamp_ms == v.time_boot_ms - 20 and c.peers.values[2].rho_m == pytest.approx(4.0)
+    assert c.gain == pytest.approx(1 + (c.rho_m - 4.0) / max(c.rho_m, 4.0), abs=1e-3)
 
 
 def test_stale_peer_is_absent_and_gain_falls_back_to_one():
     t = PeerTable((2,), timeout_s=1.0)
-    t.update(2, 1000, 30.0)
+    t.update(2, 1000, 30.0, now_ms=1000)
     assert t.fresh(2000) == {2: 30.0}
     assert t.fresh(2001) == {}
     assert rv.paper_gain(10.0, t.fresh(2001).values()) == 1.0
@@ -130,10 +177,10 @@ def test_stale_peer_is_absent_and_gain_falls_back_to_one():
 
 def test_lockstep_sync_waits_only_for_peers_that_keep_up():
     t = PeerTable((2, 3), timeout_s=1.0)
-    t.update(2, 980, 1.0)
-    t.update(3, 500, 1.0)  # fell behind long ago: not waited for
+    t.update(2, 980, 1.0, now_ms=1000)
+    t.update(3, 500, 1.0, now_ms=1000)  # fell behind long ago: not waited for
     assert not t.synced(1000, slack_ms=60)
-    t.update(2, 1000, 1.0)
+    t.update(2, 1000, 1.0, now_ms=1000)
     assert t.synced(1000, slack_ms=60)
 
 
@@ -200,6 +247,11 @@ def test_silent_peer_in_lockstep_costs_one_bounded_wait_then_k_is_one():
     assert not any(d == "vehicle" for d, _ in out)
     out = c.poll(wall[0] + 0.3)
     assert any(d == "vehicle" for d, _ in out)
+    # the expired wait is counted and announced on the monitor link (DEBUG), naming the late peer
+    assert c.peer_wait_timeouts == 1
+    texts = [(m.severity, m.text) for d, f in out if d == "monitor" for m in Codec(255, 0).parse(f)
+             if m.get_type() == "STATUSTEXT"]
+    assert texts == [(7, "v1 peer wait timeout 2")]
     # later ticks do not wait again, and after peer_timeout_s the stale peer leaves the gain (K = 1)
     for _ in range(60):
         c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])
@@ -213,6 +265,32 @@ def test_silent_peer_in_lockstep_costs_one_bounded_wait_then_k_is_one():
         v.advance(0.02)
         wall[0] += 0.02
     assert c.gain == 1.0
+    assert c.peer_wait_timeouts == 1  # paid once
+
+
+def test_world_lockstep_timeout_is_announced_and_counted():
+    """The barrier steps without a gating vehicle's setpoint after lockstep_timeout_s: a DEBUG STATUSTEXT goes
+    out before that tick's telemetry (so the tlog shows it) and the world counts it."""
+    from simlink.vehicle import LOCKSTEP_TIMEOUT_TEXT, VehicleConfig, VehicleCore
+    from simlink.world import ClockConfig, World
+
+    v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(0.0, 0.0, 1.0)))
+    w = World([v], ClockConfig(mode="lockstep", lockstep_timeout_s=0.5))
+    gcs = Codec(255, 0)
+    w.service(0.0)
+    w.on_datagram(0, gcs.pack(gcs.mav.set_attitude_target_encode(0, 1, 1, 0x07, (1, 0, 0, 0), 0, 0, 0, 0.5)),
+                  ("g", 1), 0.0)
+    w.service(0.0)  # the unstamped setpoint releases tick 0
+    assert w.ticks == 1
+    out, _ = w.service(0.1)  # stamped for nothing newer: waiting
+    assert w.ticks == 1 and w.lockstep_timeouts == 0
+    out, _ = w.service(0.7)
+    assert w.ticks == 2 and w.lockstep_timeouts == 1
+    msgs = [m for _, data, _ in out for m in gcs.parse(data)]
+    kinds = [m.get_type() for m in msgs]
+    texts = [m for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert len(texts) == 1 and texts[0].severity == 7 and texts[0].text.startswith(LOCKSTEP_TIMEOUT_TEXT)
+    assert kinds.index("STATUSTEXT") < kinds.index("LOCAL_POSITION_NED")
 
 
 def test_fresh_companion_takes_back_a_vehicle_in_failsafe():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import random
 import socket
@@ -29,10 +30,13 @@ def _wait_file(path: Path, proc: subprocess.Popen, timeout: float = 20) -> dict:
 
 
 def _hostile(rng: random.Random) -> bytes:
-    """Random bytes, truncated frames, bad CRC, NaN/negative/huge distances, distances from strangers."""
+    """Random bytes, truncated frames, bad CRC, NaN/negative/huge distances, plausible distances stamped far in
+    the future (the lockout of issue 10), distances from strangers, a forced disarm."""
     peer = mavlink2.MAVLink(None, srcSystem=2, srcComponent=191)
     stranger = mavlink2.MAVLink(None, srcSystem=9, srcComponent=191)
-    kind = rng.randrange(6)
+    kind = rng.randrange(7)
+    if kind == 6:  # the companion flies at t < 30 s: 1000 s + is always beyond its 0.5 s admission window
+        return bytes(peer.named_value_float_encode(1_000_000 + rng.randrange(10**6), b"rho", 0.5).pack(peer))
     if kind == 0:
         return rng.randbytes(rng.randrange(1, 280))
     good = bytes(peer.named_value_float_encode(rng.randrange(10**6), b"rho",
@@ -55,7 +59,8 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
     """A bounded fuzz at a flying companion's vehicle and peer sockets: it keeps streaming setpoints at the
     control rate, its vehicle stays in OFFBOARD, nothing hostile is accepted, and the drops are counted."""
     mission = tmp_path / "m.toml"
-    mission.write_text('[mission]\nstart_s = 1.0\n[clock]\nmode = "realtime"\n'
+    # the paper law: with every peer absent K_r is exactly 1, so any accepted forgery would show in K_r
+    mission.write_text('[mission]\nstart_s = 1.0\n[clock]\nmode = "realtime"\n[rendezvous]\nlaw = "paper"\n'
                        '[[vehicles]]\nid = 1\nstart_m = [15.0, 0.0, 1.0]\naltitude_m = 1.0\n'
                        '[[vehicles]]\nid = 2\nstart_m = [0.0, 15.0, 1.0]\naltitude_m = 1.5\n')
     procs = []
@@ -77,6 +82,8 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
         cports = _wait_file(tmp_path / "c.json", comp)
         codec = Codec(255, 0)
 
+        kr_values: list[float] = []
+
         def rho_rate(seconds: float) -> tuple[int, list[str]]:
             n, texts = 0, []
             t_end = time.monotonic() + seconds
@@ -88,6 +95,7 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
                 for m in codec.parse(data):
                     if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "kr":
                         n += 1
+                        kr_values.append(m.value)
                     elif m.get_type() == "STATUSTEXT":
                         texts.append(m.text)
             return n, texts
@@ -119,7 +127,12 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
         _, err = comp.communicate(timeout=10)
         summary = err.strip().splitlines()[-1]
         assert "phase FLYING" in summary or "phase ARRIVED" in summary
-        assert "bad_distance" in summary and "unknown_sender" in summary
+        for reason in ("bad_distance", "unknown_sender", "implausible_distance", "future_stamp"):
+            assert reason in summary, summary
+        # peer 2 never flew: whatever claimed to be it was refused, so the table stayed empty and K_r stayed at
+        # exactly 1 (every peer absent) on every tick before, during and after the fuzz
+        assert summary.endswith("peers held none"), summary
+        assert kr_values and set(kr_values) == {1.0}, sorted(set(kr_values))[:5]
     finally:
         for p in procs:
             if p.poll() is None:
@@ -130,7 +143,12 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
 
 
 def test_impaired_vehicle_link_still_arrives(tmp_path):
-    """Loss, delay, jitter and duplication on both directions of every vehicle link (real time x2)."""
+    """Loss, delay, jitter and duplication on both directions of every vehicle link (real time x2): the relay
+    really impaired the traffic (its counters match the seeded rates) and the UAVs still arrive together.
+
+    Measured here: ~5800 datagrams through the relay, 5.6 % lost, 2.6 % duplicated; spread at 0.1 m 246 and
+    268 ms in two runs (0.0 ms without impairment: the 10 ms + 3 ms jitter delay costs it, loss and dup alone
+    cost < 2 ms), so the bound is 0.5 s; rates within 4 binomial sigmas of the settings."""
     out = tmp_path / "v"
     proc = subprocess.run(PY + ["run", "--quiet", "--clock", "realtime", "--speedup", "2", "--out", str(out),
                                 "--impair", "vehicle:loss=0.05,delay=10ms,jitter=3ms,dup=0.02,seed=3"],
@@ -139,3 +157,10 @@ def test_impaired_vehicle_link_still_arrives(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["arrived_all"]
     assert os.path.getsize(out / "sitl_v1.tlog") > 0
+    c = m["impairment"]["vehicle"]
+    n = c["submitted"]
+    assert n > 2000  # both directions of both links, ~28 s at 50 Hz, flowed through the relay
+    assert abs(c["dropped"] / n - 0.05) <= 4 * math.sqrt(0.05 * 0.95 / n), c
+    kept = n - c["dropped"]
+    assert abs(c["duplicated"] / kept - 0.02) <= 4 * math.sqrt(0.02 * 0.98 / kept), c
+    assert m["spread_s"]["0.1"] <= 0.5, m["spread_s"]

@@ -94,3 +94,14 @@ def test_dependency_rule():
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("companion"):
                 assert node.module.startswith(("companion.link", "companion.frames")), (f, node.module)
+
+
+@pytest.mark.parametrize("key", ["a\nb", "tab\there", "x y", "\x00", 7])
+def test_unknown_key_error_quotes_the_name_and_stays_one_line(key):
+    """A key drawn by hypothesis once held a newline and made a two-line error: user-given names are quoted
+    (repr) and the message is always one line."""
+    with pytest.raises(MissionError) as exc:
+        parse({"rendezvous": {key: 1}})
+    text = str(exc.value)
+    assert "\n" not in text and text.isprintable()
+    assert text.startswith(f"rendezvous.{key!r}: unknown key")
