@@ -7,14 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_ruff_is_clean():
-    ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+    ruff = str(Path(sys.executable).with_name("ruff"))
     if not Path(ruff).exists():
-        pytest.skip("ruff is not installed (it is in the test extra)")
+        ruff = shutil.which("ruff") or ""
+    # the test extra installs ruff: missing is a broken install, not a reason to skip
+    assert ruff and Path(ruff).exists(), "ruff is not installed: pip install -e '.[test]'"
     proc = subprocess.run([ruff, "check", str(ROOT)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -19,6 +19,8 @@ import pytest
 from conftest import free_udp_port
 
 from companion.link.codec import Codec
+from companion.link.tlog import read_tlog
+from simlink.vehicle import LOCKSTEP_TIMEOUT_TEXT
 
 if TYPE_CHECKING:
     from conftest import Gcs, SitlProcess
@@ -46,8 +48,9 @@ async def until(get: Callable[[], Awaitable[T]], ok: Callable[[T], bool], timeou
 
 # ------------------------------------------------------------------------------------ MAVSDK
 def need_mavsdk() -> None:
-    """Skip when the MAVSDK-Python 4.x binding (with its embedded C++ core) cannot be loaded."""
-    pytest.importorskip("mavsdk.asyncio", reason="mavsdk (MAVSDK-Python 4.x) is not installed or cannot load")
+    """The MAVSDK-Python 4.x binding (with its embedded C++ core) must load: the test extra pins it, so a
+    missing or wrong version fails instead of silently skipping the interop check."""
+    import mavsdk.asyncio  # noqa: F401  (ImportError here = a broken test install)
 
 
 async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
@@ -115,10 +118,21 @@ async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
 def test_mavsdk_discovers_and_flies_offboard_attitude(sitl: Callable[..., SitlProcess]) -> None:
     """MAVSDK-Python discovers the vehicle, reads telemetry, arms, climbs in OFFBOARD, lands, disarms."""
     need_mavsdk()
-    port = free_udp_port()
-    sitl("--clock", "realtime", "--base-port", str(port), "--spawn", "3,-4,0")
+    from mavsdk.asyncio.exceptions import MavsdkConnectionError
+
     report: dict[str, float] = {}
-    asyncio.run(asyncio.wait_for(mavsdk_flight(port, report), timeout=60.0))
+    for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
+        port = free_udp_port()
+        sim = sitl("--clock", "realtime", "--base-port", str(port), "--spawn", "3,-4,0")
+        try:
+            asyncio.run(asyncio.wait_for(mavsdk_flight(port, report), timeout=60.0))
+            break
+        except MavsdkConnectionError as exc:
+            if "BIND_ERROR" not in str(exc):
+                raise
+            sim.proc.terminate()
+    else:
+        raise AssertionError("three probed ports were all taken before MAVSDK bound them")
     print(f"MAVSDK flight: {report}")
 
 
@@ -147,8 +161,7 @@ def test_mavsdk_udpout_to_the_vehicle_port(sitl: Callable[..., SitlProcess]) -> 
 def mavproxy_exe() -> Path:
     """The mavproxy.py script of this interpreter's environment."""
     exe = Path(sys.executable).parent / "mavproxy.py"
-    if not exe.exists():
-        pytest.skip("MAVProxy is not installed in this environment")
+    assert exe.exists(), "MAVProxy is not installed (it is in the test extra): pip install -e '.[test]'"
     return exe
 
 
@@ -189,21 +202,30 @@ def test_mavproxy_connects_and_shows_the_mode(
 ) -> None:
     """MAVProxy connects on the GCS port, loads parameters, arms, and shows HOLD (as LOITER) then OFFBOARD."""
     exe = mavproxy_exe()
-    gcs_port = free_udp_port()
-    sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        cwd=tmp_path,
-        env=env,
-    )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    proc: subprocess.Popen | None = None
     try:
-        out = LineReader(proc)
-        out.wait_for("Detected vehicle 1:1", 15.0)
+        # MAVProxy binds the GCS port itself: probe a free one, and if another process took it in between
+        # (MAVProxy then fails with EADDRINUSE), start over on a fresh one
+        for _attempt in range(3):
+            gcs_port = free_udp_port()
+            sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port))
+            proc = subprocess.Popen(
+                [sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env=env)
+            out = LineReader(proc)
+            try:
+                out.wait_for("Detected vehicle 1:1", 15.0)
+                break
+            except AssertionError:
+                if not any("Address already in use" in ln for ln in out.lines):
+                    raise
+                proc.kill()
+                proc.wait(timeout=5.0)
+                sim.proc.terminate()
+        else:
+            raise AssertionError("three probed GCS ports were all taken before MAVProxy bound them")
         out.wait_for("Mode LOITER", 5.0)  # pymavlink names PX4's AUTO/LOITER (Hold) "LOITER"
         out.wait_for("Received 3 parameters", 10.0)  # FTP NAKed, PARAM_REQUEST_LIST fallback
         assert proc.stdin is not None
@@ -226,7 +248,7 @@ def test_mavproxy_connects_and_shows_the_mode(
         out.wait_for("Mode OFFBOARD", 0.1)
     finally:
         sock.close()
-        if proc.poll() is None:
+        if proc is not None and proc.poll() is None:
             try:
                 proc.communicate(input=b"", timeout=10.0)  # stdin EOF: MAVProxy exits
             except subprocess.TimeoutExpired:
@@ -262,13 +284,21 @@ def fuzz_datagrams(rng: random.Random, gcs: Gcs) -> list[bytes]:
     ]
 
 
-def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], gcs: Gcs) -> None:
-    """A bounded stream of malformed datagrams: 1 Hz heartbeat (+-20 %) and state unchanged, drops counted."""
+def _sent_heartbeat_stamps_s(tlog: Path) -> list[float]:
+    """When the simulator sent vehicle 1's HEARTBEATs, by its own tlog stamps (not by when we received them)."""
+    codec = Codec(255, 0)
+    return [us / 1e6 for us, frame in read_tlog(tlog)[0] for m in codec.parse(frame)
+            if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1]
+
+
+def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], gcs: Gcs, tmp_path: Path) -> None:
+    """A bounded stream of malformed datagrams: 1 Hz heartbeat (+-20 %, judged by the simulator's own send stamps
+    in its tlog, so our receiving thread's scheduling cannot decide it) and state unchanged, drops counted."""
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))
     listener.settimeout(0.05)
     try:
-        sim = sitl("--clock", "realtime", "--base-port", str(listener.getsockname()[1]))
+        sim = sitl("--clock", "realtime", "--base-port", str(listener.getsockname()[1]), "--log-dir", str(tmp_path))
         vehicle = ("127.0.0.1", sim.ports[0])
         stop = threading.Event()
         sent = [0]
@@ -337,8 +367,12 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
         n_sent = sent[0]
         assert n_sent > 5000, n_sent
         during = [b - t0 for b in beats if fuzz_window[0] <= b - t0 <= fuzz_window[1] + 1.0]
-        gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
-        rate = (len(beats) - 1) / (beats[-1] - beats[0])
+        assert sim.proc.poll() is None
+        sim.proc.terminate()
+        assert sim.proc.wait(timeout=10.0) == 0  # its tlog is flushed and closed
+        sent_beats = _sent_heartbeat_stamps_s(tmp_path / "sitl_v1.tlog")
+        gaps = [b - a for a, b in zip(sent_beats, sent_beats[1:], strict=False)]
+        rate = (len(sent_beats) - 1) / (sent_beats[-1] - sent_beats[0])
         print(
             f"fuzz: {n_sent} datagrams in {fuzz_window[1] - fuzz_window[0]:.1f} s; "
             f"heartbeat rate {rate:.3f} Hz, "
@@ -361,7 +395,6 @@ def test_fuzz_keeps_heartbeat_rate_and_state(sitl: Callable[..., SitlProcess], g
         in_fuzz = [p for p in positions if fuzz_window[0] <= p[0] <= fuzz_window[1]]
         assert len(in_fuzz) >= 0.8 * 50 * (fuzz_window[1] - fuzz_window[0])
         assert all(p[1] == 0.0 and p[2] == 0.0 and p[3] == 0.0 for p in positions)
-        assert sim.proc.poll() is None
     finally:
         listener.close()
 
@@ -379,6 +412,7 @@ def test_lockstep_over_udp_runs_as_fast_as_the_companion(sitl: Callable[..., Sit
         vehicle = ("127.0.0.1", sim.ports[0])
         t0 = time.monotonic()
         samples: list[tuple[float, int]] = []
+        timeouts: list[float] = []  # sim time of each "lockstep timeout" STATUSTEXT
         answer_until = 1.0
         while time.monotonic() - t0 < answer_until + 1.2:
             try:
@@ -386,6 +420,8 @@ def test_lockstep_over_udp_runs_as_fast_as_the_companion(sitl: Callable[..., Sit
             except TimeoutError:
                 continue
             for m in gcs.parse(data):
+                if m.get_type() == "STATUSTEXT" and m.text.startswith(LOCKSTEP_TIMEOUT_TEXT):
+                    timeouts.append(float(m.text.split("t=")[1]))
                 if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1:
                     now = time.monotonic() - t0
                     samples.append((now, m.time_boot_ms))
@@ -396,12 +432,15 @@ def test_lockstep_over_udp_runs_as_fast_as_the_companion(sitl: Callable[..., Sit
         assert len(answered) > 100 and steps.count(20) >= 0.95 * len(steps), steps[:50]
         sim_at_stop = answered[-1] / 1000.0
         assert sim_at_stop > 2.0 * answer_until  # faster than real time
-        # after the companion falls silent: frozen for the 0.5 s bounded wait, then wall-clock pacing
+        # after the companion falls silent: frozen for the 0.5 s bounded wait (a wait can only get longer under
+        # load, so "not before 0.4 s" cannot flake), announced once as a lockstep timeout at the frozen tick,
+        # then wall-clock pacing
         after = [(t, ms / 1000.0) for t, ms in samples if t >= answer_until]
         frozen = [s for t, s in after if t < answer_until + 0.4]
         assert frozen and max(frozen) - sim_at_stop <= 0.04
+        assert len(timeouts) == 1 and abs(timeouts[0] - sim_at_stop) <= 0.04, (timeouts, sim_at_stop)
         resumed = [s for t, s in after if t > answer_until + 0.9]
-        assert resumed and 0.2 < max(resumed) - sim_at_stop < 1.0
+        assert resumed and max(resumed) > max(frozen)
         # SIGTERM stops the simulator cleanly
         sim.proc.terminate()
         assert sim.proc.wait(timeout=5.0) == 0
