@@ -11,10 +11,11 @@ import selectors
 import signal
 import socket
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .autopilot import Companion
+from .autopilot import PHASE_TEXT, Companion
 from .link.codec import split_frames
 from .link.tlog import TlogWriter
 from .link.udp import bind_udp
@@ -51,8 +52,11 @@ class CompanionApp:
         peer_fd: int | None = None,
         monitor: tuple[str, int] | None = None,
         log_dir: Path | None = None,
+        echo: Callable[[str], None] | None = None,
     ) -> None:
         self.core = core
+        self.echo = echo  # where the one-line event log goes (None: quiet)
+        self._echoed = 0
         kind, host, port = parse_url(vehicle_url)
         if kind == "udpin":
             self.vsock = bind_udp(host, port, what="vehicle link")
@@ -149,9 +153,20 @@ class CompanionApp:
                 for key, _ in sorted(self.sel.select(timeout), key=lambda kv: kv[0].data != "peers"):
                     self._drain(key.data)
                 self._send(self.core.poll(time.monotonic()))
+                if self.echo and len(self.core.events) > self._echoed:
+                    self._echo_events()
                 # no flush here: the tlog writers' background flusher bounds what a kill can lose (50 ms)
         finally:
             self.close()
+
+    def _echo_events(self) -> None:
+        """One line per new core event, stamped with vehicle time."""
+        assert self.echo is not None
+        vid = self.core.cfg.vehicle_id
+        for t_s, text in self.core.events[self._echoed:]:
+            stamp = f"t={t_s:8.3f} s" if t_s >= 0 else "t=       - "
+            self.echo(f"{stamp}  v{vid} {PHASE_TEXT.get(text, text)}")
+        self._echoed = len(self.core.events)
 
     def close(self) -> None:
         self.core.codec.close()

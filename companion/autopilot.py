@@ -29,6 +29,18 @@ from .translation import TranslationGains, VehicleModel, control
 Destination = Literal["vehicle", "peers", "monitor"]
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 PX4_MAIN_OFFBOARD = 6
+PHASE_TEXT = {  # how a phase change reads in the companion's console log
+    "STREAMING": "connected: streaming hold setpoints",
+    "OFFBOARD": "requesting OFFBOARD",
+    "ARMING": "in OFFBOARD: arming",
+    "READY": "armed: holding until the mission start",
+    "FLYING": "started: flying the rendezvous",
+    "ARRIVED": "arrived: holding at the goal",
+    "LANDING": "landing",
+    "DONE": "landed and disarmed",
+    "INTERRUPTED": "interrupted: the vehicle left OFFBOARD (pilot); not fighting for it",
+    "LINK_LOST": "vehicle link lost: the autopilot's failsafe is in charge",
+}
 PEER_WAIT_TIMEOUT_TEXT = "peer wait timeout"  # monitor STATUSTEXT when the bounded lockstep peer wait expired
 
 
@@ -54,6 +66,7 @@ class CompanionConfig:
     peer_wait_s: float = 1.0  # wall-clock bound of that wait (long enough for a loaded machine, paid once per
     # peer that falls silent; shorter than the simulator's lockstep timeout, so a waiting companion is not dropped)
     arrival_radius_m: float = 0.1
+    report_radii_m: tuple[float, ...] = ()  # radii whose first crossing is reported as an event (mission radii_m)
     land_after_s: float | None = None  # after arrival; None = hold forever
     psi_d_rad: float = 0.0
     setpoints_before_offboard: int = 5
@@ -109,6 +122,8 @@ class Companion:
         self.rho_m = math.nan
         self._mode_seq: int | None = None
         self.peer_wait_timeouts = 0
+        self._radii_left = self._all_radii()
+        self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
         # random per process: our HEARTBEAT's custom_mode (free for an onboard controller) marks the session, so a
         # log reader can tell a restarted companion from a seq wrap-around
         self.session_id = secrets.randbits(32)
@@ -230,6 +245,7 @@ class Companion:
             self._mode_seq = None
             self.start_ms = None
             self.arrived_ms = None
+            self._radii_left = self._all_radii()
             self.tel.stamp_ms = -1
             self.tel.main_mode = 0
             self.tel.armed = False
@@ -247,7 +263,6 @@ class Companion:
         """Run what is due and return the frames to send."""
         if (self.phase not in ("CONNECTING", "LINK_LOST", "DONE")
                 and now_wall - self.tel.rx_wall > self.cfg.link_timeout_s):
-            self.events.append((self.tel.stamp_ms / 1000.0, "vehicle link lost"))
             self._to("LINK_LOST")  # no telemetry, no setpoints: the vehicle's own failsafe takes over
             self._pending_tick = False
             self._cmd = None
@@ -300,6 +315,7 @@ class Companion:
         if self.phase == "CONNECTING":
             return
         now_ms = t.stamp_ms
+        self._note_peers(now_ms)
         in_offboard = t.main_mode == PX4_MAIN_OFFBOARD
         if self.phase == "STREAMING" and self._setpoints_sent >= self.cfg.setpoints_before_offboard:
             self._to("OFFBOARD")
@@ -324,6 +340,20 @@ class Companion:
                           self.cfg.psi_d_rad, self.cfg.translation, self.cfg.model)
         self._send_setpoint(now_ms, att.phi_rad, att.theta_rad, att.psi_rad, att.thrust_norm)
 
+    def _all_radii(self) -> list[float]:
+        """The radii still to be reported, largest first."""
+        return sorted(set(self.cfg.report_radii_m) | {self.cfg.arrival_radius_m}, reverse=True)
+
+    def _note_peers(self, now_ms: int) -> None:
+        """Events when a peer's distance goes stale (lost: it leaves the gain) or becomes fresh again."""
+        heard = set(self.peers.fresh(now_ms))
+        timeout_s = self.peers.timeout_ms / 1000.0
+        for i in sorted(self._peers_heard - heard):
+            self.events.append((now_ms / 1000.0, f"peer {i} lost (no distance for {timeout_s:g} s)"))
+        for i in sorted(heard - self._peers_heard):
+            self.events.append((now_ms / 1000.0, f"peer {i} heard" if self.start_ms is None else f"peer {i} back"))
+        self._peers_heard = heard
+
     def _start(self, now_ms: int) -> None:
         t = self.tel
         hd = self.cfg.heading_rad
@@ -342,6 +372,10 @@ class Companion:
         self._last_ctrl_ms = now_ms
         self.gain = self._gain(now_ms)
         ref = rv.reference(self.polar, self.gain, cfg.unicycle, cfg.goal_xy_m)
+        while self._radii_left and self.rho_m < self._radii_left[0]:
+            r = self._radii_left.pop(0)
+            self.events.append((now_ms / 1000.0, f"within {r:g} m of the goal, "
+                                f"{(now_ms - (self.start_ms or now_ms)) / 1000.0:.2f} s after the start"))
         if self.phase == "FLYING" and self.rho_m < cfg.arrival_radius_m:
             self.arrived_ms = now_ms
             self._to("ARRIVED")

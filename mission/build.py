@@ -61,6 +61,7 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         peer_timeout_s=m.peer_timeout_s,
         lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
         arrival_radius_m=min(m.radii_m),
+        report_radii_m=tuple(m.radii_m),
         land_after_s=m.land_after_s,
         signing_key=signing_key(m),
         signing_stamp_file=_stamp_file(m, f"companion-v{v.id}"),

@@ -27,6 +27,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
     c.add_argument("--key", type=Path, help="MAVLink 2 signing key file (overrides the mission's)")
     c.add_argument("--ports-file", type=Path, help="write the bound local ports here as JSON")
+    c.add_argument("--quiet", action="store_true",
+                   help="no event log on stdout (connected, OFFBOARD, armed, started, radii, peers, link, landing)")
     c.set_defaults(func=cmd_companion)
 
     r = sub.add_parser("run", help="simulator + one companion per UAV; prints results, writes logs and plots")
@@ -110,8 +112,9 @@ def cmd_companion(args: argparse.Namespace) -> int:
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    echo = None if args.quiet else (lambda line: print(line, flush=True))
     app = CompanionApp(Companion(cfg), args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
-                       log_dir=args.log_dir)
+                       log_dir=args.log_dir, echo=echo)
     install_signals(app)
     if args.ports_file:
         tmp = args.ports_file.with_suffix(".tmp")
