@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import assert_clean_lockstep
 
 from companion.link.tlog import read_tlog
 from mission.batch import Batch
@@ -63,7 +64,10 @@ def _streamed_payloads(path: Path) -> list[tuple[int, bytes]]:
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
     a, b = tmp_path_factory.mktemp("run_a"), tmp_path_factory.mktemp("run_b")
-    return (a, _run(a)), (b, _run(b))
+    runs = (a, _run(a)), (b, _run(b))
+    for _, m in runs:
+        assert_clean_lockstep(m)  # a starved run is a different run: say so instead of diffing it
+    return runs
 
 
 def test_two_lockstep_runs_give_identical_metrics(two_runs):
