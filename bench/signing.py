@@ -20,7 +20,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import Codec
-from companion.link.signing import keygen, load_key, wall_stamp
+from companion.link.keys import keygen, load_key
+from companion.link.signing import wall_stamp
 
 
 def signed(key: bytes, stamp: int, factory) -> bytes:
@@ -52,11 +53,12 @@ def main() -> int:
         s.settimeout(0.05)
         req = lambda m: m.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)  # noqa: E731  REQUEST_MESSAGE
         gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
-        genuine = [signed(key, wall_stamp() + i, req) for i in range(a.n)]
+        genuine = [signed(key, wall_stamp(time.time()) + i, req) for i in range(a.n)]
         kinds = {
             "unsigned": [bytes(req(gcs).pack(gcs)) for _ in range(a.n)],
-            "wrong key": [signed(os.urandom(32), wall_stamp() + i, req) for i in range(a.n)],
-            "forged far-future stamp": [signed(os.urandom(32), wall_stamp() + 10**12 + i, req) for i in range(a.n)],
+            "wrong key": [signed(os.urandom(32), wall_stamp(time.time()) + i, req) for i in range(a.n)],
+            "forged far-future stamp": [signed(os.urandom(32), wall_stamp(time.time()) + 10**12 + i, req)
+                                        for i in range(a.n)],
             "genuine": genuine,
             "replayed genuine": genuine,
         }

@@ -17,6 +17,7 @@ from typing import Any
 
 from .autopilot import PHASE_TEXT, Companion
 from .link.codec import split_frames
+from .link.keys import SigningClocks
 from .link.tlog import TlogWriter
 from .link.udp import bind_udp
 
@@ -55,6 +56,8 @@ class CompanionApp:
         echo: Callable[[str], None] | None = None,
     ) -> None:
         self.core = core
+        signer, stamp_file = core.codec.signer, core.cfg.signing_stamp_file
+        self.signing = SigningClocks([(signer, Path(stamp_file))] if signer and stamp_file else [])
         self.echo = echo  # where the one-line event log goes (None: quiet)
         self._echoed = 0
         kind, host, port = parse_url(vehicle_url)
@@ -155,6 +158,7 @@ class CompanionApp:
                 self._send(self.core.poll(time.monotonic()))
                 if self.echo and len(self.core.events) > self._echoed:
                     self._echo_events()
+                self.signing.tick(now)
                 # no flush here: the tlog writers' background flusher bounds what a kill can lose (50 ms)
         finally:
             self.close()
@@ -169,7 +173,7 @@ class CompanionApp:
         self._echoed = len(self.core.events)
 
     def close(self) -> None:
-        self.core.codec.close()
+        self.signing.save()
         for lg in (self.vlog, self.plog, self.mlog):
             if lg:
                 lg.close()

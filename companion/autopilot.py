@@ -15,14 +15,13 @@ streaming (proof of life) but does not fight the pilot for OFFBOARD.
 from __future__ import annotations
 
 import math
-import secrets
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 from . import rendezvous as rv
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.codec import MAV, Codec, MAVLinkMessage
+from .link.signing import UtcClock
 from .peers import PeerTable, decode_distance, encode_distance
 from .translation import TranslationGains, VehicleModel, control
 
@@ -72,7 +71,7 @@ class CompanionConfig:
     setpoints_before_offboard: int = 5
     link_timeout_s: float = 3.0  # wall time without anything from the vehicle -> LINK_LOST
     signing_key: bytes | None = None  # MAVLink 2 signing on the vehicle and peer links
-    signing_stamp_file: str | None = None
+    signing_stamp_file: str | None = None  # where the shell persists the signing clock (the core opens no file)
     command_retry_s: float = 0.5
 
 
@@ -95,12 +94,16 @@ class Telemetry:
 
 
 class Companion:
-    """One UAV's flight software, I/O-free."""
+    """One UAV's flight software, I/O-free.
 
-    def __init__(self, cfg: CompanionConfig) -> None:
+    Injected by the shell: `clock_utc` (UTC seconds; only the signing clock uses it), `session_id` (a random
+    number per process, sent as our HEARTBEAT's custom_mode, free for an onboard controller: a log reader tells
+    a restarted companion from a sequence wrap-around by it). The shell restores and persists the signing clock
+(`codec.signer.last_stamp`)."""
+
+    def __init__(self, cfg: CompanionConfig, *, clock_utc: UtcClock | None = None, session_id: int = 0) -> None:
         self.cfg = cfg
-        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key,
-                           Path(cfg.signing_stamp_file) if cfg.signing_stamp_file else None)
+        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key, clock=clock_utc)
         self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
         self.tel = Telemetry()
         self.phase = "CONNECTING"
@@ -124,9 +127,7 @@ class Companion:
         self.peer_wait_timeouts = 0
         self._radii_left = self._all_radii()
         self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
-        # random per process: our HEARTBEAT's custom_mode (free for an onboard controller) marks the session, so a
-        # log reader can tell a restarted companion from a seq wrap-around
-        self.session_id = secrets.randbits(32)
+        self.session_id = session_id
 
     # ----------------------------------------------------------------- input
     def on_vehicle_datagram(self, data: bytes, now_wall: float) -> list[MAVLinkMessage]:

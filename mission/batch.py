@@ -11,6 +11,8 @@ import math
 import time
 
 from companion.autopilot import Companion
+from companion.link import frame as wire
+from companion.link.codec import MAV, Codec
 from simlink.vehicle import VehicleCore
 from simlink.world import ClockConfig, World
 
@@ -18,6 +20,8 @@ from . import metrics as mx
 from .build import companion_config, vehicle_configs
 from .impair import Impairer, Impairment
 from .spec import Mission
+
+BATCH_EPOCH_UTC_S = 1_767_225_600.0  # 2026-01-01 UTC: where the synthetic clock of signed batch runs starts
 
 
 class Batch:
@@ -27,19 +31,25 @@ class Batch:
                  drop_after_s: float = math.inf, peer_impairment: Impairment | None = None) -> None:
         self.m = m
         self.protocol = protocol
-        self.vehicles = [VehicleCore(c) for c in vehicle_configs(m)]
+        self.wall = 0.0
+        clock = self.clock_utc
+        self.vehicles = [VehicleCore(c, clock_utc=clock) for c in vehicle_configs(m)]
         self.world = World(self.vehicles, ClockConfig(mode="lockstep", period_s=1.0 / m.rates.control_hz,
                                                       expect=len(self.vehicles)))
-        self.companions = [Companion(companion_config(m, v.id, protocol=protocol, lockstep=True))
-                           for v in m.vehicles]
+        self.companions = [Companion(companion_config(m, v.id, protocol=protocol, lockstep=True), clock_utc=clock,
+                                     session_id=v.id) for v in m.vehicles]
+        self._monitor = Codec(255, 0)
         self.index = {v.id: i for i, v in enumerate(m.vehicles)}
         self.traces = {v.id: mx.Trace() for v in m.vehicles}
         self.drop_peer = drop_peer  # a companion that falls silent (stops everything) at drop_after_s
         self.drop_after_s = drop_after_s
-        self.wall = 0.0
         n = len(m.vehicles)
         imp = peer_impairment if peer_impairment is not None and peer_impairment.active else None
         self.links = {(a, b): Impairer(imp, 1000 * a + b) for a in range(n) for b in range(n) if a != b} if imp else {}
+
+    def clock_utc(self) -> float:
+        """The synthetic UTC clock of the signing clocks: a fixed epoch plus the synthetic wall clock."""
+        return BATCH_EPOCH_UTC_S + self.wall
 
     def _alive(self, i: int) -> bool:
         return not (self.drop_peer == self.m.vehicles[i].id and self.world.time_s >= self.drop_after_s)
@@ -75,12 +85,13 @@ class Batch:
                         self.links[(i, j)].submit(frame, self.world.time_s)
                     elif self._alive(j):
                         c.on_peer_datagram(frame)
-            elif dest == "monitor" and frame[7] == 251:  # NAMED_VALUE_FLOAT: keep K_r for the plots
-                c = self.companions[i]
-                if c.phase in ("FLYING", "ARRIVED"):
-                    tr = self.traces[self.m.vehicles[i].id]
-                    tr.kr_t_s.append(c.tel.stamp_ms / 1000.0)
-                    tr.kr.append(c.gain)
+            elif dest == "monitor" and wire.msg_id(frame) == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                # K_r as the stack's monitor log records it: the "kr" frames only (not "rho"), their own stamp
+                for msg in self._monitor.parse(frame):
+                    if mx._name(msg) == "kr":
+                        tr = self.traces[self.m.vehicles[i].id]
+                        tr.kr_t_s.append(msg.time_boot_ms / 1000.0)
+                        tr.kr.append(float(msg.value))
         return busy
 
     def run(self) -> dict:
@@ -95,7 +106,7 @@ class Batch:
             for i, data, _ in out:
                 if self._alive(i):
                     self.companions[i].on_vehicle_datagram(data, self.wall)
-            if any(data.startswith(b"\xfd") for _, data, _ in out):
+            if any(wire.is_v2(data) for _, data, _ in out):
                 self._record()
             busy = False
             for (_, j), lk in self.links.items():

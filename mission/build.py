@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from companion.autopilot import CompanionConfig
-from companion.link.signing import load_key
+from companion.link.keys import load_key
 from companion.rendezvous import LognParams, UnicycleGains
 from companion.translation import TranslationGains, VehicleModel
 from simlink.attitude import AttitudeGains
@@ -15,7 +15,7 @@ from .spec import Mission
 
 
 def signing_key(m: Mission) -> bytes | None:
-    """The mission's signing key (None: signing off). Raises KeyError_ with one line."""
+    """The mission's signing key (None: signing off). Raises KeyFileError with one line."""
     return load_key(m.key_file) if m.key_file else None
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 
@@ -67,7 +68,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     spawns = args.spawn or [(0.0, 2.0 * i, 0.0) for i in range(n)]
     cfgs = [VehicleConfig(instance=i, spawn_pos_nwu_m=spawns[i], telemetry_rate_hz=args.telemetry_rate)
             for i in range(n)]
-    world = World([VehicleCore(c) for c in cfgs],
+    world = World([VehicleCore(c, clock_utc=time.time) for c in cfgs],
                   ClockConfig(mode=args.clock, speedup=args.speedup, period_s=1.0 / args.telemetry_rate,
                               expect=args.expect, lockstep_timeout_s=args.lockstep_timeout))
     lp = 14580 if args.local_port is None else args.local_port
@@ -80,7 +81,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
 
 def _sitl_from_mission(args: argparse.Namespace) -> int:
     """The simulator of a mission: one vehicle per mission vehicle, the mission's clock, ephemeral ports."""
-    from companion.link.signing import KeyError_
+    from companion.link.keys import KeyFileError
     from mission.build import vehicle_configs
     from mission.spec import MissionError, load
     from simlink.server import SitlServer, serve_forever
@@ -90,10 +91,10 @@ def _sitl_from_mission(args: argparse.Namespace) -> int:
     try:
         m = load(args.mission)
         cfgs = vehicle_configs(m)
-    except (MissionError, KeyError_) as exc:
+    except (MissionError, KeyFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    world = World([VehicleCore(c) for c in cfgs],
+    world = World([VehicleCore(c, clock_utc=time.time) for c in cfgs],
                   ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz,
                               expect=args.expect, lockstep_timeout_s=args.lockstep_timeout))
     n = len(cfgs)

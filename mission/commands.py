@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -66,7 +68,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_keygen(args: argparse.Namespace) -> int:
-    from companion.link.signing import keygen
+    from companion.link.keys import keygen
 
     try:
         p = keygen(args.path)
@@ -82,7 +84,7 @@ def cmd_keygen(args: argparse.Namespace) -> int:
 
 def _mission(args: argparse.Namespace):
     """The mission of the command line, with --key applied and the key checked (errors are one line)."""
-    from companion.link.signing import KeyError_, load_key
+    from companion.link.keys import KeyFileError, load_key
 
     m = load(getattr(args, "mission", None))
     if getattr(args, "key", None):
@@ -90,7 +92,7 @@ def _mission(args: argparse.Namespace):
     if m.key_file:
         try:
             load_key(m.key_file)
-        except KeyError_ as exc:
+        except KeyFileError as exc:
             raise MissionError(str(exc)) from None
     return m
 
@@ -113,7 +115,8 @@ def cmd_companion(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     echo = None if args.quiet else (lambda line: print(line, flush=True))
-    app = CompanionApp(Companion(cfg), args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
+    core = Companion(cfg, clock_utc=time.time, session_id=secrets.randbits(32))
+    app = CompanionApp(core, args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
                        log_dir=args.log_dir, echo=echo)
     install_signals(app)
     if args.ports_file:

@@ -18,6 +18,8 @@ import threading
 import time
 from dataclasses import dataclass, fields
 
+from companion.link import frame as wire
+from companion.link.codec import MAV
 from companion.link.udp import bind_udp
 
 _UNITS = {"ms": 1e-3, "s": 1.0, "us": 1e-6}
@@ -125,9 +127,9 @@ def link_counts(impairers: list[Impairer]) -> dict[str, int]:
 
 
 def _stamp_s(frame: bytes) -> float | None:
-    """time_boot_ms of a NAMED_VALUE_FLOAT frame (payload offset 0), in seconds."""
-    if len(frame) >= 14 and frame[0] == 0xFD and int.from_bytes(frame[7:10], "little") == 251:
-        return int.from_bytes(frame[10:14], "little") / 1000.0
+    """time_boot_ms of a distance (NAMED_VALUE_FLOAT) frame, in seconds; None for anything else."""
+    if wire.is_v2(frame) and wire.msg_id(frame) == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+        return wire.first_u32(frame) / 1000.0
     return None
 
 
@@ -172,9 +174,9 @@ class PeerHub:
                         data = self.sock.recv(65535)
                     except (BlockingIOError, OSError):
                         break
-                    if len(data) < 12 or data[0] != 0xFD:
+                    if not wire.is_v2(data):
                         continue
-                    sender = data[5]
+                    sender = wire.sender(data)[0]
                     stamp = _stamp_s(data)
                     if stamp is not None and stamp > self._clock:
                         self._clock = stamp

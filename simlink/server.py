@@ -15,10 +15,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.link import frame as wire
+from companion.link.keys import SigningClocks
 from companion.link.tlog import TlogWriter
 from companion.link.udp import bind_udp
 
-from .vehicle import VehicleCore
 from .world import World
 
 
@@ -56,6 +57,8 @@ class SitlServer:
         for i, s in enumerate(self.socks):
             self.sel.register(s, selectors.EVENT_READ, i)
         self.logs = [TlogWriter(log_dir / f"sitl_v{i + 1}.tlog") for i in range(n)] if log_dir else None
+        self.signing = SigningClocks([(v.codec.signer, Path(v.cfg.signing_stamp_file)) for v in world.vehicles
+                                      if v.codec.signer and v.cfg.signing_stamp_file])
         self.running = True
         self.send_errors = 0
 
@@ -118,6 +121,7 @@ class SitlServer:
                 now = time.monotonic()
                 if t_end and now >= t_end:
                     break
+                self.signing.tick(now)
                 out, wake = self.world.service(now)
                 for i, data, addr in out:
                     self._send(i, data, addr, now)
@@ -132,8 +136,7 @@ class SitlServer:
             self.close()
 
     def close(self) -> None:
-        for v in self.world.vehicles:
-            v.codec.close()
+        self.signing.save()
         if self.logs:
             for lg in self.logs:
                 lg.close()
@@ -147,13 +150,8 @@ class SitlServer:
 
 
 def _log_frames(log: TlogWriter, data: bytes) -> None:
-    """Split a datagram of concatenated MAVLink 2 frames we built ourselves and record each frame."""
-    i = 0
-    n = len(data)
-    while i + 12 <= n and data[i] == 0xFD:
-        length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-        log.write(data[i : i + length])
-        i += length
+    """Record each frame of a datagram we built ourselves."""
+    log.write_all(wire.split(data))
 
 
 def serve_forever(server: SitlServer, ports_file: Path | None = None) -> int:
@@ -175,7 +173,3 @@ def serve_forever(server: SitlServer, ports_file: Path | None = None) -> int:
               f"dropped {dropped or 'nothing'}", file=sys.stderr, flush=True)
     print("simulator stopped", file=sys.stderr, flush=True)
     return 0
-
-
-def build_vehicles(configs: list) -> list[VehicleCore]:
-    return [VehicleCore(c) for c in configs]

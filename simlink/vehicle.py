@@ -12,7 +12,6 @@ import math
 import struct
 from collections import Counter
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 from companion.frames import (
@@ -24,6 +23,7 @@ from companion.frames import (
     quat_norm,
 )
 from companion.link.codec import MAV, Codec, MAVLinkMessage
+from companion.link.signing import UtcClock
 
 from . import wire
 from .attitude import AttitudeGains, attitude_control, fly_attitude
@@ -106,10 +106,11 @@ class VehicleCore:
 
     PARAMS = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")
 
-    def __init__(self, cfg: VehicleConfig) -> None:
+    def __init__(self, cfg: VehicleConfig, *, clock_utc: UtcClock | None = None) -> None:
+        """`clock_utc` (injected, UTC seconds) drives the signing clock only; the shell restores and persists
+        that clock (`codec.signer.last_stamp`)."""
         self.cfg = cfg
-        self.codec = Codec(cfg.system_id, 1, cfg.signing_key,
-                           Path(cfg.signing_stamp_file) if cfg.signing_stamp_file else None)
+        self.codec = Codec(cfg.system_id, 1, cfg.signing_key, clock=clock_utc)
         self.model = Model(cfg.airframe)
         x, y, z = cfg.spawn_pos_nwu_m
         self.state: State = (0.0, 0.0, 0.0, 0.0, cfg.spawn_yaw_rad, 0.0, z, 0.0, x, 0.0, y, 0.0)

@@ -13,7 +13,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import Codec, split_frames
-from companion.link.signing import KeyError_, Signer, Verifier, keygen, load_key, wall_stamp
+from companion.link.keys import KeyFileError, SigningClocks, keygen, load_key
+from companion.link.signing import Signer, Verifier, wall_stamp
 from companion.link.tlog import read_tlog
 
 KEY = bytes(range(32))
@@ -23,7 +24,7 @@ def _signed(key: bytes, sysid: int, msg_factory, stamp: int | None = None) -> by
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=191)
     mav.signing.secret_key = key
     mav.signing.sign_outgoing = True
-    mav.signing.timestamp = wall_stamp() if stamp is None else stamp
+    mav.signing.timestamp = wall_stamp(time.time()) if stamp is None else stamp
     return bytes(msg_factory(mav).pack(mav))
 
 
@@ -34,12 +35,12 @@ def test_keygen_writes_private_key_and_refuses_overwrite(tmp_path):
     with pytest.raises(FileExistsError):
         keygen(p)
     os.chmod(p, 0o644)
-    with pytest.raises(KeyError_, match="readable by others"):
+    with pytest.raises(KeyFileError, match="readable by others"):
         load_key(p)
 
 
 def test_verifier_policy():
-    v = Verifier(KEY)
+    v = Verifier(KEY, time.time)
     nvf = lambda m: m.named_value_float_encode(1, b"rho", 2.0)  # noqa: E731
     good = _signed(KEY, 2, nvf)
     assert v.check(good) is None
@@ -50,7 +51,7 @@ def test_verifier_policy():
     assert v.check(unsigned) == "unsigned"
     hb = mavlink2.MAVLink(None, 2, 1)
     assert v.check(bytes(hb.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(hb))) is None  # PX4 allows unsigned HEARTBEAT
-    old = _signed(KEY, 3, nvf, stamp=wall_stamp() - 120 * 100_000)
+    old = _signed(KEY, 3, nvf, stamp=wall_stamp(time.time()) - 120 * 100_000)
     assert v.check(old) == "replayed"  # a new stream that starts two minutes in the past: a captured replay
     tampered = bytearray(_signed(KEY, 2, nvf))
     tampered[14] ^= 0x40
@@ -59,31 +60,31 @@ def test_verifier_policy():
 
 def test_forged_far_future_frame_does_not_lock_out_the_genuine_stream():
     """pymavlink records a stream's stamp before checking the signature; ours checks first."""
-    v = Verifier(KEY)
+    v = Verifier(KEY, time.time)
     nvf = lambda m: m.named_value_float_encode(1, b"rho", 2.0)  # noqa: E731
     assert v.check(_signed(KEY, 2, nvf)) is None
-    forged = _signed(os.urandom(32), 2, nvf, stamp=wall_stamp() + 10**12)  # same stream, stamp 115 days ahead
+    # same stream, stamp 115 days ahead
+    forged = _signed(os.urandom(32), 2, nvf, stamp=wall_stamp(time.time()) + 10**12)
     assert v.check(forged) == "bad_signature"
     time.sleep(0.001)
     assert v.check(_signed(KEY, 2, nvf)) is None  # the genuine stream still flows
 
 
-def test_signing_stamp_survives_restart_even_if_clock_steps_back(tmp_path, monkeypatch):
+def test_signing_stamp_survives_restart_even_if_clock_steps_back(tmp_path):
     state = tmp_path / "stamp"
-    s1 = Signer(KEY, state_file=state)
+    s1 = Signer(KEY, time.time)
+    clocks = SigningClocks([(s1, state)])
     last = max(s1.next_stamp() for _ in range(5))
-    s1.save()
-    import companion.link.signing as sg
-
-    monkeypatch.setattr(sg, "wall_stamp", lambda now_s=None: 1)  # the clock went back to 2015
-    s2 = Signer(KEY, state_file=state)
+    clocks.save()
+    s2 = Signer(KEY, lambda: 1420070400.0 + 1e-5)  # the clock went back to 2015
+    SigningClocks([(s2, state)])  # the shell restores it from the file
     assert s2.next_stamp() > last
 
 
 def _vehicle(key):
     from simlink.vehicle import VehicleConfig, VehicleCore
 
-    return VehicleCore(VehicleConfig(instance=0, signing_key=key))
+    return VehicleCore(VehicleConfig(instance=0, signing_key=key), clock_utc=time.time)
 
 
 def _acks(frames: list[tuple[bytes, object]]) -> list:
@@ -109,7 +110,8 @@ def test_vehicle_obeys_only_the_key_holder():
 def test_companion_accepts_only_signed_distances_from_mission_ids():
     from companion.autopilot import Companion, CompanionConfig
 
-    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), signing_key=KEY))
+    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), signing_key=KEY), clock_utc=time.time)
+    c.tel.stamp_ms = 100  # its own clock: peer stamps are judged against it (admission window)
     nvf = lambda m: m.named_value_float_encode(100, b"rho", 7.0)  # noqa: E731
     u = mavlink2.MAVLink(None, 2, 191)
     assert c.on_peer_datagram(bytes(nvf(u).pack(u))) == 0

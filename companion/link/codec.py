@@ -7,16 +7,15 @@ and keeps globals). Each UDP datagram is parsed on its own: a truncated frame ne
 from __future__ import annotations
 
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from .signing import Signer, Verifier
+from . import frame as wire
+from .signing import Signer, UtcClock, Verifier
 
 MAV = mavlink2
 MAVLinkMessage = mavlink2.MAVLink_message
-_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's compiled CRC when pymavlink found it
 
 
 class _FastDecoder:
@@ -33,20 +32,18 @@ class _FastDecoder:
                       for ch, o in zip(self.chars, cls.orders)])
         self.names = list(cls.fieldnames)
         self.template = {k: v for k, v in proto.__dict__.items() if k not in self.names}
-        self.extra = bytes([cls.crc_extra])
+        self.extra = cls.crc_extra
         self.size = cls.unpacker.size
         lengths, orders = cls.lengths, cls.orders
         self.arrays = any(n > 1 for n in lengths)
         # (start, length) in the unpacked tuple of each field in declaration order
         self.reorder = [(sum(lengths[:o]), lengths[o]) for o in orders]
 
-    def decode(self, frame: bytes, sig_len: int) -> Any:
-        mlen = frame[1]
-        end = 10 + mlen
-        crc = frame[end] | frame[end + 1] << 8
-        if _MCRF4XX(frame[1:end] + self.extra, 0xFFFF) != crc:
+    def decode(self, frame: bytes, hdr: wire.Header) -> Any:
+        if not wire.crc_ok(frame, self.extra):
             return None
-        payload = frame[10:end]
+        mlen = hdr.payload_len
+        payload = wire.payload(frame)
         if mlen < self.size:
             payload = payload + bytes(self.size - mlen)
         t = self.cls.unpacker.unpack(payload[: self.size])
@@ -64,10 +61,10 @@ class _FastDecoder:
             d[name] = v
         d["_signed"] = False
         d["_msgbuf"] = bytearray(frame)
-        d["_payload"] = bytearray(frame[6:end])
-        d["_crc"] = crc
-        d["_header"] = mavlink2.MAVLink_header(frame[7] | frame[8] << 8 | frame[9] << 16, frame[2], frame[3], mlen,
-                                               frame[4], frame[5], frame[6])
+        d["_payload"] = bytearray(frame[6:wire.HEADER_LEN_V2 + mlen])  # pymavlink keeps the header tail with it
+        d["_crc"] = wire.crc_of(frame)
+        d["_header"] = mavlink2.MAVLink_header(hdr.msg_id, hdr.incompat_flags, hdr.compat_flags, mlen, hdr.seq,
+                                               hdr.system_id, hdr.component_id)
         return m
 
 
@@ -78,20 +75,26 @@ _FAST = {cls.id: _FastDecoder(cls) for cls in (
     mavlink2.MAVLink_attitude_target_message, mavlink2.MAVLink_set_attitude_target_message,
     mavlink2.MAVLink_named_value_float_message, mavlink2.MAVLink_heartbeat_message,
     mavlink2.MAVLink_extended_sys_state_message, mavlink2.MAVLink_command_ack_message,
-)} if _MCRF4XX is not None else {}
+)}
 
 
 class Codec:
-    """Packs outgoing messages with a rolling sequence number and parses incoming datagrams robustly."""
+    """Packs outgoing messages with a rolling sequence number and parses incoming datagrams robustly.
 
-    def __init__(self, system_id: int, component_id: int, key: bytes | None = None,
-                 stamp_file: Path | None = None) -> None:
+    With a signing `key`, every packed frame is signed and every parsed one verified; `clock` (UTC seconds,
+    injected: the shell's wall clock, a simulated one in batch and verify) drives the signing clock, which
+    the shell restores and persists (`signer.last_stamp`, see keys.StampStore)."""
+
+    def __init__(self, system_id: int, component_id: int, key: bytes | None = None, *,
+                 clock: UtcClock | None = None) -> None:
         self.system_id = system_id
         self.component_id = component_id
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
-        self.signer = Signer(key, state_file=stamp_file) if key is not None else None
-        self.verifier = Verifier(key) if key is not None else None
+        if key is not None and clock is None:
+            raise ValueError("a signing codec needs a UTC clock")
+        self.signer = Signer(key, clock) if key is not None and clock is not None else None
+        self.verifier = Verifier(key, clock) if key is not None and clock is not None else None
         if self.signer is not None:
             self._mav.signing.secret_key = key
             self._mav.signing.sign_outgoing = True
@@ -99,7 +102,6 @@ class Codec:
         self._rx = mavlink2.MAVLink(None)
         self._rx.robust_parsing = True
         self.dropped: Counter[str] = Counter()
-        self.received = 0
 
     @property
     def mav(self) -> Any:
@@ -129,15 +131,13 @@ class Codec:
             datagram = self._verified(datagram)
             if not datagram:
                 return out
-        fast = self._parse_fast(datagram) if _FAST else None
+        fast = self._parse_fast(datagram)
         if fast is not None:
-            self.received += len(fast)
             return fast
         try:
             msgs = self._rx.parse_buffer(datagram) or []
-        except Exception as exc:  # pymavlink raises on some malformed headers even in robust mode
+        except Exception:  # pymavlink raises on some malformed headers even in robust mode
             self.dropped["malformed"] += 1
-            self.dropped["exception:" + type(exc).__name__] += 0
             self._reset_rx()
             return out
         for m in msgs:
@@ -152,7 +152,6 @@ class Codec:
                 out.append(m)
         if self._rx.buf_len() > 0:
             self.dropped["truncated"] += 1
-        self.received += len(out)
         return out
 
 
@@ -160,27 +159,22 @@ class Codec:
     def _parse_fast(datagram: bytes) -> list[MAVLinkMessage] | None:
         """The datagram's messages if every frame is a well-formed per-tick message; None = use pymavlink
         (anything unusual, including every error path, goes through the robust parser and its counters)."""
+        frames = wire.strict_v2(datagram)
+        if frames is None:
+            return None
         out = []
-        i, n = 0, len(datagram)
-        while i < n:
-            if n - i < 12 or datagram[i] != 0xFD:
-                return None
-            sig_len = 13 if datagram[i + 2] & 0x01 else 0
-            length = 12 + datagram[i + 1] + sig_len
-            dec = _FAST.get(datagram[i + 7] | datagram[i + 8] << 8 | datagram[i + 9] << 16)
-            if dec is None or datagram[i + 2] & ~0x01 or i + length > n:
-                return None
-            m = dec.decode(datagram[i:i + length], sig_len)
+        for mid, f, hdr in frames:
+            dec = _FAST.get(mid)
+            m = None if dec is None else dec.decode(f, hdr)
             if m is None:
                 return None
             out.append(m)
-            i += length
         return out
 
     def _verified(self, datagram: bytes) -> bytes:
         """Only the frames that pass the signing policy; every other frame is counted by reason."""
         assert self.verifier is not None
-        frames = split_frames(datagram)
+        frames = wire.split(datagram)
         rest = len(datagram) - sum(len(f) for f in frames)
         if rest:
             self.dropped["bad_data"] += 1
@@ -193,24 +187,8 @@ class Codec:
                 self.dropped[reason] += 1
         return b"".join(keep)
 
-    def close(self) -> None:
-        """Persist the signing clock (so a restart never reuses a time stamp)."""
-        if self.signer is not None:
-            self.signer.save()
-
-
-def frames_of(msgs: list[MAVLinkMessage]) -> list[bytes]:
-    """The raw frames of parsed messages (as received), e.g. for a tlog."""
-    return [bytes(m.get_msgbuf()) for m in msgs]
 
 
 def split_frames(data: bytes) -> list[bytes]:
-    """Split a datagram of concatenated MAVLink 2 frames by their length fields (no CRC check: for logging)."""
-    out, i, n = [], 0, len(data)
-    while i + 12 <= n and data[i] == 0xFD:
-        length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-        if i + length > n:
-            break
-        out.append(data[i:i + length])
-        i += length
-    return out
+    """Split a datagram of concatenated MAVLink 2 frames (no CRC check: for logging); see `frame.split`."""
+    return wire.split(data)

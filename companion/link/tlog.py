@@ -12,7 +12,6 @@ last record, garbage, a corrupt frame) is skipped and counted, resynchronising o
 from __future__ import annotations
 
 import os
-import re
 import struct
 import threading
 import time
@@ -20,10 +19,9 @@ import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pymavlink.dialects.v20 import common as _mavlink2
+from . import frame as wire
 
 _STAMP = struct.Struct(">Q")
-_MAGIC = re.compile(rb"[\xfd\xfe]")
 _EPOCH_2001_US = 978_307_200_000_000
 _EPOCH_2100_US = 4_102_444_800_000_000
 _DAY_US = 86_400_000_000
@@ -164,27 +162,6 @@ class TlogScan:
         return "; ".join(parts) or None
 
 
-def _frame_length(data: bytes, j: int) -> int:
-    """Length of the MAVLink frame starting at data[j] (magic byte known), from its header."""
-    if data[j] == 0xFD:
-        return 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
-    return 8 + data[j + 1]
-
-
-def _crc_ok(frame: bytes) -> bool | None:
-    """True/False: the frame's CRC checks or not; None: unknown message id (cannot check)."""
-    if frame[0] == 0xFD:
-        n, msgid, hdr = frame[1], int.from_bytes(frame[7:10], "little"), 10
-    else:
-        n, msgid, hdr = frame[1], frame[5], 6
-    cls = _mavlink2.mavlink_map.get(msgid)
-    if cls is None:
-        return None
-    crc = _mavlink2.x25crc(frame[1:hdr + n])
-    crc.accumulate(struct.pack("B", cls.crc_extra))
-    return crc.crc == int.from_bytes(frame[hdr + n:hdr + n + 2], "little")
-
-
 def scan_bytes(data: bytes) -> TlogScan:
     """Tolerant parse of tlog bytes (see `scan_tlog`)."""
     scan = TlogScan(size=len(data))
@@ -198,19 +175,20 @@ def scan_bytes(data: bytes) -> TlogScan:
 
     while i < n:
         ok = False
-        if i + 8 + 8 <= n and data[i + 8] in (0xFD, 0xFE) and (data[i + 8] == 0xFE or i + 8 + 12 <= n):
-            length = _frame_length(data, i + 8)
+        length = wire.length_at(data, i + 8) if i + 8 + wire.MIN_LEN_V1 <= n else None
+        if length is not None:
             if i + 8 + length <= n:
                 us = _STAMP.unpack_from(data, i)[0]
                 frame = data[i + 8:i + 8 + length]
-                crc = _crc_ok(frame)
-                if frame[0] == 0xFD and frame[2] & 0xFE:
+                hdr = wire.header(frame)
+                crc = wire.crc_ok(frame)
+                if hdr.incompat_flags & ~wire.INCOMPAT_SIGNED:
                     ok = False  # an incompatibility flag no receiver knows: not a MAVLink 2 frame we can use
                 elif crc is None:  # unknown message (another dialect): only the stamp can vouch for it
                     if last_us is not None:
                         ok = abs(us - last_us) < _DAY_US
                     else:
-                        ok = frame[0] == 0xFD and _EPOCH_2001_US <= us < _EPOCH_2100_US
+                        ok = hdr.version == 2 and _EPOCH_2001_US <= us < _EPOCH_2100_US
                 else:
                     ok = crc
                 if ok:
@@ -218,7 +196,7 @@ def scan_bytes(data: bytes) -> TlogScan:
                         scan.skipped += i - bad_from
                         bad_from = None
                     scan.records.append((us, frame))
-                    scan.mavlink1 += frame[0] == 0xFE
+                    scan.mavlink1 += hdr.version == 1
                     scan.unknown += crc is None
                     last_us = us
                     i += 8 + length
@@ -227,14 +205,16 @@ def scan_bytes(data: bytes) -> TlogScan:
             bad_from = i
             mark_bad(i)
         # jump to the next position whose byte 8 further on is a MAVLink start byte
-        m = _MAGIC.search(data, i + 9)
+        m = wire.START_RE.search(data, i + 9)
         i = n if m is None else m.start() - 8
     if bad_from is not None:
         scan.skipped += n - bad_from
         # an incomplete last record: the unreadable run starts with a record that runs past the end
         j = bad_from + 8
-        if j < n and data[j] in (0xFD, 0xFE) and (j + 3 > n or j + _frame_length(data, j) > n):
-            scan.tail = n - bad_from
+        if j < n and data[j] in wire.START_BYTES:
+            length = wire.length_at(data, j)
+            if length is None or j + length > n:
+                scan.tail = n - bad_from
     return scan
 
 
