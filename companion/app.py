@@ -15,11 +15,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .autopilot import PHASE_TEXT, Companion
+from .autopilot import Companion
 from .link.codec import split_frames
 from .link.keys import SigningClocks
 from .link.tlog import TlogWriter
 from .link.udp import bind_udp
+from .phase import Phase
 
 
 def parse_url(url: str) -> tuple[str, str, int]:
@@ -169,7 +170,7 @@ class CompanionApp:
         vid = self.core.cfg.vehicle_id
         for t_s, text in self.core.events[self._echoed:]:
             stamp = f"t={t_s:8.3f} s" if t_s >= 0 else "t=       - "
-            self.echo(f"{stamp}  v{vid} {PHASE_TEXT.get(text, text)}")
+            self.echo(f"{stamp}  v{vid} {text.text if isinstance(text, Phase) else text}")
         self._echoed = len(self.core.events)
 
     def close(self) -> None:

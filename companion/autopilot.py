@@ -1,15 +1,10 @@
-"""Sans-IO companion: the client state machine toward one vehicle plus the rendezvous control tick.
+"""Sans-IO companion: the client state machine toward one vehicle, around the rendezvous control tick.
 
 Fed datagrams (`on_vehicle_datagram`, `on_peer_datagram`) and the wall time; `poll(now_wall)` returns what to
 send as `(destination, frame)` with destination "vehicle", "peers" or "monitor", and `next_wake(now_wall)` says
 when to call again. Behaviour runs on the vehicle's clock (telemetry time stamps); only link-level retries
-(command re-sends, our heartbeat) use the wall clock.
-
-Phases: CONNECTING (no heartbeat yet) -> STREAMING (hold setpoints, PX4 wants a stream before OFFBOARD) ->
-OFFBOARD (DO_SET_MODE until accepted) -> ARMING -> READY (hold until the mission start time) -> FLYING ->
-ARRIVED (keeps tracking the converged reference = holding at the goal) -> LANDING -> DONE.
-If the vehicle leaves OFFBOARD by itself (failsafe, pilot), the companion goes to INTERRUPTED: it keeps
-streaming (proof of life) but does not fight the pilot for OFFBOARD.
+(command re-sends, our heartbeat, the bounded lockstep peer wait) use the wall clock. The phases are in
+`phase.py`; the flight's control tick is the pure function `flight.tick`.
 """
 
 from __future__ import annotations
@@ -18,28 +13,21 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from . import flight
 from . import rendezvous as rv
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.codec import MAV, Codec, MAVLinkMessage
 from .link.signing import UtcClock
 from .peers import PeerTable, decode_distance, encode_distance
-from .translation import TranslationGains, VehicleModel, control
+from .phase import Phase
+from .translation import AttitudeThrust, TranslationGains, VehicleModel
 
 Destination = Literal["vehicle", "peers", "monitor"]
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 PX4_MAIN_OFFBOARD = 6
-PHASE_TEXT = {  # how a phase change reads in the companion's console log
-    "STREAMING": "connected: streaming hold setpoints",
-    "OFFBOARD": "requesting OFFBOARD",
-    "ARMING": "in OFFBOARD: arming",
-    "READY": "armed: holding until the mission start",
-    "FLYING": "started: flying the rendezvous",
-    "ARRIVED": "arrived: holding at the goal",
-    "LANDING": "landing",
-    "DONE": "landed and disarmed",
-    "INTERRUPTED": "interrupted: the vehicle left OFFBOARD (pilot); not fighting for it",
-    "LINK_LOST": "vehicle link lost: the autopilot's failsafe is in charge",
-}
+SETPOINT_TYPE_MASK = (MAV.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # attitude + thrust
+                      | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                      | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 PEER_WAIT_TIMEOUT_TEXT = "peer wait timeout"  # monitor STATUSTEXT when the bounded lockstep peer wait expired
 
 
@@ -74,6 +62,11 @@ class CompanionConfig:
     signing_stamp_file: str | None = None  # where the shell persists the signing clock (the core opens no file)
     command_retry_s: float = 0.5
 
+    def flight_law(self) -> flight.FlightLaw:
+        """The part of the configuration the pure flight tick uses."""
+        return flight.FlightLaw(self.goal_xy_m, self.altitude_m, self.psi_d_rad, self.unicycle, self.translation,
+                                self.model, self.protocol, self.law, self.logn)
+
 
 @dataclass
 class Telemetry:
@@ -92,6 +85,17 @@ class Telemetry:
     heartbeat_wall: float = -math.inf
     rx_wall: float = -math.inf
 
+    def vehicle_state(self) -> flight.VehicleState:
+        return flight.VehicleState(self.pos_m, self.vel_mps, self.phi_rad, self.theta_rad)
+
+
+@dataclass
+class Acquisition:
+    """Where the acquisition of the vehicle stands (stream, OFFBOARD, arm); replaced whole to start over."""
+
+    setpoints_sent: int = 0
+    hold_m: tuple[float, float, float] | None = None  # where the UAV holds until the flight (re)starts
+
 
 class Companion:
     """One UAV's flight software, I/O-free.
@@ -106,21 +110,18 @@ class Companion:
         self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key, clock=clock_utc)
         self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
         self.tel = Telemetry()
-        self.phase = "CONNECTING"
+        self.phase: Phase = Phase.CONNECTING
         self.events: list[tuple[float, str]] = []
         self._pending_tick = False
         self._tick_wait_since: float | None = None
         self._out: list[tuple[Destination, bytes]] = []  # peer and monitor frames, packed
         self._vehicle_out: list[MAVLinkMessage] = []  # vehicle-bound messages, packed by poll in sending order
         self._next_heartbeat_wall = -math.inf
-        self._setpoints_sent = 0
+        self._acq = Acquisition()
         self._cmd: tuple[int, tuple[float, ...]] | None = None
         self._cmd_next_wall = -math.inf
-        self._hold: tuple[float, float, float] | None = None
-        self.polar: rv.Polar | None = None
-        self.gain = 1.0
-        self._last_ctrl_ms: int | None = None
-        self.start_ms: int | None = None
+        self._law = cfg.flight_law()
+        self.flight: flight.Flight | None = None  # the rendezvous flight, from the mission start on
         self.arrived_ms: int | None = None
         self.rho_m = math.nan
         self._mode_seq: int | None = None
@@ -128,6 +129,19 @@ class Companion:
         self._radii_left = self._all_radii()
         self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
         self.session_id = session_id
+
+    @property
+    def gain(self) -> float:
+        """K_r of the last control tick (1 before the start)."""
+        return self.flight.gain if self.flight else 1.0
+
+    @property
+    def polar(self) -> rv.Polar | None:
+        return self.flight.polar if self.flight else None
+
+    @property
+    def start_ms(self) -> int | None:
+        return self.flight.start_ms if self.flight else None
 
     # ----------------------------------------------------------------- input
     def on_vehicle_datagram(self, data: bytes, now_wall: float) -> list[MAVLinkMessage]:
@@ -141,7 +155,7 @@ class Companion:
             mid = m.get_msgId()
             t = self.tel
             t.rx_wall = now_wall
-            if self.phase == "LINK_LOST":
+            if self.phase == Phase.LINK_LOST:
                 self._reacquire("vehicle link back")
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 if t.stamp_ms >= 0 and m.time_boot_ms + 1000 < t.stamp_ms:
@@ -160,15 +174,15 @@ class Companion:
                 t.sub_mode = (m.custom_mode >> 24) & 0xFF
                 t.failsafe = m.system_status == MAV.MAV_STATE_CRITICAL
                 t.heartbeat_wall = now_wall
-                if self.phase == "CONNECTING":
-                    self._to("STREAMING")
-                elif self.phase == "OFFBOARD" and t.main_mode == PX4_MAIN_OFFBOARD:
+                if self.phase == Phase.CONNECTING:
+                    self._to(Phase.STREAMING)
+                elif self.phase == Phase.OFFBOARD and t.main_mode == PX4_MAIN_OFFBOARD:
                     self._cmd = None  # the ACK was lost but the heartbeat shows the mode
-                    self._to("ARMING")
+                    self._to(Phase.ARMING)
                     self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-                elif self.phase == "ARMING" and t.armed:
+                elif self.phase == Phase.ARMING and t.armed:
                     self._cmd = None
-                    self._to("READY")
+                    self._to(Phase.READY)
             elif mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
                 self._on_ack(m)
         return used
@@ -205,11 +219,11 @@ class Companion:
                 self.tel.main_mode, self.tel.sub_mode = PX4_MAIN_OFFBOARD, 0
             elif m.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.tel.armed = True
-            if self.phase == "OFFBOARD":
-                self._to("ARMING")
+            if self.phase == Phase.OFFBOARD:
+                self._to(Phase.ARMING)
                 self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-            elif self.phase == "ARMING":
-                self._to("READY")
+            elif self.phase == Phase.ARMING:
+                self._to(Phase.READY)
         # any other result: poll re-sends the command at its retry time
 
     # ------------------------------------------------------------ commands
@@ -237,22 +251,19 @@ class Companion:
     def _reacquire(self, why: str, reset: bool = False) -> None:
         """Start the acquisition again (stream, OFFBOARD, arm); the flight resumes from where the UAV is."""
         self.events.append((self.tel.stamp_ms / 1000.0, why))
-        self._setpoints_sent = 0
+        self._acq = Acquisition()
         self._cmd = None
-        self._hold = None
-        self.polar = None
-        self.gain = 1.0
+        self.flight = None  # the flight resumes from where the UAV is when it is back in OFFBOARD
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
             self._mode_seq = None
-            self.start_ms = None
             self.arrived_ms = None
             self._radii_left = self._all_radii()
             self.tel.stamp_ms = -1
             self.tel.main_mode = 0
             self.tel.armed = False
-        self._to("STREAMING")
+        self._to(Phase.STREAMING)
 
-    def _to(self, phase: str) -> None:
+    def _to(self, phase: Phase) -> None:
         if phase != self.phase:
             self.phase = phase
             self.events.append((self.tel.stamp_ms / 1000.0, phase))
@@ -262,9 +273,9 @@ class Companion:
     # ---------------------------------------------------------------- poll
     def poll(self, now_wall: float) -> list[tuple[Destination, bytes]]:
         """Run what is due and return the frames to send."""
-        if (self.phase not in ("CONNECTING", "LINK_LOST", "DONE")
+        if (self.phase not in (Phase.CONNECTING, Phase.LINK_LOST, Phase.DONE)
                 and now_wall - self.tel.rx_wall > self.cfg.link_timeout_s):
-            self._to("LINK_LOST")  # no telemetry, no setpoints: the vehicle's own failsafe takes over
+            self._to(Phase.LINK_LOST)  # no telemetry, no setpoints: the vehicle's own failsafe takes over
             self._pending_tick = False
             self._cmd = None
         if now_wall >= self._next_heartbeat_wall:
@@ -292,8 +303,8 @@ class Companion:
         return t
 
     def _tick_ready(self, now_wall: float) -> bool:
-        starting = self.phase == "READY" and self.tel.stamp_ms >= round(self.cfg.start_s * 1000)
-        if not (self.cfg.lockstep and self.cfg.protocol and (starting or self.phase in ("FLYING", "ARRIVED"))):
+        starting = self.phase == Phase.READY and self.tel.stamp_ms >= round(self.cfg.start_s * 1000)
+        if not (self.cfg.lockstep and self.cfg.protocol and (starting or self.phase.flying)):
             return True
         slack = int(round(3000.0 / self.cfg.control_rate_hz))
         if self.peers.synced(self.tel.stamp_ms, slack):
@@ -313,33 +324,32 @@ class Companion:
     # ------------------------------------------------------------- control
     def _control_tick(self) -> None:
         t = self.tel
-        if self.phase == "CONNECTING":
+        if self.phase == Phase.CONNECTING:
             return
         now_ms = t.stamp_ms
         self._note_peers(now_ms)
         in_offboard = t.main_mode == PX4_MAIN_OFFBOARD
-        if self.phase == "STREAMING" and self._setpoints_sent >= self.cfg.setpoints_before_offboard:
-            self._to("OFFBOARD")
+        if self.phase == Phase.STREAMING and self._acq.setpoints_sent >= self.cfg.setpoints_before_offboard:
+            self._to(Phase.OFFBOARD)
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if t.armed else 0)
             self._command(MAV.MAV_CMD_DO_SET_MODE, (float(base), float(PX4_MAIN_OFFBOARD), 0.0))
-        if self.phase == "READY" and now_ms >= round(self.cfg.start_s * 1000):
+        if self.phase == Phase.READY and now_ms >= round(self.cfg.start_s * 1000):
             self._start(now_ms)
-        if self.phase in ("FLYING", "ARRIVED", "INTERRUPTED") and not in_offboard and t.heartbeat_wall > -math.inf:
+        left_offboard = not in_offboard and t.heartbeat_wall > -math.inf
+        if (self.phase.flying or self.phase == Phase.INTERRUPTED) and left_offboard:
             if t.failsafe:
                 self._reacquire("vehicle failsafe: taking it back")  # our stream was lost; resume the flight
-            elif self.phase != "INTERRUPTED":
-                self._to("INTERRUPTED")  # someone else changed the mode: do not fight them
-        if self.phase == "LANDING" and not t.armed:
-            self._to("DONE")
-        if self.phase in ("FLYING", "ARRIVED"):
+            elif self.phase != Phase.INTERRUPTED:
+                self._to(Phase.INTERRUPTED)  # someone else changed the mode: do not fight them
+        if self.phase == Phase.LANDING and not t.armed:
+            self._to(Phase.DONE)
+        if self.phase.flying:
             att = self._fly(now_ms)
         else:
-            if self._hold is None:
-                self._hold = t.pos_m  # hold where the UAV is until the flight (re)starts
-            hx, hy, hz = self._hold
-            att = control(t.pos_m, t.vel_mps, t.phi_rad, t.theta_rad, (hx, hy), (0.0, 0.0), (0.0, 0.0), hz,
-                          self.cfg.psi_d_rad, self.cfg.translation, self.cfg.model)
-        self._send_setpoint(now_ms, att.phi_rad, att.theta_rad, att.psi_rad, att.thrust_norm)
+            if self._acq.hold_m is None:
+                self._acq.hold_m = t.pos_m  # hold where the UAV is until the flight (re)starts
+            att = flight.hold(self._law, t.vehicle_state(), self._acq.hold_m)
+        self._send_setpoint(now_ms, att)
 
     def _all_radii(self) -> list[float]:
         """The radii still to be reported, largest first."""
@@ -356,61 +366,40 @@ class Companion:
         self._peers_heard = heard
 
     def _start(self, now_ms: int) -> None:
-        t = self.tel
-        hd = self.cfg.heading_rad
-        self.polar = rv.polar_from_start((t.pos_m[0], t.pos_m[1]), self.cfg.goal_xy_m, hd)
-        self.start_ms = now_ms
-        self._last_ctrl_ms = now_ms
-        self._to("FLYING")
+        pos = self.tel.pos_m
+        self.flight = flight.start((pos[0], pos[1]), self.cfg.goal_xy_m, self.cfg.heading_rad, now_ms)
+        self._to(Phase.FLYING)
 
-    def _fly(self, now_ms: int):
+    def _fly(self, now_ms: int) -> AttitudeThrust:
+        """The flight tick, then what it means for the phase: radii reached, arrival, landing; K_r to the
+        monitor link."""
         cfg = self.cfg
-        t = self.tel
-        assert self.polar is not None and self._last_ctrl_ms is not None
-        dt = (now_ms - self._last_ctrl_ms) / 1000.0
-        if dt > 0:
-            self.polar = rv.step(self.polar, self.gain, cfg.unicycle, dt)  # ZOH: the gain of the last tick
-        self._last_ctrl_ms = now_ms
-        self.gain = self._gain(now_ms)
-        ref = rv.reference(self.polar, self.gain, cfg.unicycle, cfg.goal_xy_m)
+        assert self.flight is not None
+        self.flight, att = flight.tick(self.flight, self._law, self.tel.vehicle_state(), self.rho_m,
+                                       self.peers.fresh_with_age(now_ms), now_ms)
         while self._radii_left and self.rho_m < self._radii_left[0]:
             r = self._radii_left.pop(0)
             self.events.append((now_ms / 1000.0, f"within {r:g} m of the goal, "
-                                f"{(now_ms - (self.start_ms or now_ms)) / 1000.0:.2f} s after the start"))
-        if self.phase == "FLYING" and self.rho_m < cfg.arrival_radius_m:
+                                f"{(now_ms - self.flight.start_ms) / 1000.0:.2f} s after the start"))
+        if self.phase == Phase.FLYING and self.rho_m < cfg.arrival_radius_m:
             self.arrived_ms = now_ms
-            self._to("ARRIVED")
-        if (self.phase == "ARRIVED" and cfg.land_after_s is not None and self.arrived_ms is not None
+            self._to(Phase.ARRIVED)
+        if (self.phase == Phase.ARRIVED and cfg.land_after_s is not None and self.arrived_ms is not None
                 and now_ms - self.arrived_ms >= cfg.land_after_s * 1000):
-            self._to("LANDING")
+            self._to(Phase.LANDING)
             self._command(MAV.MAV_CMD_NAV_LAND, ())
-        kr = self.codec.mav.named_value_float_encode(now_ms & 0xFFFFFFFF, b"kr", self.gain)
+        kr = self.codec.mav.named_value_float_encode(now_ms & 0xFFFFFFFF, b"kr", self.flight.gain)
         self._out.append(("monitor", self.codec.pack(kr)))
-        return control(t.pos_m, t.vel_mps, t.phi_rad, t.theta_rad, ref.pos_xy_m, ref.vel_xy_mps, ref.acc_xy_mps2,
-                       cfg.altitude_m, cfg.psi_d_rad, cfg.translation, cfg.model)
+        return att
 
-    def _gain(self, now_ms: int) -> float:
-        """The rendezvous gain of this tick from the live peer distances (1 without the protocol)."""
-        cfg = self.cfg
-        if not cfg.protocol:
-            return 1.0
-        if cfg.law == "logn":
-            assert self.polar is not None
-            held = self.peers.fresh_with_age(now_ms)
-            if cfg.logn.aging:
-                rhos = [rv.aged(r, age, cfg.unicycle.k1) for r, age in held.values()]
-            else:
-                rhos = [r for r, _ in held.values()]
-            return rv.logn_gain(self.rho_m, rhos, self.polar.gamma_rad, cfg.logn)
-        return rv.paper_gain(self.rho_m, self.peers.fresh(now_ms).values())
-
-    def _send_setpoint(self, now_ms: int, phi: float, theta: float, psi: float, thrust: float) -> None:
-        q = quat_from_euler(*euler_nwu_to_ned(phi, theta, psi))
-        if not (all(math.isfinite(v) for v in q) and math.isfinite(thrust)):
+    def _send_setpoint(self, now_ms: int, att: AttitudeThrust) -> None:
+        """SET_ATTITUDE_TARGET stamped with the tick (NED->FRD quaternion + normalized thrust); never NaN/inf."""
+        q = quat_from_euler(*euler_nwu_to_ned(att.phi_rad, att.theta_rad, att.psi_rad))
+        if not (all(math.isfinite(v) for v in q) and math.isfinite(att.thrust_norm)):
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
             return
         msg = self.codec.mav.set_attitude_target_encode(
-            now_ms & 0xFFFFFFFF, self.cfg.vehicle_id, 1, 0x07, q, 0.0, 0.0, 0.0, thrust
+            now_ms & 0xFFFFFFFF, self.cfg.vehicle_id, 1, SETPOINT_TYPE_MASK, q, 0.0, 0.0, 0.0, att.thrust_norm
         )
         self._vehicle_out.append(msg)
-        self._setpoints_sent += 1
+        self._acq.setpoints_sent += 1
