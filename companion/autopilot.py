@@ -15,6 +15,7 @@ from typing import Literal
 
 from . import flight
 from . import rendezvous as rv
+from .arrival import within
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.codec import MAV, Codec, MAVLinkMessage
 from .link.signing import UtcClock
@@ -377,11 +378,11 @@ class Companion:
         assert self.flight is not None
         self.flight, att = flight.tick(self.flight, self._law, self.tel.vehicle_state(), self.rho_m,
                                        self.peers.fresh_with_age(now_ms), now_ms)
-        while self._radii_left and self.rho_m < self._radii_left[0]:
+        while self._radii_left and within(self.rho_m, self._radii_left[0]):
             r = self._radii_left.pop(0)
             self.events.append((now_ms / 1000.0, f"within {r:g} m of the goal, "
                                 f"{(now_ms - self.flight.start_ms) / 1000.0:.2f} s after the start"))
-        if self.phase == Phase.FLYING and self.rho_m < cfg.arrival_radius_m:
+        if self.phase == Phase.FLYING and within(self.rho_m, cfg.arrival_radius_m):
             self.arrived_ms = now_ms
             self._to(Phase.ARRIVED)
         if (self.phase == Phase.ARRIVED and cfg.land_after_s is not None and self.arrived_ms is not None

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 
+from companion.arrival import ArrivalWatch
 from companion.autopilot import Companion
 from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
@@ -97,8 +98,7 @@ class Batch:
     def run(self) -> dict:
         m = self.m
         t_end = m.start_s + m.time_limit_s
-        smallest = min(m.radii_m)
-        arrived: dict[int, float] = {}
+        watch = ArrivalWatch(round(m.start_s * 1000), min(m.radii_m))
         wall0 = time.perf_counter()
         n = len(self.companions)
         while self.world.time_s < t_end:
@@ -118,9 +118,9 @@ class Batch:
                     if self._alive(i):
                         busy |= self._route(i, self.companions[i].poll(self.wall))
             for vid, tr in self.traces.items():
-                if vid not in arrived and tr.t_s and tr.t_s[-1] >= m.start_s and tr.rho_m[-1] < smallest:
-                    arrived[vid] = tr.t_s[-1]
-            if len(arrived) == n and self.world.time_s >= max(arrived.values()) + 0.5:
+                if tr.t_s:
+                    watch.sample(vid, round(tr.t_s[-1] * 1000), tr.rho_m[-1])
+            if watch.done(set(self.traces), self.world.tick_ms):
                 break
             if not busy and not out:
                 wakes = [wake] + [c.next_wake(self.wall) for c in self.companions]

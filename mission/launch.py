@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion.arrival import ArrivalWatch
 from companion.link.codec import MAV, Codec
 from companion.link.udp import bind_udp
 
@@ -213,11 +214,8 @@ class Launcher:
         sel = selectors.DefaultSelector()
         sel.register(monitor, selectors.EVENT_READ)
         m = self.m
-        smallest = min(m.radii_m)
-        start_ms = round(m.start_s * 1000)
+        watch = ArrivalWatch(round(m.start_s * 1000), min(m.radii_m))
         end_ms = round((m.start_s + m.time_limit_s) * 1000)
-        arrived_at: dict[int, int] = {}
-        tail_ms = 500
         next_print = 0.0
         dead: set[str] = set()
         tty = sys.stderr.isatty()
@@ -257,11 +255,10 @@ class Launcher:
                         self._on_monitor(msg)
             pr = self.progress
             for vid, (stamp, rho) in pr.rho.items():
-                if stamp >= start_ms and rho < smallest and vid not in arrived_at and vid in pr.kr:
-                    arrived_at[vid] = stamp
+                if vid in pr.kr:  # its flight runs
+                    watch.sample(vid, stamp, rho)
             live = {v.id for v in m.vehicles if f"companion_v{v.id}" not in dead}
-            if (live and live <= set(arrived_at)
-                    and pr.sim_ms >= max(arrived_at[i] for i in live) + tail_ms):
+            if watch.done(live, pr.sim_ms):
                 break  # every UAV whose companion is alive has arrived
             if pr.sim_ms >= end_ms:
                 self.failures.append(f"time limit of {m.time_limit_s:.0f} s (simulated) reached")

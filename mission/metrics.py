@@ -2,8 +2,8 @@
 
 Sources: the simulator's tlogs (`sitl_v{id}.tlog`: LOCAL_POSITION_NED of every tick, the ground truth) or, for a
 flight without our simulator, the companions' vehicle-link tlogs; the companions' peer tlogs for K_r.
-Arrival at radius R = first time the horizontal distance to the goal drops below R, linearly interpolated
-between samples (at 50 Hz, no interpolation would add 10-20 ms of error), measured from the mission start.
+Arrival at radius R: `companion.arrival` (the first crossing below R after the start, interpolated), measured
+from the mission start.
 
 metrics.json (a documented interface, see README):
   protocol, law, clock, mission, uavs, start_s, radii_m, arrival_s {radius: {id: s | null}},
@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion.arrival import first_crossing
 from companion.autopilot import PEER_WAIT_TIMEOUT_TEXT
 from companion.frames import euler_from_quat, ned_to_nwu
 from companion.link.codec import MAV, Codec
@@ -116,20 +117,6 @@ def _text(m) -> str:
 def _name(m) -> str:
     n = m.name
     return (n.decode("ascii", "replace") if isinstance(n, bytes) else str(n)).rstrip("\x00")
-
-
-def first_crossing(t_s: list[float], rho_m: list[float], radius_m: float, t_from_s: float) -> float | None:
-    """First time at or after `t_from_s` where rho drops below `radius_m`, linearly interpolated."""
-    prev_t = prev_r = None
-    for t, r in zip(t_s, rho_m):
-        if t < t_from_s:
-            continue
-        if r < radius_m:
-            if prev_t is None or prev_r is None:
-                return t
-            return prev_t + (prev_r - radius_m) / (prev_r - r) * (t - prev_t)
-        prev_t, prev_r = t, r
-    return None
 
 
 def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, ...], protocol: bool, law: str,
