@@ -110,6 +110,7 @@ def test_companion_accepts_only_signed_distances_from_mission_ids():
     from companion.autopilot import Companion, CompanionConfig
 
     c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), signing_key=KEY))
+    c.tel.stamp_ms = 100  # its own clock: peer stamps are judged against it (admission window)
     nvf = lambda m: m.named_value_float_encode(100, b"rho", 7.0)  # noqa: E731
     u = mavlink2.MAVLink(None, 2, 191)
     assert c.on_peer_datagram(bytes(nvf(u).pack(u))) == 0
