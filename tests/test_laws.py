@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import assert_clean_lockstep
 
 from companion import rendezvous as rv
 from mission.batch import Batch
@@ -21,9 +22,12 @@ import reference as ref  # noqa: E402
 
 P = rv.LognParams()
 G = rv.UnicycleGains()
+PAPER_STARTS = [(4.0, -20.0, 0.1), (8.0, 20.0, 3.0)]
+PAPER_ALTS = [1.0, 1.5]
 
 
-def test_logn_gain_formula_clip_and_guards():
+def test_logn_gain_formula_clip_and_guards() -> None:
+    """The logn gain: formula, both clips, cos^2 and ln guards, no peers."""
     k = rv.logn_gain(10.0, [8.0, 12.0], 0.3, P)
     e = math.log(10.0) - (math.log(8.0) + math.log(12.0)) / 2
     assert k == pytest.approx((1 + 5.0 * e) / math.cos(0.3) ** 2)
@@ -34,65 +38,112 @@ def test_logn_gain_formula_clip_and_guards():
     assert rv.logn_gain(5.0, [], 0.2, P) == pytest.approx(1 / math.cos(0.2) ** 2)  # alone: nominal log-rate
 
 
-def test_aging_moves_a_held_distance_at_the_nominal_rate():
+def test_aging_moves_a_held_distance_at_the_nominal_rate() -> None:
+    """Held peer distances are aged at the nominal rate rho exp(-k1 age), never backwards."""
     assert rv.aged(10.0, 0.5, 0.2) == pytest.approx(10.0 * math.exp(-0.1))
     assert rv.aged(10.0, -1.0, 0.2) == 10.0  # a stamp from the future is not extrapolated backwards
 
 
-@pytest.mark.parametrize("deltas", [(0.0, 0.0, 0.0), (0.6, -0.4, 0.2)])
-def test_logn_disagreement_decays_at_k1_c_n_over_n_minus_1(deltas):
-    """Idealised kinematics (the unicycles themselves): while no clip is active, every e_i = ln rho_i - mean_j
-    ln rho_j decays as exp(-k1 c N/(N-1) t), on straight and on curved paths."""
+@pytest.mark.parametrize(("deltas", "rel"), [((0.0, 0.0, 0.0), 1e-9), ((0.6, -0.4, 0.2), 2e-3)])
+def test_logn_disagreement_decays_at_k1_c_n_over_n_minus_1(deltas: tuple[float, float, float], rel: float) -> None:
+    """Idealised kinematics (the project's unicycles themselves): while no clip is active, every e_i = ln rho_i -
+    mean_j ln rho_j decays at the rate k1 c N/(N-1), on straight and on curved paths.
+
+    The gain is held over each step (zero-order hold) and d(ln rho)/dt = -k1 K cos^2(gamma) is integrated exactly
+    along a straight path, so there e obeys the explicit-Euler map e <- (1 - rate dt) e: measured agreement 1.6e-12
+    relative (tolerance 1e-9). On curved paths gamma moves within a step while K holds its start-of-step
+    cos^2(gamma) normalisation, a first-order effect: measured 5.7e-4 relative (tolerance 2e-3)."""
     n = 3
     states = [rv.Polar(r, 0.0, d) for r, d in zip((10.0, 10.5, 9.6), deltas)]
 
-    def disagreement(ss):
+    def disagreement(ss: list[rv.Polar]) -> list[float]:
         logs = [math.log(s.rho_m) for s in ss]
         return [logs[i] - (sum(logs) - logs[i]) / (n - 1) for i in range(n)]
 
     e0 = disagreement(states)
-    dt, t_end = 1e-3, 1.5
-    for _ in range(int(t_end / dt)):
+    dt, steps = 1e-3, 1500
+    for _ in range(steps):
         ks = [rv.logn_gain(s.rho_m, [o.rho_m for o in states if o is not s], s.gamma_rad, P) for s in states]
         assert all(P.k_min < k < P.k_max for k in ks)  # the derivation's premise
         states = [rv.step(s, k, G, dt) for s, k in zip(states, ks)]
     rate = G.k1 * P.c * n / (n - 1)
     for a, b in zip(disagreement(states), e0):
-        # the gain is held over each step (zero-order hold): the first-order error is ~ rate*dt/2 relative
-        assert a == pytest.approx(b * math.exp(-rate * t_end), rel=5e-3)
+        assert a == pytest.approx(b * (1.0 - rate * dt) ** steps, rel=rel)
 
 
-def test_reference_logn_paper_scenario_spread_below_1ms():
-    ts, rho, _ = ref.simulate([(4.0, -20.0, 0.1), (8.0, 20.0, 3.0)], [1.0, 1.5], law="logn", t_end=28.0)
-    t1, t2 = (ref.crossing(ts, rho[i], 0.1) for i in range(2))
-    assert abs(t1 - t2) <= 0.001
+@pytest.fixture(scope="module")
+def paper_scenario() -> dict[str, dict]:
+    """The paper scenario flown by the project's cores (mission.batch: World, VehicleCore, Companion), per law."""
+    return {law: Batch(replace(load(), law=law)).run() for law in ("paper", "logn")}
+
+
+@pytest.mark.parametrize("law", ["paper", "logn"])
+def test_paper_scenario_project_matches_reference(paper_scenario: dict[str, dict], law: str) -> None:
+    """The project's cores against the independent reference (tests/reference.py), paper scenario: every arrival
+    within 1 us (measured 0.10 us) and every spread within 1 us (measured 0.07 us) at radii 1, 0.5, 0.1 m."""
+    m = paper_scenario[law]
+    assert_clean_lockstep(m)
+    assert m["law"] == law and m["arrived_all"]
+    last = max(m["arrival_s"]["0.1"].values())
+    t_end = math.floor((last + 0.4) * 10) / 10  # as tests/test_run.py, so one session computes each reference once
+    ts, rho, _ = ref.simulate_cached(tuple(PAPER_STARTS), tuple(PAPER_ALTS), True, law, t_end, (0.0, 0.0),
+                                     (None, None))
+    arrival_err, spread_err = ref.arrival_errors(m, ts, rho, [1, 2])
+    assert arrival_err <= 1e-6, arrival_err
+    assert spread_err <= 1e-6, spread_err
+
+
+def test_logn_paper_scenario_arrives_together(paper_scenario: dict[str, dict]) -> None:
+    """logn on the paper scenario (project's cores): spread at 0.1 m 2.47 us measured (README: 0.00 ms), bound
+    7.5 us (3x); the paper law's 10.13 ms (README) for contrast, within 5 us (printed precision)."""
+    assert paper_scenario["logn"]["spread_s"]["0.1"] <= 7.5e-6
+    assert paper_scenario["paper"]["spread_s"]["0.1"] == pytest.approx(0.01013, abs=5e-6)
+
+
+def test_logn_arrives_sooner_than_paper_law(paper_scenario: dict[str, dict]) -> None:
+    """README: mean arrival at 0.1 m 26.73 s (logn) against 28.21 s (paper law) on the paper scenario; measured
+    26.7279 s and 28.2067 s: each within 5 ms (the README's printed precision), logn sooner."""
+    logn, paper = (paper_scenario[k]["mean_arrival_s"]["0.1"] for k in ("logn", "paper"))
+    assert logn == pytest.approx(26.73, abs=0.005)
+    assert paper == pytest.approx(28.21, abs=0.005)
+    assert logn < paper
 
 
 def _run(tmp: Path, *args: str) -> dict:
+    """`rendezvous run --quiet` into tmp; its metrics.json."""
     proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--quiet", "--out", str(tmp), *args],
                           capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return json.loads((tmp / "metrics.json").read_text())
 
 
-def test_full_stack_n10_each_law(tmp_path):
-    """N = 10 lockstep over MAVLink: logn arrives within 1 ms, the paper law leaves a residual (hundreds of ms)."""
+def test_full_stack_n10_each_law(tmp_path: Path) -> None:
+    """N = 10 (seed 2) lockstep over MAVLink, both laws. Measured: spread at 0.1 m logn 0.087 ms, paper 392.3 ms;
+    mean arrival logn 25.549 s, paper 27.031 s. Bounds: logn spread <= 0.26 ms (3x), paper spread in
+    [131, 1177] ms (3x either way), each mean arrival within 10 ms of its measured figure (a lockstep run is
+    reproducible; the stack agrees with the batch cores to microseconds), logn sooner."""
     logn = _run(tmp_path / "logn", "--uavs", "10", "--seed", "2", "--law", "logn")
     paper = _run(tmp_path / "paper", "--uavs", "10", "--seed", "2", "--law", "paper")
+    for m in (logn, paper):
+        assert_clean_lockstep(m)
+        assert m["uavs"] == list(range(1, 11)) and m["arrived_all"]
     assert logn["law"] == "logn" and paper["law"] == "paper"
-    assert logn["spread_s"]["0.1"] <= 0.001
-    assert paper["spread_s"]["0.1"] >= 0.05
-    # mission time no more than 10 % longer than the paper law's
-    assert logn["mean_arrival_s"]["0.1"] <= 1.10 * paper["mean_arrival_s"]["0.1"]
-    print(f"N=10 seed 2: logn {logn['spread_s']['0.1'] * 1e3:.2f} ms, paper {paper['spread_s']['0.1'] * 1e3:.1f} ms")
+    assert logn["spread_s"]["0.1"] <= 0.26e-3
+    assert 0.131 <= paper["spread_s"]["0.1"] <= 1.177
+    assert logn["mean_arrival_s"]["0.1"] == pytest.approx(25.549, abs=0.01)
+    assert paper["mean_arrival_s"]["0.1"] == pytest.approx(27.031, abs=0.01)
+    assert logn["mean_arrival_s"]["0.1"] < paper["mean_arrival_s"]["0.1"]
 
 
-def test_lossy_delayed_peer_link_needs_aging():
-    """30 % loss + 100 ms delay on the peer link (batch mode, same cores): with aging the N = 10 spread stays
-    below 5 ms; without it the stale distances cost most of the advantage."""
+def test_lossy_delayed_peer_link_needs_aging() -> None:
+    """30 % loss + 100 ms delay on the peer link (batch mode, the project's cores), N = 10 seed 4, logn. Measured:
+    spread at 0.1 m 0.080 ms with aging (0.080 ms on an ideal link), 3.35 ms without. Bounds (3x): aged <= 0.24 ms,
+    unaged >= 1.1 ms, and unaged/aged >= 14 (measured 42)."""
     m = replace(random_mission(load(), 10, 4), law="logn")
     imp = Impairment(loss=0.3, delay_s=0.1, seed=7)
     aged_run = Batch(m, peer_impairment=imp).run()
     raw_run = Batch(replace(m, logn_aging=False), peer_impairment=imp).run()
-    assert aged_run["spread_s"]["0.1"] <= 0.005
-    assert raw_run["spread_s"]["0.1"] > 3 * aged_run["spread_s"]["0.1"]
+    aged, raw = aged_run["spread_s"]["0.1"], raw_run["spread_s"]["0.1"]
+    assert aged <= 0.24e-3
+    assert raw >= 1.1e-3
+    assert raw >= 14 * aged

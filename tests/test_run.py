@@ -3,120 +3,213 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+import tomllib
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
+from conftest import assert_clean_lockstep
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
 from mission import metrics as mx
+from mission.spec import load, random_mission
 
 sys.path.insert(0, str(Path(__file__).parent))
 import reference as ref  # noqa: E402
 
-PAPER_STARTS = [(4.0, -20.0, 0.1), (8.0, 20.0, 3.0)]
-PAPER_ALTS = [1.0, 1.5]
-RADII = (1.0, 0.5, 0.1)
+# Stack vs reference (tests/reference.py), measured 2026-12-15 over the five scenarios below (worst of all UAVs,
+# radii and samples): arrival 0.21 us, spread 0.25 us, rho 1.09 um, altitude 0.24 um. What is left is float32:
+# LOCAL_POSITION_NED carries x, y, z as float32, rounded by <= half an ulp per axis: 0.95 um at 16-32 m (<= 1.35 um
+# in rho), 0.12 um at 2-4 m (one ulp 0.24 um), 0.06 um at 1-2 m. A distance error d at radius R moves that
+# crossing by d / |rho'| with rho' ~ -k1 R = -0.2 R /s: <= 0.4 us at R = 1 m, 0.3 us at 0.1 m. Tolerances 2.5-5x
+# those figures (the issue's ceilings, 0.2 ms / 0.1 ms / 1 mm, hold a fortiori):
+ARRIVAL_TOL_S = 1e-6  # measured 0.21 us; float32 bound ~0.4 us
+SPREAD_TOL_S = 1e-6  # measured 0.25 us (a difference of two arrivals)
+RHO_TOL_M = 3e-6  # measured 1.09 um; float32 bound 1.35 um
+Z_TOL_M = 7e-7  # measured 0.24 um (N = 5, altitudes 2-3 m: one float32 ulp), 0.12 um for the paper pair
+
+# name -> `rendezvous run` arguments; "paper/protocol" and "paper/no_protocol" are the two halves of one --compare run
+SCENARIOS: dict[str, tuple[str, ...]] = {
+    "paper/protocol": ("--compare", "--law", "paper"),
+    "paper/no_protocol": ("--compare", "--law", "paper"),
+    "paper-logn": ("--law", "logn"),
+    "n5-paper": ("--uavs", "5", "--seed", "3", "--law", "paper"),
+    "n5-logn": ("--uavs", "5", "--seed", "3", "--law", "logn"),
+}
 
 
 def run_cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    """`rendezvous ...` as a subprocess, output captured."""
     return subprocess.run([sys.executable, "-m", "mission.cli", *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
 @pytest.fixture(scope="module")
-def paper_runs(tmp_path_factory):
-    """The paper scenario in lockstep, with and without the protocol (one `--compare` run)."""
-    out = tmp_path_factory.mktemp("paper")
-    proc = run_cli("run", "--compare", "--law", "paper", "--quiet", "--out", str(out))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, proc.stdout
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], tuple[Path, str]]:
+    """Factory: the lockstep run directory and stdout of a scenario, each `rendezvous run` flown once per module."""
+    done: dict[tuple[str, ...], tuple[Path, str]] = {}
+
+    def get(name: str) -> tuple[Path, str]:
+        args = SCENARIOS[name]
+        if args not in done:
+            out = tmp_path_factory.mktemp(name.split("/")[0])
+            proc = run_cli("run", *args, "--quiet", "--out", str(out), timeout=400)
+            assert proc.returncode == 0, proc.stdout + proc.stderr
+            done[args] = (out, proc.stdout)
+        out, stdout = done[args]
+        return (out / name.split("/")[1] if "/" in name else out), stdout
+
+    return get
 
 
 @pytest.fixture(scope="module")
-def reference_runs():
-    """The independent scipy reference of the same closed loop, with and without the protocol."""
-    res = {}
-    for protocol in (True, False):
-        ts, rho, z = ref.simulate(PAPER_STARTS, PAPER_ALTS, protocol=protocol, t_end=29.5)
-        res[protocol] = (ts, rho, z)
-    return res
+def paper_runs(stack: Callable[[str], tuple[Path, str]]) -> tuple[Path, str]:
+    """The paper scenario in lockstep, with and without the protocol (one `--compare` run): its dir and stdout."""
+    d, stdout = stack("paper/protocol")
+    return d.parent, stdout
 
 
 def _metrics(d: Path) -> dict:
     return json.loads((d / "metrics.json").read_text())
 
 
-def test_paper_scenario_with_protocol_arrives_together(paper_runs):
+def _geometry(d: Path) -> tuple[list[int], list[tuple[float, float, float]], list[float], list[float | None],
+                               tuple[float, float]]:
+    """(ids, starts, altitudes, headings [rad or None], goal) from the mission.toml `run` wrote (what it flew)."""
+    mission = tomllib.loads((d / "mission.toml").read_text())
+    vs = mission["vehicles"]
+    headings = [None if v["heading_deg"] == "goal" else math.radians(v["heading_deg"]) for v in vs]
+    return ([v["id"] for v in vs], [tuple(v["start_m"]) for v in vs], [v["altitude_m"] for v in vs], headings,
+            tuple(mission["mission"]["goal_xy_m"]))
+
+
+def _reference_for(d: Path, m: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reference of a run: same geometry, law and protocol, up to 0.3-0.4 s after the run's last arrival (the
+    run records until 0.5 s after it)."""
+    _, starts, alts, headings, goal = _geometry(d)
+    last = max(m["arrival_s"][mx.radius_key(min(m["radii_m"]))].values())
+    t_end = math.floor((last + 0.4) * 10) / 10
+    return ref.simulate_cached(tuple(starts), tuple(alts), m["protocol"], m["law"], t_end, goal, tuple(headings))
+
+
+def _stack_samples(run_dir: Path, vid: int, start_s: float, goal: tuple[float, float]
+                   ) -> dict[int, tuple[float, float]]:
+    """{ms since the mission start: (rho, z)} of one UAV from its simulator tlog (LOCAL_POSITION_NED, 50 Hz)."""
+    tr = mx.Trace()
+    mx.read_positions(run_dir / f"sitl_v{vid}.tlog", vid, goal, tr)
+    return {round((t - start_s) * 1000): (r, p[2]) for t, r, p in zip(tr.t_s, tr.rho_m, tr.pos_m)
+            if t >= start_s - 1e-9}
+
+
+def test_paper_scenario_with_protocol_arrives_together(paper_runs: tuple[Path, str]) -> None:
+    """The README's paper-law figures: spread 10.1 ms at 0.1 m (table: 10.13 ms), altitudes settle exactly."""
     out, stdout = paper_runs
     m = _metrics(out / "protocol")
-    assert m["protocol"] is True and m["clock"] == "lockstep" and m["uavs"] == [1, 2]
+    assert_clean_lockstep(m)
+    assert m["protocol"] is True and m["clock"] == "lockstep" and m["uavs"] == [1, 2] and m["law"] == "paper"
     assert all(m["arrival_s"]["0.1"][k] is not None for k in ("1", "2"))
-    assert m["spread_s"]["0.1"] <= 0.020
-    # altitudes settle at the assigned 1.0 m and 1.5 m (altitude loop poles 2, 3 rad/s: settled after 25 s)
-    assert m["final_altitude_m"]["1"] == pytest.approx(1.0, abs=0.005)
-    assert m["final_altitude_m"]["2"] == pytest.approx(1.5, abs=0.005)
+    # measured 10.1337 ms (README: 10.13 ms); the reference comparison holds it to 1 us, this is the README's figure
+    assert m["spread_s"]["0.1"] == pytest.approx(0.01013, abs=5e-6)
+    # altitude poles 2, 3 rad/s: the error is e^-50 after 25 s; measured 1.0 and 1.5 exactly (float32 on the wire,
+    # ulp 1.2e-7 m); 1 um allows for any float32 rounding
+    assert m["final_altitude_m"]["1"] == pytest.approx(1.0, abs=1e-6)
+    assert m["final_altitude_m"]["2"] == pytest.approx(1.5, abs=1e-6)
     assert "spread at 0.1 m: protocol" in stdout and "UAV" in stdout
     for name in ("trajectories.png", "distance.png", "sitl_v1.tlog", "companion_v2_peers.tlog"):
         assert (out / "protocol" / name).stat().st_size > 1000
 
 
-def test_paper_scenario_without_protocol_spreads(paper_runs):
+def test_paper_scenario_without_protocol_spreads(paper_runs: tuple[Path, str]) -> None:
+    """The no-protocol baseline of the README: spread 560.9 ms at 0.1 m."""
     out, _ = paper_runs
     m = _metrics(out / "no_protocol")
+    assert_clean_lockstep(m)
     assert m["protocol"] is False
-    assert m["spread_s"]["0.1"] >= 0.4
+    assert m["spread_s"]["0.1"] == pytest.approx(0.5609, abs=5e-5)  # measured 560.895 ms
 
 
-def _stack_rho(run_dir: Path, vid: int, start_s: float) -> tuple[list[float], list[float]]:
-    tr = mx.Trace()
-    mx.read_positions(run_dir / f"sitl_v{vid}.tlog", vid, (0.0, 0.0), tr)
-    pairs = [(t - start_s, r) for t, r in zip(tr.t_s, tr.rho_m) if t >= start_s - 1e-9]
-    return [p[0] for p in pairs], [p[1] for p in pairs]
+def test_compare_reports_55x(paper_runs: tuple[Path, str]) -> None:
+    """README: "spread at 0.1 m: protocol 10.1 ms vs no protocol 560.9 ms (55x smaller)", and metrics agree."""
+    out, stdout = paper_runs
+    line = re.search(r"spread at 0\.1 m: protocol ([\d.]+) ms vs no protocol ([\d.]+) ms \((\d+)x smaller\)", stdout)
+    assert line, stdout
+    with_p, without_p = (_metrics(out / k)["spread_s"]["0.1"] for k in ("protocol", "no_protocol"))
+    for m in (_metrics(out / "protocol"), _metrics(out / "no_protocol")):
+        assert_clean_lockstep(m)
+    assert float(line.group(1)) == pytest.approx(with_p * 1e3, abs=0.05)
+    assert float(line.group(2)) == pytest.approx(without_p * 1e3, abs=0.05)
+    assert int(line.group(3)) == round(without_p / with_p) == 55
+    assert 50.0 <= without_p / with_p <= 60.0  # measured 55.35 (560.895 ms / 10.134 ms)
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert comparison["protocol"]["0.1"] == with_p and comparison["no_protocol"]["0.1"] == without_p
 
 
-@pytest.mark.parametrize("protocol", [True, False])
-def test_stack_agrees_with_independent_reference(paper_runs, reference_runs, protocol):
-    """Arrival times within 5 ms and distance traces within 1 cm of the in-process scipy reference."""
-    out, _ = paper_runs
-    d = out / ("protocol" if protocol else "no_protocol")
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_stack_agrees_with_independent_reference(stack: Callable[[str], tuple[Path, str]], scenario: str) -> None:
+    """Every UAV's arrival at every radius within 1 us, each spread within 1 us, rho within 3 um and altitude within
+    0.7 um at every 50 Hz sample of the in-process scipy reference (figures and derivation at ARRIVAL_TOL_S)."""
+    d, _ = stack(scenario)
     m = _metrics(d)
-    ts, rho, _ = reference_runs[protocol]
-    for r in RADII:
-        for i, vid in enumerate((1, 2)):
-            t_ref = ref.crossing(ts, rho[i], r)
-            t_stack = m["arrival_s"][mx.radius_key(r)][str(vid)]
-            assert t_ref is not None and t_stack is not None
-            assert abs(t_stack - t_ref) <= 0.005, (r, vid, t_stack, t_ref)
-    for i, vid in enumerate((1, 2)):
-        t_s, rho_s = _stack_rho(d, vid, m["start_s"])
-        n = min(len(t_s), len(ts))
-        assert n > 1000
-        assert max(abs(a - b) for a, b in zip(t_s[:n], ts[:n])) < 1e-6  # same sample instants
-        worst = max(abs(a - b) for a, b in zip(rho_s[:n], rho[i][:n]))
-        assert worst <= 0.01, worst
+    assert_clean_lockstep(m)
+    ids, _, _, _, goal = _geometry(d)
+    assert m["uavs"] == ids and m["arrived_all"]
+    ts, rho, z = _reference_for(d, m)
+    arrival_err, spread_err = ref.arrival_errors(m, ts, rho, ids)
+    assert arrival_err <= ARRIVAL_TOL_S, arrival_err
+    assert spread_err <= SPREAD_TOL_S, spread_err
+    for i, vid in enumerate(ids):
+        samples = _stack_samples(d, vid, m["start_s"], goal)
+        pairs = [(samples[round(t * 1000)], rho[i][k], z[i][k]) for k, t in enumerate(ts)
+                 if round(t * 1000) in samples]
+        assert len(pairs) == len(ts), f"UAV {vid}: {len(ts) - len(pairs)} of {len(ts)} samples missing"
+        worst_rho = max(abs(s[0] - r) for s, r, _ in pairs)
+        worst_z = max(abs(s[1] - zr) for s, _, zr in pairs)
+        assert worst_rho <= RHO_TOL_M, (vid, worst_rho)
+        assert worst_z <= Z_TOL_M, (vid, worst_z)
 
 
-def test_peer_link_carries_only_distances(paper_runs):
+def test_random_mission_geometry_and_completion(stack: Callable[[str], tuple[Path, str]]) -> None:
+    """`--uavs 5 --seed 3` flies random_mission's vehicles (what the reference is given) and all arrive."""
+    expected = random_mission(load(), 5, 3).vehicles
+    for name in ("n5-paper", "n5-logn"):
+        d, _ = stack(name)
+        m = _metrics(d)
+        ids, starts, alts, headings, _ = _geometry(d)
+        assert ids == [v.id for v in expected] == m["uavs"] == [1, 2, 3, 4, 5]
+        assert starts == [pytest.approx(v.start_m, abs=1e-12) for v in expected]
+        assert alts == [1.0, 1.5, 2.0, 2.5, 3.0] and headings == [None] * 5
+        assert m["arrived_all"] and m["spread_s"]["0.1"] is not None
+
+
+def test_peer_link_carries_only_distances(paper_runs: tuple[Path, str]) -> None:
     """Every frame on the peer link (both directions, both companions) is a 'rho' NAMED_VALUE_FLOAT whose value
-    is the sender's own horizontal distance at that stamp: no position, velocity or other state crosses it."""
+    is the sender's own horizontal distance at that stamp: no position, velocity or other state crosses it.
+
+    Measured: all 6307 frames carry exactly float32(rho) of the simulator's LOCAL_POSITION_NED at their stamp, and
+    every flight tick's distance is there in both directions."""
     out, _ = paper_runs
     d = out / "protocol"
+    m = _metrics(d)
     truth = {}
     for vid in (1, 2):
         tr = mx.Trace()
         mx.read_positions(d / f"sitl_v{vid}.tlog", vid, (0.0, 0.0), tr)
         truth[vid] = {round(t * 1000): r for t, r in zip(tr.t_s, tr.rho_m)}
     codec = Codec(255, 0)
-    checked = 0
+    start_ms = round(m["start_s"] * 1000)
     for vid in (1, 2):
         records, skipped = read_tlog(d / f"companion_v{vid}_peers.tlog")
         assert skipped == 0 and records
+        stamps: dict[int, set[int]] = {1: set(), 2: set()}
         for _, frame in records:
             msgs = codec.parse(frame)
             assert len(msgs) == 1
@@ -126,31 +219,48 @@ def test_peer_link_carries_only_distances(paper_runs):
             sender = msg.get_srcSystem()
             assert sender in (1, 2)
             expected = truth[sender].get(msg.time_boot_ms)
-            if expected is not None:
-                assert msg.value == pytest.approx(expected, abs=1e-5)
-                checked += 1
-    assert checked > 2000
+            assert expected is not None, (sender, msg.time_boot_ms)
+            assert msg.value == float(np.float32(expected)), (sender, msg.time_boot_ms, msg.value, expected)
+            stamps[sender].add(msg.time_boot_ms)
+        # what it sent and what it received: a distance for every tick of the flight, both ways (but the last
+        # 0.1 s: the run is stopping; measured: only the last tick's distance from the peer is missing)
+        end_ms = max(truth[vid]) - 100
+        flight = {t for t in truth[vid] if start_ms <= t <= end_ms}
+        assert flight <= stamps[1] and flight <= stamps[2], (vid, len(flight - stamps[1]), len(flight - stamps[2]))
 
 
-def test_ctrl_c_stops_everything_keeps_logs(tmp_path):
-    """SIGINT mid-run: non-zero exit, every child gone, tlogs readable, metrics written."""
+def _wait_for_pids(path: Path, count: int, deadline_s: float) -> dict[str, int]:
+    """The launcher's pids.json once it lists `count` processes; fails the test at the deadline (a half-written
+    file is read again)."""
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline:
+        try:
+            pids = json.loads(path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            pids = {}
+        if len(pids) == count:
+            return pids
+        time.sleep(0.1)
+    pytest.fail(f"{path} did not list {count} processes within {deadline_s} s")
+
+
+def test_ctrl_c_stops_everything_keeps_logs(tmp_path: Path) -> None:
+    """SIGINT mid-run: exit code 130 (README), every child gone, tlogs readable, metrics written."""
     out = tmp_path / "int"
     p = subprocess.Popen([sys.executable, "-m", "mission.cli", "run", "--quiet", "--clock", "realtime",
                           "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            if (out / "pids.json").exists() and len(json.loads((out / "pids.json").read_text())) == 3:
-                break
-            time.sleep(0.1)
+        _wait_for_pids(out / "pids.json", 3, 30.0)  # simulator + two companions
         time.sleep(3.0)
         p.send_signal(signal.SIGINT)
         text, _ = p.communicate(timeout=30)
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode not in (0, None), text
+            p.wait(timeout=10)
+    assert p.returncode == 130, text
     pids = json.loads((out / "pids.json").read_text())
+    assert len(pids) == 3, pids
     for name, pid in pids.items():
         alive = True
         try:
@@ -164,7 +274,8 @@ def test_ctrl_c_stops_everything_keeps_logs(tmp_path):
     assert len(records) > 100 and skipped == 0
 
 
-def test_bad_mission_file_exits_2_naming_the_field(tmp_path):
+def test_bad_mission_file_exits_2_naming_the_field(tmp_path: Path) -> None:
+    """A bad mission file: exit 2, one stderr line naming the field, nothing started."""
     bad = tmp_path / "bad.toml"
     bad.write_text('[[vehicles]]\nid = 1\nstart_m = [0, 0, 0]\naltitude_m = "high"\n')
     proc = run_cli("run", str(bad), "--out", str(tmp_path / "o"), timeout=30)
@@ -174,19 +285,7 @@ def test_bad_mission_file_exits_2_naming_the_field(tmp_path):
     assert not (tmp_path / "o").exists()  # nothing started
 
 
-@pytest.mark.parametrize("n", [5, 10])
-def test_random_missions_complete(tmp_path, n):
-    """N = 5 and N = 10 random missions arrive with the protocol; spreads are reported in metrics.json."""
-    proc = run_cli("run", "--uavs", str(n), "--seed", "3", "--law", "paper", "--quiet", "--out", str(tmp_path / "r"),
-                   timeout=400)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    m = _metrics(tmp_path / "r")
-    assert m["uavs"] == list(range(1, n + 1))
-    assert m["arrived_all"] and m["spread_s"]["0.1"] is not None
-    print(f"N={n}: spread at 0.1 m {m['spread_s']['0.1'] * 1000:.1f} ms")
-
-
-def test_realtime_1x_arrives_together(tmp_path):
+def test_realtime_1x_arrives_together(tmp_path: Path) -> None:
     """Real time at 1x (about 31 s of wall time): spread at 0.1 m <= 50 ms."""
     proc = run_cli("run", "--clock", "realtime", "--law", "paper", "--quiet", "--out", str(tmp_path / "rt"),
                    timeout=200)
