@@ -94,7 +94,9 @@ class Launcher:
                              stdin=subprocess.DEVNULL, pass_fds=pass_fds, env=env, preexec_fn=_die_with_parent)
         log.close()
         self.procs[name] = p
-        (self.out / "pids.json").write_text(json.dumps({n: q.pid for n, q in self.procs.items()}))
+        tmp = self.out / "pids.json.tmp"  # written whole, then renamed: a reader never sees half a file
+        tmp.write_text(json.dumps({n: q.pid for n, q in self.procs.items()}))
+        tmp.replace(self.out / "pids.json")
         return p
 
     def stop_all(self, grace_s: float = 5.0) -> None:
