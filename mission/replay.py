@@ -4,11 +4,16 @@ report  RUN_DIR_OR_TLOGS   recompute metrics.json and the plots from tlogs, no s
                            `sitl_v{id}.tlog` (else `companion_v{id}_vehicle.tlog`, else any given tlog holding the
                            vehicle's LOCAL_POSITION_NED), K_r from `companion_v{id}_monitor.tlog`: the same functions
                            as `rendezvous run`, so on a run directory the numbers are identical.
-replay  TLOG --to URL      re-send a tlog's frames at the recorded pace times `--speed`, one frame per datagram.
+replay  TLOG --to URL      re-send a tlog's frames at their pace times `--speed`, one frame per datagram.
                            `udpout://H:P` sends to a ground station listening on P; `udpin://H:P` binds P and sends
                            to whoever has talked to it (first waits, bounded, for someone to talk). A link log holds
                            both directions: `--from 1:1` keeps what vehicle 1 sent (MAVProxy otherwise also takes
                            the companion's heartbeat, base_mode 0, for the vehicle's and misses ARMED).
+                           `--pace sim` paces by the messages' time_boot_ms (simulation time; a frame without it,
+                           e.g. HEARTBEAT, goes at the time of the latest stamped frame before it), `--pace wall` by
+                           the tlog stamps (the recorded wall clock). `auto` (default): sim for a lockstep run's log
+                           (whose wall stamps run at the lockstep pace, ~10x faster than the flight), wall otherwise;
+                           see `choose_pace`.
 verify  RUN_DIR            per companion: merge its vehicle-link and peer-link tlogs by stamp (= its wall-clock
                            order), feed every received frame to a fresh `Companion` core built from the run's
                            mission.toml, poll where it sent a setpoint (now_wall = that record's stamp), and compare
@@ -261,20 +266,150 @@ class _Stop:
             signal.signal(s, h)
 
 
+PACES = ("auto", "sim", "wall")
+CLOCK_JUMP_MS = 1000  # a time_boot_ms this far from the running clock is a jump (restart, gap) or an outlier
+LOCKSTEP_RATIO = 1.5  # auto pace without mission.toml: simulation time ran this much faster than the tlog stamps
+
+
+def _time_boot_ms_fields() -> dict[int, tuple[int, int]]:
+    """msgid -> (byte offset of time_boot_ms in the payload, payload size) for every common message that has it."""
+    sizes = {"int8_t": 1, "uint8_t": 1, "char": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4, "uint32_t": 4,
+             "float": 4, "int64_t": 8, "uint64_t": 8, "double": 8}
+    out: dict[int, tuple[int, int]] = {}
+    for msgid, cls in MAV.mavlink_map.items():
+        if "time_boot_ms" not in cls.fieldnames:
+            continue
+        offset = 0
+        for name in cls.ordered_fieldnames:  # wire order
+            if name == "time_boot_ms":
+                out[msgid] = (offset, cls.unpacker.size)
+                break
+            k = cls.fieldnames.index(name)
+            offset += sizes.get(cls.fieldtypes[k], 1) * max(1, cls.array_lengths[k])
+    return out
+
+
+_TBM = _time_boot_ms_fields()
+
+
+def time_boot_ms(frame: bytes) -> int | None:
+    """The time_boot_ms field of a raw MAVLink 1 or 2 frame, or None if its message has none (HEARTBEAT, ...)."""
+    _, _, msgid = frame_header(frame)
+    where = _TBM.get(msgid)
+    if where is None:
+        return None
+    offset, size = where
+    payload = frame_payload(frame).ljust(size, b"\0")  # MAVLink 2 drops trailing zero bytes
+    return int.from_bytes(payload[offset:offset + 4], "little")
+
+
+def wall_schedule(records: list[tuple[int, bytes]]) -> list[float]:
+    """Send time of each record in seconds after the first, at speed 1: the recorded tlog stamps."""
+    s0 = records[0][0] if records else 0
+    return [(us - s0) / 1e6 for us, _ in records]
+
+
+def sim_schedule(records: list[tuple[int, bytes]]) -> list[float] | None:
+    """Send time of each record in seconds after the first, at speed 1, from simulation time; None if no frame has
+    time_boot_ms.
+
+    Simulation time is the running maximum of time_boot_ms (reordered or lagging frames never hold it back);
+    a frame without the field, or before the first stamped one, goes with the latest stamped frame before it.
+    A value more than CLOCK_JUMP_MS away from the clock counts only if the next stamped frame confirms it
+    (within CLOCK_JUMP_MS of it): forward, the flight's time really passed (a gap in the log); backward, the
+    vehicle clock restarted and the schedule goes on from where it was. Unconfirmed, it is an outlier (a forged
+    or corrupt stamp) and paced like an unstamped frame.
+    """
+    stamps = [time_boot_ms(f) for _, f in records]
+    nxt: list[int | None] = [None] * len(stamps)
+    following: int | None = None
+    for k in range(len(stamps) - 1, -1, -1):
+        nxt[k] = following
+        if stamps[k] is not None:
+            following = stamps[k]
+    if following is None:
+        return None
+    done_ms = 0  # simulation time of the finished clock segments
+    seg_start: int | None = None  # first and highest time_boot_ms of the current segment
+    seg_max = 0
+    out: list[float] = []
+    for t, t_next in zip(stamps, nxt, strict=True):
+        if t is not None:
+            if seg_start is None:
+                seg_start = seg_max = t
+            elif abs(t - seg_max) <= CLOCK_JUMP_MS:
+                seg_max = max(seg_max, t)
+            elif t_next is not None and abs(t_next - t) <= CLOCK_JUMP_MS:  # a jump the next frame confirms
+                if t > seg_max:
+                    seg_max = t
+                else:
+                    done_ms += seg_max - seg_start
+                    seg_start = seg_max = t
+        out.append((done_ms + (seg_max - seg_start if seg_start is not None else 0)) / 1e3)
+    return out
+
+
+def _mission_clock(tlog: Path | None) -> str | None:
+    """The `[clock] mode` of the run that wrote `tlog` (its directory's mission.toml), or None if unknown."""
+    if tlog is None or not (tlog.parent / "mission.toml").is_file():
+        return None
+    try:
+        return load(tlog.parent / "mission.toml").clock
+    except (MissionError, OSError):
+        return None
+
+
+def choose_pace(pace: str, records: list[tuple[int, bytes]], tlog: Path | None = None) -> tuple[str, list[float], str]:
+    """("sim" or "wall", the send schedule at speed 1, why) for `--pace` auto / sim / wall.
+
+    auto: sim when the log is from a lockstep run, i.e. mission.toml next to the tlog says `[clock] mode =
+    "lockstep"`; without a readable mission.toml, when simulation time spans more than LOCKSTEP_RATIO x the tlog
+    stamps (a lockstep run records at ~10x its flight; a real-time run at its --speedup). Wall for everything
+    else, and for a log without any time_boot_ms. Raises InputError for `sim` on such a log.
+    """
+    if pace not in PACES:
+        raise InputError(f"--pace {pace!r}: expected one of {', '.join(PACES)}")
+    wall = wall_schedule(records)
+    if pace == "wall":
+        return "wall", wall, "--pace wall"
+    sim = sim_schedule(records)
+    if sim is None:
+        if pace == "sim":
+            raise InputError("--pace sim: no frame in the log carries time_boot_ms (use --pace wall)")
+        return "wall", wall, "no time_boot_ms in the log"
+    if pace == "sim":
+        return "sim", sim, "--pace sim"
+    clock = _mission_clock(tlog)
+    if clock is not None:
+        return ("sim", sim, "lockstep run (mission.toml)") if clock == "lockstep" else \
+            ("wall", wall, f"{clock} run (mission.toml)")
+    ratio = sim[-1] / wall[-1] if wall[-1] > 0 else (math.inf if sim[-1] > 0 else 1.0)
+    if ratio > LOCKSTEP_RATIO:
+        return "sim", sim, f"simulation time ran {ratio:.1f}x the wall stamps: lockstep"
+    return "wall", wall, f"simulation time ran {ratio:.1f}x the wall stamps"
+
+
 @dataclass
 class ReplayStats:
     """What a replay sent."""
 
     frames: int = 0
-    log_span_s: float = 0.0
+    log_span_s: float = 0.0  # of the schedule: simulation seconds (sim pace) or recorded wall seconds
     wall_s: float = 0.0
     interrupted: bool = False
     targets: list[tuple[str, int]] = field(default_factory=list)
+    max_late_s: float = 0.0  # the latest any frame went out after its due time (this process's clock)
 
 
 def replay(records: list[tuple[int, bytes]], url: str, *, speed: float = 1.0, wait_s: float = 30.0,
-           max_duration_s: float | None = None, announce: Any = None) -> ReplayStats:
-    """Send `records` to `url` at their recorded pace / speed; stops on SIGINT/SIGTERM or `max_duration_s`."""
+           max_duration_s: float | None = None, announce: Any = None,
+           schedule: list[float] | None = None) -> ReplayStats:
+    """Send `records` to `url` at `schedule` / speed (seconds after the start; default: the tlog stamps); stops on
+    SIGINT/SIGTERM or `max_duration_s`. A late frame goes at once, so lateness never accumulates."""
+    if schedule is None:
+        schedule = wall_schedule(records)
+    if len(schedule) != len(records):
+        raise ValueError("one schedule entry per record")
     kind, host, port = _parse_url(url)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stats = ReplayStats()
@@ -315,10 +450,9 @@ def replay(records: list[tuple[int, bytes]], url: str, *, speed: float = 1.0, wa
             if not records:
                 return stats
             t0 = time.monotonic()
-            s0 = records[0][0]
-            stats.log_span_s = (records[-1][0] - s0) / 1e6
-            for stamp, frame in records:
-                due = t0 + (stamp - s0) / 1e6 / speed
+            stats.log_span_s = schedule[-1]
+            for (_, frame), at_s in zip(records, schedule, strict=True):
+                due = t0 + at_s / speed
                 while not stop.stopped:
                     now = time.monotonic()
                     if max_duration_s is not None and now - t0 >= max_duration_s:
@@ -332,6 +466,7 @@ def replay(records: list[tuple[int, bytes]], url: str, *, speed: float = 1.0, wa
                     stats.interrupted = max_duration_s is None or time.monotonic() - t0 < max_duration_s
                     break
                 now = time.monotonic()
+                stats.max_late_s = max(stats.max_late_s, now - due)
                 for a in [a for a, t in heard.items() if now - t > 10.0]:
                     del heard[a]
                 targets = list(dict.fromkeys(fixed + list(heard)))
@@ -372,17 +507,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
                        if frame_header(f)[0] == want[0] and want[1] in (None, frame_header(f)[1])]
             if not records:
                 raise InputError(f"{path}: no frames from {args.sender}")
+        pace, schedule, why = choose_pace(args.pace, records, path)
         for w in warnings:
             print(f"warning: {w}", file=sys.stderr)
         stats = replay(records, args.to, speed=args.speed, wait_s=args.wait, max_duration_s=args.max_duration,
-                       announce=lambda s: print(s, file=sys.stderr, flush=True))
+                       announce=lambda s: print(f"{s}, {pace} pace: {why}", file=sys.stderr, flush=True),
+                       schedule=schedule)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     what = "interrupted after" if stats.interrupted else "replayed"
-    print(f"{what} {stats.frames} of {len(records)} frames ({stats.log_span_s:.2f} s of log) in "
-          f"{stats.wall_s:.2f} s" + (f", skipped {scan.skipped} unreadable bytes" if scan.skipped else ""),
-          flush=True)
+    span = "simulation" if pace == "sim" else "recorded wall"
+    print(f"{what} {stats.frames} of {len(records)} frames ({stats.log_span_s:.2f} s of {span} time) in "
+          f"{stats.wall_s:.2f} s, at most {stats.max_late_s * 1e3:.1f} ms late"
+          + (f", skipped {scan.skipped} unreadable bytes" if scan.skipped else ""), flush=True)
     return 130 if stats.interrupted else 0
 
 
@@ -607,10 +745,14 @@ def add_replay_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--no-plots", action="store_true")
     r.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("replay", help="re-stream a tlog to a ground station / MAVSDK at its recorded pace")
+    p = sub.add_parser("replay", help="re-stream a tlog to a ground station / MAVSDK at its flight's pace")
     p.add_argument("tlog", type=Path)
     p.add_argument("--to", required=True, help="udpout://HOST:PORT (send to) or udpin://HOST:PORT (bind, answer)")
     p.add_argument("--speed", type=_positive_float, default=1.0, help="pace factor (2 = twice as fast)")
+    p.add_argument("--pace", choices=PACES, default="auto",
+                   help="sim: by the messages' time_boot_ms; wall: by the tlog stamps (the recorded wall clock); "
+                        "auto: sim for a lockstep run (RUN_DIR/mission.toml, else time_boot_ms running faster "
+                        f"than {LOCKSTEP_RATIO:g}x the stamps), wall otherwise")
     p.add_argument("--wait", type=_positive_float, default=30.0,
                    help="udpin: seconds to wait for someone to talk first")
     p.add_argument("--max-duration", type=_positive_float, help="stop after this many wall seconds")

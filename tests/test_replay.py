@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import TlogWriter, read_tlog, scan_bytes, scan_tlog
-from mission.replay import frame_header
+from mission.replay import InputError, choose_pace, frame_header, sim_schedule, time_boot_ms, wall_schedule
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -53,12 +53,23 @@ def write_tlog(path: Path, records: list[tuple[int, bytes]]) -> None:
     path.write_bytes(b"".join(_STAMP.pack(s) + f for s, f in records))
 
 
-def _cut_inside_record(path: Path, fraction: float) -> None:
-    """Truncate a tlog 5 bytes into the frame of the record at `fraction` of the log (a killed writer)."""
+CUT_INTO_FRAME = 5  # bytes of the cut record's frame that `_cut_inside_record` keeps
+
+
+def _cut_inside_record(path: Path, fraction: float) -> list[tuple[int, bytes]]:
+    """Truncate a tlog CUT_INTO_FRAME bytes into the frame of the record at `fraction` of the log (a killed
+    writer); returns the records that remain whole."""
     records = scan_tlog(path).records
     k = int(len(records) * fraction)
     offset = sum(8 + len(f) for _, f in records[:k])
-    path.write_bytes(path.read_bytes()[: offset + 8 + 5])
+    path.write_bytes(path.read_bytes()[: offset + 8 + CUT_INTO_FRAME])
+    return records[:k]
+
+
+def _setpoints_of(records: list[tuple[int, bytes]], vid: int) -> int:
+    """How many SET_ATTITUDE_TARGET frames companion `vid` (component 191) sent among `records`."""
+    want = (vid, MAV.MAV_COMP_ID_ONBOARD_COMPUTER, MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET)
+    return sum(frame_header(f) == want for _, f in records)
 
 
 def fields_except(metrics: dict, *skip: str) -> dict:
@@ -123,12 +134,15 @@ def test_report_from_companion_logs_only(run_dir: Path, tmp_path: Path) -> None:
 
 # -------------------------------------------------------------------------------------------- verify
 def test_verify_passes_on_a_fresh_lockstep_run(run_dir: Path) -> None:
+    """Lockstep: every recorded setpoint of each companion is regenerated bitwise."""
     proc = cli("verify", str(run_dir))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "exact (lockstep)" in proc.stdout and "verify: OK" in proc.stdout
     for vid in (1, 2):
         line = next(ln for ln in proc.stdout.splitlines() if ln.startswith(f"v{vid}:"))
-        assert "bitwise equal" in line and int(line.split()[1]) > 1000, line
+        # every setpoint the companion recorded sending is regenerated, not just "many"
+        sent = _setpoints_of(scan_tlog(run_dir / f"companion_v{vid}_vehicle.tlog").records, vid)
+        assert "bitwise equal" in line and int(line.split()[1]) == sent > 1000, (line, sent)
 
 
 def _alter_peer_distance(path: Path, sender: int, stamp_ms: int, delta_m: float) -> None:
@@ -176,14 +190,16 @@ def test_verify_follows_a_companion_restart(tmp_path: Path) -> None:
 
 
 def test_verify_on_a_log_cut_mid_frame_checks_the_recorded_part(run_dir: Path, tmp_path: Path) -> None:
+    """A log cut by a kill: verify checks every setpoint recorded before the cut and names the cut."""
     d = copy_run(run_dir, tmp_path / "run")
     log = d / "companion_v1_vehicle.tlog"
-    _cut_inside_record(log, 0.5)
+    kept = _cut_inside_record(log, 0.5)
     proc = cli("verify", str(d), "--vehicle", "1")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "cut mid-record" in proc.stderr
+    assert f"cut mid-record: last {8 + CUT_INTO_FRAME} bytes incomplete" in proc.stderr
     n = int(next(ln for ln in proc.stdout.splitlines() if ln.startswith("v1:")).split()[1])
-    assert 300 < n < 1200
+    # exactly the setpoints recorded before the cut are checked (the cut record's frame is lost)
+    assert n == _setpoints_of(kept, 1) > 0
 
 
 # ------------------------------------------------------------------------------ reader and writer
@@ -196,8 +212,9 @@ def test_reader_reads_a_truncated_log_up_to_the_cut(run_dir: Path) -> None:
     cut = scan_bytes(data[: offset + 8 + 5])
     assert cut.records == full.records[:1000]
     assert cut.skipped == cut.tail == 13 and "cut mid-record" in (cut.problem() or "")
-    # cut inside the stamp
-    assert scan_bytes(data[: offset + 3]).records == full.records[:1000]
+    # cut inside the stamp: the 3 stamp bytes are all that is skipped
+    in_stamp = scan_bytes(data[: offset + 3])
+    assert in_stamp.records == full.records[:1000] and in_stamp.skipped == 3
 
 
 def test_reader_resyncs_after_garbage_and_rejects_corrupt_frames(run_dir: Path) -> None:
@@ -230,29 +247,94 @@ def test_reader_on_empty_random_mavlink1_and_other_dialect_logs() -> None:
     assert len(so.records) == 4 and so.unknown == 4 and "unknown to the common dialect" in (so.problem() or "")
 
 
-def test_writer_flushes_an_idle_log_within_100_ms(tmp_path: Path) -> None:
-    w = TlogWriter(tmp_path / "idle.tlog")
+FLUSH_PERIOD_S = 0.05  # README: "Writers are flushed every 50 ms by a background thread ... (a SIGKILL loses at
+# most that)"
+FLUSH_WAKE_S = 0.015  # the flusher thread's wake-up after its period: GIL switch interval (5 ms) + OS scheduling on
+# a busy 2-core machine (measured: records wait 49.2-50.0 ms at most, quiet or with both cores busy)
+
+# A writer that journals every record it hands to TlogWriter in an unbuffered side file (each write a syscall, so
+# the journal survives the kill), then SIGKILLs itself, journaling the kill's wall stamp last.
+_KILLED_WRITER = """
+import os, signal, struct, sys, time
+from companion.link.tlog import TlogWriter
+from pymavlink.dialects.v20 import common as mavlink2
+path, journal_path, pattern = sys.argv[1:4]
+writer = TlogWriter(path)
+enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+journal = open(journal_path, "wb", buffering=0)
+last = 0
+def stamp():
+    global last
+    last = max(int(time.time() * 1e6), last + 1)
+    return last
+def record(i):
+    us, frame = stamp(), bytes(enc.heartbeat_encode(2, 12, 0, i, 4, 3).pack(enc))
+    writer.write(frame, stamp_us=us)
+    journal.write(struct.pack(">Q", us) + frame)
+if pattern == "busy":  # a record every ~0.5 ms for 0.4 s (8 flush periods), watching what has landed
+    end = time.monotonic() + 0.4
+    stamps, oldest_unflushed_age, base = [], 0, os.stat(path).st_size
+    while time.monotonic() < end:
+        record(len(stamps))
+        stamps.append(last)
+        landed = (os.stat(path).st_size - base) // (8 + 21)  # 21-byte HEARTBEAT frames: this many reached the OS
+        if landed < len(stamps):
+            oldest_unflushed_age = max(oldest_unflushed_age, int(time.time() * 1e6) - stamps[landed])
+        time.sleep(0.0005)
+    print(oldest_unflushed_age, flush=True)
+else:  # one record, then idle for `pattern` seconds: only the background flusher can save it
+    record(0)
+    time.sleep(float(pattern))
+journal.write(struct.pack(">Q", stamp()))
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+@pytest.mark.parametrize("pattern", ["busy", str(FLUSH_PERIOD_S + FLUSH_WAKE_S)])
+def test_sigkill_of_a_writer_loses_at_most_the_flush_period(tmp_path: Path, pattern: str) -> None:
+    """By the records' own stamps: every record written more than one flush period before the kill is on disk,
+    what is on disk is a whole-record prefix of what was written, and (busy) no record ever waited longer."""
+    log, journal = tmp_path / "w.tlog", tmp_path / "w.journal"
+    proc = subprocess.run([sys.executable, "-c", _KILLED_WRITER, str(log), str(journal), pattern], cwd=REPO,
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    if pattern == "busy":  # the flush interval itself, by the stamps of what landed: watched for 8 periods
+        age_s = int(proc.stdout) / 1e6
+        assert age_s <= FLUSH_PERIOD_S + FLUSH_WAKE_S, f"a record waited {age_s * 1e3:.1f} ms for its flush"
+    raw = journal.read_bytes()
+    kill_us = _STAMP.unpack(raw[-8:])[0]
+    written = scan_bytes(raw[:-8]).records
+    on_disk = scan_bytes(log.read_bytes())
+    assert on_disk.skipped == 0 and on_disk.records == written[: len(on_disk.records)]
+    must_survive = [r for r in written if r[0] <= kill_us - (FLUSH_PERIOD_S + FLUSH_WAKE_S) * 1e6]
+    assert must_survive, "the pattern wrote nothing old enough to test"
+    lost = written[len(on_disk.records):]
+    assert len(on_disk.records) >= len(must_survive), (
+        f"lost a record written {(kill_us - lost[0][0]) / 1e3:.1f} ms before the kill")
+
+
+def test_writer_close_flushes_and_ignores_later_writes(tmp_path: Path) -> None:
+    """close() puts every record on disk; writes after it are dropped without an exception (shutdown races)."""
+    w = TlogWriter(tmp_path / "c.tlog")
     enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     frame = bytes(enc.heartbeat_encode(2, 12, 0, 0, 4, 3).pack(enc))
-    w.write(frame)  # right after opening: the write path itself does not flush yet
-    deadline = time.monotonic() + 0.15
-    size = 0
-    while time.monotonic() < deadline and size == 0:
-        time.sleep(0.01)
-        size = (tmp_path / "idle.tlog").stat().st_size
-    assert size == 8 + len(frame), "an idle writer kept its record buffered for more than 150 ms"
+    w.write(frame, stamp_us=1_700_000_000_000_000)
     w.close()
     w.write(frame)  # after close: ignored, no exception
-    assert scan_tlog(tmp_path / "idle.tlog").records[0][1] == frame
+    w.close()  # twice: fine
+    assert scan_tlog(tmp_path / "c.tlog").records == [(1_700_000_000_000_000, frame)]
 
 
-def test_sigkill_of_a_companion_loses_at_most_100_ms(tmp_path: Path) -> None:
+def test_sigkill_of_a_companion_loses_at_most_the_flush_period(tmp_path: Path) -> None:
+    """Known-written frames: the companion records each telemetry frame before it sends that tick's setpoint,
+    so a setpoint the simulator logged at stamp s proves the tick's LOCAL_POSITION_NED was written before s. Every
+    such frame older than one flush period at the kill must be in the companion's log."""
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "run", "--quiet", "--out", str(out)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         log = out / "companion_v1_vehicle.tlog"
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 30  # gives up; when the kill happens does not matter
         pid = None
         while time.monotonic() < deadline:
             pids = out / "pids.json"
@@ -263,16 +345,24 @@ def test_sigkill_of_a_companion_loses_at_most_100_ms(tmp_path: Path) -> None:
         assert pid is not None, "the run did not get going"
         t_kill = time.time()
         os.kill(pid, signal.SIGKILL)
+        t_after = time.time()
         proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
     scan = scan_tlog(log)
-    last_s = scan.records[-1][0] / 1e6
-    assert t_kill - 0.1 <= last_s <= t_kill + 0.01, f"last record {t_kill - last_s:.3f} s before the kill"
-    # and the killed log is still readable: no partial record (writes are whole records)
-    assert scan.tail == 0
+    assert scan.tail == 0 and scan.skipped == 0  # writes are whole records: no partial record either
+    lpn = (1, 1, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    recorded = {time_boot_ms(f) for _, f in scan.records if frame_header(f) == lpn}
+    sp = (1, MAV.MAV_COMP_ID_ONBOARD_COMPUTER, MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET)
+    old_enough = [(us, time_boot_ms(f)) for us, f in scan_tlog(out / "sitl_v1.tlog").records
+                  if frame_header(f) == sp and us <= (t_kill - FLUSH_PERIOD_S - FLUSH_WAKE_S) * 1e6]
+    assert old_enough and old_enough[-1][0] > (t_kill - 1.0) * 1e6, "no setpoint shortly before the kill"
+    missing = [(us, t) for us, t in old_enough if t not in recorded]
+    assert not missing, (f"{len(missing)} ticks lost; the first one's setpoint reached the simulator "
+                         f"{t_kill - missing[0][0] / 1e6:.3f} s before the kill")
+    assert scan.records[-1][0] <= (t_after + 0.001) * 1e6  # wall stamps; nothing written after the kill
 
 
 # -------------------------------------------------------------------------------------------- replay
@@ -301,16 +391,169 @@ def _short_log(run_dir: Path, path: Path, n: int) -> list[tuple[int, bytes]]:
     return records
 
 
-def test_replay_udpout_sends_every_frame_in_order_at_the_recorded_pace(run_dir: Path) -> None:
+def _frame(mav: mavlink2.MAVLink, msg: object) -> bytes:
+    """One packed frame."""
+    return bytes(msg.pack(mav))  # type: ignore[attr-defined]
+
+
+def test_time_boot_ms_is_read_from_the_raw_frame_as_pymavlink_decodes_it(run_dir: Path) -> None:
+    """Every frame of a run's logs: the replay's raw-field reader agrees with pymavlink (None where it has none)."""
+    codec = Codec(255, 0)
+    n = 0
+    for name in ("sitl_v1.tlog", "companion_v2_peers.tlog", "companion_v1_monitor.tlog"):
+        for _, f in scan_tlog(run_dir / name).records:
+            m = codec.parse(f)[0]
+            assert time_boot_ms(f) == getattr(m, "time_boot_ms", None), m
+            n += 1
+    enc1 = mavlink1.MAVLink(None, srcSystem=1, srcComponent=1)  # MAVLink 1, and a payload with trailing zeros
+    assert time_boot_ms(_frame(enc1, enc1.attitude_encode(123456, 0, 0, 0, 0, 0, 0))) == 123456
+    enc2 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    assert time_boot_ms(_frame(enc2, enc2.system_time_encode(2**40, 77))) == 77  # after a uint64 field
+    assert time_boot_ms(_frame(enc2, enc2.attitude_encode(0, 0, 0, 0, 0, 0, 0))) == 0  # payload cut to 1 byte
+    assert n > 10_000
+
+
+def test_sim_schedule_follows_time_boot_ms_and_carries_unstamped_frames() -> None:
+    """The rule, exactly: running max of time_boot_ms; unstamped frames go with the latest stamped one before
+    them; a lagging frame holds nothing back; an unconfirmed jump is an outlier; a confirmed one is a gap (forward)
+    or a clock restart (backward: the schedule goes on from where it was)."""
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    peer = mavlink2.MAVLink(None, srcSystem=2, srcComponent=191)
+
+    def lpn(t: int) -> bytes:
+        return _frame(enc, enc.local_position_ned_encode(t, 0, 0, 0, 0, 0, 0))
+
+    hb = _frame(enc, enc.heartbeat_encode(2, 12, 0, 0, 4, 3))
+    frames_and_ms = [
+        (hb, 0), (lpn(5000), 0), (hb, 0), (lpn(5020), 20),
+        (_frame(peer, peer.named_value_float_encode(4990, b"rho", 3.0)), 20),  # a lagging peer value
+        (lpn(5040), 40),
+        (_frame(peer, peer.named_value_float_encode(999_999, b"rho", 3.0)), 40),  # forged far-future stamp
+        (lpn(5060), 60),
+        (lpn(0), 60), (hb, 60), (lpn(20), 80),  # the vehicle restarted: its clock begins again at 0
+        (lpn(3020), 3080), (lpn(3040), 3100),  # 3 s of flight without a record (the link was down)
+    ]
+    records = [(1_700_000_000_000_000 + 2000 * k, f) for k, (f, _) in enumerate(frames_and_ms)]
+    assert sim_schedule(records) == [ms / 1e3 for _, ms in frames_and_ms]
+    assert wall_schedule(records) == [2000 * k / 1e6 for k in range(len(records))]
+    assert sim_schedule([(1, hb), (2, hb)]) is None
+
+
+def test_auto_pace_is_sim_exactly_for_lockstep_runs(run_dir: Path, tmp_path: Path) -> None:
+    """--pace auto: sim for a lockstep run (mission.toml, else the time ratio), wall for real time or no stamps."""
     records = scan_tlog(run_dir / "sitl_v1.tlog").records
-    speed = 5.0
-    span = (records[-1][0] - records[0][0]) / 1e6 / speed
+    sim, wall = sim_schedule(records), wall_schedule(records)
+    assert sim is not None and sim[-1] > 10 * wall[-1]  # the lockstep pace: the issue's "27 s flight in 2.3 s"
+    lock = copy_run(run_dir, tmp_path / "lockstep")
+    assert choose_pace("auto", records, lock / "sitl_v1.tlog")[:2] == ("sim", sim)
+    real = copy_run(run_dir, tmp_path / "realtime")
+    toml = (real / "mission.toml").read_text()
+    assert 'mode = "lockstep"' in toml
+    (real / "mission.toml").write_text(toml.replace('mode = "lockstep"', 'mode = "realtime"'))
+    assert choose_pace("auto", records, real / "sitl_v1.tlog")[:2] == ("wall", wall)
+    # no mission.toml: simulation time against the stamps (13x here, > LOCKSTEP_RATIO; a real-time run is ~1x)
+    assert choose_pace("auto", records, tmp_path / "alone.tlog")[:2] == ("sim", sim)
+    realtime_like = [(records[0][0] + int(1e6 * t), f) for t, (_, f) in zip(sim, records, strict=True)]
+    assert choose_pace("auto", realtime_like, tmp_path / "alone.tlog")[0] == "wall"
+    assert choose_pace("wall", records, lock / "sitl_v1.tlog")[:2] == ("wall", wall)
+    assert choose_pace("sim", records, real / "sitl_v1.tlog")[:2] == ("sim", sim)
+    enc = apm.MAVLink(None, srcSystem=1, srcComponent=1)  # no time_boot_ms anywhere: wall, or an error for sim
+    ahrs = [(1_700_000_000_000_000 + i, _frame(enc, enc.ahrs_encode(0, 0, 0, 0, 0, 0, 0))) for i in range(3)]
+    assert choose_pace("auto", ahrs, lock / "sitl_v1.tlog")[0] == "wall"
+    with pytest.raises(InputError, match="time_boot_ms"):
+        choose_pace("sim", ahrs, lock / "sitl_v1.tlog")
+
+
+REPLAY_LATE_S = 0.25  # per frame: how late a datagram may be read, sender's + receiver's scheduling on a busy
+# 2-core machine (wall clock, unavoidable for a pace; measured quiet: 4-10 ms). Not cumulative: a late frame is sent
+# at once and the next is due on the schedule, so the bound holds for a log of any length. Replay never sends
+# early (its clock starts after it heard us): no lower slack.
+
+
+def _replay_udpin(tlog: Path, *args: str, n: int, give_up_s: float) -> tuple[float, list[tuple[float, bytes]], str]:
+    """Run `replay TLOG --to udpin://...` and talk to it first; returns (monotonic time just before we talked,
+    the datagrams with their arrival times, stdout). The replay's clock starts after it heard us."""
+    proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "replay", str(tlog), "--to", "udpin://127.0.0.1:0",
+                             "--wait", "10", *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()  # "replay: N frames, listening on udp 127.0.0.1:PORT, speed xS, P pace: why"
+        port = int(line.split("listening on udp 127.0.0.1:")[1].split(",")[0])
+        with _udp_sink() as gcs:
+            hb = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+            t_hello = time.monotonic()
+            gcs.sendto(_frame(hb, hb.heartbeat_encode(6, 8, 0, 0, 4, 3)), ("127.0.0.1", port))
+            got = _recv_all(gcs, n, timeout_s=give_up_s)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+    assert proc.returncode == 0, line + err
+    return t_hello, got, line + out
+
+
+def _check_pace(t_hello: float, got: list[tuple[float, bytes]], due_s: list[float], out: str) -> None:
+    """Each frame arrives no earlier than its due time (strict) and at most REPLAY_LATE_S after it."""
+    early = [(k, t - t_hello - d) for k, ((t, _), d) in enumerate(zip(got, due_s, strict=True))
+             if t - t_hello < d - 1e-6]
+    assert not early, f"{len(early)} frames sent before their time, first: {early[0]}"
+    late = max(t - t_hello - d for (t, _), d in zip(got, due_s, strict=True))
+    assert late <= REPLAY_LATE_S, f"a frame arrived {late:.3f} s after its time"
+    reported = float(out.split("at most ")[1].split(" ms late")[0]) / 1e3  # the sender's own view
+    assert reported <= REPLAY_LATE_S
+
+
+def test_replay_of_a_lockstep_run_goes_at_simulation_pace(run_dir: Path) -> None:
+    """The receiver's sim-time stamps against its wall clock: the flight plays in (its sim duration) / speed,
+    not in the lockstep run's wall time / speed (the issue: 27 s of flight replayed in 2.3 s at --speed 1)."""
+    records = scan_tlog(run_dir / "sitl_v1.tlog").records
+    speed = 10.0
+    sim_span = sim_schedule(records)[-1]  # type: ignore[index]
+    wall_span = wall_schedule(records)[-1]
+    assert sim_span / speed > wall_span / speed + REPLAY_LATE_S  # the bound tells the two paces apart
+    t_hello, got, out = _replay_udpin(run_dir / "sitl_v1.tlog", "--speed", str(speed), n=len(records),
+                                      give_up_s=sim_span / speed + 10)
+    assert "sim pace: lockstep run (mission.toml)" in out
+    assert [d for _, d in got] == [f for _, f in records]
+    # the receiver's own reading of simulation time: the running max of the time_boot_ms it received
+    first = next(t for _, d in got if (t := time_boot_ms(d)) is not None)
+    sim_now, due = first, []
+    for _, d in got:
+        t = time_boot_ms(d)
+        sim_now = max(sim_now, t if t is not None else sim_now)
+        due.append((sim_now - first) / 1e3 / speed)
+    assert due[-1] == pytest.approx(sim_span / speed, abs=1e-9)
+    _check_pace(t_hello, got, due, out)
+    played = got[-1][0] - t_hello
+    assert sim_span / speed <= played <= sim_span / speed + REPLAY_LATE_S, played
+    assert f"({sim_span:.2f} s of simulation time)" in out
+
+
+def test_replay_wall_pace_follows_the_tlog_stamps(run_dir: Path) -> None:
+    """--pace wall: each frame at its recorded tlog stamp / speed, never early."""
+    records = scan_tlog(run_dir / "sitl_v1.tlog").records
+    speed = 2.0  # ~8.5k frames/s (a lockstep log holds ~4.2k per recorded second): well below what one replay
+    # process sends (~20k/s; at x5 the sender itself falls ~100 ms behind, a throughput limit, not a pace error)
+    due = [t / speed for t in wall_schedule(records)]
+    t_hello, got, out = _replay_udpin(run_dir / "sitl_v1.tlog", "--speed", str(speed), "--pace", "wall",
+                                      n=len(records), give_up_s=due[-1] + 10)
+    assert "wall pace: --pace wall" in out and "s of recorded wall time" in out
+    assert [d for _, d in got] == [f for _, f in records]
+    _check_pace(t_hello, got, due, out)
+
+
+def test_replay_udpout_sends_every_frame_in_order(run_dir: Path) -> None:
+    """udpout: every frame, in order, one per datagram; the default pace of a lockstep run dir is sim."""
+    records = scan_tlog(run_dir / "sitl_v1.tlog").records
     with _udp_sink() as sink:
+        port = sink.getsockname()[1]
         proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "replay", str(run_dir / "sitl_v1.tlog"),
-                                 "--to", f"udpout://127.0.0.1:{sink.getsockname()[1]}", "--speed", str(speed)],
+                                 "--to", f"udpout://127.0.0.1:{port}", "--speed", "100"],
                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            got = _recv_all(sink, len(records), timeout_s=span + 10)
+            got = _recv_all(sink, len(records), timeout_s=30)
             out, err = proc.communicate(timeout=10)
         finally:
             if proc.poll() is None:
@@ -318,72 +561,62 @@ def test_replay_udpout_sends_every_frame_in_order_at_the_recorded_pace(run_dir: 
                 proc.wait(timeout=5)
     assert proc.returncode == 0, err
     assert [d for _, d in got] == [f for _, f in records]
-    t0, s0 = got[0][0], records[0][0]
-    lag = [(t - t0) - (s - s0) / 1e6 / speed for (t, _), (s, _) in zip(got, records)]
-    assert min(lag) > -0.005 and max(lag) < 0.1, (min(lag), max(lag))
-    assert abs((got[-1][0] - t0) - span) < 0.1
     assert f"replayed {len(records)} of {len(records)} frames" in out
+    assert f"sending to udp 127.0.0.1:{port}, speed x100, sim pace" in err
 
 
 def test_replay_udpin_answers_whoever_talks(run_dir: Path, tmp_path: Path) -> None:
+    """udpin: waits for a ground station to talk, then streams everything to it."""
     records = _short_log(run_dir, tmp_path / "short.tlog", 300)
-    proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "replay", str(tmp_path / "short.tlog"),
-                             "--to", "udpin://127.0.0.1:0", "--speed", "10", "--wait", "10"],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stderr is not None
-        line = proc.stderr.readline()  # "replay: N frames, listening on udp 127.0.0.1:PORT, speed x10"
-        port = int(line.split("listening on udp 127.0.0.1:")[1].split(",")[0])
-        with _udp_sink() as gcs:
-            hb = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-            gcs.sendto(bytes(hb.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(hb)), ("127.0.0.1", port))
-            got = _recv_all(gcs, len(records), timeout_s=10)
-        out, _ = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)
-    assert proc.returncode == 0
+    _, got, _ = _replay_udpin(tmp_path / "short.tlog", "--speed", "10", n=len(records), give_up_s=10)
     assert [d for _, d in got] == [f for _, f in records]
 
 
 def test_replay_stops_on_ctrl_c(run_dir: Path, tmp_path: Path) -> None:
+    """SIGINT stops between frames: exit 130, and the count it prints is exactly what reached the receiver."""
     _short_log(run_dir, tmp_path / "short.tlog", 2000)
     with _udp_sink() as sink:
         proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "replay", str(tmp_path / "short.tlog"),
-                                 "--to", f"udpout://127.0.0.1:{sink.getsockname()[1]}", "--speed", "0.01"],
+                                 "--to", f"udpout://127.0.0.1:{sink.getsockname()[1]}", "--speed", "0.01",
+                                 "--pace", "wall"],
                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            assert _recv_all(sink, 1, timeout_s=10), "nothing replayed"
-            t = time.monotonic()
+            got = _recv_all(sink, 1, timeout_s=10)
+            assert got, "nothing replayed"
             proc.send_signal(signal.SIGINT)
-            out, err = proc.communicate(timeout=5)
-            assert time.monotonic() - t < 1.0
+            out, err = proc.communicate(timeout=5)  # gives up: at x0.01 the log would take minutes
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=5)
-    assert proc.returncode == 130 and "interrupted after" in out and "Traceback" not in err
+        got += _recv_all(sink, 2000, timeout_s=0.2)  # the process is gone: only what it already sent
+    assert proc.returncode == 130 and "Traceback" not in err
+    sent = int(out.split("interrupted after ")[1].split(" of 2000 frames")[0])
+    assert sent == len(got) < 2000
 
 
 def test_mavproxy_sees_the_replayed_vehicle_and_its_mode_changes(run_dir: Path, tmp_path: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a port that was free a moment ago
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     out_path = tmp_path / "mavproxy.out"
-    with open(out_path, "wb") as out_f:
-        mp = subprocess.Popen([sys.executable, str(BIN / "mavproxy.py"), "--master", f"udpin:127.0.0.1:{port}",
-                               "--non-interactive", "--state-basedir", str(tmp_path / "mp")],
-                              cwd=tmp_path, stdin=subprocess.PIPE, stdout=out_f, stderr=subprocess.STDOUT)
-    try:
+    for _attempt in range(3):  # MAVProxy binds the port itself: one that was free a moment ago may be taken
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        with open(out_path, "wb") as out_f:
+            mp = subprocess.Popen([sys.executable, str(BIN / "mavproxy.py"), "--master", f"udpin:127.0.0.1:{port}",
+                                   "--non-interactive", "--state-basedir", str(tmp_path / "mp")],
+                                  cwd=tmp_path, stdin=subprocess.PIPE, stdout=out_f, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 30
-        while b"Waiting for heartbeat" not in out_path.read_bytes():
-            assert mp.poll() is None and time.monotonic() < deadline, out_path.read_text(errors="replace")
+        while b"Waiting for heartbeat" not in out_path.read_bytes() and mp.poll() is None:
+            assert time.monotonic() < deadline, out_path.read_text(errors="replace")
             time.sleep(0.05)
-        # recorded pace: MAVProxy announces a mode change at most once per 2 s of its wall clock; only what the
-        # vehicle sent (the companion's heartbeats in the same log would hide ARMED from MAVProxy)
+        if mp.poll() is None:
+            break
+    try:
+        assert mp.poll() is None, out_path.read_text(errors="replace")
+        # recorded wall pace: MAVProxy announces a mode change at most once per 2 s of its wall clock; only what
+        # the vehicle sent (the companion's heartbeats in the same log would hide ARMED from MAVProxy)
         rp = cli("replay", str(run_dir / "sitl_v1.tlog"), "--to", f"udpout://127.0.0.1:{port}", "--speed", "0.5",
-                 "--from", "1:1", timeout=30)
+                 "--pace", "wall", "--from", "1:1", timeout=30)
         assert rp.returncode == 0, rp.stderr
         deadline = time.monotonic() + 10
         while b"Mode OFFBOARD" not in out_path.read_bytes() and time.monotonic() < deadline:
@@ -426,8 +659,10 @@ def test_mavlogdump_and_mavutil_read_a_paper_scenario_tlog(run_dir: Path) -> Non
     res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     lpn, att, bad, first = res.stdout.split()
-    assert int(lpn) == n_lpn and int(att) >= n_lpn - 1 and int(bad) == 0
-    assert abs(float(first) - scan_tlog(path).records[0][0] / 1e6) < 1e-3  # wall-clock stamps, seconds
+    n_att = sum(frame_header(f)[2] == MAV.MAVLINK_MSG_ID_ATTITUDE for _, f in scan_tlog(path).records)
+    assert int(lpn) == n_lpn and int(att) == n_att and int(bad) == 0
+    # wall-clock stamps in seconds: equal up to the float's resolution at 1.8e9 s (0.24 us), printed to 1 us
+    assert abs(float(first) - scan_tlog(path).records[0][0] / 1e6) <= 2e-6
 
 
 # ------------------------------------------------------------------------------------ corrupted logs
@@ -459,13 +694,16 @@ def test_bad_logs_give_one_error_line(run_dir: Path, tmp_path: Path, kind: str) 
 
 
 def test_report_on_a_truncated_log_is_partial_with_a_count(run_dir: Path, tmp_path: Path) -> None:
+    """A cut sitl log: metrics from what was recorded, and the unreadable bytes counted exactly."""
     d = copy_run(run_dir, tmp_path / "run")
     _cut_inside_record(d / "sitl_v1.tlog", 0.3)  # well before UAV 1 arrives
     proc = cli("report", str(d), "--no-plots")
     no_traceback(proc)
     assert proc.returncode == 1  # UAV 1 never arrives in what was recorded
     m = json.loads((d / "metrics.json").read_text())
-    assert 0 < m["skipped_bytes"] < 100 and m["arrival_s"]["0.1"]["1"] is None
+    assert json.loads((run_dir / "metrics.json").read_text())["skipped_bytes"] == 0  # the run's logs were clean
+    # skipped = exactly the cut record: its 8-byte stamp and the CUT_INTO_FRAME bytes of its frame
+    assert m["skipped_bytes"] == 8 + CUT_INTO_FRAME and m["arrival_s"]["0.1"]["1"] is None
     assert m["arrival_s"]["0.1"]["2"] == json.loads((run_dir / "metrics.json").read_text())["arrival_s"]["0.1"]["2"]
     assert "cut mid-record" in proc.stderr and any("cut mid-record" in f for f in m["failures"])
 
