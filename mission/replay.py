@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import TlogScan, scan_tlog
 
@@ -60,15 +61,10 @@ class InputError(Exception):
 # ------------------------------------------------------------------------------------------------ helpers
 def frame_header(frame: bytes) -> tuple[int, int, int]:
     """(system id, component id, message id) of a raw MAVLink 1 or 2 frame."""
-    if frame[0] == 0xFD:
-        return frame[5], frame[6], int.from_bytes(frame[7:10], "little")
-    return frame[3], frame[4], frame[5]
+    return (*wire.sender(frame), wire.msg_id(frame))
 
 
-def frame_payload(frame: bytes) -> bytes:
-    """The payload bytes of a raw MAVLink 1 or 2 frame."""
-    hdr = 10 if frame[0] == 0xFD else 6
-    return frame[hdr:hdr + frame[1]]
+frame_payload = wire.payload
 
 
 def _scan(path: Path, warnings: list[str]) -> TlogScan:
@@ -572,7 +568,8 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
     from .build import companion_config
 
     cfg = companion_config(m, vid, protocol=protocol, lockstep=peer_wait)
-    core = Companion(cfg)
+    utc_s = [0.0]  # the recorded wall clock (tlog stamps are UTC): what a signed core's clocks read in the replay
+    core = Companion(cfg, clock_utc=lambda: utc_s[0])
     dec = Codec(255, 0)
     session_id: int | None = None  # our HEARTBEAT's custom_mode: a new value = a restarted companion process
     res = VerifyResult(vid)
@@ -589,7 +586,7 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
     stamp = start_us
     try:
         for stamp, link, _, frame in merged:
-            now_s = stamp / 1e6
+            now_s = utc_s[0] = stamp / 1e6
             sysid, compid, msgid = frame_header(frame)
             ours = sysid == vid and (link == 1 or compid == COMPANION_COMPONENT)
             if not ours:
@@ -603,7 +600,7 @@ def verify_companion(m: Mission, vid: int, vehicle_records: list[tuple[int, byte
                 # a fresh codec after a silence: the companion process was restarted; so is its core
                 res.notes.append(f"companion restarted at wall +{(stamp - start_us) / 1e6:.3f} s into the log: "
                                  "later setpoints checked against a fresh core")
-                core = Companion(cfg)
+                core = Companion(cfg, clock_utc=lambda: utc_s[0])
                 generated.clear()
             if session is not None:
                 session_id = session

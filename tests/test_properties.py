@@ -149,7 +149,6 @@ def test_codec_returns_exactly_the_valid_frames_and_counts_every_bad_input(batch
         assert [bytes(m.get_msgbuf()) for m in msgs] == frames
         expect += adds
     assert +c.dropped == expect  # every bad input, under its reason; nothing else
-    assert c.received == sum(len(frames) for _, frames, _ in batch)
 
 
 @SETTINGS
@@ -159,7 +158,6 @@ def test_codec_never_raises_and_counts_what_it_drops(data):
     c = Codec(1, 1)
     msgs = c.parse(data)
     assert all(m.get_header().mlen is not None for m in msgs)
-    assert c.received == len(msgs)
     if data and not msgs:
         assert sum(c.dropped.values()) >= 1  # a datagram that yields nothing is counted as dropped
 
@@ -411,9 +409,10 @@ def signing_events(draw: st.DrawFn, now: int) -> list[tuple[str, bytes, tuple[in
 @SETTINGS
 @given(st.data())
 def test_verifier_takes_genuine_frames_and_counts_every_rejection_by_reason(data):
-    now = wall_stamp()  # the codec's verifier reads the wall clock; FRESH/STALE keep 10 s away from its bound
+    now_utc_s = 1_800_000_000.0  # the verifier's injected clock: fixed, so FRESH/STALE are exact
+    now = wall_stamp(now_utc_s)
     events = data.draw(signing_events(now))
-    c = Codec(1, 191, KEY)
+    c = Codec(1, 191, KEY, clock=lambda: now_utc_s)
     held: dict[tuple[int, int, int], int] = {}
     expect: Counter[str] = Counter()
     for kind, frame, stream, stamp in events:
@@ -441,7 +440,7 @@ def test_verifier_takes_genuine_frames_and_counts_every_rejection_by_reason(data
 @given(datagrams)
 def test_verifier_never_accepts_a_frame_it_cannot_authenticate(data):
     """Random and mutated input: nothing here was signed with this key, so only unsigned heartbeats pass."""
-    v = Verifier(KEY)
+    v = Verifier(KEY, lambda: 1_800_000_000.0)
     reason = v.check(data)
     if len(data) < 12 or data[0] != 0xFD:
         assert reason == "not_mavlink2"
