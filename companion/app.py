@@ -7,10 +7,8 @@ Blocking sockets + `selectors`; every datagram for one destination in one poll g
 
 from __future__ import annotations
 
-import selectors
 import signal
 import socket
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,7 +17,7 @@ from .autopilot import Companion
 from .link.codec import split_frames
 from .link.keys import SigningClocks
 from .link.tlog import TlogWriter
-from .link.udp import bind_udp
+from .link.udp import UdpLoop, bind_udp
 from .phase import Phase
 
 
@@ -75,18 +73,17 @@ class CompanionApp:
             self.psock = None
         self.peer_addrs = peers
         self.monitor = monitor
-        self.sel = selectors.DefaultSelector()
-        self.sel.register(self.vsock, selectors.EVENT_READ, "vehicle")
-        if self.psock:
-            self.sel.register(self.psock, selectors.EVENT_READ, "peers")
+        self.loop = UdpLoop()
+        if self.psock:  # peers first: their distances for this tick are usually already queued
+            self.loop.add(self.psock, self._on_peer_datagram, priority=0)
+        self.loop.add(self.vsock, self._on_vehicle_datagram, priority=1)
         vid = core.cfg.vehicle_id
         self.vlog = TlogWriter(log_dir / f"companion_v{vid}_vehicle.tlog") if log_dir else None
         self.plog = TlogWriter(log_dir / f"companion_v{vid}_peers.tlog") if log_dir else None
         self.mlog = TlogWriter(log_dir / f"companion_v{vid}_monitor.tlog") if log_dir else None
-        self.running = True
 
     def stop(self, *_: Any) -> None:
-        self.running = False
+        self.loop.stop()
 
     def ports(self) -> dict:
         """The bound local ports (vehicle link, peer link), e.g. for a caller that asked for port 0."""
@@ -100,28 +97,18 @@ class CompanionApp:
         return (f"companion v{c.cfg.vehicle_id}: phase {c.phase}; dropped on the links {vehicle or 'nothing'}; "
                 f"peer values rejected {dict(c.peers.dropped) or 'none'}; peers held {held}")
 
-    def _drain(self, which: str) -> None:
-        sock = self.vsock if which == "vehicle" else self.psock
-        assert sock is not None
-        for _ in range(512):
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                continue
-            now = time.monotonic()
-            if which == "vehicle":
-                used = self.core.on_vehicle_datagram(data, now)
-                if used and self.vehicle_addr != addr:
-                    self.vehicle_addr = addr
-                if self.vlog:
-                    for m in used:
-                        self.vlog.write(bytes(m.get_msgbuf()))
-            else:
-                self.core.on_peer_datagram(data)
-                if self.plog:
-                    self.plog.write_all(split_frames(data))
+    def _on_vehicle_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
+        used = self.core.on_vehicle_datagram(data, now_s)
+        if used and self.vehicle_addr != addr:
+            self.vehicle_addr = addr  # udpin: answer whoever the vehicle is
+        if self.vlog:
+            for m in used:
+                self.vlog.write(bytes(m.get_msgbuf()))
+
+    def _on_peer_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
+        self.core.on_peer_datagram(data)
+        if self.plog:
+            self.plog.write_all(split_frames(data))
 
     def _send(self, out: list[tuple[str, bytes]]) -> None:
         by_dest: dict[str, list[bytes]] = {}
@@ -150,19 +137,18 @@ class CompanionApp:
     def run(self) -> None:
         """Serve until `stop()` is called (SIGINT/SIGTERM when installed)."""
         try:
-            while self.running:
-                now = time.monotonic()
-                timeout = max(0.0, min(self.core.next_wake(now) - now, 0.05))
-                # peers first: their distances for this tick are usually already queued
-                for key, _ in sorted(self.sel.select(timeout), key=lambda kv: kv[0].data != "peers"):
-                    self._drain(key.data)
-                self._send(self.core.poll(time.monotonic()))
-                if self.echo and len(self.core.events) > self._echoed:
-                    self._echo_events()
-                self.signing.tick(now)
-                # no flush here: the tlog writers' background flusher bounds what a kill can lose (50 ms)
+            self.loop.run(self._service)
         finally:
             self.close()
+
+    def _service(self, now_s: float) -> float:
+        """Run what the core has due, send it, log events; the wall time the core next wants to run."""
+        self._send(self.core.poll(now_s))
+        if self.echo and len(self.core.events) > self._echoed:
+            self._echo_events()
+        self.signing.tick(now_s)
+        # no flush here: the tlog writers' background flusher bounds what a kill can lose (50 ms)
+        return self.core.next_wake(now_s)
 
     def _echo_events(self) -> None:
         """One line per new core event, stamped with vehicle time."""
@@ -174,6 +160,7 @@ class CompanionApp:
         self._echoed = len(self.core.events)
 
     def close(self) -> None:
+        self.loop.close()
         self.signing.save()
         for lg in (self.vlog, self.plog, self.mlog):
             if lg:

@@ -10,9 +10,9 @@ distance to the hub, which forwards it to every other companion through an indep
 from __future__ import annotations
 
 import heapq
+import math
 import random
 import re
-import selectors
 import socket
 import threading
 import time
@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 
 from companion.link import frame as wire
 from companion.link.codec import MAV
-from companion.link.udp import bind_udp
+from companion.link.udp import UdpLoop, bind_udp
 
 _UNITS = {"ms": 1e-3, "s": 1.0, "us": 1e-6}
 
@@ -136,7 +136,8 @@ def _stamp_s(frame: bytes) -> float | None:
 class PeerHub:
     """UDP hub for the peer link: forwards every companion's datagrams to all the others, impaired.
 
-    Clock: in lockstep the newest distance stamp seen (simulation time), otherwise the wall clock.
+    Clock: in lockstep the newest distance stamp seen (simulation time), otherwise the wall clock. Runs the
+    shells' UdpLoop in a thread of the launcher.
     """
 
     def __init__(self, spec: Impairment, members: dict[int, tuple[str, int]], lockstep: bool) -> None:
@@ -147,50 +148,47 @@ class PeerHub:
         self.port = self.sock.getsockname()[1]
         ids = sorted(members)
         self.links = {(a, b): Impairer(spec, 1000 * a + b) for a in ids for b in ids if a != b}
-        self._stop = threading.Event()
         self._clock = 0.0
-        self._thread = threading.Thread(target=self._run, name="peer-hub", daemon=True)
+        self.loop = UdpLoop()
+        self.loop.add(self.sock, self._on_datagram)
+        self._thread = threading.Thread(target=self.loop.run, args=(self._service,), name="peer-hub", daemon=True)
 
     def start(self) -> None:
         self._thread.start()
 
     def stop(self) -> None:
-        self._stop.set()
+        self.loop.stop()
         self._thread.join(timeout=2)
+        self.loop.close()
         self.sock.close()
 
     def _now(self) -> float:
         return self._clock if self.lockstep else time.monotonic()
 
-    def _run(self) -> None:
-        sel = selectors.DefaultSelector()
-        sel.register(self.sock, selectors.EVENT_READ)
-        while not self._stop.is_set():
-            nxt = min((lk.next_due() for lk in self.links.values()), default=float("inf"))
-            timeout = 0.05 if self.lockstep else max(0.0, min(0.05, nxt - self._now()))
-            if sel.select(timeout):
-                for _ in range(1000):
-                    try:
-                        data = self.sock.recv(65535)
-                    except (BlockingIOError, OSError):
-                        break
-                    if not wire.is_v2(data):
-                        continue
-                    sender = wire.sender(data)[0]
-                    stamp = _stamp_s(data)
-                    if stamp is not None and stamp > self._clock:
-                        self._clock = stamp
-                    for (a, _), lk in self.links.items():
-                        if a == sender:
-                            lk.submit(data, self._now())
-            now = self._now()
-            for (_, b), lk in self.links.items():
-                for d in lk.due(now):
-                    try:
-                        self.sock.sendto(d, self.members[b])
-                    except OSError:
-                        pass
-        sel.close()
+    def _on_datagram(self, data: bytes, _addr: object, _now_wall: float) -> None:
+        if not wire.is_v2(data):
+            return
+        sender = wire.sender(data)[0]
+        stamp = _stamp_s(data)
+        if stamp is not None and stamp > self._clock:
+            self._clock = stamp
+        for (a, _), lk in self.links.items():
+            if a == sender:
+                lk.submit(data, self._now())
+
+    def _service(self, _now_wall: float) -> float:
+        """Forward what is due; wake again when the next datagram is (wall clock), or poll (lockstep)."""
+        now = self._now()
+        for (_, b), lk in self.links.items():
+            for d in lk.due(now):
+                try:
+                    self.sock.sendto(d, self.members[b])
+                except OSError:
+                    pass
+        if self.lockstep:  # simulation time moves only with the next distance: wait for datagrams
+            return math.inf
+        nxt = min((lk.next_due() for lk in self.links.values()), default=math.inf)
+        return time.monotonic() + max(0.0, nxt - now)
 
 
 class VehicleLinkRelay:
@@ -210,50 +208,40 @@ class VehicleLinkRelay:
         self.up = [Impairer(spec, 2 * i) for i in range(n)]  # companion -> vehicle
         self.down = [Impairer(spec, 2 * i + 1) for i in range(n)]  # vehicle -> companion
         self.companion: list[tuple[str, int] | None] = [None] * n
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="vehicle-relay", daemon=True)
+        self.loop = UdpLoop()
+        for i in range(n):
+            self.loop.add(self.front[i], lambda d, addr, now, i=i: self._from_companion(i, d, addr, now))
+            self.loop.add(self.back[i], lambda d, addr, now, i=i: self.down[i].submit(d, now))
+        self._thread = threading.Thread(target=self.loop.run, args=(self._service,), name="vehicle-relay",
+                                        daemon=True)
 
     def start(self) -> None:
         self._thread.start()
 
     def stop(self) -> None:
-        self._stop.set()
+        self.loop.stop()
         self._thread.join(timeout=2)
+        self.loop.close()
         for s in self.front + self.back:
             s.close()
 
-    def _run(self) -> None:
-        sel = selectors.DefaultSelector()
-        for i, s in enumerate(self.front):
-            sel.register(s, selectors.EVENT_READ, ("up", i))
-        for i, s in enumerate(self.back):
-            sel.register(s, selectors.EVENT_READ, ("down", i))
-        while not self._stop.is_set():
-            nxt = min(min(lk.next_due() for lk in self.up + self.down), time.monotonic() + 0.05)
-            for key, _ in sel.select(max(0.0, nxt - time.monotonic())):
-                direction, i = key.data
-                for _ in range(1000):
+    def _from_companion(self, i: int, data: bytes, addr: tuple[str, int], now: float) -> None:
+        self.companion[i] = addr
+        self.up[i].submit(data, now)
+
+    def _service(self, now: float) -> float:
+        """Forward what is due both ways; wake when the next datagram is."""
+        for i in range(len(self.vehicles)):
+            for d in self.up[i].due(now):
+                try:
+                    self.back[i].sendto(d, self.vehicles[i])
+                except OSError:
+                    pass
+            dest = self.companion[i]
+            for d in self.down[i].due(now):
+                if dest is not None:
                     try:
-                        data, addr = key.fileobj.recvfrom(65535)
-                    except (BlockingIOError, OSError):
-                        break
-                    if direction == "up":
-                        self.companion[i] = addr
-                        self.up[i].submit(data, time.monotonic())
-                    else:
-                        self.down[i].submit(data, time.monotonic())
-            now = time.monotonic()
-            for i in range(len(self.vehicles)):
-                for d in self.up[i].due(now):
-                    try:
-                        self.back[i].sendto(d, self.vehicles[i])
+                        self.front[i].sendto(d, dest)
                     except OSError:
                         pass
-                dest = self.companion[i]
-                for d in self.down[i].due(now):
-                    if dest is not None:
-                        try:
-                            self.front[i].sendto(d, dest)
-                        except OSError:
-                            pass
-        sel.close()
+        return min(lk.next_due() for lk in self.up + self.down)

@@ -8,17 +8,15 @@ UDP round trip costs ~30 us this way against ~75-150 us with asyncio (design.md)
 from __future__ import annotations
 
 import json
-import selectors
 import signal
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from companion.link import frame as wire
 from companion.link.keys import SigningClocks
 from companion.link.tlog import TlogWriter
-from companion.link.udp import bind_udp
+from companion.link.udp import UdpLoop, bind_udp
 
 from .world import World
 
@@ -53,13 +51,12 @@ class SitlServer:
                 t.append((host, gcs_port))
             self.fixed_targets.append(t)
         self.peers: list[dict[Any, float]] = [{} for _ in range(n)]
-        self.sel = selectors.DefaultSelector()
+        self.loop = UdpLoop(burst=256)
         for i, s in enumerate(self.socks):
-            self.sel.register(s, selectors.EVENT_READ, i)
+            self.loop.add(s, lambda data, addr, now, i=i: self._receive(i, data, addr, now))
         self.logs = [TlogWriter(log_dir / f"sitl_v{i + 1}.tlog") for i in range(n)] if log_dir else None
         self.signing = SigningClocks([(v.codec.signer, Path(v.cfg.signing_stamp_file)) for v in world.vehicles
                                       if v.codec.signer and v.cfg.signing_stamp_file])
-        self.running = True
         self.send_errors = 0
 
     def describe(self) -> dict:
@@ -76,7 +73,7 @@ class SitlServer:
         }
 
     def stop(self, *_: Any) -> None:
-        self.running = False
+        self.loop.stop()
 
     def _send(self, i: int, data: bytes, addr: Any, now: float) -> None:
         if addr is None:
@@ -94,58 +91,39 @@ class SitlServer:
         if self.logs:
             _log_frames(self.logs[i], data)
 
-    def _receive(self, i: int, now: float) -> None:
-        sock = self.socks[i]
-        for _ in range(256):
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                continue  # ICMP errors surface here on Linux; ignore
-            msgs = self.world.on_datagram(i, data, addr, now)
-            if msgs:
-                peers = self.peers[i]
-                if addr not in peers and len(peers) >= 16:
-                    del peers[min(peers, key=peers.__getitem__)]
-                peers[addr] = now
-                if self.logs:
-                    for m in msgs:
-                        self.logs[i].write(bytes(m.get_msgbuf()))
+    def _receive(self, i: int, data: bytes, addr: Any, now: float) -> None:
+        msgs = self.world.on_datagram(i, data, addr, now)
+        if msgs:
+            peers = self.peers[i]
+            if addr not in peers and len(peers) >= 16:
+                del peers[min(peers, key=peers.__getitem__)]
+            peers[addr] = now  # a valid frame: this address gets the vehicle's telemetry from now on
+            if self.logs:
+                for m in msgs:
+                    self.logs[i].write(bytes(m.get_msgbuf()))
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until `stop()` (or SIGINT/SIGTERM when installed) or `duration_s` of wall time."""
-        t_end = time.monotonic() + duration_s if duration_s else None
         try:
-            while self.running:
-                now = time.monotonic()
-                if t_end and now >= t_end:
-                    break
-                self.signing.tick(now)
-                out, wake = self.world.service(now)
-                for i, data, addr in out:
-                    self._send(i, data, addr, now)
-                if wake <= now:
-                    # poll without blocking, then service again
-                    for key, _ in self.sel.select(0):
-                        self._receive(key.data, time.monotonic())
-                    continue
-                for key, _ in self.sel.select(min(wake - now, 0.05)):
-                    self._receive(key.data, time.monotonic())
+            self.loop.run(self._service, duration_s)
         finally:
             self.close()
 
+    def _service(self, now: float) -> float:
+        self.signing.tick(now)
+        out, wake = self.world.service(now)
+        for i, data, addr in out:
+            self._send(i, data, addr, now)
+        return wake
+
     def close(self) -> None:
+        self.loop.close()
         self.signing.save()
         if self.logs:
             for lg in self.logs:
                 lg.close()
             self.logs = None
         for s in self.socks:
-            try:
-                self.sel.unregister(s)
-            except (KeyError, ValueError):
-                pass
             s.close()
 
 

@@ -1,9 +1,14 @@
-"""The one UDP socket helper both shells (simulator, companion) and the launcher's relays use."""
+"""The UDP side of every shell (simulator, companion, the launcher's relays): the one socket helper and the one
+event loop. I/O."""
 
 from __future__ import annotations
 
 import errno
+import selectors
 import socket
+import time
+from collections.abc import Callable
+from typing import Any
 
 RCVBUF_BYTES = 4 << 20  # datagram bursts are dropped by the kernel with the default buffer (design.md)
 
@@ -26,3 +31,62 @@ def bind_udp(host: str = "127.0.0.1", port: int = 0, what: str = "socket", fd: i
         raise SystemExit(f"error: {what}: cannot bind UDP {host}:{port}: {exc.strerror}") from None
     sock.setblocking(False)
     return sock
+
+
+Handler = Callable[[bytes, Any, float], None]  # (datagram, sender address, now_s)
+
+
+class UdpLoop:
+    """The one event loop of every shell (companion, simulator, peer hub, vehicle-link relay): blocking sockets
+    + selectors, no asyncio (a loopback round trip costs ~30 us this way against 75-150 us, design.md).
+
+    `run(service)` repeats: `service(now_s)` does the shell's due work (feed its sans-IO core, send what it
+    returns) and returns the time it next wants to run; the loop then sleeps in `select` until then (at most
+    `max_sleep_s`, so `stop()` from a signal handler or another thread is seen promptly) and hands every
+    datagram of every readable socket (at most `burst` per socket per pass, lower `priority` first) to that
+    socket's handler. Time is `clock()` (monotonic by default)."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic, max_sleep_s: float = 0.05,
+                 burst: int = 512) -> None:
+        self.clock = clock
+        self.max_sleep_s = max_sleep_s
+        self.burst = burst
+        self.running = True
+        self._sel = selectors.DefaultSelector()
+
+    def add(self, sock: socket.socket, handler: Handler, priority: int = 0) -> None:
+        """Deliver `sock`'s datagrams to `handler`; sockets with a lower `priority` are drained first."""
+        self._sel.register(sock, selectors.EVENT_READ, (priority, handler))
+
+    def stop(self, *_: Any) -> None:
+        """End `run` at its next pass (safe from a signal handler or another thread)."""
+        self.running = False
+
+    def run(self, service: Callable[[float], float], duration_s: float | None = None) -> None:
+        """Serve until `stop()` (or for `duration_s` of loop time)."""
+        t_end = self.clock() + duration_s if duration_s else None
+        while self.running:
+            now = self.clock()
+            if t_end is not None and now >= t_end:
+                break
+            wake = service(now)
+            timeout = max(0.0, min(wake - self.clock(), self.max_sleep_s))
+            ready = self._sel.select(timeout)
+            for key, _ in sorted(ready, key=lambda kv: kv[0].data[0]):
+                self._drain(key.fileobj, key.data[1])  # type: ignore[arg-type]
+
+    def _drain(self, sock: socket.socket, handler: Handler) -> None:
+        for _ in range(self.burst):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue  # ICMP errors (a closed peer port) surface here on Linux: never fatal
+            handler(data, addr, self.clock())
+
+    def close(self) -> None:
+        """Forget the sockets (their owner closes them)."""
+        for key in list(self._sel.get_map().values()):
+            self._sel.unregister(key.fileobj)
+        self._sel.close()
