@@ -19,7 +19,8 @@ from simlink.world import ClockConfig, World
 
 from . import metrics as mx
 from .build import companion_config, vehicle_configs
-from .impair import Impairer, Impairment
+from .impair import Impairment
+from .memnet import MemoryNet
 from .spec import Mission
 
 BATCH_EPOCH_UTC_S = 1_767_225_600.0  # 2026-01-01 UTC: where the synthetic clock of signed batch runs starts
@@ -44,9 +45,26 @@ class Batch:
         self.traces = {v.id: mx.Trace() for v in m.vehicles}
         self.drop_peer = drop_peer  # a companion that falls silent (stops everything) at drop_after_s
         self.drop_after_s = drop_after_s
-        n = len(m.vehicles)
+        self.net = self._network(peer_impairment)
+
+    def _network(self, peer_impairment: Impairment | None) -> MemoryNet:
+        """Every link of the stack as endpoints of one in-memory network: vehicle i <-> companion i, companion
+        i's peer socket <-> every other one (impaired per pair when asked), companion i -> the monitor."""
+        net = MemoryNet()
+        for i, c in enumerate(self.companions):
+            net.attach(("vehicle", i), lambda d, _src, i=i: self.world.on_datagram(i, d, ("companion", i), self.wall))
+            net.attach(("companion", i),
+                       lambda d, _src, i=i, c=c: self._alive(i) and c.on_vehicle_datagram(d, self.wall))
+            net.attach(("peer", i), lambda d, _src, i=i, c=c: self._alive(i) and c.on_peer_datagram(d))
+            net.attach(("monitor", i), lambda d, _src, i=i: self._on_monitor(i, d))
         imp = peer_impairment if peer_impairment is not None and peer_impairment.active else None
-        self.links = {(a, b): Impairer(imp, 1000 * a + b) for a in range(n) for b in range(n) if a != b} if imp else {}
+        if imp:
+            n = len(self.companions)
+            for a in range(n):
+                for b in range(n):
+                    if a != b:
+                        net.impair(("peer", a), ("peer", b), imp, 1000 * a + b)
+        return net
 
     def clock_utc(self) -> float:
         """The synthetic UTC clock of the signing clocks: a fixed epoch plus the synthetic wall clock."""
@@ -72,28 +90,29 @@ class Batch:
             tr.limit_t_s.append(tr.t_s[-1])
             tr.at_limit.append(max(abs(sp.phi_rad), abs(sp.theta_rad)) >= mx.TILT_LIMIT_RAD - 1e-4)
 
-    def _route(self, i: int, out) -> bool:
-        busy = False
+    def _on_monitor(self, i: int, frame: bytes) -> None:
+        """K_r as the stack's monitor log records it: the "kr" frames only (not "rho"), with their own stamp."""
+        if wire.msg_id(frame) != MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            return
+        for msg in self._monitor.parse(frame):
+            if mx._name(msg) == "kr":
+                tr = self.traces[self.m.vehicles[i].id]
+                tr.kr_t_s.append(msg.time_boot_ms / 1000.0)
+                tr.kr.append(float(msg.value))
+
+    def _route(self, i: int, out: list[tuple[str, bytes]]) -> bool:
+        """Send what companion i's core returned over the in-memory links; True if there was anything."""
+        now_sim = self.world.time_s
         for dest, frame in out:
-            busy = True
             if dest == "vehicle":
-                self.world.on_datagram(i, frame, ("companion", i), self.wall)
+                self.net.send(("companion", i), ("vehicle", i), frame, now_sim)
             elif dest == "peers":
-                for j, c in enumerate(self.companions):
-                    if j == i:
-                        continue
-                    if self.links:  # impaired peer link: delays run in simulation time
-                        self.links[(i, j)].submit(frame, self.world.time_s)
-                    elif self._alive(j):
-                        c.on_peer_datagram(frame)
-            elif dest == "monitor" and wire.msg_id(frame) == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-                # K_r as the stack's monitor log records it: the "kr" frames only (not "rho"), their own stamp
-                for msg in self._monitor.parse(frame):
-                    if mx._name(msg) == "kr":
-                        tr = self.traces[self.m.vehicles[i].id]
-                        tr.kr_t_s.append(msg.time_boot_ms / 1000.0)
-                        tr.kr.append(float(msg.value))
-        return busy
+                for j in range(len(self.companions)):
+                    if j != i:
+                        self.net.send(("peer", i), ("peer", j), frame, now_sim)
+            else:
+                self.net.send(("companion", i), ("monitor", i), frame, now_sim)
+        return bool(out)
 
     def run(self) -> dict:
         m = self.m
@@ -104,15 +123,11 @@ class Batch:
         while self.world.time_s < t_end:
             out, wake = self.world.service(self.wall)
             for i, data, _ in out:
-                if self._alive(i):
-                    self.companions[i].on_vehicle_datagram(data, self.wall)
+                self.net.send(("vehicle", i), ("companion", i), data, self.world.time_s)
             if any(wire.is_v2(data) for _, data, _ in out):
                 self._record()
             busy = False
-            for (_, j), lk in self.links.items():
-                for frame in lk.due(self.world.time_s):
-                    if self._alive(j):
-                        self.companions[j].on_peer_datagram(frame)
+            self.net.deliver_due(self.world.time_s)
             for _ in range(3):  # distances out, then the control ticks that waited for them
                 for i in range(n):
                     if self._alive(i):
