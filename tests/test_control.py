@@ -12,6 +12,7 @@ from companion.autopilot import Companion, CompanionConfig
 from companion.link.codec import Codec
 from companion.peers import PeerTable, encode_distance
 from companion.translation import TranslationGains, VehicleModel, control
+from mission.memnet import MemoryNet
 
 G = rv.UnicycleGains()
 
@@ -194,22 +195,27 @@ def _pair(**cfg):
 
 
 def _exchange(v, c, wall, ticks=1, peer_rho=None):
-    """Lockstep in memory: telemetry -> companion -> setpoint/commands -> vehicle -> one period."""
+    """Lockstep in memory, over the same in-memory network batch uses: telemetry -> companion -> setpoint and
+    commands -> vehicle -> one period. `peer_rho`: a peer 2 that publishes that distance at every tick."""
     sent = []
     peer = Codec(2, 191)
+    net = MemoryNet()
+    net.attach("companion", lambda d, _src: c.on_vehicle_datagram(d, wall[0]))
+    net.attach("vehicle", lambda d, _src: v.receive(d, ("c", 1), v.time_s))
+    net.attach("peers", lambda d, _src: c.on_peer_datagram(d))
     for _ in range(ticks):
         data = b"".join(v.telemetry_frames())
         if wall[0] % 1.0 < 0.02:
             data = b"".join(v.heartbeat_frames()) + data
-        c.on_vehicle_datagram(data, wall[0])
+        net.send("vehicle", "companion", data, v.time_s)
         if peer_rho is not None:
-            c.on_peer_datagram(encode_distance(peer, v.time_boot_ms, peer_rho))
+            net.send("peer 2", "peers", encode_distance(peer, v.time_boot_ms, peer_rho), v.time_s)
         for dest, frame in c.poll(wall[0]):
             sent.append((dest, frame))
             if dest == "vehicle":
-                v.receive(frame, ("c", 1), v.time_s)
+                net.send("companion", "vehicle", frame, v.time_s)
         for frame, _ in v.take_outbox():
-            c.on_vehicle_datagram(frame, wall[0])
+            net.send("vehicle", "companion", frame, v.time_s)
         v.advance(0.02)
         wall[0] += 0.02
     return sent
