@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from companion.frames import wrap_pi
 
-from .dynamics import Model, State, _rk4
+from .dynamics import Model, State, Z, _rk4, euler_rad, euler_rates_radps
 
 
 @dataclass(frozen=True)
@@ -35,11 +35,12 @@ def attitude_control(
 ) -> tuple[float, float, float]:
     """U2, U3, U4 of eqs 25-27 for desired angles (paper frame), desired rates and accelerations zero."""
     k1, k2 = gains.k1, gains.k2
-    p, q, r = s[1], s[3], s[5]
+    phi, theta, psi = euler_rad(s)
+    p, q, r = euler_rates_radps(s)
     om = model.omega_r
-    u2 = (-model.a1 * q * r + model.a2 * q * om - k1 * (s[0] - phi_d) - k2 * p) / model.b1
-    u3 = (-model.a3 * p * r - model.a4 * p * om - k1 * (s[2] - theta_d) - k2 * q) / model.b2
-    u4 = (-model.a5 * p * q - k1 * wrap_pi(s[4] - psi_d) - k2 * r) / model.b3
+    u2 = (-model.a1 * q * r + model.a2 * q * om - k1 * (phi - phi_d) - k2 * p) / model.b1
+    u3 = (-model.a3 * p * r - model.a4 * p * om - k1 * (theta - theta_d) - k2 * q) / model.b2
+    u4 = (-model.a5 * p * q - k1 * wrap_pi(psi - psi_d) - k2 * r) / model.b3
     return u2, u3, u4
 
 
@@ -65,6 +66,7 @@ def fly_attitude(
     u1_, u2, u3, u4 = inputs
     bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1_ * inv_m
     rk4 = _rk4
+    iz = Z
     end = tick + steps
     while tick < end:
         if tick * dt - last_setpoint_s > loss_timeout_s:
@@ -79,6 +81,6 @@ def fly_attitude(
             bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1 * inv_m
         s = rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt)
         tick += 1
-        if s[6] <= 0.0:
+        if s[iz] <= 0.0:
             return s, (u1_, u2, u3, u4), tick, True
     return s, (u1_, u2, u3, u4), tick, False

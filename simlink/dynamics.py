@@ -15,6 +15,45 @@ from dataclasses import dataclass, field
 
 State = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
 
+# The state's layout is known here only; other modules use these names or the accessors below.
+PHI, P, THETA, Q, PSI, R, Z, VZ, X, VX, Y, VY = range(12)
+
+
+def at_rest(pos_nwu_m: tuple[float, float, float], yaw_rad: float) -> State:
+    """The state of a vehicle at rest, level, at `pos_nwu_m` with heading `yaw_rad` (paper frame)."""
+    x, y, z = pos_nwu_m
+    return (0.0, 0.0, 0.0, 0.0, yaw_rad, 0.0, z, 0.0, x, 0.0, y, 0.0)
+
+
+def on_ground(s: State) -> State:
+    """`s` put on the ground: level, at rest, z = 0; horizontal position and heading kept."""
+    return (0.0, 0.0, 0.0, 0.0, s[PSI], 0.0, 0.0, 0.0, s[X], 0.0, s[Y], 0.0)
+
+
+def altitude_m(s: State) -> float:
+    """Height z above the ground (up positive)."""
+    return s[Z]
+
+
+def position_m(s: State) -> tuple[float, float, float]:
+    """(x, y, z) in the paper frame (north, west, up)."""
+    return s[X], s[Y], s[Z]
+
+
+def velocity_mps(s: State) -> tuple[float, float, float]:
+    """(x', y', z') in the paper frame."""
+    return s[VX], s[VY], s[VZ]
+
+
+def euler_rad(s: State) -> tuple[float, float, float]:
+    """(phi, theta, psi), ZYX Euler angles in the paper frame."""
+    return s[PHI], s[THETA], s[PSI]
+
+
+def euler_rates_radps(s: State) -> tuple[float, float, float]:
+    """(phi', theta', psi')."""
+    return s[P], s[Q], s[R]
+
 
 @dataclass(frozen=True)
 class Airframe:
