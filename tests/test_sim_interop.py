@@ -157,6 +157,91 @@ def test_mavsdk_udpout_to_the_vehicle_port(sitl: Callable[..., SitlProcess]) -> 
     asyncio.run(asyncio.wait_for(mavsdk_discover_udpout(sim.ports[0]), timeout=30.0))
 
 
+def _stamps_by_kind(sock: socket.socket, seconds: float) -> dict[str, list[int]]:
+    """For `seconds` of wall time: the time_boot_ms (simulation time) of every stamped message vehicle 1 sends to
+    the listener `sock`, by message type."""
+    codec = Codec(255, 0)
+    out: dict[str, list[int]] = {}
+    deadline = time.monotonic() + seconds
+    sock.settimeout(0.05)
+    while time.monotonic() < deadline:
+        try:
+            data, _ = sock.recvfrom(65535)
+        except TimeoutError:
+            continue
+        for m in codec.parse(data):
+            if m.get_srcSystem() == 1 and hasattr(m, "time_boot_ms"):
+                out.setdefault(m.get_type(), []).append(m.time_boot_ms)
+    return out
+
+
+def _rate_hz(stamps_ms: list[int]) -> tuple[float, int]:
+    """(messages per second of simulation time, smallest gap in ms) of a stream's time_boot_ms stamps."""
+    gaps = [b - a for a, b in zip(stamps_ms, stamps_ms[1:], strict=False)]
+    return 1000.0 * len(gaps) / (stamps_ms[-1] - stamps_ms[0]), min(gaps)
+
+
+async def mavsdk_set_rates(port: int, listener: socket.socket, report: dict[str, Any]) -> None:
+    """MAVSDK sets position and position_velocity_ned to 5 Hz; the listener on the GCS port sees the streams
+    before and after, judged by their simulation-time stamps."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK did not discover the vehicle"
+        tel = TelemetryAsync(system)
+        await until(tel.position_velocity_ned, lambda p: True, 5.0, "position_velocity_ned")
+        report["before"] = await asyncio.to_thread(_stamps_by_kind, listener, 1.0)
+        await tel.set_rate_position_velocity_ned(5.0)  # raises unless the vehicle ACKs ACCEPTED
+        await tel.set_rate_position(5.0)
+        report["after"] = await asyncio.to_thread(_stamps_by_kind, listener, 3.0)
+        pv = await until(tel.position_velocity_ned, lambda p: True, 2.0, "position_velocity_ned at 5 Hz")
+        report["down_m"] = pv.position.down_m
+
+
+def test_mavsdk_set_rate_changes_the_stream_rates(sitl: Callable[..., SitlProcess]) -> None:
+    """MAVSDK `set_rate_position_velocity_ned(5)` / `set_rate_position(5)` (SET_MESSAGE_INTERVAL of
+    LOCAL_POSITION_NED / GLOBAL_POSITION_INT, 200000 us) give 5 Hz streams in simulation time, from 50 Hz;
+    ATTITUDE keeps 50 Hz. Rates are judged by the messages' time_boot_ms, not by when they arrived."""
+    need_mavsdk()
+    from mavsdk.asyncio.exceptions import MavsdkConnectionError
+
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    report: dict[str, Any] = {}
+    try:
+        for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
+            port = free_udp_port()
+            sim = sitl("--clock", "realtime", "--base-port", str(port), "--gcs-port", str(listener.getsockname()[1]))
+            try:
+                asyncio.run(asyncio.wait_for(mavsdk_set_rates(port, listener, report), timeout=60.0))
+                break
+            except MavsdkConnectionError as exc:
+                if "BIND_ERROR" not in str(exc):
+                    raise
+                sim.proc.terminate()
+        else:
+            raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+    finally:
+        listener.close()
+    before, after = report["before"], report["after"]
+    rates = {when: {k: _rate_hz(report[when][k]) for k in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE")}
+             for when in ("before", "after")}
+    print(f"MAVSDK set_rate: {rates}")
+    assert len(before["LOCAL_POSITION_NED"]) > 20 and len(after["LOCAL_POSITION_NED"]) >= 10
+    for kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+        hz, min_gap = rates["before"][kind]
+        assert 45.0 <= hz <= 50.5 and min_gap == 20, (kind, rates["before"])
+        hz, min_gap = rates["after"][kind]
+        assert 4.5 <= hz <= 5.05 and min_gap == 200, (kind, rates["after"])  # a lost datagram only lowers it
+    hz, min_gap = rates["after"]["ATTITUDE"]
+    assert 45.0 <= hz <= 50.5 and min_gap == 20
+    assert report["down_m"] == pytest.approx(0.0, abs=1e-3)
+
+
 # ---------------------------------------------------------------------------------- MAVProxy
 def mavproxy_exe() -> Path:
     """The mavproxy.py script of this interpreter's environment."""

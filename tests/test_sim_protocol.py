@@ -481,3 +481,305 @@ def test_mode_land_via_do_set_mode(gcs: Gcs) -> None:
     assert v.mode == MODE_LAND and heartbeat(v, gcs).custom_mode == LAND_WORD
     assert ack(v, gcs, gcs.command(SET_MODE, 129, 9, 0)).result == UNSUPPORTED
     assert v.mode == MODE_LAND
+
+
+# ------------------------------------------------------------------ message intervals and requests
+SET_INTERVAL = mav.MAV_CMD_SET_MESSAGE_INTERVAL
+GET_INTERVAL = mav.MAV_CMD_GET_MESSAGE_INTERVAL
+REQUEST = mav.MAV_CMD_REQUEST_MESSAGE
+LPN = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ESS = mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+DEFAULT_SAMPLE = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "ATTITUDE_TARGET", "LOCAL_POSITION_NED"]
+
+
+def sample_kinds(v: VehicleCore, gcs: Gcs) -> list[str]:
+    """The message types of one telemetry sample, in order."""
+    return [m.get_type() for f in v.telemetry_frames() for m in gcs.parse(f)]
+
+
+def ticks_with(v: VehicleCore, gcs: Gcs, kind: str, ticks: int) -> list[int]:
+    """Over `ticks` 50 Hz control periods (advance, then sample, as the World does): the ticks whose sample holds
+    `kind`."""
+    out = []
+    for k in range(ticks):
+        v.advance(0.02)
+        if kind in sample_kinds(v, gcs):
+            out.append(k)
+    return out
+
+
+def test_default_telemetry_sample_is_unchanged(gcs: Gcs) -> None:
+    """Without any interval set: the five streamed messages in every sample, in this order, LOCAL_POSITION_NED
+    last; ATTITUDE_TARGET only once a setpoint arrived; EXTENDED_SYS_STATE joins when the landed state changes
+    (and in the first sample, which reports it for the first time)."""
+    v = VehicleCore(VehicleConfig())
+    first = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED"]
+    assert sample_kinds(v, gcs) == first
+    assert sample_kinds(v, gcs) == [k for k in DEFAULT_SAMPLE if k != "ATTITUDE_TARGET"]
+    send(v, gcs.setpoint(thrust=0.6))
+    ack(v, gcs, gcs.command(ARM, 1, 0))
+    ack(v, gcs, gcs.command(SET_MODE, 129, 6, 0))
+    assert sample_kinds(v, gcs) == DEFAULT_SAMPLE
+    for _ in range(10):  # lift-off: the landed state changes once
+        send(v, gcs.setpoint(thrust=0.6, time_ms=v.time_boot_ms))
+        v.advance(0.02)
+        kinds = sample_kinds(v, gcs)
+        if "EXTENDED_SYS_STATE" in kinds:
+            assert kinds == DEFAULT_SAMPLE[:4] + ["EXTENDED_SYS_STATE", "LOCAL_POSITION_NED"]
+            break
+    else:
+        raise AssertionError("no EXTENDED_SYS_STATE when the vehicle lifted off")
+    assert sample_kinds(v, gcs) == DEFAULT_SAMPLE
+
+
+def test_set_message_interval_paces_local_position_in_simulation_time(gcs: Gcs) -> None:
+    """LOCAL_POSITION_NED at 200000 us appears in every 10th 50 Hz sample (the others keep every sample);
+    -1 stops it; 0 restores every sample. Each change is ACCEPTED."""
+    v = VehicleCore(VehicleConfig())
+    assert ack(v, gcs, gcs.command(SET_INTERVAL, LPN, 200000)).result == ACCEPTED
+    ticks = ticks_with(v, gcs, "LOCAL_POSITION_NED", 100)
+    assert ticks == list(range(0, 100, 10)), ticks
+    assert ticks_with(v, gcs, "ATTITUDE", 20) == list(range(20))
+    assert sample_kinds(v, gcs)[-1] == "GLOBAL_POSITION_INT"  # LOCAL_POSITION_NED was not due at this sample
+    assert ack(v, gcs, gcs.command(SET_INTERVAL, LPN, -1)).result == ACCEPTED
+    assert ticks_with(v, gcs, "LOCAL_POSITION_NED", 100) == []
+    assert ack(v, gcs, gcs.command(SET_INTERVAL, LPN, 0)).result == ACCEPTED
+    assert ticks_with(v, gcs, "LOCAL_POSITION_NED", 20) == list(range(20))
+    assert sample_kinds(v, gcs) == [k for k in DEFAULT_SAMPLE if k != "ATTITUDE_TARGET"]
+
+
+def test_message_interval_keeps_its_grid_at_any_ratio(gcs: Gcs) -> None:
+    """An interval that is not a multiple of the sample period is met on average (30 ms at 20 ms samples:
+    100 in 3 s, never two in a row closer than one sample); faster than the samples means every sample."""
+    v = VehicleCore(VehicleConfig())
+    ack(v, gcs, gcs.command(SET_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 30000))
+    ticks = ticks_with(v, gcs, "ATTITUDE", 150)
+    assert len(ticks) == 100 and set(b - a for a, b in zip(ticks, ticks[1:], strict=False)) == {1, 2}
+    ack(v, gcs, gcs.command(SET_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 1000))
+    assert ticks_with(v, gcs, "ATTITUDE", 10) == list(range(10))
+
+
+def test_message_intervals_are_per_vehicle(gcs: Gcs) -> None:
+    """An interval set on system 1 changes nothing on system 2 of the same world."""
+    w = World([VehicleCore(VehicleConfig(instance=i)) for i in range(2)], ClockConfig(mode="realtime"))
+    w.on_datagram(0, gcs.command(SET_INTERVAL, LPN, -1, target=1), "gcs", 0.0)
+    assert [m.result for d, _ in w.vehicles[0].take_outbox() for m in gcs.parse(d)] == [ACCEPTED]
+    wall, counts = 0.0, {1: 0, 2: 0}
+    while wall < 1.0:
+        out, wake = w.service(wall)
+        for _, data, _ in out:
+            for m in gcs.parse(data):
+                if m.get_type() == "LOCAL_POSITION_NED":
+                    counts[m.get_srcSystem()] += 1
+        wall = max(wake, wall + 0.001)
+    assert counts[1] == 0 and counts[2] >= 45, counts
+
+
+def test_message_interval_runs_on_simulation_time_not_on_calls(gcs: Gcs) -> None:
+    """While lockstep time is frozen at 0 (waiting for companions), the World keeps sampling by wall time: the
+    default streams come every sample, an interval message once (its next one is due in simulation time)."""
+    v = VehicleCore(VehicleConfig())
+    w = World([v], ClockConfig(mode="lockstep", expect=1))
+    w.on_datagram(0, gcs.command(SET_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 100000), "gcs", 0.0)
+    kinds = []
+    for k in range(50):
+        out, _ = w.service(0.02 * k + 1e-6)
+        kinds += [m.get_type() for _, data, _ in out for m in gcs.parse(data)]
+    assert w.time_s == 0.0
+    assert kinds.count("LOCAL_POSITION_NED") >= 30 and kinds.count("ATTITUDE") == 1
+
+
+def test_interval_streams_a_requested_message_and_moves_a_heartbeat_one(gcs: Gcs) -> None:
+    """HOME_POSITION (by default only on request) at 1 s streams in every 50th sample, before LOCAL_POSITION_NED;
+    EXTENDED_SYS_STATE at 1 s (what MAVSDK asks for) leaves the wall-clock heartbeat group for simulation time;
+    -1 silences it entirely, even on a landed-state change; 0 puts it back with the heartbeat."""
+    v = VehicleCore(VehicleConfig())
+    ack(v, gcs, gcs.command(SET_INTERVAL, mav.MAVLINK_MSG_ID_HOME_POSITION, 1e6))
+    assert ticks_with(v, gcs, "HOME_POSITION", 120) == [0, 50, 100]  # t = 0.02, 1.02, 2.02 s; now 2.40 s
+    v.advance(0.62)
+    kinds = sample_kinds(v, gcs)
+    assert kinds[-2:] == ["HOME_POSITION", "LOCAL_POSITION_NED"], kinds
+
+    def group() -> list[str]:
+        return [m.get_type() for f in v.heartbeat_frames() for m in gcs.parse(f)]
+
+    assert group() == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"]
+    ack(v, gcs, gcs.command(SET_INTERVAL, ESS, 1e6))
+    assert group() == ["HEARTBEAT", "SYS_STATUS"]
+    assert ticks_with(v, gcs, "EXTENDED_SYS_STATE", 100) == [0, 50]
+    ack(v, gcs, gcs.command(SET_INTERVAL, ESS, -1))
+    v.landed = False  # a landed-state change: no frame for it either
+    assert group() == ["HEARTBEAT", "SYS_STATUS"] and ticks_with(v, gcs, "EXTENDED_SYS_STATE", 60) == []
+    ack(v, gcs, gcs.command(SET_INTERVAL, ESS, 0))
+    assert group() == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"]
+
+
+def test_set_message_interval_refusals(gcs: Gcs) -> None:
+    """NaN or negative (other than -1) intervals and HEARTBEAT (the link's liveness, the shell's wall clock) are
+    DENIED; a message the vehicle cannot send is UNSUPPORTED; nothing changes."""
+    v = VehicleCore(VehicleConfig())
+    for params, result in (((LPN, math.nan), mav.MAV_RESULT_DENIED), ((math.nan, 1e5), mav.MAV_RESULT_DENIED),
+                           ((LPN, -5), mav.MAV_RESULT_DENIED), ((0, 2e6), mav.MAV_RESULT_DENIED),
+                           ((9999, 1e5), UNSUPPORTED)):
+        assert ack(v, gcs, gcs.command(SET_INTERVAL, *params)).result == result, params
+    assert ticks_with(v, gcs, "LOCAL_POSITION_NED", 5) == list(range(5))
+
+
+def test_get_message_interval_reports_the_schedule(gcs: Gcs) -> None:
+    """MESSAGE_INTERVAL answers GET_MESSAGE_INTERVAL: the sample period by default, what was set, -1 for a
+    disabled or request-only message, 1 s for the heartbeat group; UNSUPPORTED for an unknown message."""
+    v = VehicleCore(VehicleConfig())
+
+    def interval(msg_id: int) -> int:
+        send(v, gcs.command(GET_INTERVAL, msg_id))
+        msgs = out_msgs(v, gcs)
+        assert [m.get_type() for m in msgs] == ["MESSAGE_INTERVAL", "COMMAND_ACK"] and msgs[1].result == ACCEPTED
+        assert msgs[0].message_id == msg_id
+        return msgs[0].interval_us
+
+    assert interval(LPN) == 20000
+    assert interval(mav.MAVLINK_MSG_ID_HOME_POSITION) == -1
+    assert interval(ESS) == 1000000
+    ack(v, gcs, gcs.command(SET_INTERVAL, LPN, 200000))
+    assert interval(LPN) == 200000
+    ack(v, gcs, gcs.command(SET_INTERVAL, LPN, -1))
+    assert interval(LPN) == -1
+    assert ack(v, gcs, gcs.command(GET_INTERVAL, 9999)).result == UNSUPPORTED
+
+
+def test_request_message_sends_exactly_one_reply_to_the_requester(gcs: Gcs) -> None:
+    """REQUEST_MESSAGE: AUTOPILOT_VERSION and HOME_POSITION once each, to the requester's address, before the
+    ACCEPTED ACK; a streamed message once now even when its stream is off; an unknown id UNSUPPORTED and no
+    reply; ATTITUDE_TARGET before any setpoint FAILED (nothing to report yet)."""
+    v = VehicleCore(VehicleConfig())
+    me = ("127.0.0.1", 6001)
+    for msg_id, kind in ((mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION"),
+                         (mav.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION")):
+        send(v, gcs.command(REQUEST, msg_id), me)
+        out = v.take_outbox()
+        assert [addr for _, addr in out] == [me, me]
+        msgs = [m for data, _ in out for m in gcs.parse(data)]
+        assert [m.get_type() for m in msgs] == [kind, "COMMAND_ACK"]
+        assert (msgs[1].command, msgs[1].result) == (REQUEST, ACCEPTED)
+        assert v.telemetry_frames() and out_msgs(v, gcs) == []  # nothing more queued: it is not a stream
+    ack(v, gcs, gcs.command(SET_INTERVAL, LPN, -1))
+    send(v, gcs.command(REQUEST, LPN))
+    assert [m.get_type() for m in out_msgs(v, gcs)] == ["LOCAL_POSITION_NED", "COMMAND_ACK"]
+    assert ack(v, gcs, gcs.command(REQUEST, 9999)).result == UNSUPPORTED
+    assert ack(v, gcs, gcs.command(REQUEST, mav.MAVLINK_MSG_ID_ATTITUDE_TARGET)).result == mav.MAV_RESULT_FAILED
+    assert ack(v, gcs, gcs.command(REQUEST, math.nan)).result == mav.MAV_RESULT_DENIED
+
+
+def test_every_message_frames_the_same_through_simlink_wire_and_pymavlink(gcs: Gcs) -> None:
+    """One encoder per message: its wire-order fields framed by simlink.wire are pymavlink's bytes, and the
+    message rebuilt from them for signed links decodes to the same fields."""
+    from simlink import telemetry
+    from simlink.telemetry import MESSAGES, PACKERS, ned_of
+
+    v = VehicleCore(VehicleConfig(spawn_pos_nwu_m=(3.0, -4.0, 2.0)))
+    fly_offboard(v, gcs, thrust=0.55, seconds=0.2)
+    k = ned_of(v.state, v.time_s)
+    for msg_id, m in MESSAGES.items():
+        fields = m.encode(v, k)
+        assert fields is not None
+        mav_ = v.codec.mav
+        seq = mav_.seq
+        fast = PACKERS[msg_id].frame(mav_, *fields)
+        mav_.seq = seq
+        ref = v.codec.pack(m.message(fields))
+        assert fast == ref, m.cls.msgname
+    assert telemetry.SAMPLE_ORDER[-1] is telemetry.LOCAL_POSITION_NED
+
+
+def test_telemetry_values_follow_companion_frames(gcs: Gcs) -> None:
+    """ATTITUDE and LOCAL_POSITION_NED carry the state through companion.frames (NWU -> NED), stamped with the
+    simulation time: the inlined conversion of the sample is the frames module's."""
+    from companion.frames import euler_nwu_to_ned, nwu_to_ned
+
+    v = VehicleCore(VehicleConfig(spawn_pos_nwu_m=(3.0, -4.0, 2.0), spawn_yaw_rad=0.4))
+    fly_offboard(v, gcs, thrust=0.58, seconds=0.3)
+    send(v, gcs.setpoint(roll=0.1, pitch=-0.2, yaw=0.3, thrust=0.6, time_ms=v.time_boot_ms))
+    v.advance(0.1)
+    msgs = {m.get_type(): m for f in v.telemetry_frames() for m in gcs.parse(f)}
+    phi, p, th, q, psi, r, z, vz, x, vx, y, vy = v.state
+    att, lp = msgs["ATTITUDE"], msgs["LOCAL_POSITION_NED"]
+    assert (att.roll, att.pitch, att.yaw) == pytest.approx(euler_nwu_to_ned(phi, th, psi), abs=1e-6)
+    assert (att.rollspeed, att.pitchspeed, att.yawspeed) == pytest.approx(nwu_to_ned(p, q, r), abs=1e-6)
+    assert (lp.x, lp.y, lp.z) == pytest.approx(nwu_to_ned(x, y, z), abs=1e-5)
+    assert (lp.vx, lp.vy, lp.vz) == pytest.approx(nwu_to_ned(vx, vy, vz), abs=1e-5)
+    assert att.time_boot_ms == lp.time_boot_ms == v.time_boot_ms == 400
+
+
+def test_announcing_heartbeat_shows_the_new_state(gcs: Gcs) -> None:
+    """The HEARTBEAT queued with a state change's STATUSTEXT (ahead of the ACK) already shows the change; both
+    announcements of the offboard-loss failsafe show HOLD with system_status CRITICAL."""
+    v = VehicleCore(VehicleConfig())
+    send(v, gcs.setpoint(thrust=0.6))
+    ack(v, gcs, gcs.command(ARM, 1, 0))
+    send(v, gcs.command(SET_MODE, 129, 6, 0))
+    msgs = out_msgs(v, gcs)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "STATUSTEXT", "COMMAND_ACK"]
+    assert msgs[0].custom_mode == OFFBOARD_WORD and msgs[1].text == "mode OFFBOARD"
+    fly_offboard(v, gcs, thrust=0.6, seconds=0.4)
+    out_msgs(v, gcs)
+    v.advance(1.1)
+    msgs = out_msgs(v, gcs)
+    beats = [m for m in msgs if m.get_type() == "HEARTBEAT"]
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert texts == ["mode HOLD", "failsafe: offboard setpoints lost"]
+    assert [(b.custom_mode, b.system_status) for b in beats] == [(HOLD_WORD, mav.MAV_STATE_CRITICAL)] * 2
+
+
+# ------------------------------------------------------------------ the rooms behind the facade
+def test_commander_is_a_pure_state_machine() -> None:
+    """The commander alone, time passed in: OFFBOARD needs a fresh setpoint, arming and entering HOLD are reported
+    as transitions, loss of setpoints fails safe to HOLD, LAND after the hold time, disarm a second after landing."""
+    from simlink.commander import FAILSAFE_TEXT, Commander
+
+    c = Commander(offboard_loss_timeout_s=1.0, failsafe_hold_s=2.0)
+    assert c.command(SET_MODE, (129, 6, 0, math.nan), 5.0, -math.inf, True) == TEMP_REJECTED
+    assert c.command(ARM, (1, 0, math.nan, math.nan), 5.0, -math.inf, True) == ACCEPTED
+    assert c.command(SET_MODE, (129, 6, 0, math.nan), 5.0, 4.5, True) == ACCEPTED
+    assert [(t.text, t.armed, t.hold) for t in c.take_transitions()] == [("armed", True, False),
+                                                                         ("mode OFFBOARD", False, False)]
+    assert c.command(31999, (0, 0, 0, 0), 5.0, 4.5, True) is None  # not a commander command
+    c.supervise(6.0, 5.0, landed=False, landed_since_s=0.0)
+    assert c.mode == MODE_OFFBOARD and c.take_transitions() == []
+    c.supervise(6.01, 5.0, landed=False, landed_since_s=0.0)
+    assert c.mode == MODE_HOLD and c.failsafe and c.system_status == mav.MAV_STATE_CRITICAL
+    assert [(t.t_s, t.text, t.hold) for t in c.take_transitions()] == [(6.01, "mode HOLD", True),
+                                                                       (6.01, FAILSAFE_TEXT, False)]
+    c.supervise(8.01, 5.0, landed=False, landed_since_s=0.0)
+    assert c.mode == MODE_LAND
+    c.supervise(9.0, 5.0, landed=True, landed_since_s=8.5)
+    assert c.armed
+    c.supervise(9.5, 5.0, landed=True, landed_since_s=8.5)
+    assert not c.armed and c.mode == MODE_HOLD and not c.failsafe
+    assert [t.text for t in c.take_transitions()] == ["mode LAND", "disarmed"]
+
+
+def test_hold_and_land_are_the_translation_controller_with_the_vehicle_gains() -> None:
+    """HOLD/LAND are companion.translation.control with HOLD_GAINS/LAND_GAINS: the same law as the vehicle's former
+    bare gains (brake 1.5 1/s; altitude 2, 3; land speed error 2), to rounding, wherever the thrust is not zero."""
+    from simlink.holdland import HoldLand
+
+    af = VehicleConfig().airframe
+    ctl = HoldLand.for_airframe(af, math.radians(20.0), 0.7, target_altitude_m=5.0)
+    rng = random.Random(3)
+    for _ in range(300):
+        s = (rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-3, 3), 0.0,
+             rng.uniform(3.0, 7.0), rng.uniform(-1.0, 1.0), 1.0, rng.uniform(-2, 2), 2.0, rng.uniform(-2, 2))
+        phi, _, th, _, psi, _, z, vz, _, vx, _, vy = s
+        for mode, cmd in (("hold", ctl.hold(s)), ("land", ctl.land(s))):
+            az = -2.0 * (vz + 0.7) if mode == "land" else -2.0 * (z - 5.0) - 3.0 * vz
+            u1 = min(af.max_thrust_n, max(0.0, af.mass_kg * (af.g_mps2 + az) / max(0.5, math.cos(phi) * math.cos(th))))
+            if u1 == 0.0:
+                continue  # zero thrust: the translation controller levels, the former code tilted to the limit
+            ux, uy = -1.5 * vx / (u1 / af.mass_kg), -1.5 * vy / (u1 / af.mass_kg)
+            phi_d = math.asin(max(-1.0, min(1.0, ux * math.sin(psi) - uy * math.cos(psi))))
+            th_d = math.asin(max(-1.0, min(1.0, (ux * math.cos(psi) + uy * math.sin(psi)) / math.cos(phi_d))))
+            lim = math.radians(20.0)
+            assert cmd.thrust_norm * af.max_thrust_n == pytest.approx(u1, rel=1e-12, abs=1e-12)
+            assert cmd.phi_rad == pytest.approx(max(-lim, min(lim, phi_d)), abs=1e-12)
+            assert cmd.theta_rad == pytest.approx(max(-lim, min(lim, th_d)), abs=1e-12)
+            assert cmd.psi_rad == psi
