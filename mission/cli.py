@@ -6,7 +6,9 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 
 def _positive(kind: type):
@@ -29,78 +31,148 @@ def _spawn(text: str) -> tuple[float, float, float]:
     return x, y, z
 
 
+SITL_DEFAULTS = {"vehicles": 1, "clock": "realtime", "speedup": 1.0, "base_port": 14540, "local_port": 14580,
+                 "gcs_port": 14550, "telemetry_rate": 50.0, "lockstep_timeout": 2.0}
+
+
 def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sitl", help="run N simulated PX4-like vehicles over MAVLink/UDP")
-    p.add_argument("--vehicles", type=_positive(int), default=1, help="number of vehicles (system ids 1..N)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="realtime")
-    p.add_argument("--speedup", type=_positive(float), default=1.0, help="simulated seconds per wall second")
-    p.add_argument("--base-port", type=int, default=14540,
-                   help="vehicle i sends to companion port base+i (PX4 SITL style); 0 disables")
-    p.add_argument("--local-port", type=int, default=None,
-                   help="vehicle i binds local port local+i; 0 = ephemeral ports (see --ports-file)")
-    p.add_argument("--gcs-port", type=int, default=14550, help="ground-station output port; 0 disables")
-    p.add_argument("--telemetry-rate", type=_positive(float), default=50.0, help="telemetry rate [Hz]")
+    """`rendezvous sitl`: every flag defaults to None, so an explicitly given one is known (it wins over a mission)."""
+    p = sub.add_parser("sitl", help="run N simulated PX4-like vehicles over MAVLink/UDP",
+                       description="Without --mission the defaults apply; with one, its values do, and every flag "
+                                   "given explicitly wins (a contradiction of the mission is an error).")
+    d = SITL_DEFAULTS
+    p.add_argument("--vehicles", type=_positive(int),
+                   help=f"number of vehicles, system ids 1..N (default {d['vehicles']}; with --mission: its count, "
+                        "which this must equal)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help=f"(default {d['clock']}; or the mission's)")
+    p.add_argument("--speedup", type=_positive(float),
+                   help=f"simulated seconds per wall second (default {d['speedup']}; or the mission's)")
+    p.add_argument("--base-port", type=int,
+                   help=f"vehicle i sends to companion port base+i, PX4 SITL style; 0 disables (default "
+                        f"{d['base_port']}; with --mission: none)")
+    p.add_argument("--local-port", type=int,
+                   help=f"vehicle i binds local port local+i; 0 = ephemeral ports, see --ports-file (default "
+                        f"{d['local_port']}; with --mission: its [ports] vehicle_base)")
+    p.add_argument("--gcs-port", type=int,
+                   help=f"ground-station output port; 0 disables (default {d['gcs_port']}; with --mission: none)")
+    p.add_argument("--telemetry-rate", type=_positive(float),
+                   help=f"telemetry and control rate [Hz] (default {d['telemetry_rate']}; or the mission's "
+                        "[rates] control_hz)")
     p.add_argument("--spawn", type=_spawn, action="append", default=[],
-                   help="spawn position x,y,z [m] (paper frame: north, west, up), once per vehicle")
+                   help="spawn position x,y,z [m] (paper frame: north, west, up), once per vehicle "
+                        "(default: 2 m apart on y; or the mission's starts)")
     p.add_argument("--expect", type=int, default=0,
                    help="lockstep: keep time at 0 until this many vehicles stream setpoints")
     p.add_argument("--log-dir", type=Path, help="write a tlog per vehicle here")
-    p.add_argument("--lockstep-timeout", type=_positive(float), default=2.0,
-                   help="lockstep: wall seconds to wait for a missing setpoint before stepping anyway")
+    p.add_argument("--lockstep-timeout", type=_positive(float),
+                   help="lockstep: wall seconds to wait for a missing setpoint before stepping anyway (default "
+                        f"{d['lockstep_timeout']}; or the mission's [clock] lockstep_timeout_s)")
     p.add_argument("--ports-file", type=Path, help="write the bound ports here as JSON")
+    p.add_argument("--key", type=Path,
+                   help="MAVLink 2 signing key file (see `rendezvous keygen`): every link signed (overrides the "
+                        "mission's)")
     p.add_argument("--mission", type=Path,
-                   help="take vehicles (spawn), airframe, rates, clock and key from a mission file "
-                        "(local ports: the mission's [ports] vehicle_base, 0 = ephemeral, unless --local-port)")
+                   help="take the vehicles (starts), airframe, rates, clock, ports and key from a mission file")
     p.set_defaults(func=cmd_sitl)
 
 
-def cmd_sitl(args: argparse.Namespace) -> int:
-    from simlink.server import SitlServer, serve_forever
-    from simlink.vehicle import VehicleConfig, VehicleCore
-    from simlink.world import ClockConfig, World
+class SitlArgError(ValueError):
+    """A sitl command line that cannot be flown, as one line."""
 
-    if args.mission:
-        return _sitl_from_mission(args)
-    n = args.vehicles
+
+@dataclass
+class SitlSetup:
+    """What `rendezvous sitl` runs: the vehicles, the clock, and the ports (0 = ephemeral; None = none)."""
+
+    cfgs: list[Any]
+    clock: Any
+    local_port: int
+    base_port: int | None
+    gcs_port: int | None
+
+
+def _given(args: argparse.Namespace, name: str, fallback: Any) -> Any:
+    """The flag's value if it was given on the command line, else `fallback`."""
+    v = getattr(args, name)
+    return fallback if v is None else v
+
+
+def _stamp_file(key: Path, i: int) -> str:
+    """Where vehicle i's signing clock is kept (next to the key, as a mission's simulator keeps it)."""
+    return f"{key.resolve()}.sitl-v{i + 1}.stamp"
+
+
+def _sitl_standalone(args: argparse.Namespace) -> SitlSetup:
+    """`rendezvous sitl` without a mission: the flags, the defaults for the rest."""
+    from companion.link.keys import load_key
+    from simlink.vehicle import VehicleConfig
+    from simlink.world import ClockConfig
+
+    d = SITL_DEFAULTS
+    n = _given(args, "vehicles", d["vehicles"])
     if args.spawn and len(args.spawn) != n:
-        print(f"error: --spawn given {len(args.spawn)} times for {n} vehicles", file=sys.stderr)
-        return 2
+        raise SitlArgError(f"--spawn given {len(args.spawn)} times for {n} vehicles")
     spawns = args.spawn or [(0.0, 2.0 * i, 0.0) for i in range(n)]
-    cfgs = [VehicleConfig(instance=i, spawn_pos_nwu_m=spawns[i], telemetry_rate_hz=args.telemetry_rate)
-            for i in range(n)]
-    world = World([VehicleCore(c, clock_utc=time.time) for c in cfgs],
-                  ClockConfig(mode=args.clock, speedup=args.speedup, period_s=1.0 / args.telemetry_rate,
-                              expect=args.expect, lockstep_timeout_s=args.lockstep_timeout))
-    lp = 14580 if args.local_port is None else args.local_port
-    local = [lp + i if lp else 0 for i in range(n)]
-    comp = [args.base_port + i if args.base_port else None for i in range(n)]
-    server = SitlServer(world, local_ports=local, companion_ports=comp, gcs_port=args.gcs_port or None,
-                        log_dir=args.log_dir)
-    return serve_forever(server, args.ports_file)
+    rate = _given(args, "telemetry_rate", d["telemetry_rate"])
+    key = load_key(args.key) if args.key else None
+    cfgs = [VehicleConfig(instance=i, spawn_pos_nwu_m=spawns[i], telemetry_rate_hz=rate, signing_key=key,
+                          signing_stamp_file=_stamp_file(args.key, i) if args.key else None) for i in range(n)]
+    clock = ClockConfig(mode=_given(args, "clock", d["clock"]), speedup=_given(args, "speedup", d["speedup"]),
+                        period_s=1.0 / rate, expect=args.expect,
+                        lockstep_timeout_s=_given(args, "lockstep_timeout", d["lockstep_timeout"]))
+    return SitlSetup(cfgs, clock, _given(args, "local_port", d["local_port"]),
+                     _given(args, "base_port", d["base_port"]), _given(args, "gcs_port", d["gcs_port"]))
 
 
-def _sitl_from_mission(args: argparse.Namespace) -> int:
-    """The simulator of a mission: one vehicle per mission vehicle, the mission's clock, ephemeral ports."""
+def _sitl_from_mission(args: argparse.Namespace) -> SitlSetup:
+    """The simulator of a mission, with every flag given explicitly applied over it (a contradiction raises)."""
+    from dataclasses import replace
+
+    from mission.build import clock_config, vehicle_configs
+    from mission.spec import load
+
+    m = load(args.mission)
+    if args.key:
+        m = replace(m, key_file=str(args.key.resolve()))
+    n = len(m.vehicles)
+    if args.vehicles is not None and args.vehicles != n:
+        raise SitlArgError(f"--vehicles {args.vehicles} contradicts the mission's {n} vehicles")
+    if args.spawn and len(args.spawn) != n:
+        raise SitlArgError(f"--spawn given {len(args.spawn)} times for the mission's {n} vehicles")
+    cfgs = vehicle_configs(m)
+    if args.spawn:
+        cfgs = [replace(c, spawn_pos_nwu_m=s) for c, s in zip(cfgs, args.spawn, strict=True)]
+    clock = clock_config(m, expect=args.expect)
+    if args.telemetry_rate is not None:
+        cfgs = [replace(c, telemetry_rate_hz=args.telemetry_rate) for c in cfgs]
+        clock = replace(clock, period_s=1.0 / args.telemetry_rate)
+    if args.lockstep_timeout is not None and clock.peer_wait_s is not None \
+            and not args.lockstep_timeout > clock.peer_wait_s:
+        raise SitlArgError(f"--lockstep-timeout {args.lockstep_timeout:g} contradicts the mission's "
+                           f"clock.peer_wait_s {clock.peer_wait_s:g} (the simulator must wait longer)")
+    clock = replace(clock, mode=_given(args, "clock", clock.mode), speedup=_given(args, "speedup", clock.speedup),
+                    lockstep_timeout_s=_given(args, "lockstep_timeout", clock.lockstep_timeout_s))
+    return SitlSetup(cfgs, clock, _given(args, "local_port", m.vehicle_base_port), args.base_port, args.gcs_port)
+
+
+def cmd_sitl(args: argparse.Namespace) -> int:
+    """`rendezvous sitl`: the simulator alone, from flags or a mission (flags given explicitly win)."""
     from companion.link.keys import KeyFileError
-    from mission.build import vehicle_configs
-    from mission.spec import MissionError, load
+    from mission.spec import MissionError
     from simlink.server import SitlServer, serve_forever
     from simlink.vehicle import VehicleCore
-    from simlink.world import ClockConfig, World
+    from simlink.world import World
 
     try:
-        m = load(args.mission)
-        cfgs = vehicle_configs(m)
-    except (MissionError, KeyFileError) as exc:
+        setup = (_sitl_from_mission if args.mission else _sitl_standalone)(args)
+    except (SitlArgError, MissionError, KeyFileError, ValueError) as exc:  # ValueError: e.g. the clock's bounds
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    world = World([VehicleCore(c, clock_utc=time.time) for c in cfgs],
-                  ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz,
-                              expect=args.expect, lockstep_timeout_s=args.lockstep_timeout))
-    n = len(cfgs)
-    base = m.vehicle_base_port if args.local_port is None else args.local_port
-    server = SitlServer(world, local_ports=[base + i if base else 0 for i in range(n)],
-                        companion_ports=[None] * n, gcs_port=None, log_dir=args.log_dir)
+    n, lp, base = len(setup.cfgs), setup.local_port, setup.base_port
+    world = World([VehicleCore(c, clock_utc=time.time) for c in setup.cfgs], setup.clock)
+    server = SitlServer(world, local_ports=[lp + i if lp else 0 for i in range(n)],
+                        companion_ports=[base + i if base else None for i in range(n)],
+                        gcs_port=setup.gcs_port or None, log_dir=args.log_dir)
     return serve_forever(server, args.ports_file)
 
 

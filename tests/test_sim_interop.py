@@ -531,3 +531,147 @@ def test_lockstep_over_udp_runs_as_fast_as_the_companion(sitl: Callable[..., Sit
         assert sim.proc.wait(timeout=5.0) == 0
     finally:
         lis.close()
+
+
+# ------------------------------------------------------------------------------ `rendezvous sitl` flags
+def _mission_file(tmp_path: Path, **changes: Any) -> Path:
+    """The embedded paper mission (2 vehicles) with some fields changed, written as TOML."""
+    from dataclasses import replace
+
+    from mission.spec import load, to_toml
+
+    p = tmp_path / "mission.toml"
+    p.write_text(to_toml(replace(load(None), **changes)))
+    return p
+
+
+def _sitl_fails(*args: str) -> tuple[int, list[str]]:
+    """Run `rendezvous sitl` expecting it to refuse at once: (exit code, stderr lines)."""
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "sitl", "--local-port", "0", *args],
+                          capture_output=True, text=True, timeout=30.0, cwd=Path(__file__).resolve().parent.parent)
+    return proc.returncode, proc.stderr.strip().splitlines()
+
+
+def _signed_key(tmp_path: Path, mode: int = 0o600) -> tuple[Path, bytes]:
+    """A fresh signing key file with permissions `mode`, and its secret."""
+    from companion.link.keys import keygen, load_key
+
+    p = keygen(tmp_path / "fleet.key")
+    secret = load_key(p)
+    p.chmod(mode)
+    return p, secret
+
+
+def test_sitl_with_a_mission_takes_explicit_ports_clock_and_speedup(
+    sitl: Callable[..., SitlProcess], tmp_path: Path, gcs: Gcs
+) -> None:
+    """`sitl --mission M` (a lockstep mission) with --base-port, --gcs-port, --clock realtime and --speedup 2: the
+    flags win. Both vehicles send to companion ports base+i and to the GCS port; simulation time runs at twice the
+    simulator's own wall clock (its tlog stamps) even while a companion answers every tick (lockstep would race)."""
+    mission = _mission_file(tmp_path, clock="lockstep", speedup=1.0)
+    lis = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    lis.bind(("127.0.0.1", 0))
+    lis.settimeout(0.05)
+    base = free_udp_port()
+    try:
+        gcs_port = lis.getsockname()[1]
+        sim = sitl("--mission", str(mission), "--base-port", str(base), "--gcs-port", str(gcs_port),
+                   "--clock", "realtime", "--speedup", "2", "--log-dir", str(tmp_path))
+        targets = [sorted(tuple(t) for t in v["targets"]) for v in sim.info["vehicles"]]
+        assert targets == [sorted([("127.0.0.1", base + i), ("127.0.0.1", gcs_port)]) for i in range(2)]
+        seen: set[int] = set()
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            try:
+                data, _ = lis.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for m in gcs.parse(data):
+                seen.add(m.get_srcSystem())
+                if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1:
+                    lis.sendto(gcs.setpoint(thrust=0.5, time_ms=m.time_boot_ms), ("127.0.0.1", sim.ports[0]))
+        assert seen == {1, 2}
+    finally:
+        lis.close()
+    sim.proc.terminate()
+    assert sim.proc.wait(timeout=10.0) == 0
+    codec = Codec(255, 0)
+    samples = [(us / 1e6, m.time_boot_ms / 1e3) for us, f in read_tlog(tmp_path / "sitl_v1.tlog")[0]
+               for m in codec.parse(f) if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > 0]
+    (w0, s0), (w1, s1) = samples[0], samples[-1]
+    assert w1 - w0 > 1.0 and (s1 - s0) / (w1 - w0) == pytest.approx(2.0, rel=0.2), samples[::25]
+
+
+def test_sitl_flags_that_contradict_the_mission_are_refused(sitl: Callable[..., SitlProcess], tmp_path: Path) -> None:
+    """--vehicles equal to the mission's count is accepted; any other is one line of error and exit 2, as are a
+    --spawn count that does not match and a --lockstep-timeout not longer than the mission's peer wait."""
+    mission = _mission_file(tmp_path)
+    code, err = _sitl_fails("--mission", str(mission), "--vehicles", "3")
+    assert (code, err) == (2, ["error: --vehicles 3 contradicts the mission's 2 vehicles"])
+    code, err = _sitl_fails("--mission", str(mission), "--spawn", "1,2,3")
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: --spawn given 1 times"), err
+    code, err = _sitl_fails("--mission", str(mission), "--lockstep-timeout", "0.5")  # the mission's peer wait: 1 s
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: --lockstep-timeout 0.5 contradicts"), err
+    sim = sitl("--mission", str(mission), "--vehicles", "2", "--spawn", "1,2,0", "--spawn", "3,4,0")
+    assert [v["system_id"] for v in sim.info["vehicles"]] == [1, 2]
+
+
+def _signed_exchange(sim: SitlProcess, secret: bytes, lis: socket.socket,
+                     unsigned: Gcs) -> tuple[list[bool], list[int]]:
+    """Listen to vehicle 1 for 1.5 s while an unsigned and then a signed client ask it to arm: (whether each frame
+    it sent was signed and verifies, the ARM results it sent back)."""
+    from companion.link import frame
+    from companion.link.signing import Verifier
+
+    signed_gcs = Codec(245, 190, secret, clock=time.time)
+    vehicle = ("127.0.0.1", sim.ports[0])
+    ok: list[bool] = []
+    results: list[int] = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client:
+        client.bind(("127.0.0.1", 0))
+        socks = {lis: Verifier(secret, time.time), client: Verifier(secret, time.time)}  # each sees every frame
+        for sock in socks:
+            sock.settimeout(0.02)
+        client.sendto(unsigned.command(400, 1, 0), vehicle)
+        deadline, asked = time.monotonic() + 1.5, False
+        while time.monotonic() < deadline:
+            if not asked and time.monotonic() > deadline - 1.0:
+                client.sendto(signed_gcs.pack(signed_gcs.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)),
+                              vehicle)
+                asked = True
+            for sock, verifier in socks.items():
+                try:
+                    data, _ = sock.recvfrom(65535)
+                except TimeoutError:
+                    continue
+                for f in frame.split(data):
+                    ok.append(frame.header(f).signed and verifier.check(f) is None)
+                if sock is client:
+                    results += [m.result for m in signed_gcs.parse(data) if m.get_type() == "COMMAND_ACK"]
+    return ok, results
+
+
+@pytest.mark.parametrize("with_mission", [False, True])
+def test_sitl_key_signs_every_link(sitl: Callable[..., SitlProcess], tmp_path: Path, gcs: Gcs,
+                                  with_mission: bool) -> None:
+    """`sitl --key K` (with or without a mission): every frame the vehicle sends, to the GCS port and in reply, is
+    signed with K; an unsigned ARM is dropped (no ACK), a signed one is ACCEPTED."""
+    key, secret = _signed_key(tmp_path)
+    lis = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    lis.bind(("127.0.0.1", 0))
+    try:
+        extra = ("--mission", str(_mission_file(tmp_path, clock="realtime"))) if with_mission else ()
+        sim = sitl(*extra, "--key", str(key), "--clock", "realtime", "--gcs-port", str(lis.getsockname()[1]))
+        ok, results = _signed_exchange(sim, secret, lis, gcs)
+    finally:
+        lis.close()
+    assert len(ok) > 50 and all(ok), ok.count(False)
+    assert results == [0]  # the signed ARM only (MAV_RESULT_ACCEPTED), answered signed
+
+
+def test_sitl_refuses_a_key_others_can_read(tmp_path: Path) -> None:
+    """A key file with lax permissions: one line of error and exit 2, with or without a mission."""
+    key, _ = _signed_key(tmp_path, mode=0o644)
+    for extra in ((), ("--mission", str(_mission_file(tmp_path)))):
+        code, err = _sitl_fails(*extra, "--key", str(key))
+        assert code == 2 and len(err) == 1 and "readable by others" in err[0] and err[0].startswith("error: "), err
