@@ -1,4 +1,6 @@
-"""Turn a Mission into the simulator's vehicle configs and each companion's config (the only place that knows both)."""
+"""Turn a Mission into the simulator's vehicle configs and clock, and each companion's config (the only place that
+knows both). The mission's [clock] table owns both lockstep bounds: the simulator's barrier timeout and the
+companions' peer wait, built here from the same validated pair."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ from companion.rendezvous import LognParams, UnicycleGains
 from companion.translation import TranslationGains, VehicleModel
 from simlink.attitude import AttitudeGains
 from simlink.vehicle import VehicleConfig
+from simlink.world import ClockConfig
 
 from .spec import Mission
 
@@ -20,6 +23,7 @@ def signing_key(m: Mission) -> bytes | None:
 
 
 def _stamp_file(m: Mission, role: str) -> str | None:
+    """Where a signer of the mission persists its signing clock (next to the key), None without signing."""
     return f"{m.key_file}.{role}.stamp" if m.key_file else None
 
 
@@ -35,6 +39,13 @@ def vehicle_configs(m: Mission) -> list[VehicleConfig]:
                       signing_stamp_file=_stamp_file(m, f"sitl-v{v.id}"))
         for v in m.vehicles
     ]
+
+
+def clock_config(m: Mission, *, expect: int = 0) -> ClockConfig:
+    """The simulator's clock of mission `m` (its mode, speedup, control period and lockstep timeout, checked
+    against the companions' peer wait); `expect`: companions to wait for before time starts."""
+    return ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz, expect=expect,
+                       lockstep_timeout_s=m.lockstep_timeout_s, peer_wait_s=m.peer_wait_s)
 
 
 def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = None,
@@ -60,6 +71,7 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         logn=LognParams(c=m.logn_c, k_min=m.logn_k_min, k_max=m.logn_k_max, aging=m.logn_aging),
         peer_timeout_s=m.peer_timeout_s,
         lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
+        peer_wait_s=m.peer_wait_s,
         arrival_radius_m=min(m.radii_m),
         report_radii_m=tuple(m.radii_m),
         land_after_s=m.land_after_s,

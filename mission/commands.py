@@ -10,11 +10,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from .impair import parse_impairment
-from .spec import MissionError, load, random_mission
+from .impair import Impairment, parse_impairment
+from .spec import Mission, MissionError, load, random_mission
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Register `companion`, `run`, `report`, `replay`, `verify`, `sweep` and `keygen`."""
     c = sub.add_parser("companion", help="fly one vehicle (any MAVLink autopilot) in the rendezvous")
     c.add_argument("--vehicle", required=True, help="udpin://HOST:PORT (bind) or udpout://HOST:PORT (send to)")
     c.add_argument("--id", type=int, required=True, help="the vehicle's id (MAVLink system id) in the mission")
@@ -55,19 +56,22 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
-    from .replay import add_replay_parsers
+    from .replay import add_replay_parser
+    from .report import add_report_parser
     from .sweep import add_sweep_parser
+    from .verify import add_verify_parser
 
-    add_replay_parsers(sub)  # report, replay, verify
+    add_report_parser(sub)  # metrics and plots from a run's logs alone
+    add_replay_parser(sub)  # re-stream a tlog
+    add_verify_parser(sub)  # re-run the companions' cores over their logs
     add_sweep_parser(sub)  # many missions over the cores, one table
-
-
     k = sub.add_parser("keygen", help="write a new 32-byte MAVLink signing key (mode 600)")
     k.add_argument("path", type=Path)
     k.set_defaults(func=cmd_keygen)
 
 
 def cmd_keygen(args: argparse.Namespace) -> int:
+    """`rendezvous keygen`: a new signing key, never over an existing file."""
     from companion.link.keys import keygen
 
     try:
@@ -82,7 +86,7 @@ def cmd_keygen(args: argparse.Namespace) -> int:
     return 0
 
 
-def _mission(args: argparse.Namespace):
+def _mission(args: argparse.Namespace) -> Mission:
     """The mission of the command line, with --key applied and the key checked (errors are one line)."""
     from companion.link.keys import KeyFileError, load_key
 
@@ -98,6 +102,7 @@ def _mission(args: argparse.Namespace):
 
 
 def cmd_companion(args: argparse.Namespace) -> int:
+    """`rendezvous companion`: one UAV's flight software against any MAVLink vehicle."""
     from companion.app import CompanionApp, install_signals, parse_addr, parse_url
     from companion.autopilot import Companion
 
@@ -128,43 +133,92 @@ def cmd_companion(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _run_mission(args: argparse.Namespace) -> Mission:
+    """The mission `run` flies: the file (or the paper's), --uavs/--seed, then --clock, --law, --speedup,
+    --time-limit. Raises MissionError with one line."""
+    m = _mission(args)
+    if args.uavs is not None:
+        if not 2 <= args.uavs <= 250:
+            raise MissionError(f"--uavs: must be in [2, 250], got {args.uavs}")
+        m = random_mission(m, args.uavs, args.seed)
+    if args.clock:
+        m = replace(m, clock=args.clock)
+    if args.law:
+        m = replace(m, law=args.law)
+    if args.speedup is not None:
+        if not args.speedup > 0:
+            raise MissionError(f"--speedup: must be > 0, got {args.speedup}")
+        m = replace(m, speedup=args.speedup)
+    if args.time_limit is not None:
+        if not args.time_limit > 0:
+            raise MissionError(f"--time-limit: must be > 0, got {args.time_limit}")
+        m = replace(m, time_limit_s=args.time_limit)
+    return m
+
+
+def _kills(texts: list[str], m: Mission) -> list[tuple[str, float]]:
+    """`--kill NAME@T` as (process name, vehicle time s); T is mission time, after the start."""
+    from .rundir import SITL_PROCESS, companion_process
+
+    kills = []
+    for text in texts:
+        name, _, at = text.partition("@")
+        try:
+            kills.append((name, float(at) + m.start_s))
+        except ValueError:
+            raise MissionError(f"--kill {text!r}: expected NAME@SECONDS, e.g. companion_v2@8") from None
+        if name != SITL_PROCESS and name not in {companion_process(i) for i in m.ids}:
+            raise MissionError(f"--kill {text!r}: no process named {name!r} (sitl, companion_v<id>)")
+    return kills
+
+
+def _impairments(texts: list[str]) -> dict[str, Impairment]:
+    """`--impair LINK:k=v,...` by link name (the last one given for a link wins)."""
+    impair = {}
+    for text in texts:
+        link, spec = parse_impairment(text)
+        impair[link] = spec
+    return impair
+
+
+def _fly_batch(m: Mission, protocol: bool, d: Path, impair: dict[str, Impairment]) -> dict:
+    """One variant in batch mode (no sockets, no tlogs): its metrics.json and table."""
     from . import metrics as mx
-    from .launch import Launcher, RunError, spread_line
+    from .batch import Batch
+    from .rundir import RunDir
+
+    res = Batch(m, protocol=protocol, peer_impairment=impair.get("peers")).run()
+    d.mkdir(parents=True, exist_ok=True)
+    RunDir(d).metrics_json.write_text(json.dumps(res, indent=2))
+    print(mx.table(res))
+    return res
+
+
+def _write_comparison(out: Path, results: list[dict]) -> None:
+    """`--compare`: the spread line, and both spreads in comparison.json."""
+    from .metrics import spread_line
+    from .rundir import RunDir
+
+    print(spread_line(results[0], results[1]))
+    RunDir(out).comparison_json.write_text(json.dumps({"protocol": results[0]["spread_s"],
+                                                       "no_protocol": results[1]["spread_s"]}, indent=2))
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """`rendezvous run`: one variant, or with --compare the protocol and the no-protocol baseline."""
+    from . import metrics as mx
+    from .launch import Launcher, RunError
+    from .rundir import RunDir
 
     try:
-        m = _mission(args)
-        if args.uavs is not None:
-            if not 2 <= args.uavs <= 250:
-                raise MissionError(f"--uavs: must be in [2, 250], got {args.uavs}")
-            m = random_mission(m, args.uavs, args.seed)
-        if args.clock:
-            m = replace(m, clock=args.clock)
-        if args.law:
-            m = replace(m, law=args.law)
-        if args.speedup is not None:
-            if not args.speedup > 0:
-                raise MissionError(f"--speedup: must be > 0, got {args.speedup}")
-            m = replace(m, speedup=args.speedup)
-        if args.time_limit is not None:
-            if not args.time_limit > 0:
-                raise MissionError(f"--time-limit: must be > 0, got {args.time_limit}")
-            m = replace(m, time_limit_s=args.time_limit)
-        kills = []
-        for text in args.kill:
-            name, _, at = text.partition("@")
-            try:
-                kills.append((name, float(at) + m.start_s))
-            except ValueError:
-                raise MissionError(f"--kill {text!r}: expected NAME@SECONDS, e.g. companion_v2@8") from None
-            if name != "sitl" and name not in {f"companion_v{i}" for i in m.ids}:
-                raise MissionError(f"--kill {text!r}: no process named {name!r} (sitl, companion_v<id>)")
-        impair = {}
-        for text in args.impair:
-            link, spec = parse_impairment(text)
-            impair[link] = spec
+        m = _run_mission(args)
+        kills = _kills(args.kill, m)
+        impair = _impairments(args.impair)
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.batch and "vehicle" in impair:
+        print("error: --batch has no vehicle link to impair (peers only)", file=sys.stderr)
         return 2
     out = args.out or Path(m.out_dir)
     variants = [(not args.no_protocol, out)]
@@ -174,16 +228,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     code = 0
     for protocol, d in variants:
         if args.batch:
-            from .batch import Batch
-
-            if "vehicle" in impair:
-                print("error: --batch has no vehicle link to impair (peers only)", file=sys.stderr)
-                return 2
-            res = Batch(m, protocol=protocol, peer_impairment=impair.get("peers")).run()
-            d.mkdir(parents=True, exist_ok=True)
-            (d / "metrics.json").write_text(json.dumps(res, indent=2))
-            print(mx.table(res))
-            results.append(res)
+            results.append(_fly_batch(m, protocol, d, impair))
             continue
         launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair,
                             restart_companions=args.restart_companions, kills=kills)
@@ -193,7 +238,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 1
         print(mx.table(res))
-        print(f"wrote {d}/metrics.json, {len(list(d.glob('*.tlog')))} tlogs, plots: "
+        print(f"wrote {RunDir(d).metrics_json}, {len(RunDir(d).tlogs())} tlogs, plots: "
               + ", ".join(Path(p).name for p in res.get("plots", [])))
         results.append(res)
         if launcher.interrupted:
@@ -201,8 +246,5 @@ def cmd_run(args: argparse.Namespace) -> int:
         if res["failures"] or not res["arrived_all"]:
             code = 1
     if len(results) == 2:
-        line = spread_line(results[0], results[1])
-        print(line)
-        (out / "comparison.json").write_text(json.dumps({"protocol": results[0]["spread_s"],
-                                                          "no_protocol": results[1]["spread_s"]}, indent=2))
+        _write_comparison(out, results)
     return code

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import math
 import os
 import selectors
 import signal
@@ -18,8 +17,9 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from companion.arrival import ArrivalWatch
 from companion.link.codec import MAV, Codec
@@ -27,34 +27,68 @@ from companion.link.udp import bind_udp
 
 from . import metrics as mx
 from .impair import Impairment, PeerHub, VehicleLinkRelay, link_counts
+from .report import metrics_from_logs, read_logs, sources_in
+from .rundir import SITL_PROCESS, RunDir, companion_process
+from .signals import StopOnSignal
 from .spec import Mission, to_toml
 
 _PR_SET_PDEATHSIG = 1
+LOOPBACK = "127.0.0.1"
+PORTS_WAIT_S = 20.0  # the simulator must report its ports within this (wall clock)
+PROGRESS_PERIOD_S = 0.5  # live progress line, wall clock
+# Under vehicle-link impairment a lost datagram costs one short bounded lockstep wait, and the companions' peer
+# wait stays below it (the mission's [clock] rule): the pair written into the run's mission.toml.
+IMPAIRED_LOCKSTEP_TIMEOUT_S = 0.05
+IMPAIRED_PEER_WAIT_S = 0.025
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+def _die_with_parent() -> None:
+    """In the child between fork and exec: SIGTERM it when the launcher dies."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:
         pass
 
 
+def mission_as_flown(m: Mission, impair: dict[str, Impairment]) -> Mission:
+    """The mission every process of the run reads: under vehicle-link impairment, short lockstep bounds (never
+    longer than the mission's own, still peer wait < lockstep timeout)."""
+    if "vehicle" not in impair:
+        return m
+    return replace(m, lockstep_timeout_s=min(m.lockstep_timeout_s, IMPAIRED_LOCKSTEP_TIMEOUT_S),
+                   peer_wait_s=min(m.peer_wait_s, IMPAIRED_PEER_WAIT_S))
+
+
 @dataclass
 class Progress:
-    """What the monitor socket has told us so far."""
+    """What the monitor socket has told us so far (vehicle time)."""
 
-    rho: dict[int, tuple[int, float]] = field(default_factory=dict)
+    rho: dict[int, tuple[int, float]] = field(default_factory=dict)  # id -> (stamp ms, distance m)
     kr: dict[int, float] = field(default_factory=dict)
-    phase: dict[int, str] = field(default_factory=dict)
     sim_ms: int = 0
 
     def line(self, start_s: float) -> str:
-        t = self.sim_ms / 1000.0 - start_s
+        """One progress line: mission time, each distance and gain."""
+        t_s = self.sim_ms / 1000.0 - start_s
         cells = []
         for vid in sorted(self.rho):
             k = self.kr.get(vid)
             cells.append(f"rho{vid}={self.rho[vid][1]:6.2f}" + (f" K{vid}={k:.3f}" if k is not None else ""))
-        return f"t={t:7.2f}s  " + "  ".join(cells)
+        return f"t={t_s:7.2f}s  " + "  ".join(cells)
+
+    def on_monitor(self, msg: Any) -> None:
+        """Take one monitor message: a companion's distance ("rho", newest stamp wins) or gain ("kr")."""
+        if msg.get_msgId() != MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            return
+        sid = msg.get_srcSystem()
+        name = mx._name(msg)
+        if name == "rho":
+            held = self.rho.get(sid)
+            if held is None or msg.time_boot_ms >= held[0]:
+                self.rho[sid] = (msg.time_boot_ms, float(msg.value))
+            self.sim_ms = max(self.sim_ms, msg.time_boot_ms)
+        elif name == "kr":
+            self.kr[sid] = float(msg.value)
 
 
 class RunError(RuntimeError):
@@ -67,13 +101,13 @@ class Launcher:
     def __init__(self, mission: Mission, out_dir: Path, *, protocol: bool, quiet: bool = False,
                  wall_limit_s: float | None = None, impair: dict[str, Impairment] | None = None,
                  restart_companions: int = 0, kills: list[tuple[str, float]] | None = None) -> None:
-        self.m = mission
+        self.impair = {k: v for k, v in (impair or {}).items() if v.active}
+        self.m = mission_as_flown(mission, self.impair)
         self.restart_companions = restart_companions  # how many times a dead companion is started again
-        self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, sim time s)
+        self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, vehicle time s)
         self._argv: dict[str, tuple[list[str], tuple[int, ...]]] = {}
         self.restarts: dict[str, int] = {}
-        self.impair = {k: v for k, v in (impair or {}).items() if v.active}
-        self.out = out_dir
+        self.run_dir = RunDir(out_dir)
         self.protocol = protocol
         self.quiet = quiet
         self.procs: dict[str, subprocess.Popen] = {}
@@ -82,27 +116,34 @@ class Launcher:
         self.interrupted = False
         self.hub: PeerHub | None = None
         self.relay: VehicleLinkRelay | None = None
+        self._peer_socks: list[socket.socket] = []  # kept open only to restart a companion
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
-        budget = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
-        self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget)
+        budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
+        self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget_s)
+
+    def _interrupt(self) -> None:
+        """Ctrl-C / SIGTERM during the run: stop supervising; the children are stopped and metrics written."""
+        self.interrupted = True
 
     # ------------------------------------------------------------ processes
     def _spawn(self, name: str, argv: list[str], pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
+        """Start `rendezvous ARGV` as child `name` (output to its log) and record its pid in pids.json."""
         self._argv[name] = (argv, pass_fds)
-        log = open(self.out / f"{name}.log", "ab")
+        log = open(self.run_dir.process_log(name), "ab")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, "-m", "mission.cli", *argv], stdout=log, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, pass_fds=pass_fds, env=env, preexec_fn=_die_with_parent)
         log.close()
         self.procs[name] = p
-        tmp = self.out / "pids.json.tmp"  # written whole, then renamed: a reader never sees half a file
+        pids = self.run_dir.pids_json
+        tmp = pids.with_name(pids.name + ".tmp")  # written whole, then renamed: a reader never sees half a file
         tmp.write_text(json.dumps({n: q.pid for n, q in self.procs.items()}))
-        tmp.replace(self.out / "pids.json")
+        tmp.replace(pids)
         return p
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every child (companions first, so their last records land), then SIGKILL stragglers."""
-        order = sorted(self.procs, key=lambda n: n == "sitl")
+        order = sorted(self.procs, key=lambda n: n == SITL_PROCESS)
         for name in order:
             p = self.procs[name]
             if p.poll() is None:
@@ -110,11 +151,11 @@ class Launcher:
                     p.send_signal(signal.SIGTERM)
                 except ProcessLookupError:
                     pass
-        deadline = time.monotonic() + grace_s
+        deadline_s = time.monotonic() + grace_s
         for name in order:
             p = self.procs[name]
             try:
-                p.wait(timeout=max(0.05, deadline - time.monotonic()))
+                p.wait(timeout=max(0.05, deadline_s - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=5)
@@ -123,217 +164,202 @@ class Launcher:
     # ------------------------------------------------------------------ run
     def run(self) -> dict:
         """Fly the mission; returns the metrics (also written to metrics.json)."""
-        self.out.mkdir(parents=True, exist_ok=True)
-        for old in self.out.glob("*.tlog"):
-            old.unlink()
-        mission_file = self.out / "mission.toml"
-        mission_file.write_text(to_toml(self.m))
-        ports_file = self.out / "ports.json"
-        ports_file.unlink(missing_ok=True)
-        t_wall0 = time.monotonic()
+        self._prepare_dir()
+        wall0_s = time.monotonic()
         monitor = bind_udp(what="launcher monitor")
-        peer_socks: list[socket.socket] = []
-        old_int = signal.getsignal(signal.SIGINT)
-        old_term = signal.getsignal(signal.SIGTERM)
-
-        def on_signal(*_):
-            self.interrupted = True
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        try:
-            sitl_argv = ["sitl", "--mission", str(mission_file), "--ports-file", str(ports_file),
-                         "--log-dir", str(self.out), "--expect", str(len(self.m.vehicles))]
-            if "vehicle" in self.impair:
-                sitl_argv += ["--lockstep-timeout", "0.05"]  # a lost datagram costs one short bounded wait
-            self._spawn("sitl", sitl_argv)
-            ports = self._wait_ports(ports_file)
-            if "vehicle" in self.impair:
-                ids = [v.id for v in self.m.vehicles]
-                self.relay = VehicleLinkRelay(self.impair["vehicle"], [("127.0.0.1", ports[i]) for i in ids])
-                self.relay.start()
-                ports = dict(zip(ids, self.relay.front_ports))
-            for v in self.m.vehicles:
-                port = self.m.peer_base_port + len(peer_socks) if self.m.peer_base_port else 0
-                peer_socks.append(bind_udp("127.0.0.1", port, what=f"peer link of vehicle {v.id}"))
-            peer_ports = [s.getsockname()[1] for s in peer_socks]
-            mon = f"127.0.0.1:{monitor.getsockname()[1]}"
-            if "peers" in self.impair:
-                hub = PeerHub(self.impair["peers"],
-                              {v.id: ("127.0.0.1", peer_ports[i]) for i, v in enumerate(self.m.vehicles)},
-                              lockstep=self.m.clock == "lockstep")
-                hub.start()
-                self.hub = hub
-            for i, v in enumerate(self.m.vehicles):
-                if self.hub:
-                    peers = f"127.0.0.1:{self.hub.port}"
-                else:
-                    peers = ",".join(f"127.0.0.1:{p}" for j, p in enumerate(peer_ports) if j != i)
-                argv = ["companion", "--mission", str(mission_file), "--id", str(v.id),
-                        "--vehicle", f"udpout://127.0.0.1:{ports[v.id]}", "--peer-fd", str(peer_socks[i].fileno()),
-                        "--peers", peers, "--monitor", mon, "--log-dir", str(self.out)]
-                if not self.protocol:
-                    argv.append("--no-protocol")
-                if self.hub:
-                    argv.append("--no-peer-wait")  # delayed or lost distances never arrive on the same tick
-                self._spawn(f"companion_v{v.id}", argv, pass_fds=(peer_socks[i].fileno(),))
-            if not self.restart_companions:
-                for s in peer_socks:
-                    s.close()  # the companions own them now (kept open only to restart a companion)
-                peer_socks = []
-            self._watch(monitor, t_wall0)
-        finally:
-            self.stop_all()
-            if self.hub:
-                self.hub.stop()
-            if self.relay:
-                self.relay.stop()
-            monitor.close()
-            for s in peer_socks:
-                s.close()
-            signal.signal(signal.SIGINT, old_int)
-            signal.signal(signal.SIGTERM, old_term)
-        wall = time.monotonic() - t_wall0
+        with StopOnSignal(on_stop=self._interrupt):
+            try:
+                self._start(monitor)
+                self._watch(monitor, wall0_s)
+            finally:
+                self._shutdown(monitor)
+        wall_s = time.monotonic() - wall0_s
         if self.interrupted:
             self.failures.append("interrupted (Ctrl-C / SIGTERM): results cover what was recorded")
-        return self.finish(wall)
+        return self.finish(wall_s)
 
-    def _wait_ports(self, ports_file: Path) -> dict[int, int]:
-        deadline = time.monotonic() + 20.0
-        sitl = self.procs["sitl"]
-        while time.monotonic() < deadline and not self.interrupted:
+    def _prepare_dir(self) -> None:
+        """An empty run directory but for the mission as flown (old tlogs and ports removed)."""
+        d = self.run_dir
+        d.path.mkdir(parents=True, exist_ok=True)
+        for old in d.tlogs():
+            old.unlink()
+        d.mission_toml.write_text(to_toml(self.m))
+        d.ports_json.unlink(missing_ok=True)
+
+    def _start(self, monitor: socket.socket) -> None:
+        """Start the simulator, the relays and one companion per UAV."""
+        ports = self._start_simulator()
+        if "vehicle" in self.impair:
+            ids = self.m.ids
+            self.relay = VehicleLinkRelay(self.impair["vehicle"], [(LOOPBACK, ports[i]) for i in ids])
+            self.relay.start()
+            ports = dict(zip(ids, self.relay.front_ports))
+        peer_ports = self._bind_peer_sockets()
+        if "peers" in self.impair:
+            self.hub = PeerHub(self.impair["peers"],
+                               {v.id: (LOOPBACK, peer_ports[i]) for i, v in enumerate(self.m.vehicles)},
+                               lockstep=self.m.clock == "lockstep")
+            self.hub.start()
+        self._start_companions(ports, peer_ports, f"{LOOPBACK}:{monitor.getsockname()[1]}")
+        if not self.restart_companions:
+            self._close_peer_sockets()  # the companions own them now
+
+    def _start_simulator(self) -> dict[int, int]:
+        """The simulator of the mission as flown (its lockstep bounds too); returns {vehicle id: its port}."""
+        d = self.run_dir
+        self._spawn(SITL_PROCESS, ["sitl", "--mission", str(d.mission_toml), "--ports-file", str(d.ports_json),
+                                   "--log-dir", str(d.path), "--expect", str(len(self.m.vehicles))])
+        return self._wait_ports()
+
+    def _bind_peer_sockets(self) -> list[int]:
+        """One peer socket per companion (the mission's peer_base + i, or ephemeral); returns their ports."""
+        for v in self.m.vehicles:
+            port = self.m.peer_base_port + len(self._peer_socks) if self.m.peer_base_port else 0
+            self._peer_socks.append(bind_udp(LOOPBACK, port, what=f"peer link of vehicle {v.id}"))
+        return [s.getsockname()[1] for s in self._peer_socks]
+
+    def _start_companions(self, ports: dict[int, int], peer_ports: list[int], monitor: str) -> None:
+        """One companion per UAV on its vehicle port, its inherited peer socket, the peers (or the hub)."""
+        d = self.run_dir
+        for i, v in enumerate(self.m.vehicles):
+            if self.hub:
+                peers = f"{LOOPBACK}:{self.hub.port}"
+            else:
+                peers = ",".join(f"{LOOPBACK}:{p}" for j, p in enumerate(peer_ports) if j != i)
+            fd = self._peer_socks[i].fileno()
+            argv = ["companion", "--mission", str(d.mission_toml), "--id", str(v.id),
+                    "--vehicle", f"udpout://{LOOPBACK}:{ports[v.id]}", "--peer-fd", str(fd),
+                    "--peers", peers, "--monitor", monitor, "--log-dir", str(d.path)]
+            if not self.protocol:
+                argv.append("--no-protocol")
+            if self.hub:
+                argv.append("--no-peer-wait")  # delayed or lost distances never arrive on the same tick
+            self._spawn(companion_process(v.id), argv, pass_fds=(fd,))
+
+    def _close_peer_sockets(self) -> None:
+        """Close the launcher's copies of the peer sockets."""
+        for s in self._peer_socks:
+            s.close()
+        self._peer_socks = []
+
+    def _shutdown(self, monitor: socket.socket) -> None:
+        """Stop every child and relay; close the launcher's sockets."""
+        self.stop_all()
+        if self.hub:
+            self.hub.stop()
+        if self.relay:
+            self.relay.stop()
+        monitor.close()
+        self._close_peer_sockets()
+
+    def _wait_ports(self) -> dict[int, int]:
+        """{vehicle id: port} from the simulator's ports file, once it is up. Raises RunError."""
+        deadline_s = time.monotonic() + PORTS_WAIT_S
+        sitl = self.procs[SITL_PROCESS]
+        ports_file = self.run_dir.ports_json
+        while time.monotonic() < deadline_s and not self.interrupted:
             if ports_file.exists():
                 info = json.loads(ports_file.read_text())
                 return {v["system_id"]: v["port"] for v in info["vehicles"]}
             if sitl.poll() is not None:
-                tail = (self.out / "sitl.log").read_text(errors="replace").strip().splitlines()[-3:]
+                log = self.run_dir.process_log(SITL_PROCESS)
+                tail = log.read_text(errors="replace").strip().splitlines()[-3:]
                 raise RunError("simulator exited before it was up: " + " | ".join(tail))
             time.sleep(0.02)
-        raise RunError("simulator did not report its ports within 20 s" if not self.interrupted else "interrupted")
+        raise RunError(f"simulator did not report its ports within {PORTS_WAIT_S:.0f} s" if not self.interrupted
+                       else "interrupted")
 
-    def _watch(self, monitor: socket.socket, t_wall0: float) -> None:
+    # ---------------------------------------------------------------- watch
+    def _watch(self, monitor: socket.socket, wall0_s: float) -> None:
+        """Supervise until every UAV with a live companion has arrived, a limit is reached or a child dies."""
         codec = Codec(255, 0)
         sel = selectors.DefaultSelector()
         sel.register(monitor, selectors.EVENT_READ)
         m = self.m
         watch = ArrivalWatch(round(m.start_s * 1000), min(m.radii_m))
         end_ms = round((m.start_s + m.time_limit_s) * 1000)
-        next_print = 0.0
+        next_print_wall_s = 0.0
         dead: set[str] = set()
         tty = sys.stderr.isatty()
         while not self.interrupted:
-            now = time.monotonic()
-            if now - t_wall0 > self.wall_limit_s:
+            now_wall_s = time.monotonic()
+            if now_wall_s - wall0_s > self.wall_limit_s:
                 self.failures.append(f"wall-clock limit of {self.wall_limit_s:.0f} s reached")
                 break
-            pr = self.progress
-            while self.kills and pr.sim_ms >= self.kills[0][1] * 1000:
-                name, at = self.kills.pop(0)
-                if name in self.procs and self.procs[name].poll() is None:
-                    self.procs[name].kill()
-                    self.failures.append(f"fault injected: {name} killed (SIGKILL) at t={at - m.start_s:.1f} s")
-            for name, p in list(self.procs.items()):
-                if name not in dead and p.poll() is not None:
-                    self.failures.append(f"{name} exited early with code {p.returncode}")
-                    if name != "sitl" and self.restarts.get(name, 0) < self.restart_companions:
-                        self.restarts[name] = self.restarts.get(name, 0) + 1
-                        argv, fds = self._argv[name]
-                        self._spawn(name, argv, fds)
-                        self.failures.append(f"{name} restarted ({self.restarts[name]})")
-                    else:
-                        dead.add(name)
-            if "sitl" in dead:
+            self._inject_faults()
+            self._supervise(dead)
+            if SITL_PROCESS in dead:
                 self.failures.append("the simulator died: run aborted")
                 break
-            if len(dead) == len(self.procs) - 1 and "sitl" not in dead:
+            if len(dead) == len(self.procs) - 1:
                 break  # every companion is gone
-            for _ in sel.select(0.1):
-                for _ in range(1000):
-                    try:
-                        data = monitor.recv(65535)
-                    except BlockingIOError:
-                        break
-                    for msg in codec.parse(data):
-                        self._on_monitor(msg)
-            pr = self.progress
-            for vid, (stamp, rho) in pr.rho.items():
-                if vid in pr.kr:  # its flight runs
-                    watch.sample(vid, stamp, rho)
-            live = {v.id for v in m.vehicles if f"companion_v{v.id}" not in dead}
-            if watch.done(live, pr.sim_ms):
-                break  # every UAV whose companion is alive has arrived
-            if pr.sim_ms >= end_ms:
-                self.failures.append(f"time limit of {m.time_limit_s:.0f} s (simulated) reached")
+            self._drain_monitor(sel, monitor, codec)
+            if self._flight_over(watch, dead, end_ms):
                 break
-            if not self.quiet and now >= next_print:
-                next_print = now + 0.5
-                line = pr.line(m.start_s)
+            if not self.quiet and now_wall_s >= next_print_wall_s:
+                next_print_wall_s = now_wall_s + PROGRESS_PERIOD_S
+                line = self.progress.line(m.start_s)
                 print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
         if not self.quiet and tty:
             print(file=sys.stderr)
 
-    def _on_monitor(self, msg) -> None:
+    def _inject_faults(self) -> None:
+        """SIGKILL each `--kill` target whose vehicle time has come."""
         pr = self.progress
-        sid = msg.get_srcSystem()
-        mid = msg.get_msgId()
-        if mid == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            name = mx._name(msg)
-            if name == "rho":
-                held = pr.rho.get(sid)
-                if held is None or msg.time_boot_ms >= held[0]:
-                    pr.rho[sid] = (msg.time_boot_ms, float(msg.value))
-                pr.sim_ms = max(pr.sim_ms, msg.time_boot_ms)
-            elif name == "kr":
-                pr.kr[sid] = float(msg.value)
-        elif mid == MAV.MAVLINK_MSG_ID_STATUSTEXT and msg.severity != MAV.MAV_SEVERITY_DEBUG:
-            pr.phase[sid] = msg.text.split(" ")[-1] if isinstance(msg.text, str) else str(msg.text)
+        while self.kills and pr.sim_ms >= self.kills[0][1] * 1000:
+            name, at_s = self.kills.pop(0)
+            if name in self.procs and self.procs[name].poll() is None:
+                self.procs[name].kill()
+                self.failures.append(f"fault injected: {name} killed (SIGKILL) at t={at_s - self.m.start_s:.1f} s")
+
+    def _supervise(self, dead: set[str]) -> None:
+        """Note children that exited; restart a dead companion while `--restart-companions` allows."""
+        for name, p in list(self.procs.items()):
+            if name in dead or p.poll() is None:
+                continue
+            self.failures.append(f"{name} exited early with code {p.returncode}")
+            if name != SITL_PROCESS and self.restarts.get(name, 0) < self.restart_companions:
+                self.restarts[name] = self.restarts.get(name, 0) + 1
+                argv, fds = self._argv[name]
+                self._spawn(name, argv, fds)
+                self.failures.append(f"{name} restarted ({self.restarts[name]})")
+            else:
+                dead.add(name)
+
+    def _drain_monitor(self, sel: selectors.BaseSelector, monitor: socket.socket, codec: Codec) -> None:
+        """Wait up to 0.1 s for monitor datagrams and take every one that is queued."""
+        for _ in sel.select(0.1):
+            for _ in range(1000):
+                try:
+                    data = monitor.recv(65535)
+                except BlockingIOError:
+                    break
+                for msg in codec.parse(data):
+                    self.progress.on_monitor(msg)
+
+    def _flight_over(self, watch: ArrivalWatch, dead: set[str], end_ms: int) -> bool:
+        """Every UAV whose companion is alive has arrived (companion.arrival's rule), or the time limit is up."""
+        pr = self.progress
+        for vid, (stamp_ms, rho_m) in pr.rho.items():
+            if vid in pr.kr:  # its flight runs
+                watch.sample(vid, stamp_ms, rho_m)
+        live = {v.id for v in self.m.vehicles if companion_process(v.id) not in dead}
+        if watch.done(live, pr.sim_ms):
+            return True
+        if pr.sim_ms >= end_ms:
+            self.failures.append(f"time limit of {self.m.time_limit_s:.0f} s (simulated) reached")
+            return True
+        return False
 
     def finish(self, wall_time_s: float | None) -> dict:
-        """Metrics and plots from the logs in the output directory."""
+        """Metrics and plots from the logs in the run directory (report's own functions)."""
         counts = {}
         if self.hub:
             counts["peers"] = link_counts(list(self.hub.links.values()))
         if self.relay:
             counts["vehicle"] = link_counts(self.relay.up + self.relay.down)
-        return report_from_logs(self.out, self.m, protocol=self.protocol, wall_time_s=wall_time_s,
-                                failures=self.failures, extra={"impairment": counts} if counts else None)
-
-
-def report_from_logs(out: Path, m: Mission, *, protocol: bool, wall_time_s: float | None,
-                     failures: list[str] | None = None, plots: bool = True, extra: dict | None = None) -> dict:
-    """Recompute metrics.json (and the plots) of a run directory from its tlogs (`extra`: keys only the live run
-    knows, e.g. the impairment relays' counters)."""
-    from .plots import plot_run
-
-    traces: dict[int, mx.Trace] = {}
-    skipped = 0
-    for v in m.vehicles:
-        tr = mx.Trace()
-        sim_log = out / f"sitl_v{v.id}.tlog"
-        comp_log = out / f"companion_v{v.id}_vehicle.tlog"
-        src = sim_log if sim_log.exists() else comp_log
-        if src.exists():
-            skipped += mx.read_positions(src, v.id, m.goal_xy_m, tr)
-        monitor_log = out / f"companion_v{v.id}_monitor.tlog"
-        if monitor_log.exists():
-            skipped += mx.read_gains(monitor_log, v.id, tr)
-        traces[v.id] = tr
-    result = mx.compute(traces, start_s=m.start_s, radii_m=m.radii_m, protocol=protocol, law=m.law, clock=m.clock,
-                        mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
-                        wall_time_s=wall_time_s, failures=failures, skipped_bytes=skipped)
-    result.update(extra or {})
-    (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=False))
-    if plots:
-        title = f"{m.name}: {f'law {m.law}' if protocol else 'no protocol'} ({m.clock})"
-        result_paths = plot_run(traces, m.start_s, m.goal_xy_m, out, title)
-        result["plots"] = [str(p) for p in result_paths]
-    return result
-
-
-def spread_line(with_p: dict, without_p: dict) -> str:
-    """One line comparing the protocol run against the no-protocol baseline at the smallest radius."""
-    key = mx.radius_key(min(with_p["radii_m"]))
-    a, b = with_p["spread_s"][key], without_p["spread_s"][key]
-    fmt = lambda s: "-" if s is None else f"{s * 1000:.1f} ms"  # noqa: E731
-    ratio = f" ({b / a:.0f}x smaller)" if a and b and math.isfinite(b / a) else ""
-    return f"spread at {key} m: protocol {fmt(a)} vs no protocol {fmt(b)}{ratio}"
+        d = self.run_dir
+        logs = read_logs(self.m, sources_in(d.tlogs(), d))
+        return metrics_from_logs(d, self.m, logs, protocol=self.protocol, wall_time_s=wall_time_s,
+                                 failures=self.failures, extra={"impairment": counts} if counts else None)

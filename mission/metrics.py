@@ -1,7 +1,7 @@
 """Arrival times, spreads and traces of a run, computed from its MAVLink logs alone.
 
 Sources: the simulator's tlogs (`sitl_v{id}.tlog`: LOCAL_POSITION_NED of every tick, the ground truth) or, for a
-flight without our simulator, the companions' vehicle-link tlogs; the companions' peer tlogs for K_r.
+flight without our simulator, the companions' vehicle-link tlogs; the companions' monitor tlogs for K_r.
 Arrival at radius R: `companion.arrival` (the first crossing below R after the start, interpolated), measured
 from the mission start.
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from companion.arrival import first_crossing
 from companion.autopilot import PEER_WAIT_TIMEOUT_TEXT
@@ -55,9 +56,20 @@ def radius_key(r: float) -> str:
     return f"{float(r):g}"
 
 
+Records = list[tuple[int, bytes]]  # (tlog stamp us, raw frame)
+
+
 def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], trace: Trace) -> int:
-    """Append the LOCAL_POSITION_NED samples of `system_id` from a tlog (one per distinct stamp)."""
+    """Append the LOCAL_POSITION_NED samples of `system_id` from a tlog (one per distinct stamp); returns the
+    unreadable bytes skipped."""
     records, skipped = read_tlog(path)
+    add_positions(records, system_id, goal_xy_m, trace)
+    return skipped
+
+
+def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, float], trace: Trace) -> None:
+    """Append `system_id`'s positions, measured tilt, tilt-limit flags and simulator lockstep timeouts from
+    tlog records (one sample per distinct stamp)."""
     codec = Codec(255, 0)
     last_ms = None
     last_att_ms = last_tgt_ms = -1
@@ -89,13 +101,19 @@ def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], t
             trace.t_s.append(m.time_boot_ms / 1000.0)
             trace.pos_m.append(p)
             trace.rho_m.append(math.hypot(p[0] - goal_xy_m[0], p[1] - goal_xy_m[1]))
-    return skipped
 
 
 def read_gains(path: Path, system_id: int, trace: Trace) -> int:
-    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) that companion `system_id` recorded, and count its
-    expired peer waits."""
+    """Append the K_r samples that companion `system_id` recorded in a monitor tlog; returns the unreadable bytes
+    skipped."""
     records, skipped = read_tlog(path)
+    add_gains(records, system_id, trace)
+    return skipped
+
+
+def add_gains(records: Records, system_id: int, trace: Trace) -> None:
+    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) of companion `system_id` from tlog records, and count its
+    expired peer waits."""
     codec = Codec(255, 0)
     for _, frame in records:
         for m in codec.parse(frame):
@@ -106,15 +124,16 @@ def read_gains(path: Path, system_id: int, trace: Trace) -> int:
                     and _name(m) == "kr"):
                 trace.kr_t_s.append(m.time_boot_ms / 1000.0)
                 trace.kr.append(float(m.value))
-    return skipped
 
 
-def _text(m) -> str:
+def _text(m: Any) -> str:
+    """A STATUSTEXT's text as str."""
     t = m.text
     return t.decode("ascii", "replace") if isinstance(t, bytes) else str(t)
 
 
-def _name(m) -> str:
+def _name(m: Any) -> str:
+    """A NAMED_VALUE_FLOAT's name as str, without its NUL padding."""
     n = m.name
     return (n.decode("ascii", "replace") if isinstance(n, bytes) else str(n)).rstrip("\x00")
 
@@ -166,6 +185,7 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
 
 
 def _peak(tr: Trace, start_s: float) -> float | None:
+    """The largest measured tilt after the start."""
     vals = [d for t, d in zip(tr.tilt_t_s, tr.tilt_deg) if t >= start_s]
     return max(vals) if vals else None
 
@@ -203,3 +223,12 @@ def table(metrics: dict) -> str:
     for f in metrics.get("failures", []):
         lines.append(f"FAILURE: {f}")
     return "\n".join(lines)
+
+
+def spread_line(with_p: dict, without_p: dict) -> str:
+    """One line comparing the protocol run against the no-protocol baseline at the smallest radius."""
+    key = radius_key(min(with_p["radii_m"]))
+    a, b = with_p["spread_s"][key], without_p["spread_s"][key]
+    fmt = lambda s: "-" if s is None else f"{s * 1000:.1f} ms"  # noqa: E731
+    ratio = f" ({b / a:.0f}x smaller)" if a and b and math.isfinite(b / a) else ""
+    return f"spread at {key} m: protocol {fmt(a)} vs no protocol {fmt(b)}{ratio}"

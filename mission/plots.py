@@ -10,12 +10,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from .metrics import Trace  # noqa: E402
+from .rundir import RunDir  # noqa: E402
 
 
-def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out_dir: Path,
+def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,
              title: str) -> list[Path]:
-    """Write trajectories.png and distance.png; returns their paths."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Write the run's trajectories.png (Fig 6) and distance.png (Fig 7); returns their paths."""
+    out.path.mkdir(parents=True, exist_ok=True)
     paths = []
     fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": [1.2, 1]})
     for vid, tr in sorted(traces.items()):
@@ -39,7 +40,7 @@ def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, f
     ax_z.set_title("altitude")
     fig.suptitle(title)
     fig.tight_layout()
-    p = out_dir / "trajectories.png"
+    p = out.trajectories_png
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
@@ -61,7 +62,7 @@ def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, f
     ax_lin.set_title("distance to the rendezvous point")
     fig.suptitle(title)
     fig.tight_layout()
-    p = out_dir / "distance.png"
+    p = out.distance_png
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)

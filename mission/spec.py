@@ -2,6 +2,9 @@
 
 Every problem is reported as one `MissionError` line naming the field (`vehicles[1].altitude_m: ...`).
 Frames: the paper's (x north, y west, z up), as in the article.
+
+Each key is declared once, on its dataclass field: its default, its TOML table and name, and its rule (how it
+is checked and written). `parse` and `to_toml` are both driven by those declarations.
 """
 
 from __future__ import annotations
@@ -9,31 +12,24 @@ from __future__ import annotations
 import math
 import random
 import tomllib
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterator
+from dataclasses import MISSING, Field, dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from simlink.dynamics import Airframe  # one airframe type for the mission and the simulator
 
+from .tomlkeys import Bool, Int, MissionError, Num, Radii, Rule, SecondsOrNever, Str, Vec, _quoted, toml_key, toml_value
+
 DEFAULT_MISSION = "paper.toml"
 
 
-class MissionError(ValueError):
-    """A mission file problem, phrased as one line: `field: problem` (control characters that came from the
-    user's file are escaped, so the message never spans lines)."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__("".join(c if c.isprintable() else repr(c)[1:-1] for c in message))
-
-
-def _quoted(key: object) -> str:
-    """A user-given key as it appears in an error: bare if it is a plain name, else its repr."""
-    return key if isinstance(key, str) and key.isidentifier() else repr(key)
-
-
+# ------------------------------------------------------------------------------------ the mission
 @dataclass(frozen=True)
 class VehicleSpec:
+    """One [[vehicles]] table: a UAV, its start, assigned altitude and initial heading."""
+
     id: int
     start_m: tuple[float, float, float]
     altitude_m: float
@@ -42,55 +38,119 @@ class VehicleSpec:
 
 @dataclass(frozen=True)
 class Gains:
-    attitude_poles: tuple[float, float] = (10.0, 15.0)
-    altitude_poles: tuple[float, float] = (2.0, 3.0)
-    xy_poles: tuple[float, float] = (2.0, 2.0)
-    max_tilt_deg: float = 30.0
-    k1: float = 0.2
-    k2: float = 1.0
-    k3: float = 1.0
+    """[gains]: the control poles, the tilt clip and the unicycle gains."""
+
+    attitude_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(10.0, 15.0))
+    altitude_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(2.0, 3.0))
+    xy_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(2.0, 2.0))
+    max_tilt_deg: float = toml_key("gains", Num(0.0, 80.0, strict_lo=True), default=30.0)
+    k1: float = toml_key("gains", Num(0.0, strict_lo=True), default=0.2)
+    k2: float = toml_key("gains", Num(0.0, strict_lo=True), default=1.0)
+    k3: float = toml_key("gains", Num(0.0, strict_lo=True), default=1.0)
 
 
 @dataclass(frozen=True)
 class Rates:
-    physics_hz: float = 1000.0
-    attitude_hz: float = 500.0
-    control_hz: float = 50.0
+    """[rates]: physics, attitude loop and control (= telemetry) rates."""
+
+    physics_hz: float = toml_key("rates", Num(1.0, 100000.0, strict_lo=True), default=1000.0)
+    attitude_hz: float = toml_key("rates", Num(1.0, 100000.0), default=500.0)
+    control_hz: float = toml_key("rates", Num(1.0, 1000.0), default=50.0)
+
+
+_ZERO_ALLOWED = {"jr_kgm2", "omega_r_radps", "max_thrust_n"}  # Jr, Omega_r may be 0; max_thrust_n 0 means 2 m g
+
+
+def _airframe_rule(name: str) -> Rule:
+    """Every airframe parameter is overridable: >= 0 for those that may be zero, > 0 otherwise."""
+    return Num(0.0, strict_lo=name not in _ZERO_ALLOWED)
 
 
 @dataclass(frozen=True)
 class Mission:
-    name: str
-    vehicles: tuple[VehicleSpec, ...]
-    goal_xy_m: tuple[float, float] = (0.0, 0.0)
-    start_s: float = 2.0
-    time_limit_s: float = 90.0
-    radii_m: tuple[float, ...] = (1.0, 0.5, 0.1)
-    land_after_s: float | None = None
-    out_dir: str = "runs/latest"
-    clock: str = "lockstep"
-    speedup: float = 1.0
-    rates: Rates = field(default_factory=Rates)
-    airframe: Airframe = field(default_factory=Airframe)
-    gains: Gains = field(default_factory=Gains)
-    protocol: bool = True
-    law: str = "logn"
-    logn_c: float = 5.0
-    logn_k_min: float = 0.5
-    logn_k_max: float = 1.6
-    logn_aging: bool = True
-    peer_timeout_s: float = 1.0
-    vehicle_base_port: int = 0
-    peer_base_port: int = 0
-    key_file: str | None = None  # MAVLink 2 signing on every link when set
+    """A whole mission, as every process of a run reads it."""
+
+    name: str = toml_key("mission", Str(), default="mission")
+    vehicles: tuple[VehicleSpec, ...] = ()
+    goal_xy_m: tuple[float, float] = toml_key("mission", Vec(2), default=(0.0, 0.0))
+    start_s: float = toml_key("mission", Num(0.0, 3600.0), default=2.0)
+    time_limit_s: float = toml_key("mission", Num(0.0, 86400.0, strict_lo=True), default=90.0)
+    radii_m: tuple[float, ...] = toml_key("mission", Radii(), default=(1.0, 0.5, 0.1))
+    land_after_s: float | None = toml_key("mission", SecondsOrNever(), default=None)
+    out_dir: str = toml_key("mission", Str(), default="runs/latest")
+    clock: str = toml_key("clock", Str(("lockstep", "realtime")), "mode", default="lockstep")
+    speedup: float = toml_key("clock", Num(0.0, 1000.0, strict_lo=True), default=1.0)
+    # the two lockstep bounds (wall clock), one rule: the companion's peer wait ends before the simulator's
+    # barrier gives up on it, so a waiting companion is never dropped from the barrier
+    lockstep_timeout_s: float = toml_key("clock", Num(0.0, 3600.0, strict_lo=True), default=2.0)
+    peer_wait_s: float = toml_key("clock", Num(0.0, 3600.0, strict_lo=True), default=1.0)
+    rates: Rates = toml_key("rates", default_factory=Rates)
+    airframe: Airframe = toml_key("airframe", default_factory=Airframe)
+    gains: Gains = toml_key("gains", default_factory=Gains)
+    protocol: bool = toml_key("rendezvous", Bool(), default=True)
+    law: str = toml_key("rendezvous", Str(("paper", "logn")), default="logn")
+    logn_c: float = toml_key("rendezvous", Num(0.0, 1000.0, strict_lo=True), default=5.0)
+    logn_k_min: float = toml_key("rendezvous", Num(0.0, 100.0, strict_lo=True), default=0.5)
+    logn_k_max: float = toml_key("rendezvous", Num(0.0, 100.0, strict_lo=True), default=1.6)
+    logn_aging: bool = toml_key("rendezvous", Bool(), default=True)
+    peer_timeout_s: float = toml_key("rendezvous", Num(0.0, 3600.0, strict_lo=True), default=1.0)
+    vehicle_base_port: int = toml_key("ports", Int(0, 65535), "vehicle_base", default=0)
+    peer_base_port: int = toml_key("ports", Int(0, 65535), "peer_base", default=0)
+    key_file: str | None = toml_key("security", Str(optional=True), default=None)  # MAVLink 2 signing when set
 
     @property
     def ids(self) -> list[int]:
+        """The vehicles' ids (MAVLink system ids), in mission order."""
         return [v.id for v in self.vehicles]
 
 
-# ------------------------------------------------------------------ checking helpers
+TABLES = ("mission", "clock", "rates", "airframe", "gains", "rendezvous", "ports", "security")
+
+
+@dataclass(frozen=True)
+class _Key:
+    """One declared key: where it lives, which field it fills, its rule and default."""
+
+    table: str
+    name: str
+    attr: str
+    rule: Rule
+    default: Any
+
+
+def _default(f: Field) -> Any:
+    """A field's declared default (its factory's product for a nested table)."""
+    if f.default is not MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not MISSING else None
+
+
+def _keys_of(cls: type, table: str) -> Iterator[_Key]:
+    """The keys a dataclass declares for `table`, in field order (Airframe's all, under the airframe rule)."""
+    for f in fields(cls):
+        if cls is Airframe:
+            yield _Key(table, f.name, f.name, _airframe_rule(f.name), _default(f))
+        elif f.metadata.get("rule") is not None and f.metadata["table"] == table:
+            yield _Key(table, f.metadata["name"] or f.name, f.name, f.metadata["rule"], _default(f))
+
+
+def _nested(table: str) -> Field | None:
+    """The Mission field holding `table` as a whole dataclass (rates, airframe, gains), if any."""
+    return next((f for f in fields(Mission) if f.metadata.get("table") == table and f.metadata["rule"] is None),
+                None)
+
+
+def table_keys(table: str) -> list[_Key]:
+    """Every key of one TOML table, in the order they are checked and written."""
+    nested = _nested(table)
+    if nested is not None:
+        return list(_keys_of(type(_default(nested)), table))
+    return list(_keys_of(Mission, table))
+
+
+# ------------------------------------------------------------------------------------ checking
 def _table(d: Any, path: str, allowed: set[str]) -> dict:
+    """`d` as a table with only `allowed` keys."""
     if not isinstance(d, dict):
         raise MissionError(f"{path}: must be a table, got {type(d).__name__}")
     unknown = sorted(set(d) - allowed, key=str)
@@ -99,175 +159,106 @@ def _table(d: Any, path: str, allowed: set[str]) -> dict:
     return d
 
 
-def _num(d: dict, key: str, path: str, default: Any, lo: float | None = None, hi: float | None = None,
-         strict_lo: bool = False) -> float:
-    if key not in d:
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise MissionError(f"{path}.{key}: must be a finite number, got {v!r}")
-    if lo is not None and (v < lo or (strict_lo and v == lo)):
-        raise MissionError(f"{path}.{key}: must be {'>' if strict_lo else '>='} {lo}, got {v!r}")
-    if hi is not None and v > hi:
-        raise MissionError(f"{path}.{key}: must be <= {hi}, got {v!r}")
-    return float(v)
+def _check_clock(v: dict[str, Any]) -> None:
+    """The companion's lockstep peer wait must end before the simulator's lockstep timeout."""
+    if not v["peer_wait_s"] < v["lockstep_timeout_s"]:
+        raise MissionError(f"clock.peer_wait_s: must be < clock.lockstep_timeout_s ({v['lockstep_timeout_s']}), "
+                           f"got {v['peer_wait_s']}")
 
 
-def _int(d: dict, key: str, path: str, default: int, lo: int, hi: int) -> int:
-    if key not in d:
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise MissionError(f"{path}.{key}: must be an integer in [{lo}, {hi}], got {v!r}")
-    return v
+def _check_rates(v: dict[str, Any]) -> None:
+    """attitude <= physics, control <= attitude, and control divides physics."""
+    physics, attitude, control = v["physics_hz"], v["attitude_hz"], v["control_hz"]
+    if attitude > physics:
+        raise MissionError(f"rates.attitude_hz: must be <= rates.physics_hz ({physics}), got {attitude}")
+    if control > attitude:
+        raise MissionError(f"rates.control_hz: must be <= rates.attitude_hz ({attitude}), got {control}")
+    if abs(physics / control - round(physics / control)) > 1e-9:
+        raise MissionError(f"rates.control_hz: must divide rates.physics_hz ({physics}), got {control}")
 
 
-def _vec(d: dict, key: str, path: str, n: int, default: Any = None, positive: bool = False) -> tuple:
-    if key not in d:
-        if default is None:
-            raise MissionError(f"{path}.{key}: missing (a list of {n} numbers)")
-        return default
-    v = d[key]
-    if (not isinstance(v, list) or len(v) != n
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
-        raise MissionError(f"{path}.{key}: must be a list of {n} finite numbers, got {v!r}")
-    if positive and not all(x > 0 for x in v):
-        raise MissionError(f"{path}.{key}: every value must be > 0, got {v!r}")
-    return tuple(float(x) for x in v)
+def _check_rendezvous(v: dict[str, Any]) -> None:
+    """The logn clip is an interval."""
+    if v["logn_k_max"] < v["logn_k_min"]:
+        raise MissionError(f"rendezvous.logn_k_max: must be >= logn_k_min ({v['logn_k_min']}), got {v['logn_k_max']}")
 
 
-def _bool(d: dict, key: str, path: str, default: bool) -> bool:
-    if key not in d:
-        return default
-    if not isinstance(d[key], bool):
-        raise MissionError(f"{path}.{key}: must be true or false, got {d[key]!r}")
-    return d[key]
-
-
-def _str(d: dict, key: str, path: str, default: str, choices: tuple[str, ...] | None = None) -> str:
-    if key not in d:
-        return default
-    v = d[key]
-    if not isinstance(v, str) or (choices and v not in choices):
-        want = f"one of {', '.join(choices)}" if choices else "a string"
-        raise MissionError(f"{path}.{key}: must be {want}, got {v!r}")
-    return v
-
-
-# ----------------------------------------------------------------------- parsing
-def parse(doc: dict, source: str = "mission") -> Mission:
-    """Validate a TOML document and build the Mission."""
-    _table(doc, source, {"mission", "clock", "rates", "airframe", "gains", "rendezvous", "ports", "vehicles",
-                         "security"})
-    sec = _table(doc.get("security", {}), "security", {"key_file"})
-    m = _table(doc.get("mission", {}), "mission",
-               {"name", "goal_xy_m", "start_s", "time_limit_s", "radii_m", "land_after_s", "out_dir"})
-    c = _table(doc.get("clock", {}), "clock", {"mode", "speedup"})
-    r = _table(doc.get("rates", {}), "rates", {"physics_hz", "attitude_hz", "control_hz"})
-    a = _table(doc.get("airframe", {}), "airframe", set(Airframe.__dataclass_fields__))
-    g = _table(doc.get("gains", {}), "gains", set(Gains.__dataclass_fields__))
-    z = _table(doc.get("rendezvous", {}), "rendezvous", {"protocol", "law", "peer_timeout_s", "logn_c", "logn_k_min",
-                                                             "logn_k_max", "logn_aging"})
-    p = _table(doc.get("ports", {}), "ports", {"vehicle_base", "peer_base"})
-
-    radii = m.get("radii_m", [1.0, 0.5, 0.1])
-    if (not isinstance(radii, list) or not radii
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
-                       for x in radii)):
-        raise MissionError(f"mission.radii_m: must be a non-empty list of positive numbers, got {radii!r}")
-    land = _num(m, "land_after_s", "mission", -1.0)
-    rates = Rates(
-        physics_hz=_num(r, "physics_hz", "rates", 1000.0, 1.0, 100000.0, strict_lo=True),
-        attitude_hz=_num(r, "attitude_hz", "rates", 500.0, 1.0, 100000.0),
-        control_hz=_num(r, "control_hz", "rates", 50.0, 1.0, 1000.0),
-    )
-    if rates.attitude_hz > rates.physics_hz:
-        raise MissionError(f"rates.attitude_hz: must be <= rates.physics_hz ({rates.physics_hz}), "
-                           f"got {rates.attitude_hz}")
-    if rates.control_hz > rates.attitude_hz:
-        raise MissionError(f"rates.control_hz: must be <= rates.attitude_hz ({rates.attitude_hz}), "
-                           f"got {rates.control_hz}")
-    if abs(rates.physics_hz / rates.control_hz - round(rates.physics_hz / rates.control_hz)) > 1e-9:
-        raise MissionError(f"rates.control_hz: must divide rates.physics_hz ({rates.physics_hz}), "
-                           f"got {rates.control_hz}")
-    # every airframe parameter is overridable; Jr, Omega_r may be 0 and max_thrust_n = 0 means 2 m g
-    may_be_zero = {"jr_kgm2", "omega_r_radps", "max_thrust_n"}
-    airframe = Airframe(**{k: _num(a, k, "airframe", Airframe.__dataclass_fields__[k].default, 0.0,
-                                   strict_lo=k not in may_be_zero)
-                           for k in Airframe.__dataclass_fields__})
-    gains = Gains(
-        attitude_poles=_vec(g, "attitude_poles", "gains", 2, Gains.attitude_poles, positive=True),
-        altitude_poles=_vec(g, "altitude_poles", "gains", 2, Gains.altitude_poles, positive=True),
-        xy_poles=_vec(g, "xy_poles", "gains", 2, Gains.xy_poles, positive=True),
-        max_tilt_deg=_num(g, "max_tilt_deg", "gains", 30.0, 0.0, 80.0, strict_lo=True),
-        k1=_num(g, "k1", "gains", 0.2, 0.0, strict_lo=True),
-        k2=_num(g, "k2", "gains", 1.0, 0.0, strict_lo=True),
-        k3=_num(g, "k3", "gains", 1.0, 0.0, strict_lo=True),
-    )
-
-    raw_v = doc.get("vehicles")
-    if not isinstance(raw_v, list) or not raw_v:
-        raise MissionError("vehicles: missing; give at least one [[vehicles]] table")
-    vehicles = []
-    for i, v in enumerate(raw_v):
-        path = f"vehicles[{i}]"
-        _table(v, path, {"id", "start_m", "altitude_m", "heading_deg"})
-        if "id" not in v:
-            raise MissionError(f"{path}.id: missing (system id 1..250)")
-        vid = _int(v, "id", path, 0, 1, 250)
-        start = _vec(v, "start_m", path, 3)
-        if start[2] < 0:
-            raise MissionError(f"{path}.start_m: altitude (third value) must be >= 0, got {start[2]}")
-        alt = _num(v, "altitude_m", path, None, 0.0, 1000.0, strict_lo=True)
-        if alt is None:
-            raise MissionError(f"{path}.altitude_m: missing (the assigned altitude, m)")
-        hd = v.get("heading_deg", "goal")
-        if hd == "goal":
-            heading = None
-        else:
-            heading = _num(v, "heading_deg", path, 0.0, -360.0, 360.0)
-        vehicles.append(VehicleSpec(vid, start, alt, heading))
-    ids = [v.id for v in vehicles]
-    for i, vid in enumerate(ids):
-        if vid in ids[:i]:
-            raise MissionError(f"vehicles[{i}].id: {vid} is used twice; ids must be unique")
-    k_min = _num(z, "logn_k_min", "rendezvous", 0.5, 0.0, 100.0, strict_lo=True)
-    k_max = _num(z, "logn_k_max", "rendezvous", 1.6, 0.0, 100.0, strict_lo=True)
-    if k_max < k_min:
-        raise MissionError(f"rendezvous.logn_k_max: must be >= logn_k_min ({k_min}), got {k_max}")
-    vbase = _int(p, "vehicle_base", "ports", 0, 0, 65535)
-    pbase = _int(p, "peer_base", "ports", 0, 0, 65535)
-    n = len(vehicles)
+def _check_ports(vbase: int, pbase: int, n: int) -> None:
+    """The vehicle and peer port ranges of n vehicles do not overlap and fit below 65536."""
     if vbase and pbase and (vbase < pbase + n and pbase < vbase + n):
         raise MissionError(f"ports.peer_base: ports {pbase}..{pbase + n - 1} collide with "
                            f"ports.vehicle_base {vbase}..{vbase + n - 1}")
     if vbase + n > 65536 or pbase + n > 65536:
         raise MissionError("ports: base + number of vehicles exceeds 65535")
-    return Mission(
-        name=_str(m, "name", "mission", "mission"),
-        vehicles=tuple(vehicles),
-        goal_xy_m=_vec(m, "goal_xy_m", "mission", 2, (0.0, 0.0)),
-        start_s=_num(m, "start_s", "mission", 2.0, 0.0, 3600.0),
-        time_limit_s=_num(m, "time_limit_s", "mission", 90.0, 0.0, 86400.0, strict_lo=True),
-        radii_m=tuple(sorted((float(x) for x in radii), reverse=True)),
-        land_after_s=None if land < 0 else land,
-        out_dir=_str(m, "out_dir", "mission", "runs/latest"),
-        clock=_str(c, "mode", "clock", "lockstep", ("lockstep", "realtime")),
-        speedup=_num(c, "speedup", "clock", 1.0, 0.0, 1000.0, strict_lo=True),
-        rates=rates,
-        airframe=airframe,
-        gains=gains,
-        protocol=_bool(z, "protocol", "rendezvous", True),
-        law=_str(z, "law", "rendezvous", "logn", ("paper", "logn")),
-        logn_c=_num(z, "logn_c", "rendezvous", 5.0, 0.0, 1000.0, strict_lo=True),
-        logn_k_min=k_min,
-        logn_k_max=k_max,
-        logn_aging=_bool(z, "logn_aging", "rendezvous", True),
-        peer_timeout_s=_num(z, "peer_timeout_s", "rendezvous", 1.0, 0.0, 3600.0, strict_lo=True),
-        vehicle_base_port=vbase,
-        peer_base_port=pbase,
-        key_file=_str(sec, "key_file", "security", "") or None,
-    )
+
+
+_CHECKS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "clock": _check_clock, "rates": _check_rates, "rendezvous": _check_rendezvous}
+
+
+def _vehicle(v: Any, path: str) -> VehicleSpec:
+    """One [[vehicles]] table (every key but heading_deg is required)."""
+    _table(v, path, {f.name for f in fields(VehicleSpec)})
+    if "id" not in v:
+        raise MissionError(f"{path}.id: missing (system id 1..250)")
+    vid = Int(1, 250).read(v, "id", path, 0)
+    start = Vec(3).read(v, "start_m", path, None)
+    if start[2] < 0:
+        raise MissionError(f"{path}.start_m: altitude (third value) must be >= 0, got {start[2]}")
+    alt = Num(0.0, 1000.0, strict_lo=True).read(v, "altitude_m", path, None)
+    if alt is None:
+        raise MissionError(f"{path}.altitude_m: missing (the assigned altitude, m)")
+    heading = None if v.get("heading_deg", "goal") == "goal" else Num(-360.0, 360.0).read(v, "heading_deg", path, 0.0)
+    return VehicleSpec(vid, start, alt, heading)
+
+
+def _vehicles(raw: Any) -> tuple[VehicleSpec, ...]:
+    """Every [[vehicles]] table; at least one, ids unique."""
+    if not isinstance(raw, list) or not raw:
+        raise MissionError("vehicles: missing; give at least one [[vehicles]] table")
+    vehicles = tuple(_vehicle(v, f"vehicles[{i}]") for i, v in enumerate(raw))
+    ids = [v.id for v in vehicles]
+    for i, vid in enumerate(ids):
+        if vid in ids[:i]:
+            raise MissionError(f"vehicles[{i}].id: {vid} is used twice; ids must be unique")
+    return vehicles
+
+
+# ----------------------------------------------------------------------------------- parse, write
+def parse(doc: dict, source: str = "mission") -> Mission:
+    """Validate a TOML document and build the Mission."""
+    _table(doc, source, {*TABLES, "vehicles"})
+    raw = {t: _table(doc.get(t, {}), t, {k.name for k in table_keys(t)}) for t in TABLES}
+    values: dict[str, Any] = {}
+    for t in TABLES:
+        read = {k.attr: k.rule.read(raw[t], k.name, t, k.default) for k in table_keys(t)}
+        if t in _CHECKS:
+            _CHECKS[t](read)
+        nested = _nested(t)
+        if nested is not None:
+            values[nested.name] = type(_default(nested))(**read)
+        else:
+            values.update(read)
+    vehicles = _vehicles(doc.get("vehicles"))
+    _check_ports(values["vehicle_base_port"], values["peer_base_port"], len(vehicles))
+    return Mission(vehicles=vehicles, **values)
+
+
+def to_toml(m: Mission) -> str:
+    """Serialise a Mission back to TOML (so companions read exactly what the launcher used)."""
+    sections = []
+    for t in TABLES:
+        nested = _nested(t)
+        holder = getattr(m, nested.name) if nested is not None else m
+        lines = [f"{k.name} = {text}" for k in table_keys(t) if (text := k.rule.write(getattr(holder, k.attr)))]
+        if lines:
+            sections.append("\n".join([f"[{t}]", *lines]))
+    for v in m.vehicles:
+        heading = "goal" if v.heading_deg is None else v.heading_deg
+        sections.append("\n".join(["[[vehicles]]", f"id = {v.id}", f"start_m = {toml_value(v.start_m)}",
+                                   f"altitude_m = {toml_value(v.altitude_m)}",
+                                   f"heading_deg = {toml_value(heading)}"]))
+    return "\n\n".join(sections) + "\n"
 
 
 def load(path: str | Path | None = None) -> Mission:
@@ -306,39 +297,3 @@ def random_mission(base: Mission, n: int, seed: int) -> Mission:
         z0 = rng.uniform(0.1, 3.0)
         vehicles.append(VehicleSpec(i + 1, (gx + r * math.cos(a), gy + r * math.sin(a), z0), 1.0 + 0.5 * i, None))
     return replace(base, name=f"random-n{n}-s{seed}", vehicles=tuple(vehicles))
-
-
-def to_toml(m: Mission) -> str:
-    """Serialise a Mission back to TOML (so companions read exactly what the launcher used)."""
-
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(float(v)) if isinstance(v, float) else str(v)
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        if isinstance(v, (tuple, list)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        raise TypeError(type(v))
-
-    lines = ["[mission]", f"name = {val(m.name)}", f"goal_xy_m = {val(m.goal_xy_m)}", f"start_s = {val(m.start_s)}",
-             f"time_limit_s = {val(m.time_limit_s)}", f"radii_m = {val(m.radii_m)}",
-             f"land_after_s = {val(-1.0 if m.land_after_s is None else m.land_after_s)}",
-             f"out_dir = {val(m.out_dir)}", "", "[clock]", f"mode = {val(m.clock)}", f"speedup = {val(m.speedup)}",
-             "", "[rates]"]
-    lines += [f"{k} = {val(getattr(m.rates, k))}" for k in Rates.__dataclass_fields__]
-    lines += ["", "[airframe]"] + [f"{k} = {val(getattr(m.airframe, k))}" for k in Airframe.__dataclass_fields__]
-    lines += ["", "[gains]"] + [f"{k} = {val(getattr(m.gains, k))}" for k in Gains.__dataclass_fields__]
-    lines += ["", "[rendezvous]", f"protocol = {val(m.protocol)}", f"law = {val(m.law)}",
-              f"logn_c = {val(m.logn_c)}", f"logn_k_min = {val(m.logn_k_min)}", f"logn_k_max = {val(m.logn_k_max)}",
-              f"logn_aging = {val(m.logn_aging)}",
-              f"peer_timeout_s = {val(m.peer_timeout_s)}", "", "[ports]",
-              f"vehicle_base = {m.vehicle_base_port}", f"peer_base = {m.peer_base_port}"]
-    if m.key_file:
-        lines += ["", "[security]", f"key_file = {val(m.key_file)}"]
-    for v in m.vehicles:
-        lines += ["", "[[vehicles]]", f"id = {v.id}", f"start_m = {val(v.start_m)}",
-                  f"altitude_m = {val(v.altitude_m)}",
-                  f"heading_deg = {val('goal' if v.heading_deg is None else v.heading_deg)}"]
-    return "\n".join(lines) + "\n"

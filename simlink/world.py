@@ -31,15 +31,23 @@ class ClockConfig:
     speedup: float = 1.0
     period_s: float = 0.02
     expect: int = 0
-    lockstep_timeout_s: float = 2.0
+    lockstep_timeout_s: float = 2.0  # wall clock
     heartbeat_period_s: float = 1.0
     gate_silence_s: float = 1.0
+    # the companions' bounded lockstep wait for their peers (wall clock), when known: it must end before this
+    # barrier's timeout, or a companion still waiting for a peer would be dropped from the barrier
+    peer_wait_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("lockstep", "realtime"):
             raise ValueError(f"clock must be 'lockstep' or 'realtime', got {self.mode!r}")
         if not (math.isfinite(self.speedup) and self.speedup > 0):
             raise ValueError(f"speedup must be a positive number, got {self.speedup!r}")
+        if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0):
+            raise ValueError(f"lockstep_timeout_s must be a positive number, got {self.lockstep_timeout_s!r}")
+        if self.peer_wait_s is not None and not 0 < self.peer_wait_s < self.lockstep_timeout_s:
+            raise ValueError(f"peer_wait_s ({self.peer_wait_s!r}) must be > 0 and < lockstep_timeout_s "
+                             f"({self.lockstep_timeout_s!r})")
 
 
 class World:

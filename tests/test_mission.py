@@ -5,11 +5,13 @@ from __future__ import annotations
 import ast
 import subprocess
 import sys
+import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from mission.spec import MissionError, load, parse, random_mission, to_toml
+from mission.spec import TABLES, Gains, Mission, MissionError, Rates, load, parse, random_mission, table_keys, to_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,6 +52,8 @@ BASE = '[[vehicles]]\nid = 1\nstart_m = [0, 0, 0]\naltitude_m = 1.0\n'
     ("[ports]\nvehicle_base = 20000\npeer_base = 20001\n" + BASE + BASE.replace("id = 1", "id = 2"),
      "ports.peer_base"),
     ("", "vehicles: missing"),
+    ("[clock]\npeer_wait_s = 2.0\n" + BASE, "clock.peer_wait_s: must be < clock.lockstep_timeout_s (2.0), got 2.0"),
+    ("[clock]\nlockstep_timeout_s = 0\n" + BASE, "clock.lockstep_timeout_s: must be > 0.0"),
 ])
 def test_bad_file_names_field_and_problem(tmp_path, text, field):
     p = tmp_path / "bad.toml"
@@ -105,3 +109,79 @@ def test_unknown_key_error_quotes_the_name_and_stays_one_line(key):
     text = str(exc.value)
     assert "\n" not in text and text.isprintable()
     assert text.startswith(f"rendezvous.{key!r}: unknown key")
+
+
+# ------------------------------------------------------------------ the clock's two lockstep bounds
+def test_clock_bounds_default_as_before_and_round_trip(tmp_path):
+    """[clock] owns both lockstep bounds; paper.toml's are the former constants (2 s barrier, 1 s peer wait)."""
+    m = load()
+    assert (m.lockstep_timeout_s, m.peer_wait_s) == (2.0, 1.0)
+    assert parse({"vehicles": [{"id": 1, "start_m": [0, 0, 0], "altitude_m": 1}]}).peer_wait_s == 1.0
+    text = to_toml(replace(m, lockstep_timeout_s=0.05, peer_wait_s=0.025))
+    assert "lockstep_timeout_s = 0.05\npeer_wait_s = 0.025\n" in text
+    p = tmp_path / "m.toml"
+    p.write_text(text)
+    assert (load(p).lockstep_timeout_s, load(p).peer_wait_s) == (0.05, 0.025)
+
+
+def test_inconsistent_clock_bounds_are_one_line_naming_both_fields(tmp_path):
+    """peer_wait_s >= lockstep_timeout_s: one MissionError line that names both fields, exit 2 from `run`."""
+    p = tmp_path / "bad.toml"
+    p.write_text("[clock]\nlockstep_timeout_s = 0.5\npeer_wait_s = 0.75\n" + BASE)
+    with pytest.raises(MissionError) as err:
+        load(p)
+    assert str(err.value) == f"{p}: clock.peer_wait_s: must be < clock.lockstep_timeout_s (0.5), got 0.75"
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", str(p), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and proc.stderr.strip() == f"error: {err.value}"
+    assert not (tmp_path / "o").exists()  # nothing started
+
+
+def test_simulator_clock_and_companions_share_the_missions_bounds():
+    """build makes the simulator's ClockConfig and every companion's peer wait from the one [clock] pair, and
+    ClockConfig itself refuses a pair where the companions would outwait the barrier."""
+    from mission.build import clock_config, companion_config
+    from simlink.world import ClockConfig
+
+    m = replace(load(), lockstep_timeout_s=0.05, peer_wait_s=0.025)
+    clock = clock_config(m, expect=2)
+    assert (clock.lockstep_timeout_s, clock.peer_wait_s, clock.expect, clock.period_s) == (0.05, 0.025, 2, 0.02)
+    assert {companion_config(m, i).peer_wait_s for i in m.ids} == {0.025}
+    assert ClockConfig().peer_wait_s is None  # a simulator alone knows no companion
+    for wait_s in (0.05, 0.5, 0.0):
+        with pytest.raises(ValueError, match="peer_wait_s"):
+            ClockConfig(lockstep_timeout_s=0.05, peer_wait_s=wait_s)
+    with pytest.raises(ValueError, match="lockstep_timeout_s"):
+        ClockConfig(lockstep_timeout_s=0.0)
+
+
+def test_vehicle_impairment_writes_a_consistent_pair_into_the_run_mission():
+    """`run --impair vehicle:...` shortens both bounds in the mission every process reads (no separate
+    --lockstep-timeout for the simulator): 0.05 s barrier, 0.025 s peer wait, never longer than the mission's."""
+    from mission.impair import Impairment
+    from mission.launch import mission_as_flown
+
+    m = load()
+    flown = mission_as_flown(m, {"vehicle": Impairment(loss=0.05)})
+    assert (flown.lockstep_timeout_s, flown.peer_wait_s) == (0.05, 0.025)
+    assert parse(tomllib.loads(to_toml(flown))) == flown  # valid: the peer wait ends first
+    assert mission_as_flown(m, {"peers": Impairment(loss=0.3)}) is m
+    tight = replace(m, lockstep_timeout_s=0.02, peer_wait_s=0.01)
+    assert mission_as_flown(tight, {"vehicle": Impairment(loss=0.05)}) == tight
+
+
+# ------------------------------------------------------------------ every default written once
+def test_parse_defaults_are_the_dataclass_defaults():
+    """A minimal document gets exactly the dataclasses' defaults (declared once, on the fields)."""
+    m = parse({"vehicles": [{"id": 1, "start_m": [0, 0, 0], "altitude_m": 1}]})
+    assert replace(m, vehicles=()) == Mission()
+    assert m.rates == Rates() and m.gains == Gains()
+
+
+def test_every_declared_key_is_read_and_written():
+    """Each table's keys are what parse accepts and what to_toml writes, in that order."""
+    m = replace(load(), key_file="/k")
+    doc = tomllib.loads(to_toml(m))
+    for t in TABLES:
+        assert list(doc[t]) == [k.name for k in table_keys(t)], t
+    assert parse(doc) == m

@@ -23,6 +23,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import TlogWriter, read_tlog, scan_bytes, scan_tlog
 from mission.replay import InputError, choose_pace, frame_header, sim_schedule, time_boot_ms, wall_schedule
+from mission.report import metrics_from_logs, read_logs, sources_in
+from mission.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, TlogName, classify, companion_process
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -130,6 +132,43 @@ def test_report_from_companion_logs_only(run_dir: Path, tmp_path: Path) -> None:
     again = json.loads((d / "metrics.json").read_text())
     recorded = json.loads((run_dir / "metrics.json").read_text())
     assert again["arrival_s"] == recorded["arrival_s"]
+
+
+def test_run_and_report_share_one_metrics_from_logs(run_dir: Path, tmp_path: Path) -> None:
+    """`run` writes its metrics with report's read_logs + metrics_from_logs: called on the run's own directory
+    (RunDir names) with the run's failures, they give back metrics.json but for the wall time."""
+    recorded = json.loads((run_dir / "metrics.json").read_text())
+    d = RunDir(run_dir)
+    m = d.load_mission()
+    logs = read_logs(m, sources_in(d.tlogs(), d))
+    assert sorted(logs.traces) == m.ids and not logs.missing and not logs.warnings
+    assert logs.skipped_bytes == 0 and logs.wall_span_s is not None and logs.wall_span_s > 0
+    again = metrics_from_logs(RunDir(tmp_path), m, logs, protocol=d.recorded_protocol(m), wall_time_s=None,
+                              failures=recorded["failures"], plots=False)
+    assert fields_except(again, "wall_time_s") == fields_except(recorded, "wall_time_s")
+    assert json.loads(RunDir(tmp_path).metrics_json.read_text()) == again
+
+
+def test_rundir_knows_the_names_of_a_run(tmp_path: Path) -> None:
+    """RunDir names every file of a run; classify reads the tlog names back (anything else is not standard)."""
+    d = RunDir(tmp_path)
+    assert d.sitl_tlog(3) == tmp_path / "sitl_v3.tlog"
+    assert [d.companion_tlog(2, link).name for link in COMPANION_LINKS] == [
+        "companion_v2_vehicle.tlog", "companion_v2_peers.tlog", "companion_v2_monitor.tlog"]
+    assert (d.mission_toml.name, d.metrics_json.name, d.pids_json.name, d.ports_json.name) == (
+        "mission.toml", "metrics.json", "pids.json", "ports.json")
+    assert (d.trajectories_png.name, d.distance_png.name) == ("trajectories.png", "distance.png")
+    assert d.process_log(companion_process(2)).name == "companion_v2.log"
+    assert d.process_log(SITL_PROCESS).name == "sitl.log"
+    assert classify(d.sitl_tlog(12)) == TlogName("sitl", 12)
+    assert all(classify(d.companion_tlog(7, k)) == TlogName(k, 7) for k in COMPANION_LINKS)
+    assert classify(tmp_path / "flight.tlog") is None and classify(tmp_path / "companion_v1_other.tlog") is None
+    with pytest.raises(ValueError):
+        d.companion_tlog(1, "gcs")
+    src = sources_in([d.companion_tlog(1, "vehicle"), d.sitl_tlog(1), d.companion_tlog(2, "vehicle"),
+                      d.companion_tlog(1, "monitor"), tmp_path / "x.tlog"], d)
+    assert src.positions == {1: d.sitl_tlog(1), 2: d.companion_tlog(2, "vehicle")}  # the simulator's end first
+    assert src.gains == {1: d.companion_tlog(1, "monitor")} and src.other == [tmp_path / "x.tlog"]
 
 
 # -------------------------------------------------------------------------------------------- verify

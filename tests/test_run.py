@@ -21,6 +21,7 @@ from conftest import assert_clean_lockstep
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
 from mission import metrics as mx
+from mission.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, companion_process
 from mission.spec import load, random_mission
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -151,6 +152,23 @@ def test_compare_reports_55x(paper_runs: tuple[Path, str]) -> None:
     assert 50.0 <= without_p / with_p <= 60.0  # measured 55.35 (560.895 ms / 10.134 ms)
     comparison = json.loads((out / "comparison.json").read_text())
     assert comparison["protocol"]["0.1"] == with_p and comparison["no_protocol"]["0.1"] == without_p
+
+
+def test_run_directory_holds_exactly_the_rundir_names(paper_runs: tuple[Path, str]) -> None:
+    """What the launcher, the simulator and the companions write under --out are RunDir's names (the shells may
+    not import it, so this keeps them in step): nothing missing, nothing else."""
+    out, _ = paper_runs
+    assert RunDir(out).comparison_json.exists()
+    for variant in ("protocol", "no_protocol"):
+        d = RunDir(out / variant)
+        m = d.load_mission()
+        expected = {d.mission_toml, d.metrics_json, d.pids_json, d.ports_json, d.trajectories_png, d.distance_png,
+                    d.process_log(SITL_PROCESS)}
+        for vid in m.ids:
+            expected |= {d.sitl_tlog(vid), d.process_log(companion_process(vid))}
+            expected |= {d.companion_tlog(vid, link) for link in COMPANION_LINKS}
+        assert set(d.path.iterdir()) == expected, variant
+        assert set(json.loads(d.pids_json.read_text())) == {SITL_PROCESS, *(companion_process(v) for v in m.ids)}
 
 
 @pytest.mark.parametrize("scenario", list(SCENARIOS))

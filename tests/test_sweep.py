@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
+
+import pytest
 
 
 def test_sweep_runs_every_mission_and_summarises_per_law(tmp_path):
@@ -24,3 +27,54 @@ def test_sweep_runs_every_mission_and_summarises_per_law(tmp_path):
     assert summary[("paper", True)]["spread_mean_ms"] < summary[("paper", False)]["spread_mean_ms"]
     assert (tmp_path / "sweep.csv").read_text().count("\n") == 9
     assert "spread@0.1 m" in proc.stdout and "runs" in proc.stderr  # the table, and the progress bar
+
+
+# The table of the sweep above as printed before the reshape (issue 11): batch runs are deterministic, so the
+# jobs as dataclasses, the split cmd_sweep and the outcome rows must reproduce it to the last digit.
+TABLE_BEFORE_RESHAPE = """\
+law    protocol runs arrived   spread@0.1 m mean    median       max  mean arrival      sd
+paper  yes         2       2           174.92 ms 174.92 ms 259.66 ms      26.617 s   0.075
+paper  no          2       2          4093.98 ms 4093.98 ms 4163.97 ms      26.619 s   0.078
+logn   yes         2       2             0.04 ms   0.04 ms   0.06 ms      25.332 s   0.188
+logn   no          2       2          4093.98 ms 4093.98 ms 4163.97 ms      26.619 s   0.078"""
+
+
+def test_small_sweep_table_is_unchanged_by_the_reshape(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "sweep", "--uavs", "3", "--seeds", "1-2",
+                           "--law", "paper,logn", "--compare", "--batch", "--jobs", "1", "--keep",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.startswith(TABLE_BEFORE_RESHAPE + "\n"), proc.stdout
+    runs = json.loads((tmp_path / "sweep.json").read_text())["runs"]
+    assert [r["name"] for r in runs] == [f"{law}_{p}_s{s}" for law in ("paper", "logn") for p in ("p", "np")
+                                         for s in (1, 2)]
+    assert list(runs[0]) == ["name", "law", "protocol", "uavs", "seed", "arrived_all", "spread_s", "mean_arrival_s",
+                             "sim_time_s", "flight_wall_s", "failures", "wall_s"]
+    for r in runs:  # --keep: each batch run's metrics.json, whose spread is the row's
+        m = json.loads((tmp_path / r["name"] / "metrics.json").read_text())
+        assert m["spread_s"]["0.1"] == r["spread_s"] and m["law"] == r["law"] and m["protocol"] == r["protocol"]
+
+
+def test_sweep_jobs_are_dataclasses_and_a_full_job_is_a_run_command(tmp_path):
+    """plan_sweep: laws x protocols x seeds as SweepJob; a full-stack job's argv is the `rendezvous run` it was."""
+    from mission.cli import build_parser
+    from mission.spec import MissionError
+    from mission.sweep import SweepJob, plan_sweep
+
+    parser = build_parser()
+    args = parser.parse_args(["sweep", "--uavs", "4", "--seeds", "3,5", "--law", "logn", "--compare",
+                              "--time-limit", "30", "--out", str(tmp_path)])
+    plan = plan_sweep(args)
+    assert plan.uavs == 4 and plan.workers == 1 and not plan.batch
+    assert [(j.name, j.protocol, j.seed) for j in plan.jobs] == [
+        ("logn_p_s3", True, 3), ("logn_p_s5", True, 5), ("logn_np_s3", False, 3), ("logn_np_s5", False, 5)]
+    job = plan.jobs[2]
+    assert isinstance(job, SweepJob) and job.out == str(tmp_path / "logn_np_s3")
+    assert job.run_argv()[1:] == ["-m", "mission.cli", "run", "--quiet", "--out", job.out, "--law", "logn",
+                                  "--clock", "lockstep", "--uavs", "4", "--seed", "3", "--time-limit", "30.0",
+                                  "--no-protocol"]
+    assert job.build().name == "random-n4-s3" and job.build().time_limit_s == 30.0
+    for argv, text in ((["--law", "fast"], "--law: expected paper and/or logn, got 'fast'"),
+                       (["--seeds", "1-3"], "--seeds needs --uavs N (seeds choose random N-UAV missions)")):
+        with pytest.raises(MissionError, match="^" + re.escape(text) + "$"):
+            plan_sweep(parser.parse_args(["sweep", *argv]))
