@@ -186,7 +186,7 @@ MESSAGES = {m.msg_id: m for m in (*SAMPLE_ORDER, HEARTBEAT_MSG)}
 PACKERS = {m.msg_id: wire.Packer(m.cls) for m in MESSAGES.values()}
 
 
-Plan = list[tuple[Message, Callable[..., bytes], int, bool]]
+Plan = list[tuple[Message, Encoder, Callable[..., bytes], int, bool]]
 
 
 class Telemetry:
@@ -204,8 +204,9 @@ class Telemetry:
 
     # ------------------------------------------------------------------ schedule
     def _make_plan(self) -> Plan:
-        """The messages a sample may hold, in order: (message, its wire framing, interval, on a landed-state
-        change too); interval 0 = in every sample, > 0 = every that many us, CHANGE_ONLY = only on a change."""
+        """The messages a sample may hold, in order: (message, its encoder, its wire framing, interval, also on a
+        landed-state change); interval 0 = in every sample, > 0 = every that many us, CHANGE_ONLY = only on a
+        change."""
         plan: Plan = []
         for m in SAMPLE_ORDER:
             iv = self.intervals_us.get(m.msg_id)
@@ -215,7 +216,7 @@ class Telemetry:
             else:
                 plan_iv = iv if iv > 0 else CHANGE_ONLY
             if plan_iv != CHANGE_ONLY or on_change:
-                plan.append((m, PACKERS[m.msg_id].frame, plan_iv, on_change))
+                plan.append((m, m.encode, PACKERS[m.msg_id].frame, plan_iv, on_change))
         return plan
 
     def set_interval(self, msg_id: float, interval_us: float) -> int:
@@ -273,12 +274,12 @@ class Telemetry:
         mav = self.codec.mav
         pymavlink = pymavlink or mav.signing.sign_outgoing
         out = []
-        for m, frame, iv, on_change in self._plan:
+        for m, encode, frame, iv, on_change in self._plan:
             if iv:  # by interval (> 0), or only on a landed-state change (< 0)
                 due = iv > 0 and self._due(m.msg_id, iv, now_us)
                 if not due and not (on_change and v.landed_state() != self.last_landed_reported):
                     continue
-                fields = m.encode(v, k)
+                fields = encode(v, k)
                 if fields is None:
                     continue
                 if due:
@@ -286,7 +287,7 @@ class Telemetry:
                 if on_change:  # EXTENDED_SYS_STATE
                     self.last_landed_reported = fields[1]
             else:
-                fields = m.encode(v, k)
+                fields = encode(v, k)
                 if fields is None:
                     continue
             out.append(self.codec.pack(m.message(fields)) if pymavlink else frame(mav, *fields))
