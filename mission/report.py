@@ -186,7 +186,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
     print(mx.table(res))
     dest = RunDir(args.out) if args.out else find_sources(args.paths).run
-    print(f"wrote {dest.metrics_json if dest else 'metrics.json'}"
+    assert dest is not None  # report() found the sources
+    print(f"wrote {dest.metrics_json}"
           + (f" (skipped {res['skipped_bytes']} unreadable log bytes)" if res["skipped_bytes"] else "")
           + ("" if args.no_plots else ", plots: " + ", ".join(Path(p).name for p in res.get("plots", []))))
     return 0 if res["arrived_all"] else 1
