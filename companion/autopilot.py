@@ -120,7 +120,8 @@ class Companion:
         self.start_ms: int | None = None
         self.arrived_ms: int | None = None
         self.rho_m = math.nan
-        self._mode_seq: int | None = None
+        self._mode_seq: int | None = None  # stream position of the frame our mode information came from
+        self._seq_newest: int | None = None  # stream position of the newest vehicle frame
         self.peer_wait_timeouts = 0
         self._radii_left = self._all_radii()
         self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
@@ -142,6 +143,7 @@ class Companion:
             t.rx_wall = now_wall
             if self.phase == "LINK_LOST":
                 self._reacquire("vehicle link back")
+            seq = self._unwrap(m.get_seq())
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 if t.stamp_ms >= 0 and m.time_boot_ms + 1000 < t.stamp_ms:
                     self._reacquire("vehicle time went back: the vehicle restarted", reset=True)
@@ -152,7 +154,7 @@ class Companion:
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
                 t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(m.roll, m.pitch, m.yaw)
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
-                if not self._newer(m.get_seq()):
+                if not self._newer(seq):
                     continue  # reordered on the way: older than what we know of the mode already
                 t.armed = bool(m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
                 t.main_mode = (m.custom_mode >> 16) & 0xFF
@@ -190,15 +192,16 @@ class Companion:
         frame = encode_distance(self.codec, t.stamp_ms, self.rho_m)
         self._out.append(("peers", frame))
         self._out.append(("monitor", frame))
+        if not self._pending_tick:  # the bounded peer wait runs from the first tick still unserved
+            self._tick_wait_since = now_wall
         self._pending_tick = True
-        self._tick_wait_since = now_wall
 
     def _on_ack(self, m: MAVLinkMessage) -> None:
         if m.target_system not in (0, self.cfg.vehicle_id) or self._cmd is None or m.command != self._cmd[0]:
             return
         if m.result == MAV.MAV_RESULT_ACCEPTED:
             self._cmd = None
-            self._newer(m.get_seq())
+            self._newer(self._unwrap(m.get_seq()))
             # the vehicle's next heartbeat will say so; heartbeats sent before the ACK arrived before it
             if m.command == MAV.MAV_CMD_DO_SET_MODE:
                 self.tel.main_mode, self.tel.sub_mode = PX4_MAIN_OFFBOARD, 0
@@ -225,11 +228,23 @@ class Companion:
         self._vehicle_out.append(msg)
         self._cmd_next_wall = now_wall + self.cfg.command_retry_s
 
-    def _newer(self, seq: int) -> bool:
-        """True (and remembered) if a vehicle frame's sequence number is newer than the newest seen for mode
-        information: MAVLink's 8-bit seq, newer = 1..127 ahead modulo 256."""
-        if self._mode_seq is None or 0 < (seq - self._mode_seq) % 256 < 128:
-            self._mode_seq = seq
+    def _unwrap(self, seq: int) -> int:
+        """A vehicle frame's 8-bit sequence number as a position in the vehicle's whole stream (every frame it
+        sends shares one counter: ~250 telemetry frames lie between two 1 Hz heartbeats, so heartbeats alone
+        cannot be ordered modulo 256). Relative to the newest frame seen: up to 127 ahead, else behind."""
+        if self._seq_newest is None:
+            self._seq_newest = seq
+            return seq
+        delta = (seq - self._seq_newest) % 256
+        pos = self._seq_newest + delta if delta < 128 else self._seq_newest + delta - 256
+        self._seq_newest = max(self._seq_newest, pos)
+        return pos
+
+    def _newer(self, pos: int) -> bool:
+        """True (and remembered) if a frame at stream position `pos` is newer than what the mode information we
+        hold came from."""
+        if self._mode_seq is None or pos > self._mode_seq:
+            self._mode_seq = pos
             return True
         return False
 
@@ -241,8 +256,9 @@ class Companion:
         self._hold = None
         self.polar = None
         self.gain = 1.0
+        self._mode_seq = None  # after a silence the 8-bit sequence may have wrapped any number of times
+        self._seq_newest = None
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
-            self._mode_seq = None
             self.start_ms = None
             self.arrived_ms = None
             self._radii_left = self._all_radii()

@@ -90,6 +90,7 @@ class Batch:
         arrived: dict[int, float] = {}
         wall0 = time.perf_counter()
         n = len(self.companions)
+        failures = [f"time limit of {m.time_limit_s:g} s (simulated) reached"]  # unless every UAV arrives
         while self.world.time_s < t_end:
             out, wake = self.world.service(self.wall)
             for i, data, _ in out:
@@ -110,10 +111,11 @@ class Batch:
                 if vid not in arrived and tr.t_s and tr.t_s[-1] >= m.start_s and tr.rho_m[-1] < smallest:
                     arrived[vid] = tr.t_s[-1]
             if len(arrived) == n and self.world.time_s >= max(arrived.values()) + 0.5:
+                failures = []
                 break
             if not busy and not out:
                 wakes = [wake] + [c.next_wake(self.wall) for c in self.companions]
                 self.wall = max(self.wall + 1e-6, min(wakes))
         return mx.compute(self.traces, start_s=m.start_s, radii_m=m.radii_m, protocol=self.protocol, law=m.law,
                           clock="batch", mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
-                          wall_time_s=time.perf_counter() - wall0)
+                          wall_time_s=time.perf_counter() - wall0, failures=failures)

@@ -181,6 +181,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             (d / "metrics.json").write_text(json.dumps(res, indent=2))
             print(mx.table(res))
             results.append(res)
+            if res["failures"] or not res["arrived_all"]:
+                code = 1
             continue
         launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair,
                             restart_companions=args.restart_companions, kills=kills)

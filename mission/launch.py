@@ -266,7 +266,7 @@ class Launcher:
                     and pr.sim_ms >= max(arrived_at[i] for i in live) + tail_ms):
                 break  # every UAV whose companion is alive has arrived
             if pr.sim_ms >= end_ms:
-                self.failures.append(f"time limit of {m.time_limit_s:.0f} s (simulated) reached")
+                self.failures.append(f"time limit of {m.time_limit_s:g} s (simulated) reached")
                 break
             if not self.quiet and now >= next_print:
                 next_print = now + 0.5

@@ -55,7 +55,8 @@ class SitlServer:
         self.sel = selectors.DefaultSelector()
         for i, s in enumerate(self.socks):
             self.sel.register(s, selectors.EVENT_READ, i)
-        self.logs = [TlogWriter(log_dir / f"sitl_v{i + 1}.tlog") for i in range(n)] if log_dir else None
+        self.logs = ([TlogWriter(log_dir / f"sitl_v{v.cfg.system_id}.tlog") for v in world.vehicles]
+                     if log_dir else None)  # named by system id, as the README and every reader expect
         self.running = True
         self.send_errors = 0
 

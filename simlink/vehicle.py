@@ -307,13 +307,14 @@ class VehicleCore:
         return MAV.MAV_RESULT_UNSUPPORTED
 
     def _enter_mode(self, mode: tuple[int, int], now_s: float) -> None:
-        if mode != self.mode:
-            self._event(now_s, "mode " + MODE_NAMES.get(mode, str(mode)))
-        if mode in (MODE_HOLD, MODE_POSCTL) and self.mode != mode:
+        changed = mode != self.mode
+        if mode in (MODE_HOLD, MODE_POSCTL) and changed:
             self.hold_target_z_m = self.state[6]
         self.mode = mode
         if mode == MODE_OFFBOARD:
             self.failsafe = False
+        if changed:  # announced after the change: the at-once HEARTBEAT must show the new mode
+            self._event(now_s, "mode " + MODE_NAMES.get(mode, str(mode)))
 
     def _on_param_set(self, pid: str, value: float, addr: Any) -> None:
         if pid not in self.PARAMS or not math.isfinite(value) or value <= 0:

@@ -21,9 +21,12 @@ Outgoing = tuple[int, bytes, Any]  # (vehicle index, datagram, address or None f
 class ClockConfig:
     """How simulation time advances.
 
-    lockstep: one period per round once every gating vehicle (one whose setpoints are streaming) has sent its
-    setpoint for the current tick, or after `lockstep_timeout_s` of wall time; while no vehicle gates, time
-    follows the wall clock x `speedup`, except before `expect` vehicles have streamed (time then stays at 0).
+    lockstep: one period per round once every gating vehicle has sent its setpoint for the current tick, or
+    after `lockstep_timeout_s` of wall time (counted and announced: that vehicle stops gating until its next
+    setpoint). Before the start a vehicle gates while its setpoints stream (one within `gate_silence_s`); the
+    world starts once `expect` vehicles do (time stays at 0 until then). From the start on, every vehicle that
+    has streamed gates until the barrier times out on it: time never moves past a missing setpoint unnoticed.
+    While no vehicle gates, time follows the wall clock x `speedup`.
     realtime: simulation time = wall time x `speedup`.
     """
 
@@ -80,11 +83,12 @@ class World:
 
     def gating(self, now_wall: float) -> list[int]:
         """Vehicles whose setpoint the lockstep barrier waits for."""
-        return [
-            i
-            for i in range(len(self.vehicles))
-            if not self._timed_out[i] and now_wall - self._last_setpoint_wall[i] < self.clock.gate_silence_s
-        ]
+        if not self.started:
+            silence = self.clock.gate_silence_s
+            return [i for i in range(len(self.vehicles))
+                    if not self._timed_out[i] and now_wall - self._last_setpoint_wall[i] < silence]
+        return [i for i in range(len(self.vehicles))
+                if not self._timed_out[i] and self._last_setpoint_wall[i] > -math.inf]
 
     def _step(self) -> None:
         for v in self.vehicles:
