@@ -138,13 +138,17 @@ def test_killed_simulator_aborts_the_run_cleanly(tmp_path):
     assert last >= 7000  # the kill came once a companion had published vehicle time 7 s (t = 5 s)
 
 
-def _wait_ports(path: Path, proc: subprocess.Popen) -> int:
-    """The first vehicle port a `sitl --ports-file` wrote (gives up after 20 s)."""
+def _wait_ports(path: Path, proc: subprocess.Popen) -> int | None:
+    """The first vehicle port a `sitl --ports-file` wrote (gives up after 20 s); None if the simulator exited
+    because its port was taken (the caller may retry)."""
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         if path.exists():
             return json.loads(path.read_text())["vehicles"][0]["port"]
-        assert proc.poll() is None
+        if proc.poll() is not None:
+            err = proc.stderr.read() if proc.stderr else ""
+            assert "already in use" in err, f"sitl exited with {proc.returncode}: {err}"
+            return None
         time.sleep(0.05)
     raise AssertionError("no ports file")
 
@@ -178,12 +182,19 @@ def test_companion_notices_simulator_loss_and_restart(tmp_path):
     procs = []
 
     def sitl(port: int = 0) -> tuple[subprocess.Popen, int]:
-        pf = tmp_path / f"ports{len(procs)}.json"
-        p = subprocess.Popen(PY + ["sitl", "--mission", str(mission), "--ports-file", str(pf)]
-                             + (["--local-port", str(port)] if port else []),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        procs.append(p)
-        return p, _wait_ports(pf, p)
+        """Start the simulator (on `port`, e.g. the one a killed simulator had: the companion sends there); if
+        another process took that port meanwhile, retry a few times before failing."""
+        for _attempt in range(10):
+            pf = tmp_path / f"ports{len(procs)}.json"
+            p = subprocess.Popen(PY + ["sitl", "--mission", str(mission), "--ports-file", str(pf)]
+                                 + (["--local-port", str(port)] if port else []),
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            procs.append(p)
+            bound = _wait_ports(pf, p)
+            if bound is not None:
+                return p, bound
+            time.sleep(0.2)
+        raise AssertionError(f"UDP port {port} stayed taken: the simulator could not come back on it")
 
     def wait_for(text: str, timeout: float) -> None:
         c = Codec(255, 0)
