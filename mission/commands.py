@@ -228,7 +228,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     code = 0
     for protocol, d in variants:
         if args.batch:
-            results.append(_fly_batch(m, protocol, d, impair))
+            res = _fly_batch(m, protocol, d, impair)
+            results.append(res)
+            if res["failures"] or not res["arrived_all"]:
+                code = 1
             continue
         launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair,
                             restart_companions=args.restart_companions, kills=kills)

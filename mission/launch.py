@@ -348,7 +348,7 @@ class Launcher:
         if watch.done(live, pr.sim_ms):
             return True
         if pr.sim_ms >= end_ms:
-            self.failures.append(f"time limit of {self.m.time_limit_s:.0f} s (simulated) reached")
+            self.failures.append(f"time limit of {self.m.time_limit_s:g} s (simulated) reached")
             return True
         return False
 

@@ -54,7 +54,8 @@ class SitlServer:
         self.loop = UdpLoop(burst=256)
         for i, s in enumerate(self.socks):
             self.loop.add(s, lambda data, addr, now, i=i: self._receive(i, data, addr, now))
-        self.logs = [TlogWriter(log_dir / f"sitl_v{i + 1}.tlog") for i in range(n)] if log_dir else None
+        self.logs = ([TlogWriter(log_dir / f"sitl_v{v.cfg.system_id}.tlog") for v in world.vehicles]
+                     if log_dir else None)  # named by system id, as the README and every reader expect
         self.signing = SigningClocks([(v.codec.signer, Path(v.cfg.signing_stamp_file)) for v in world.vehicles
                                       if v.codec.signer and v.cfg.signing_stamp_file])
         self.send_errors = 0
