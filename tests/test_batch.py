@@ -30,7 +30,8 @@ def test_batch_k_r_trace_equals_the_stack_monitor_log(tmp_path: Path) -> None:
         stack = mx.Trace()
         mx.read_gains(out / f"companion_v{vid}_monitor.tlog", vid, stack)
         ours = batch.traces[vid]
-        n = len(ours.kr)
-        assert n > 1000 and len(set(ours.kr_t_s)) == n  # one sample per control tick
-        # the stack ran on past batch's stop by a race of the launcher's stop: compare batch's whole trace
-        assert stack.kr_t_s[:n] == ours.kr_t_s and stack.kr[:n] == ours.kr
+        assert len(set(ours.kr_t_s)) == len(ours.kr_t_s)  # one sample per control tick
+        # where each run stopped differs by a tick or two (the launcher's stop races the flight by design)
+        n = min(len(ours.kr), len(stack.kr))
+        assert n > 1000 and abs(len(ours.kr) - len(stack.kr)) <= 3
+        assert stack.kr_t_s[:n] == ours.kr_t_s[:n] and stack.kr[:n] == ours.kr[:n]

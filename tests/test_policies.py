@@ -116,7 +116,7 @@ def test_in_order_heartbeat_after_a_second_of_telemetry_updates_the_mode():
         for _ in range(samples):
             c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])
             v.advance(TICK_S)
-        v.mode = MODE_HOLD  # the mode changed silently in between (e.g. its announcement was lost)
+        v.commander.mode = MODE_HOLD  # the mode changed silently in between (e.g. its announcement was lost)
         c.on_vehicle_datagram(b"".join(v.heartbeat_frames()), wall[0])
         if c.tel.main_mode != MODE_HOLD[0]:
             missed.append(samples)

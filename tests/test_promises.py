@@ -27,7 +27,7 @@ from conftest import assert_clean_lockstep
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import Codec
-from companion.link.signing import load_key
+from companion.link.keys import load_key
 from companion.link.tlog import read_tlog, scan_tlog
 from mission import metrics as mx
 from mission.replay import frame_header
