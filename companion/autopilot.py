@@ -19,6 +19,7 @@ from .arrival import within
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.codec import MAV, Codec, MAVLinkMessage
 from .link.signing import UtcClock
+from .link.texts import PEER_WAIT_TIMEOUT_TEXT
 from .peers import PeerTable, decode_distance, encode_distance
 from .phase import Phase
 from .translation import AttitudeThrust, TranslationGains, VehicleModel
@@ -29,7 +30,6 @@ PX4_MAIN_OFFBOARD = 6
 SETPOINT_TYPE_MASK = (MAV.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # attitude + thrust
                       | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                       | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-PEER_WAIT_TIMEOUT_TEXT = "peer wait timeout"  # monitor STATUSTEXT when the bounded lockstep peer wait expired
 
 
 @dataclass(frozen=True)

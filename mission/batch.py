@@ -18,9 +18,10 @@ from simlink.vehicle import VehicleCore
 from simlink.world import ClockConfig, World
 
 from . import metrics as mx
-from .build import companion_config, vehicle_configs
+from .build import companion_config
 from .impair import Impairment
 from .memnet import MemoryNet
+from .simbuild import vehicle_configs
 from .spec import Mission
 
 BATCH_EPOCH_UTC_S = 1_767_225_600.0  # 2026-01-01 UTC: where the synthetic clock of signed batch runs starts

@@ -1,6 +1,5 @@
-"""Turn a Mission into the simulator's vehicle configs and clock, and each companion's config (the only place that
-knows both). The mission's [clock] table owns both lockstep bounds: the simulator's barrier timeout and the
-companions' peer wait, built here from the same validated pair."""
+"""Turn a Mission into each companion's config (and the signing material both sides share). The simulator's
+side is `simbuild.py`, so the companion command never loads the simulator."""
 
 from __future__ import annotations
 
@@ -10,9 +9,6 @@ from companion.autopilot import CompanionConfig
 from companion.link.keys import load_key
 from companion.rendezvous import LognParams, UnicycleGains
 from companion.translation import TranslationGains, VehicleModel
-from simlink.attitude import AttitudeGains
-from simlink.vehicle import VehicleConfig
-from simlink.world import ClockConfig
 
 from .spec import Mission
 
@@ -22,30 +18,9 @@ def signing_key(m: Mission) -> bytes | None:
     return load_key(m.key_file) if m.key_file else None
 
 
-def _stamp_file(m: Mission, role: str) -> str | None:
+def stamp_file(m: Mission, role: str) -> str | None:
     """Where a signer of the mission persists its signing clock (next to the key), None without signing."""
     return f"{m.key_file}.{role}.stamp" if m.key_file else None
-
-
-def vehicle_configs(m: Mission) -> list[VehicleConfig]:
-    """One simulated vehicle per mission vehicle, instance = id - 1 (system id = id), spawned at its start."""
-    af = m.airframe
-    key = signing_key(m)
-    gains = AttitudeGains(*m.gains.attitude_poles)
-    return [
-        VehicleConfig(instance=v.id - 1, airframe=af, attitude_gains=gains, spawn_pos_nwu_m=v.start_m,
-                      physics_rate_hz=m.rates.physics_hz, attitude_rate_hz=m.rates.attitude_hz,
-                      telemetry_rate_hz=m.rates.control_hz, signing_key=key,
-                      signing_stamp_file=_stamp_file(m, f"sitl-v{v.id}"))
-        for v in m.vehicles
-    ]
-
-
-def clock_config(m: Mission, *, expect: int = 0) -> ClockConfig:
-    """The simulator's clock of mission `m` (its mode, speedup, control period and lockstep timeout, checked
-    against the companions' peer wait); `expect`: companions to wait for before time starts."""
-    return ClockConfig(mode=m.clock, speedup=m.speedup, period_s=1.0 / m.rates.control_hz, expect=expect,
-                       lockstep_timeout_s=m.lockstep_timeout_s, peer_wait_s=m.peer_wait_s)
 
 
 def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = None,
@@ -76,5 +51,5 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         report_radii_m=tuple(m.radii_m),
         land_after_s=m.land_after_s,
         signing_key=signing_key(m),
-        signing_stamp_file=_stamp_file(m, f"companion-v{v.id}"),
+        signing_stamp_file=stamp_file(m, f"companion-v{v.id}"),
     )

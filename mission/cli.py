@@ -128,7 +128,7 @@ def _sitl_from_mission(args: argparse.Namespace) -> SitlSetup:
     """The simulator of a mission, with every flag given explicitly applied over it (a contradiction raises)."""
     from dataclasses import replace
 
-    from mission.build import clock_config, vehicle_configs
+    from mission.simbuild import clock_config, vehicle_configs
     from mission.spec import load
 
     m = load(args.mission)

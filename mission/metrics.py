@@ -20,11 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from companion.arrival import first_crossing
-from companion.autopilot import PEER_WAIT_TIMEOUT_TEXT
 from companion.frames import euler_from_quat, ned_to_nwu
 from companion.link.codec import MAV, Codec
+from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT, PEER_WAIT_TIMEOUT_TEXT
 from companion.link.tlog import read_tlog
-from simlink.vehicle import LOCKSTEP_TIMEOUT_TEXT
 
 TILT_LIMIT_RAD = math.radians(30.0)  # the reference parameter set's per-angle clip
 

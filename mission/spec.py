@@ -18,7 +18,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from simlink.dynamics import Airframe  # one airframe type for the mission and the simulator
+from companion.airframe import Airframe  # one airframe type for the mission, the companion and the simulator
 
 from .tomlkeys import Bool, Int, MissionError, Num, Radii, Rule, SecondsOrNever, Str, Vec, _quoted, toml_key, toml_value
 

@@ -18,6 +18,7 @@ from typing import Any
 
 from companion.link.codec import MAV, Codec, MAVLinkMessage
 from companion.link.signing import UtcClock
+from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
 
 from . import params
 from .commander import Commander, Transition
@@ -32,7 +33,6 @@ from .telemetry import Telemetry
 __all__ = ["LOCKSTEP_TIMEOUT_TEXT", "MODE_HOLD", "MODE_LAND", "MODE_NAMES", "MODE_OFFBOARD", "MODE_POSCTL",
            "ATTITUDE_MODE_MASK", "Setpoint", "VehicleConfig", "VehicleCore"]
 
-LOCKSTEP_TIMEOUT_TEXT = "lockstep timeout"  # prefix of the STATUSTEXT; mission.metrics counts it
 AUTOPILOT_COMPONENT = 1
 
 

@@ -277,7 +277,8 @@ def test_silent_peer_in_lockstep_costs_one_bounded_wait_then_k_is_one():
 def test_world_lockstep_timeout_is_announced_and_counted():
     """The barrier steps without a gating vehicle's setpoint after lockstep_timeout_s: a DEBUG STATUSTEXT goes
     out before that tick's telemetry (so the tlog shows it) and the world counts it."""
-    from simlink.vehicle import LOCKSTEP_TIMEOUT_TEXT, VehicleConfig, VehicleCore
+    from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
+    from simlink.vehicle import VehicleConfig, VehicleCore
     from simlink.world import ClockConfig, World
 
     v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(0.0, 0.0, 1.0)))

@@ -91,13 +91,16 @@ def _imports(pkg: str) -> set[str]:
 
 
 def test_dependency_rule():
-    """companion imports neither simlink nor mission; simlink only companion.link and companion.frames."""
+    """companion imports neither simlink nor mission; simlink only what it shares with the flight software:
+    companion.link (the wire), companion.frames, companion.airframe, and companion.translation (the vehicle's
+    hold/land controller is the companion's translational feedback linearization, reused, not re-derived)."""
     assert not _imports("companion") & {"simlink", "mission"}
     assert "mission" not in _imports("simlink")
     for f in (ROOT / "simlink").rglob("*.py"):
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("companion"):
-                assert node.module.startswith(("companion.link", "companion.frames")), (f, node.module)
+                assert node.module.startswith(("companion.link", "companion.frames", "companion.airframe",
+                                               "companion.translation")), (f, node.module)
 
 
 @pytest.mark.parametrize("key", ["a\nb", "tab\there", "x y", "\x00", 7])
@@ -140,7 +143,8 @@ def test_inconsistent_clock_bounds_are_one_line_naming_both_fields(tmp_path):
 def test_simulator_clock_and_companions_share_the_missions_bounds():
     """build makes the simulator's ClockConfig and every companion's peer wait from the one [clock] pair, and
     ClockConfig itself refuses a pair where the companions would outwait the barrier."""
-    from mission.build import clock_config, companion_config
+    from mission.build import companion_config
+    from mission.simbuild import clock_config
     from simlink.world import ClockConfig
 
     m = replace(load(), lockstep_timeout_s=0.05, peer_wait_s=0.025)

@@ -19,8 +19,8 @@ import pytest
 from conftest import free_udp_port
 
 from companion.link.codec import Codec
+from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
 from companion.link.tlog import read_tlog
-from simlink.vehicle import LOCKSTEP_TIMEOUT_TEXT
 
 if TYPE_CHECKING:
     from conftest import Gcs, SitlProcess
