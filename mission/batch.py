@@ -9,19 +9,21 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 from companion.arrival import ArrivalWatch
 from companion.autopilot import Companion
 from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
+from simlink import dynamics as dyn
 from simlink.vehicle import VehicleCore
-from simlink.world import ClockConfig, World
+from simlink.world import World
 
 from . import metrics as mx
 from .build import companion_config
 from .impair import Impairment
 from .memnet import MemoryNet
-from .simbuild import vehicle_configs
+from .simbuild import clock_config, vehicle_configs
 from .spec import Mission
 
 BATCH_EPOCH_UTC_S = 1_767_225_600.0  # 2026-01-01 UTC: where the synthetic clock of signed batch runs starts
@@ -37,8 +39,8 @@ class Batch:
         self.wall = 0.0
         clock = self.clock_utc
         self.vehicles = [VehicleCore(c, clock_utc=clock) for c in vehicle_configs(m)]
-        self.world = World(self.vehicles, ClockConfig(mode="lockstep", period_s=1.0 / m.rates.control_hz,
-                                                      expect=len(self.vehicles)))
+        # the mission's own clock bounds; batch is always lockstep (its wall clock is synthetic)
+        self.world = World(self.vehicles, clock_config(replace(m, clock="lockstep"), expect=len(self.vehicles)))
         self.companions = [Companion(companion_config(m, v.id, protocol=protocol, lockstep=True), clock_utc=clock,
                                      session_id=v.id) for v in m.vehicles]
         self._monitor = Codec(255, 0)
@@ -78,15 +80,16 @@ class Batch:
         t = self.world.time_s
         gx, gy = self.m.goal_xy_m
         for v, vs in zip(self.m.vehicles, self.vehicles):
-            s = vs.state
             tr = self.traces[v.id]
             if tr.t_s and t <= tr.t_s[-1]:
                 continue
+            x, y, z = dyn.position_m(vs.state)
+            phi, theta, _ = dyn.euler_rad(vs.state)
             tr.t_s.append(round(t * 1000) / 1000.0)
-            tr.pos_m.append((s[8], s[10], s[6]))
-            tr.rho_m.append(math.hypot(s[8] - gx, s[10] - gy))
+            tr.pos_m.append((x, y, z))
+            tr.rho_m.append(math.hypot(x - gx, y - gy))
             tr.tilt_t_s.append(tr.t_s[-1])
-            tr.tilt_deg.append(mx.tilt_deg(s[0], s[2]))
+            tr.tilt_deg.append(mx.tilt_deg(phi, theta))
             sp = vs.setpoint
             tr.limit_t_s.append(tr.t_s[-1])
             tr.at_limit.append(max(abs(sp.phi_rad), abs(sp.theta_rad)) >= mx.TILT_LIMIT_RAD - 1e-4)

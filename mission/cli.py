@@ -180,12 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rendezvous", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     add_sitl_parser(sub)
-    try:
-        from mission import commands
-    except ImportError:
-        commands = None
-    if commands is not None:
-        commands.add_parsers(sub)
+    from mission import commands  # a broken import is a bug to see, not a reason to hide every other command
+
+    commands.add_parsers(sub)
     return parser
 
 
