@@ -6,7 +6,10 @@ import math
 from dataclasses import dataclass, field
 
 from .attitude import AttitudeGains
+from .drag import Drag
 from .dynamics import Airframe
+from .sensors import SensorSpec
+from .weather import WindSpec
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,17 @@ class VehicleConfig:
     failsafe_hold_s: float = 2.0
     land_speed_mps: float = 0.7
     max_tilt_internal_rad: float = math.radians(20.0)
+    # weather (the issue's; all off by default: the paper's still air, no drag, telemetry = the exact state)
+    wind: WindSpec = field(default_factory=WindSpec)
+    drag: Drag = field(default_factory=Drag.none)  # the plant uses the airframe's mass, not drag.mass_kg
+    sensors: SensorSpec = field(default_factory=SensorSpec)  # what LOCAL_POSITION_NED / ATTITUDE carry
+    weather_seed: int = 0  # with `instance`, seeds this vehicle's turbulence and sensor streams
+    weather_from_s: float = 0.0  # wind and sensor errors begin at this simulation time (a mission: its start)
+
+    @property
+    def weather(self) -> bool:
+        """Any wind, drag or sensor error: the plant has an `Air`, or the telemetry a sensor model."""
+        return not self.wind.still or self.drag.active or not self.sensors.perfect
 
     @property
     def system_id(self) -> int:

@@ -4,6 +4,11 @@ Simulation time is `tick * dt` (the physics rate), so every schedule derived fro
 in the air hangs from a crane (`pinned`) until it is armed; on the ground it rests (no sinking, no sliding,
 level) until the thrust lifts it. The OFFBOARD hot path runs `attitude.fly_attitude`, a fused loop on local
 floats; `step` is the generic one-step path; both do the same operations in the same order.
+
+Weather (`Air`, only when the vehicle has wind or drag; None otherwise, and the still-air path is untouched): the
+wind is advanced once per physics tick, at the tick's start time and state, before the RK4 step that holds it
+(also while pinned or landed, so the air's clock is the simulation clock); drag acts in flight only (the ground
+holds a landed vehicle, the crane a pinned one).
 """
 
 from __future__ import annotations
@@ -12,18 +17,75 @@ import math
 
 from . import dynamics
 from .attitude import AttitudeGains, attitude_control, fly_attitude
+from .drag import Drag
 from .dynamics import Airframe, Model, State
+from .weather import Vec3, Wind
 
 Inputs = tuple[float, float, float, float]  # U1 [N], U2..U4
 NO_INPUTS: Inputs = (0.0, 0.0, 0.0, 0.0)
+
+
+class Air:
+    """The air around one vehicle: its wind (NED, `simlink.weather`) and its airframe's drag coefficients per
+    unit mass (`simlink.drag`'s model with the airframe's mass); `wind_nwu_mps` is the wind of the current step
+    in the plant's frame. The air is calm until `onset_s` (simulation time; the mission start): the wind model
+    starts there, from its stationary state, so what happened before it (in lockstep the arming round trip may
+    land one tick either way) cannot change the weather a run meets. Drag acts from t = 0 (a vehicle at rest in
+    calm air has none)."""
+
+    def __init__(self, wind: Wind, drag: Drag, mass_kg: float, onset_s: float = 0.0) -> None:
+        self.wind = wind
+        self.drag = drag
+        self.set_mass(mass_kg)
+        self.onset_s = onset_s
+        self.calm = onset_s > 0.0  # before the onset: no wind
+        n, e, d = (0.0, 0.0, 0.0) if self.calm else wind.velocity_ned_mps
+        self.wind_nwu_mps: Vec3 = (n, -e, -d)
+
+    def set_mass(self, mass_kg: float) -> None:
+        """The drag coefficients per unit mass for the airframe's mass (k_lin is per unit mass already)."""
+        self.k_lin_per_s = self.drag.k_lin_per_s
+        self.c_xy_per_m = self.drag.quad_xy_n_per_mps2 / mass_kg
+        self.c_dz_per_m = (self.drag.quad_z_n_per_mps2 - self.drag.quad_xy_n_per_mps2) / mass_kg
+
+    @property
+    def stepping(self) -> bool:
+        """Does `advance` change the wind (turbulence, gusts, or the onset still to come)?"""
+        return self.calm or self.wind.varying
+
+    @property
+    def wind_ned_mps(self) -> Vec3:
+        """The wind of the current step, NED [m/s] (what the truth log records)."""
+        x, y, z = self.wind_nwu_mps
+        return x, -y, -z
+
+    def advance(self, time_s: float, dt_s: float, s: State) -> None:
+        """The wind for the step [time_s, time_s + dt_s), from the state at its start (paper frame)."""
+        w = self.wind
+        if self.calm:
+            if time_s < self.onset_s - 0.5 * dt_s:
+                return
+            self.calm = False
+            n, e, d = w.velocity_ned_mps
+            self.wind_nwu_mps = (n, -e, -d)
+        if not w.varying:
+            return
+        w.time_s = time_s  # the simulation clock (tick * dt), not a running sum of dt
+        x, y, z = dynamics.position_m(s)
+        vx, vy, vz = dynamics.velocity_mps(s)
+        w.step(dt_s, (x, -y, -z), (vx, -vy, -vz))
+        n, e, d = w.velocity_ned_mps
+        self.wind_nwu_mps = (n, -e, -d)
 
 
 class Plant:
     """The quadrotor's physics: state, inputs held between inner-loop updates, ground contact, its clock."""
 
     def __init__(self, airframe: Airframe, gains: AttitudeGains, spawn_pos_nwu_m: tuple[float, float, float],
-                 spawn_yaw_rad: float, physics_rate_hz: float, attitude_rate_hz: float) -> None:
+                 spawn_yaw_rad: float, physics_rate_hz: float, attitude_rate_hz: float,
+                 air: Air | None = None) -> None:
         self.model = Model(airframe)
+        self.air = air
         self.gains = gains
         self.state: State = dynamics.at_rest(spawn_pos_nwu_m, spawn_yaw_rad)
         self.pinned = dynamics.altitude_m(self.state) > 0.0  # spawned in the air: a crane, not physics
@@ -43,6 +105,8 @@ class Plant:
     def set_airframe(self, airframe: Airframe) -> None:
         """New physical parameters (a parameter was set); the state is kept."""
         self.model = Model(airframe)
+        if self.air is not None:
+            self.air.set_mass(airframe.mass_kg)
 
     def steps_in(self, period_s: float) -> int:
         """Physics steps in a period (at least one)."""
@@ -71,7 +135,7 @@ class Plant:
         tick0 = self.tick
         s, self.inputs, tick, touched = fly_attitude(
             self.model, self.gains, self.state, self.inputs, u1, phi_d, theta_d, psi_d,
-            tick0, steps, self.inner_every, self.dt, last_setpoint_s, loss_timeout_s,
+            tick0, steps, self.inner_every, self.dt, last_setpoint_s, loss_timeout_s, self.air,
         )
         if touched:
             self.landed = True
@@ -83,6 +147,8 @@ class Plant:
 
     def step(self) -> None:
         """One generic physics step with the held inputs, then the clock advances."""
+        if self.air is not None:
+            self.air.advance(self.time_s, self.dt, self.state)
         if not self.pinned:
             self._integrate()
         self.tick += 1
@@ -97,7 +163,12 @@ class Plant:
                 self.state = dynamics.on_ground(s)  # resting on the ground: yaw may still turn
                 return
             self.landed = False
-        s = self.model.rk4(s, u1, u2, u3, u4, self.dt)
+        air = self.air
+        if air is None or not air.drag.active:
+            s = self.model.rk4(s, u1, u2, u3, u4, self.dt)
+        else:
+            s = self.model.rk4_air(s, u1, u2, u3, u4, self.dt, air.wind_nwu_mps, air.k_lin_per_s, air.c_xy_per_m,
+                                   air.c_dz_per_m)
         if dynamics.altitude_m(s) <= 0.0:
             self.landed = True
             self.landed_since_s = self.time_s

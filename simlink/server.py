@@ -3,6 +3,11 @@
 Telemetry goes to the configured companion port, the optional ground-station port, and every address that has
 sent this vehicle a valid MAVLink frame in the last `peer_ttl_s` seconds. Blocking sockets + `selectors`: a
 UDP round trip costs ~30 us this way against ~75-150 us with asyncio (design.md).
+
+Logs (`log_dir`): `sitl_v{id}.tlog`, the vehicle's end of its link; for a vehicle with weather (wind, drag or
+sensor errors) also `sitl_v{id}_truth.tlog`, the ground truth per telemetry sample (true ATTITUDE and
+LOCAL_POSITION_NED, DEBUG_VECT "wind_ned"; simlink/telemetry.py), which the metrics read instead of the link's
+estimate. Without weather the link carries the exact state, so the link's log is the truth and no other is kept.
 """
 
 from __future__ import annotations
@@ -56,6 +61,12 @@ class SitlServer:
             self.loop.add(s, lambda data, addr, now, i=i: self._receive(i, data, addr, now))
         self.logs = ([TlogWriter(log_dir / f"sitl_v{v.cfg.system_id}.tlog") for v in world.vehicles]
                      if log_dir else None)  # named by system id, as the README and every reader expect
+        self.truth_logs: list[tuple[int, TlogWriter]] = []
+        if log_dir:
+            for i, v in enumerate(world.vehicles):
+                if v.cfg.weather:
+                    v.telemetry.record_truth = True
+                    self.truth_logs.append((i, TlogWriter(log_dir / f"sitl_v{v.cfg.system_id}_truth.tlog")))
         self.signing = SigningClocks([(v.codec.signer, Path(v.cfg.signing_stamp_file)) for v in world.vehicles
                                       if v.codec.signer and v.cfg.signing_stamp_file])
         self.send_errors = 0
@@ -115,6 +126,8 @@ class SitlServer:
         out, wake = self.world.service(now)
         for i, data, addr in out:
             self._send(i, data, addr, now)
+        for i, log in self.truth_logs:
+            log.write_all(self.world.vehicles[i].take_truth())
         return wake
 
     def close(self) -> None:
@@ -124,6 +137,9 @@ class SitlServer:
             for lg in self.logs:
                 lg.close()
             self.logs = None
+        for _, lg in self.truth_logs:
+            lg.close()
+        self.truth_logs = []
         for s in self.socks:
             s.close()
 

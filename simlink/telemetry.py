@@ -12,6 +12,18 @@ MAV_CMD_SET_MESSAGE_INTERVAL (interval in us; -1 disables, 0 restores the defaul
 interval, kept on the simulation clock at the samples (at most one per sample; its own grid, so 200 ms at 50 Hz
 is exactly every 10th sample); MAV_CMD_REQUEST_MESSAGE sends one now, whatever its schedule. HEARTBEAT itself
 stays the shell's: it is the link's liveness.
+
+What the messages carry: the exact state by default (`sensors` None: today's bytes, bit for bit); with a sensor
+model (`simlink.sensors`, the mission's [sensors]), ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and
+LOCAL_POSITION_NED carry its estimate: position, velocity and attitude with noise, bias and latency. The estimate
+is drawn once per simulation instant (repeated samples at one time, e.g. while the lockstep clock waits at 0,
+reuse it), so a lockstep run draws the same noise whatever the wall clock did; time_boot_ms stays the send time
+(the companion's tick), the values are `latency_s` old, as an estimator's output is; the body rates stay the
+gyro's, exact and current. The errors begin at `sensors_from_s` (a mission's start; the exact state before it,
+as the wind is calm before it: simlink/plant.py's Air). Ground truth (`record_truth`): per sample time, ATTITUDE
+and LOCAL_POSITION_NED of the true state and DEBUG_VECT "wind_ned" (time_usec = simulation time; x, y, z = the
+wind of the last physics step, NED m/s), framed on a sequence of their own for the truth log (`take_truth`),
+never sent on the link.
 """
 
 from __future__ import annotations
@@ -27,6 +39,7 @@ from companion.link.codec import MAV, Codec, MAVLinkMessage
 
 from . import px4, wire
 from .dynamics import State, euler_rad, euler_rates_radps, position_m, velocity_mps
+from .sensors import Sensors
 
 if TYPE_CHECKING:
     from .vehicle import VehicleCore
@@ -187,13 +200,40 @@ PACKERS = {m.msg_id: wire.Packer(m.cls) for m in MESSAGES.values()}
 
 
 Plan = list[tuple[Message, Encoder, Callable[..., bytes], int, bool]]
+DEBUG_VECT = wire.Packer(MAV.MAVLink_debug_vect_message)
+WIND_NAME = b"wind_ned"  # the truth log's DEBUG_VECT: the wind at the vehicle, NED m/s
+
+
+class _TruthSequence:
+    """The truth log's own MAVLink sequence (the link's is untouched), with the vehicle's ids."""
+
+    __slots__ = ("seq", "srcSystem", "srcComponent")
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        self.seq, self.srcSystem, self.srcComponent = 0, system_id, component_id
+
+
+def estimate_of(truth: Ned, sensors: Sensors, time_s: float) -> Ned:
+    """What the sensor model reports at `time_s` for the true sample `truth` (rates kept: the gyro's)."""
+    r = sensors.measure(time_s, (truth.n, truth.e, truth.d), (truth.vn, truth.ve, truth.vd),
+                        (truth.roll, truth.pitch, truth.yaw))
+    (n, e, d), (vn, ve, vd), (roll, pitch, yaw) = r.pos_ned_m, r.vel_ned_mps, r.att_rad
+    return _tuple_new(Ned, (truth.t_ms, roll, pitch, yaw, truth.p, truth.q, truth.r, n, e, d, vn, ve, vd))
 
 
 class Telemetry:
     """The schedule of one vehicle's messages and their framing on its codec."""
 
-    def __init__(self, codec: Codec, sample_period_us: int, home_lat_deg: float) -> None:
+    def __init__(self, codec: Codec, sample_period_us: int, home_lat_deg: float,
+                 sensors: Sensors | None = None, sensors_from_s: float = 0.0) -> None:
         self.codec = codec
+        self.sensors = sensors  # None: the messages carry the exact state
+        self.sensors_from_ms = round(sensors_from_s * 1000.0)  # before it (the mission start): the exact state
+        self._estimate: Ned | None = None  # the newest sample's estimate (drawn once per simulation instant)
+        self.record_truth = False  # the shell keeps a truth log: `take_truth`
+        self._truth_seq = _TruthSequence(codec.mav.srcSystem, codec.mav.srcComponent)
+        self._truth_out: list[bytes] = []
+        self._truth_t_ms = -1
         self.sample_period_us = sample_period_us
         self.east_radius_m = EARTH_RADIUS_M * math.cos(math.radians(home_lat_deg))  # metres per radian east
         self.intervals_us: dict[int, int] = {}  # set by SET_MESSAGE_INTERVAL: DISABLED or > 0; else the default
@@ -270,6 +310,10 @@ class Telemetry:
         pymavlink: signed links, and the reference for simlink.wire in tests)."""
         self.last_sample_s = t = v.time_s
         k = ned_of(v.state, t)
+        if self.record_truth and k.t_ms > self._truth_t_ms:
+            self._record_truth(v, k)
+        if self.sensors is not None and k.t_ms >= self.sensors_from_ms:
+            k = self._estimated(k, t)
         now_us = int(round(t * 1e6))
         mav = self.codec.mav
         pymavlink = pymavlink or mav.signing.sign_outgoing
@@ -293,6 +337,37 @@ class Telemetry:
             out.append(self.codec.pack(m.message(fields)) if pymavlink else frame(mav, *fields))
         return out
 
+    def _estimated(self, truth: Ned, time_s: float) -> Ned:
+        """The sensor model's estimate of this sample, drawn once per simulation instant."""
+        est = self._estimate
+        if est is None or est.t_ms != truth.t_ms:
+            est = self._estimate = estimate_of(truth, self.sensors, time_s)  # type: ignore[arg-type]
+        return est
+
+    def _now(self, v: VehicleCore) -> Ned:
+        """The state a message sent now carries: the exact one, or the newest estimate re-stamped (a request
+        draws no noise of its own, so it cannot shift the lockstep run's noise)."""
+        k = ned_of(v.state, v.time_s)
+        if self.sensors is None or k.t_ms < self.sensors_from_ms:
+            return k
+        if self._estimate is None:
+            return self._estimated(k, v.time_s)
+        return self._estimate._replace(t_ms=k.t_ms)
+
+    def _record_truth(self, v: VehicleCore, k: Ned) -> None:
+        """Queue the truth record of sample `k` (the true state) and the wind, on the truth log's sequence."""
+        self._truth_t_ms = k.t_ms
+        seq = self._truth_seq
+        wn, we, wd = v.wind_ned_mps
+        self._truth_out += [wire.ATTITUDE.frame(seq, *_attitude(v, k)),
+                            wire.LOCAL_POSITION_NED.frame(seq, *_local_position_ned(v, k)),
+                            DEBUG_VECT.frame(seq, round(v.time_s * 1e6), wn, we, wd, WIND_NAME)]
+
+    def take_truth(self) -> list[bytes]:
+        """The truth frames queued since the last call (empty unless `record_truth`)."""
+        out, self._truth_out = self._truth_out, []
+        return out
+
     def heartbeat_group(self, v: VehicleCore) -> list[bytes]:
         """HEARTBEAT and the messages paced with it (by default SYS_STATUS, EXTENDED_SYS_STATE)."""
         k = ned_of(v.state, v.time_s)
@@ -310,7 +385,7 @@ class Telemetry:
         m = MESSAGES.get(int(msg_id))
         if m is None:
             return MAV.MAV_RESULT_UNSUPPORTED
-        fields = m.encode(v, ned_of(v.state, v.time_s))
+        fields = m.encode(v, self._now(v))
         if fields is None:
             return MAV.MAV_RESULT_FAILED  # nothing to report yet (ATTITUDE_TARGET before any setpoint)
         return self._frame(m, fields)

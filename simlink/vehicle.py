@@ -25,10 +25,12 @@ from .commander import Commander, Transition
 from .config import VehicleConfig
 from .dynamics import State
 from .holdland import HoldLand
-from .plant import NO_INPUTS, Inputs, Plant
+from .plant import NO_INPUTS, Air, Inputs, Plant
 from .px4 import MODE_HOLD, MODE_LAND, MODE_NAMES, MODE_OFFBOARD, MODE_POSCTL, Mode
+from .sensors import Sensors
 from .setpoint import ATTITUDE_MODE_MASK, Setpoint
 from .telemetry import Telemetry
+from .weather import STREAM_SENSORS, Vec3, vehicle_rng
 
 __all__ = ["LOCKSTEP_TIMEOUT_TEXT", "MODE_HOLD", "MODE_LAND", "MODE_NAMES", "MODE_OFFBOARD", "MODE_POSCTL",
            "ATTITUDE_MODE_MASK", "Setpoint", "VehicleConfig", "VehicleCore"]
@@ -47,11 +49,18 @@ class VehicleCore:
         self.cfg = cfg
         self.codec = Codec(cfg.system_id, AUTOPILOT_COMPONENT, cfg.signing_key, clock=clock_utc)
         self.commander = Commander(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s)
+        air = None
+        if not cfg.wind.still or cfg.drag.active:
+            air = Air(cfg.wind.at_vehicle(cfg.weather_seed, cfg.instance), cfg.drag, cfg.airframe.mass_kg,
+                      cfg.weather_from_s)
         self.plant = Plant(cfg.airframe, cfg.attitude_gains, cfg.spawn_pos_nwu_m, cfg.spawn_yaw_rad,
-                           cfg.physics_rate_hz, cfg.attitude_rate_hz)
+                           cfg.physics_rate_hz, cfg.attitude_rate_hz, air)
         self.holdland = HoldLand.for_airframe(cfg.airframe, cfg.max_tilt_internal_rad, cfg.land_speed_mps,
                                               cfg.spawn_pos_nwu_m[2])
-        self.telemetry = Telemetry(self.codec, round(1e6 / cfg.telemetry_rate_hz), cfg.home_lat_deg)
+        sensors = None if cfg.sensors.perfect else Sensors(
+            cfg.sensors, vehicle_rng(cfg.weather_seed, cfg.instance, STREAM_SENSORS))
+        self.telemetry = Telemetry(self.codec, round(1e6 / cfg.telemetry_rate_hz), cfg.home_lat_deg, sensors,
+                                   cfg.weather_from_s)
         self.setpoint = Setpoint(psi_rad=cfg.spawn_yaw_rad)
         self.last_setpoint_s = -math.inf
         self.setpoint_since_step = False
@@ -266,6 +275,12 @@ class VehicleCore:
         self.plant.landed = value
 
     @property
+    def wind_ned_mps(self) -> Vec3:
+        """The wind at the vehicle during the last physics step, NED [m/s] (zero in still air)."""
+        air = self.plant.air
+        return (0.0, 0.0, 0.0) if air is None else air.wind_ned_mps
+
+    @property
     def hold_target_z_m(self) -> float:
         return self.holdland.target_altitude_m
 
@@ -295,6 +310,11 @@ class VehicleCore:
     def telemetry_frames_pymavlink(self) -> list[bytes]:
         """`telemetry_frames` through pymavlink's message objects (signed links; the reference in tests)."""
         return self.telemetry.sample(self, pymavlink=True)
+
+    def take_truth(self) -> list[bytes]:
+        """The ground-truth frames (true ATTITUDE, LOCAL_POSITION_NED, the wind) of the samples since the last
+        call, for the shell's truth log; recorded only while `telemetry.record_truth` is set."""
+        return self.telemetry.take_truth()
 
     @property
     def _last_landed_reported(self) -> int | None:

@@ -291,3 +291,26 @@ class Wind:
             cx, sx = self._axis
             n, e, d = n + cx * u - sx * v, e + sx * u + cx * v, d + w
         self.velocity_ned_mps = (n, e, d)
+
+
+@dataclass(frozen=True)
+class WindSpec:
+    """The wind of a mission (`[environment]`), the same for every vehicle; each vehicle draws its own
+    turbulence from `vehicle_rng(seed, instance, STREAM_WIND)` (`at_vehicle`)."""
+
+    speed_mps: float = 0.0
+    from_deg: float = 0.0
+    up_mps: float = 0.0
+    turbulence: str | float = "none"
+    gusts: tuple[Gust, ...] = ()
+
+    @property
+    def still(self) -> bool:
+        """No wind at all: no steady wind, no updraft, no turbulence, no gust."""
+        return (self.speed_mps == 0.0 and self.up_mps == 0.0 and turbulence_w20_mps(self.turbulence) == 0.0
+                and not self.gusts)
+
+    def at_vehicle(self, seed: int, instance: int) -> Wind:
+        """The wind model of one vehicle (its own turbulence stream)."""
+        return Wind.from_spec(self.speed_mps, self.from_deg, self.up_mps, self.turbulence, self.gusts,
+                              vehicle_rng(seed, instance, STREAM_WIND))
