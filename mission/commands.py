@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import secrets
 import sys
 import time
@@ -11,7 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .impair import Impairment, parse_impairment
-from .spec import Mission, MissionError, load, random_mission
+from .spec import SENSOR_PRESETS, TURBULENCE_LEVELS, Mission, MissionError, load, random_mission
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -44,6 +45,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--clock", choices=["lockstep", "realtime"])
     r.add_argument("--speedup", type=float)
     r.add_argument("--time-limit", type=float, help="simulated seconds after the start")
+    r.add_argument("--wind", metavar="SPEED@DIR",
+                   help="steady wind [environment]: m/s blowing FROM DIR deg clockwise from north, e.g. 6@270")
+    r.add_argument("--turbulence", metavar="LEVEL", help=f"Dryden turbulence: {', '.join(TURBULENCE_LEVELS)}")
+    r.add_argument("--sensors", metavar="PRESET", help=f"what the telemetry carries: {', '.join(SENSOR_PRESETS)}")
     r.add_argument("--impair", action="append", default=[], metavar="LINK:k=v,...",
                    help="impair a link, e.g. peers:loss=0.3,delay=100ms,jitter=5ms,dup=0.01,reorder=0.05,seed=1")
     r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
@@ -135,7 +140,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
 
 def _run_mission(args: argparse.Namespace) -> Mission:
     """The mission `run` flies: the file (or the paper's), --uavs/--seed, then --clock, --law, --speedup,
-    --time-limit. Raises MissionError with one line."""
+    --time-limit, --wind, --turbulence, --sensors. Raises MissionError with one line."""
     m = _mission(args)
     if args.uavs is not None:
         if not 2 <= args.uavs <= 250:
@@ -153,7 +158,38 @@ def _run_mission(args: argparse.Namespace) -> Mission:
         if not args.time_limit > 0:
             raise MissionError(f"--time-limit: must be > 0, got {args.time_limit}")
         m = replace(m, time_limit_s=args.time_limit)
-    return m
+    return _weather(args, m)
+
+
+def parse_wind(text: str) -> tuple[float, float]:
+    """`--wind SPEED@DIR` as (m/s, deg FROM, clockwise from north). Raises MissionError with one line."""
+    speed, sep, direction = text.partition("@")
+    try:
+        v, d = float(speed), float(direction)
+    except ValueError:
+        v = d = math.nan
+    if not sep or not (math.isfinite(v) and math.isfinite(d)):
+        raise MissionError(f"--wind {text!r}: expected SPEED@DIR (m/s @ deg the wind blows from), e.g. 6@270")
+    if not 0.0 <= v <= 100.0 or not -360.0 <= d <= 360.0:
+        raise MissionError(f"--wind {text!r}: speed must be in [0, 100] m/s and direction in [-360, 360] deg")
+    return v, d
+
+
+def _weather(args: argparse.Namespace, m: Mission) -> Mission:
+    """--wind, --turbulence and --sensors over the mission's [environment] and [sensors]."""
+    env, sensors = m.environment, m.sensors
+    if getattr(args, "wind", None) is not None:
+        speed, direction = parse_wind(args.wind)
+        env = replace(env, wind_mps=speed, wind_dir_deg=direction)
+    if getattr(args, "turbulence", None) is not None:
+        if args.turbulence not in TURBULENCE_LEVELS:
+            raise MissionError(f"--turbulence: must be one of {', '.join(TURBULENCE_LEVELS)}, got {args.turbulence!r}")
+        env = replace(env, turbulence=args.turbulence)
+    if getattr(args, "sensors", None) is not None:
+        if args.sensors not in SENSOR_PRESETS:
+            raise MissionError(f"--sensors: must be one of {', '.join(SENSOR_PRESETS)}, got {args.sensors!r}")
+        sensors = replace(sensors, preset=args.sensors)
+    return replace(m, environment=env, sensors=sensors)
 
 
 def _kills(texts: list[str], m: Mission) -> list[tuple[str, float]]:

@@ -1,7 +1,9 @@
 """Arrival times, spreads and traces of a run, computed from its MAVLink logs alone.
 
-Sources: the simulator's tlogs (`sitl_v{id}.tlog`: LOCAL_POSITION_NED of every tick, the ground truth) or, for a
-flight without our simulator, the companions' vehicle-link tlogs; the companions' monitor tlogs for K_r.
+Sources: the simulator's tlogs (`sitl_v{id}.tlog`: LOCAL_POSITION_NED of every tick, the ground truth without
+weather; with weather the link carries the sensor model's estimate and `sitl_v{id}_truth.tlog` the truth, which
+mission/report.py reads instead) or, for a flight without our simulator, the companions' vehicle-link tlogs; the
+companions' monitor tlogs for K_r.
 Arrival at radius R: `companion.arrival` (the first crossing below R after the start, interpolated), measured
 from the mission start.
 

@@ -2,7 +2,9 @@
 
 report  RUN_DIR_OR_TLOGS   recompute metrics.json and the plots from tlogs, no simulator. Positions from
                            `sitl_v{id}.tlog` (else `companion_v{id}_vehicle.tlog`, else any given tlog holding the
-                           vehicle's LOCAL_POSITION_NED), K_r from `companion_v{id}_monitor.tlog`: `read_logs` and
+                           vehicle's LOCAL_POSITION_NED), positions and tilt from `sitl_v{id}_truth.tlog` instead
+                           when there is one (weather: the link carries an estimate, the metrics use the truth),
+                           K_r from `companion_v{id}_monitor.tlog`: `read_logs` and
                            `metrics_from_logs` are what `rendezvous run` calls, so on a run directory the numbers
                            are identical.
 
@@ -34,6 +36,7 @@ class LogSources:
     run: RunDir | None
     positions: dict[int, Path] = field(default_factory=dict)
     gains: dict[int, Path] = field(default_factory=dict)
+    truth: dict[int, Path] = field(default_factory=dict)  # the simulator's ground truth (weather runs)
     other: list[Path] = field(default_factory=list)  # tlogs without a standard name
 
 
@@ -52,6 +55,8 @@ def sources_in(files: Iterable[Path], run: RunDir | None) -> LogSources:
             vehicle_logs[name.vehicle_id] = f
         elif name.kind == "monitor":
             src.gains[name.vehicle_id] = f
+        elif name.kind == "truth":
+            src.truth[name.vehicle_id] = f
     for vid, f in vehicle_logs.items():
         src.positions.setdefault(vid, f)
     return src
@@ -125,6 +130,10 @@ def read_logs(m: Mission, src: LogSources) -> RunLogs:
                 stamps_us += [scan.records[0][0], scan.records[-1][0]]
             mx.add_positions(scan.records, v.id, m.goal_xy_m, tr)
             logs.skipped_bytes += scan.skipped
+        tpath = src.truth.get(v.id)
+        if tpath is not None:
+            _use_truth(tr, tpath, v.id, m, logs)
+            path = path or tpath
         if not tr.t_s:
             logs.missing.append(f"UAV {v.id}: no position samples in the logs" + (f" ({path.name})" if path else ""))
         gpath = src.gains.get(v.id)
@@ -135,6 +144,18 @@ def read_logs(m: Mission, src: LogSources) -> RunLogs:
         logs.traces[v.id] = tr
     logs.wall_span_s = (max(stamps_us) - min(stamps_us)) / 1e6 if stamps_us else None
     return logs
+
+
+def _use_truth(tr: mx.Trace, path: Path, vehicle_id: int, m: Mission, logs: RunLogs) -> None:
+    """Positions, distances and measured tilt from the simulator's truth log instead of the link's estimate
+    (the link's log still gives the commanded tilt and the lockstep notes); an empty truth log changes nothing."""
+    scan = scan_log(path, logs.warnings)
+    logs.skipped_bytes += scan.skipped
+    truth = mx.Trace()
+    mx.add_positions(scan.records, vehicle_id, m.goal_xy_m, truth)
+    if truth.t_s:
+        tr.t_s, tr.pos_m, tr.rho_m = truth.t_s, truth.pos_m, truth.rho_m
+        tr.tilt_t_s, tr.tilt_deg = truth.tilt_t_s, truth.tilt_deg
 
 
 def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool, wall_time_s: float | None,

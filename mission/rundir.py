@@ -6,6 +6,8 @@
   pids.json, ports.json             the children's pids, the simulator's bound ports
   {process}.log                     stdout/stderr of each child: `sitl.log`, `companion_v{id}.log`
   sitl_v{id}.tlog                   the simulator's end of vehicle {id}'s link
+  sitl_v{id}_truth.tlog             with weather only: the simulator's ground truth (true ATTITUDE and
+                                    LOCAL_POSITION_NED per sample, DEBUG_VECT "wind_ned"); metrics read it
   companion_v{id}_{link}.tlog       the companion's links: `vehicle`, `peers` (both directions), `monitor`
   trajectories.png, distance.png    Fig 6 and Fig 7
 The simulator (simlink/server.py) and the companion (companion/app.py) name their tlogs the same way given
@@ -27,6 +29,7 @@ SITL_PROCESS = "sitl"
 COMPANION_LINKS = ("vehicle", "peers", "monitor")
 
 _SITL_TLOG = re.compile(r"sitl_v(\d+)\.tlog$")
+_TRUTH_TLOG = re.compile(r"sitl_v(\d+)_truth\.tlog$")
 _COMPANION_TLOG = re.compile(r"companion_v(\d+)_(vehicle|peers|monitor)\.tlog$")
 
 
@@ -43,7 +46,7 @@ def companion_process(vehicle_id: int) -> str:
 class TlogName:
     """What a standard tlog name says: which end (`sitl` or a companion link) of which vehicle."""
 
-    kind: str  # "sitl" or one of COMPANION_LINKS
+    kind: str  # "sitl", "truth" or one of COMPANION_LINKS
     vehicle_id: int
 
 
@@ -51,6 +54,8 @@ def classify(path: Path) -> TlogName | None:
     """The standard meaning of a tlog's file name, or None for any other name."""
     if (mt := _SITL_TLOG.search(path.name)):
         return TlogName("sitl", int(mt.group(1)))
+    if (mt := _TRUTH_TLOG.search(path.name)):
+        return TlogName("truth", int(mt.group(1)))
     if (mt := _COMPANION_TLOG.search(path.name)):
         return TlogName(mt.group(2), int(mt.group(1)))
     return None
@@ -110,6 +115,10 @@ class RunDir:
     def sitl_tlog(self, vehicle_id: int) -> Path:
         """The simulator's end of a vehicle link."""
         return self.path / f"sitl_v{vehicle_id}.tlog"
+
+    def truth_tlog(self, vehicle_id: int) -> Path:
+        """The simulator's ground truth of a vehicle (written only when the mission has weather)."""
+        return self.path / f"sitl_v{vehicle_id}_truth.tlog"
 
     def companion_tlog(self, vehicle_id: int, link: str) -> Path:
         """One of a companion's link logs: `vehicle`, `peers` or `monitor`."""

@@ -20,7 +20,23 @@ from typing import Any
 
 from companion.airframe import Airframe  # one airframe type for the mission, the companion and the simulator
 
-from .tomlkeys import Bool, Int, MissionError, Num, Radii, Rule, SecondsOrNever, Str, Vec, _quoted, toml_key, toml_value
+from .tomlkeys import (
+    Axes,
+    Bool,
+    Int,
+    MissionError,
+    Num,
+    Radii,
+    Rule,
+    SecondsOrNever,
+    Str,
+    TableList,
+    Unset,
+    Vec,
+    _quoted,
+    toml_key,
+    toml_value,
+)
 
 DEFAULT_MISSION = "paper.toml"
 
@@ -58,6 +74,64 @@ class Rates:
     control_hz: float = toml_key("rates", Num(1.0, 1000.0), default=50.0)
 
 
+# The names simlink knows them by (simlink.weather.TURBULENCE_W20_MPS, simlink.sensors.PRESETS; the mission may
+# not import simlink: `rendezvous companion` loads no simulator; tests/test_weather_run.py keeps them equal).
+TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+SENSOR_PRESETS = ("perfect", "mocap", "rtk", "gps")
+
+
+@dataclass(frozen=True)
+class GustSpec:
+    """One gust of [environment] gusts: a full 1-cosine pulse up to `peak_mps` and back over `duration_s`,
+    starting `start_s` after the mission start, blowing FROM `dir_deg` (clockwise from north)."""
+
+    start_s: float
+    duration_s: float
+    peak_mps: float
+    dir_deg: float
+
+
+GUST_RULES = (("start_s", Num(0.0, 86400.0)), ("duration_s", Num(0.0, 3600.0, strict_lo=True)),
+              ("peak_mps", Num(0.0, 100.0)), ("dir_deg", Num(-360.0, 360.0)))
+
+
+@dataclass(frozen=True)
+class Environment:
+    """[environment]: the air (steady wind FROM wind_dir_deg, updraft, Dryden turbulence, gusts) and the seed of
+    every vehicle's turbulence and sensor streams (with its instance: the same seed, the same weather)."""
+
+    wind_mps: float = toml_key("environment", Num(0.0, 100.0), default=0.0)
+    wind_dir_deg: float = toml_key("environment", Num(-360.0, 360.0), default=0.0)
+    wind_up_mps: float = toml_key("environment", Num(-20.0, 20.0), default=0.0)
+    turbulence: str = toml_key("environment", Str(TURBULENCE_LEVELS), default="none")
+    gusts: tuple[GustSpec, ...] = toml_key("environment", TableList(GustSpec, GUST_RULES), default=())
+    seed: int = toml_key("environment", Int(0, 2**31 - 1), default=0)
+
+    @property
+    def windy(self) -> bool:
+        """Any wind: steady, vertical, turbulent or a gust."""
+        return self.wind_mps > 0.0 or self.wind_up_mps != 0.0 or self.turbulence != "none" or bool(self.gusts)
+
+
+_PRESETS = "the preset's value"
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """[sensors]: what the vehicle's telemetry carries, a `preset` (perfect = the exact state) and any of its
+    values set explicitly (-1 = the preset's); sigmas per axis, N E D / roll pitch yaw, one number for all."""
+
+    preset: str = toml_key("sensors", Str(SENSOR_PRESETS), default="perfect")
+    pos_white_m: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    pos_bias_m: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    bias_tau_s: float | None = toml_key("sensors", Unset(Num(0.0, 1e6, strict_lo=True), _PRESETS), default=None)
+    vel_white_mps: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    att_white_deg: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    latency_s: float | None = toml_key("sensors", Unset(Num(0.0, 10.0), _PRESETS), default=None)
+    update_hz: float | None = toml_key("sensors", Unset(Num(0.0, 1000.0), _PRESETS), default=None)
+
+
+_AUTO_DRAG = "auto, the reference airframe's value in wind, 0 in still air"
 _ZERO_ALLOWED = {"jr_kgm2", "omega_r_radps", "max_thrust_n"}  # Jr, Omega_r may be 0; max_thrust_n 0 means 2 m g
 
 
@@ -86,7 +160,14 @@ class Mission:
     peer_wait_s: float = toml_key("clock", Num(0.0, 3600.0, strict_lo=True), default=1.0)
     rates: Rates = toml_key("rates", default_factory=Rates)
     airframe: Airframe = toml_key("airframe", default_factory=Airframe)
+    # drag from the air-relative velocity (simlink/drag.py's model and reference values); None (-1 in TOML) =
+    # auto: the reference airframe's value when [environment] has wind, 0 in still air (the paper's model)
+    drag_k_lin_per_s: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
+    drag_quad_xy_n_per_mps2: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
+    drag_quad_z_n_per_mps2: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
     gains: Gains = toml_key("gains", default_factory=Gains)
+    environment: Environment = toml_key("environment", default_factory=Environment)
+    sensors: Sensors = toml_key("sensors", default_factory=Sensors)
     protocol: bool = toml_key("rendezvous", Bool(), default=True)
     law: str = toml_key("rendezvous", Str(("paper", "logn")), default="logn")
     logn_c: float = toml_key("rendezvous", Num(0.0, 1000.0, strict_lo=True), default=5.0)
@@ -104,7 +185,8 @@ class Mission:
         return [v.id for v in self.vehicles]
 
 
-TABLES = ("mission", "clock", "rates", "airframe", "gains", "rendezvous", "ports", "security")
+TABLES = ("mission", "clock", "rates", "airframe", "gains", "environment", "sensors", "rendezvous", "ports",
+          "security")
 
 
 @dataclass(frozen=True)
@@ -116,6 +198,7 @@ class _Key:
     attr: str
     rule: Rule
     default: Any
+    nested: bool = False  # a field of the table's dataclass (else a Mission field that lives in this table)
 
 
 def _default(f: Field) -> Any:
@@ -129,9 +212,9 @@ def _keys_of(cls: type, table: str) -> Iterator[_Key]:
     """The keys a dataclass declares for `table`, in field order (Airframe's all, under the airframe rule)."""
     for f in fields(cls):
         if cls is Airframe:
-            yield _Key(table, f.name, f.name, _airframe_rule(f.name), _default(f))
+            yield _Key(table, f.name, f.name, _airframe_rule(f.name), _default(f), True)
         elif f.metadata.get("rule") is not None and f.metadata["table"] == table:
-            yield _Key(table, f.metadata["name"] or f.name, f.name, f.metadata["rule"], _default(f))
+            yield _Key(table, f.metadata["name"] or f.name, f.name, f.metadata["rule"], _default(f), cls is not Mission)
 
 
 def _nested(table: str) -> Field | None:
@@ -141,11 +224,11 @@ def _nested(table: str) -> Field | None:
 
 
 def table_keys(table: str) -> list[_Key]:
-    """Every key of one TOML table, in the order they are checked and written."""
+    """Every key of one TOML table, in the order they are checked and written: its dataclass's, then the Mission
+    fields declared in it (the drag keys of [airframe])."""
     nested = _nested(table)
-    if nested is not None:
-        return list(_keys_of(type(_default(nested)), table))
-    return list(_keys_of(Mission, table))
+    own = list(_keys_of(type(_default(nested)), table)) if nested is not None else []
+    return own + list(_keys_of(Mission, table))
 
 
 # ------------------------------------------------------------------------------------ checking
@@ -231,14 +314,14 @@ def parse(doc: dict, source: str = "mission") -> Mission:
     raw = {t: _table(doc.get(t, {}), t, {k.name for k in table_keys(t)}) for t in TABLES}
     values: dict[str, Any] = {}
     for t in TABLES:
-        read = {k.attr: k.rule.read(raw[t], k.name, t, k.default) for k in table_keys(t)}
+        keys = table_keys(t)
+        read = {k.attr: k.rule.read(raw[t], k.name, t, k.default) for k in keys}
         if t in _CHECKS:
             _CHECKS[t](read)
         nested = _nested(t)
         if nested is not None:
-            values[nested.name] = type(_default(nested))(**read)
-        else:
-            values.update(read)
+            values[nested.name] = type(_default(nested))(**{k.attr: read[k.attr] for k in keys if k.nested})
+        values.update({k.attr: read[k.attr] for k in keys if not k.nested})
     vehicles = _vehicles(doc.get("vehicles"))
     _check_ports(values["vehicle_base_port"], values["peer_base_port"], len(vehicles))
     return Mission(vehicles=vehicles, **values)
@@ -250,7 +333,8 @@ def to_toml(m: Mission) -> str:
     for t in TABLES:
         nested = _nested(t)
         holder = getattr(m, nested.name) if nested is not None else m
-        lines = [f"{k.name} = {text}" for k in table_keys(t) if (text := k.rule.write(getattr(holder, k.attr)))]
+        lines = [f"{k.name} = {text}" for k in table_keys(t)
+                 if (text := k.rule.write(getattr(holder if k.nested else m, k.attr)))]
         if lines:
             sections.append("\n".join([f"[{t}]", *lines]))
     for v in m.vehicles:

@@ -168,6 +168,70 @@ class SecondsOrNever(Rule):
         return toml_value(-1.0 if value is None else value)
 
 
+@dataclass(frozen=True)
+class Axes(Rule):
+    """Per-axis values (N, E, D or roll, pitch, yaw), each >= 0: one number for all three, or a list of 3."""
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        if key not in d:
+            return default
+        v = d[key]
+        values = [v] * 3 if _finite_number(v) else v
+        if not (isinstance(values, list) and len(values) == 3 and all(_finite_number(x) and x >= 0 for x in values)):
+            raise MissionError(f"{path}.{key}: must be a number >= 0 or a list of 3 numbers >= 0, got {v!r}")
+        return tuple(float(x) for x in values)
+
+
+@dataclass(frozen=True)
+class Unset(Rule):
+    """`inner`'s value, or -1 for "not set here" (None: the value comes from elsewhere, `meaning`); written -1.0."""
+
+    inner: Rule
+    meaning: str
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        if key in d and _finite_number(d[key]) and d[key] == -1:
+            return None
+        try:
+            return self.inner.read(d, key, path, default)
+        except MissionError as exc:
+            raise MissionError(f"{exc} (or -1: {self.meaning})") from None
+
+    def write(self, value: Any) -> str | None:
+        return toml_value(-1.0) if value is None else self.inner.write(value)
+
+
+@dataclass(frozen=True)
+class TableList(Rule):
+    """A list of inline tables, each with exactly the keys of `rules` (all required), read into `cls`."""
+
+    cls: type
+    rules: tuple[tuple[str, Rule], ...]
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        items = d.get(key, list(default))
+        names = [n for n, _ in self.rules]
+        if not isinstance(items, list):
+            raise MissionError(f"{path}.{key}: must be a list of tables {{{', '.join(names)}}}, got {items!r}")
+        out = []
+        for i, item in enumerate(items):
+            where = f"{path}.{key}[{i}]"
+            if not isinstance(item, dict):
+                raise MissionError(f"{where}: must be a table {{{', '.join(names)}}}, got {item!r}")
+            unknown = sorted(set(item) - set(names), key=str)
+            if unknown:
+                raise MissionError(f"{where}.{_quoted(unknown[0])}: unknown key (allowed: {', '.join(names)})")
+            for n in names:
+                if n not in item:
+                    raise MissionError(f"{where}.{n}: missing")
+            out.append(self.cls(**{n: rule.read(item, n, where, None) for n, rule in self.rules}))
+        return tuple(out)
+
+    def write(self, value: Any) -> str | None:
+        return "[" + ", ".join("{" + ", ".join(f"{n} = {rule.write(getattr(item, n))}" for n, rule in self.rules)
+                               + "}" for item in value) + "]"
+
+
 def toml_key(table: str | None, rule: Rule | None = None, name: str | None = None, **kw: Any) -> Any:
     """A dataclass field declared as TOML key `name` (default: the field's name) of `table` read by `rule`; a
     field with a dataclass value and no rule is the whole `table`."""
