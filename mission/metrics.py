@@ -182,7 +182,31 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
         # bounded lockstep waits that fired: a run with any is not the reproducible lockstep run
         "lockstep_timeouts": {"simulator": sum(tr.simulator_timeouts for tr in traces.values()),
                               "peer_wait": sum(tr.peer_wait_timeouts for tr in traces.values())},
+        "min_separation": min_separation(traces, start_s),
     }
+
+
+def min_separation(traces: dict[int, Trace], start_s: float) -> dict | None:
+    """The smallest 3-D distance between any two UAVs from the start on (every UAV converges to one point:
+    this is the safety number), over the instants sampled for all of them: {"m", "t_s" (after the start),
+    "uavs": [a, b]}; None with fewer than two UAVs."""
+    ids = sorted(traces)
+    if len(ids) < 2:
+        return None
+    by_ms = [{round(t * 1000): p for t, p in zip(traces[i].t_s, traces[i].pos_m) if t >= start_s} for i in ids]
+    common = set(by_ms[0]).intersection(*by_ms[1:])
+    best: tuple[float, int, int, int] | None = None
+    for ms in common:
+        for a in range(len(ids)):
+            pa = by_ms[a][ms]
+            for b in range(a + 1, len(ids)):
+                d = math.dist(pa, by_ms[b][ms])
+                if best is None or d < best[0] or (d == best[0] and ms < best[1]):
+                    best = (d, ms, ids[a], ids[b])
+    if best is None:
+        return None
+    d, ms, a, b = best
+    return {"m": d, "t_s": ms / 1000.0 - start_s, "uavs": [a, b]}
 
 
 def _peak(tr: Trace, start_s: float) -> float | None:
@@ -219,6 +243,10 @@ def table(metrics: dict) -> str:
         s = metrics["spread_s"][r]
         cells.append(f"{'-' if s is None else f'{s * 1000:.1f} ms':>18}")
     lines.append("spread " + "".join(cells)[1:])
+    sep = metrics.get("min_separation")
+    if sep:
+        a, b = sep["uavs"]
+        lines.append(f"min separation {sep['m']:.3f} m (UAVs {a} and {b}, t={sep['t_s']:.2f} s)")
     if metrics.get("wall_time_s") is not None:
         lines.append(f"sim {metrics['sim_time_s']:.1f} s in {metrics['wall_time_s']:.1f} s wall")
     for f in metrics.get("failures", []):

@@ -28,7 +28,7 @@ STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED",
 # it the simulator got is a race by design. Up to one tick before the limit every frame was sent and consumed
 # (lockstep only advanced past a tick once every setpoint for it had been received).
 LAST_MS = 5000 - 20
-TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots")
+TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots", "min_separation")
 
 
 def _run(out: Path) -> dict:

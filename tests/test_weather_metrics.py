@@ -1,0 +1,35 @@
+"""Metrics the weather issue adds: the minimum pairwise 3-D separation (the safety number of a rendezvous)."""
+
+from __future__ import annotations
+
+import math
+
+from mission import metrics as mx
+
+
+def _trace(points: list[tuple[float, tuple[float, float, float]]]) -> mx.Trace:
+    tr = mx.Trace()
+    for t, p in points:
+        tr.t_s.append(t)
+        tr.pos_m.append(p)
+        tr.rho_m.append(math.hypot(p[0], p[1]))
+    return tr
+
+
+def test_min_separation_is_the_closest_pair_over_common_instants_after_the_start():
+    a = _trace([(1.0, (0.0, 0.0, 0.0)), (2.0, (1.0, 0.0, 1.0)), (2.02, (0.5, 0.0, 1.0)), (2.04, (0.2, 0.0, 1.0))])
+    b = _trace([(1.0, (0.0, 0.0, 0.0)), (2.0, (4.0, 0.0, 1.0)), (2.02, (0.5, 0.0, 1.3)), (2.04, (3.0, 0.0, 1.0))])
+    c = _trace([(2.0, (9.0, 9.0, 9.0)), (2.02, (9.0, 9.0, 9.0))])  # no sample at 2.04: that instant is skipped
+    sep = mx.min_separation({1: a, 2: b, 3: c}, start_s=2.0)  # (1.0 s, distance 0) is before the start
+    assert sep == {"m": 0.30000000000000004, "t_s": 0.020000000000000018, "uavs": [1, 2]}
+    assert mx.min_separation({1: a}, start_s=0.0) is None
+
+
+def test_min_separation_appears_in_metrics_and_the_table():
+    a = _trace([(2.0, (3.0, 0.0, 1.0)), (2.02, (2.0, 0.0, 1.0))])
+    b = _trace([(2.0, (0.0, 3.0, 1.5)), (2.02, (0.0, 2.0, 1.5))])
+    m = mx.compute({1: a, 2: b}, start_s=2.0, radii_m=(0.1,), protocol=True, law="logn", clock="batch",
+                   mission="t")
+    assert m["min_separation"]["uavs"] == [1, 2] and m["min_separation"]["t_s"] == 0.020000000000000018
+    assert m["min_separation"]["m"] == math.dist((2.0, 0.0, 1.0), (0.0, 2.0, 1.5))
+    assert "min separation 2.872 m (UAVs 1 and 2, t=0.02 s)" in mx.table(m)
