@@ -1,0 +1,144 @@
+"""Weather sweep: how simultaneous the rendezvous stays in wind, turbulence and sensor noise, per law.
+
+For every cell wind {0, 3, 6 m/s} x turbulence {none, light, moderate} x sensors {perfect, rtk, gps}, each law
+(paper, logn, and no protocol) flies `--seeds` seeded missions in batch mode (the same cores as the stack, in
+lockstep): the paper scenario (N = 2; the seed only changes the weather and the noise) and `--uavs` random
+missions. It reports the spread at 1 m and 0.1 m, the mean arrival, the minimum pairwise separation, and the
+noise floor of the spread next to it:
+
+    floor(R) = sqrt(2) * sigma_rho / (k1 * R)
+
+sigma_rho is the measured error of the distance each companion computes (its telemetry, noise and latency
+included, against the ground truth, over the final approach rho < 2R); k1 R is the approach speed at R (K ~ 1
+there). Two UAVs whose distance estimates are off by independent errors of that size cannot cross R closer in
+time than that, whatever the law: a spread within ~2x of the floor is at the floor.
+
+Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--quick] [--json bench/weather.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mission import metrics as mx  # noqa: E402
+from mission.batch import Batch  # noqa: E402
+from mission.spec import Environment, Mission, Sensors, load, random_mission  # noqa: E402
+
+WINDS = (0.0, 3.0, 6.0)
+TURBULENCE = ("none", "light", "moderate")
+SENSORS = ("perfect", "rtk", "gps")
+LAWS = ("paper", "logn", "none")
+RADII = (1.0, 0.1)
+
+
+class MeasuredBatch(Batch):
+    """A batch run that also records, per tick, each companion's own distance against the ground truth."""
+
+    def __init__(self, m: Mission, **kw) -> None:
+        super().__init__(m, **kw)
+        self.rho_pairs: list[tuple[float, float]] = []  # (true rho, the companion's rho)
+
+    def _record(self) -> None:
+        super()._record()
+        for v, c in zip(self.m.vehicles, self.companions):
+            tr = self.traces[v.id]
+            if tr.rho_m and math.isfinite(c.rho_m):
+                self.rho_pairs.append((tr.rho_m[-1], c.rho_m))
+
+
+def mission_for(base: Mission, law: str, wind: float, turb: str, sensors: str, seed: int) -> Mission:
+    env = Environment(wind_mps=wind, wind_dir_deg=(seed * 73.0) % 360.0, turbulence=turb, seed=seed)
+    return replace(base, law="logn" if law == "none" else law, protocol=law != "none", environment=env,
+                   sensors=Sensors(preset=sensors), radii_m=(1.0, 0.5, 0.1))
+
+
+def fly(m: Mission) -> tuple[dict, list[tuple[float, float]]]:
+    b = MeasuredBatch(m, protocol=m.protocol)
+    return b.run(), b.rho_pairs
+
+
+def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) -> dict:
+    """One cell: means over the seeds (spreads over the missions where every UAV arrived, and how many did)."""
+    spreads: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
+    means: list[float] = []
+    seps: list[float] = []
+    errors: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
+    arrived = 0
+    for seed in range(1, seeds + 1):
+        m = mission_for(base_of(seed), law, wind, turb, sensors, seed)
+        res, pairs = fly(m)
+        for r in RADII:
+            key = mx.radius_key(r)
+            if res["spread_s"][key] is not None:
+                spreads[key].append(res["spread_s"][key])
+            errors[key] += [meas - true for true, meas in pairs if true < 2 * r]
+        arrived += bool(res["arrived_all"])
+        if res["mean_arrival_s"]["0.1"] is not None:
+            means.append(res["mean_arrival_s"]["0.1"])
+        if res["min_separation"]:
+            seps.append(res["min_separation"]["m"])
+    k1 = base_of(1).gains.k1
+    out = {"law": law, "wind_mps": wind, "turbulence": turb, "sensors": sensors, "missions": seeds,
+           "arrived_all": arrived, "mean_arrival_s": statistics.fmean(means) if means else None,
+           "min_separation_m": min(seps) if seps else None}
+    for r in RADII:
+        key = mx.radius_key(r)
+        s = spreads[key]
+        err = errors[key]
+        sigma = statistics.pstdev(err) if len(err) > 1 else 0.0
+        out[f"spread_{key}_s"] = statistics.fmean(s) if s else None
+        out[f"arrived_{key}"] = len(s)
+        out[f"floor_{key}_s"] = math.sqrt(2) * sigma / (k1 * r)
+    return out
+
+
+def fmt_ms(v: float | None) -> str:
+    return "-" if v is None else f"{v * 1000:.2f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--uavs", type=int, default=10, help="random missions of N UAVs beside the paper scenario")
+    ap.add_argument("--quick", action="store_true", help="paper scenario only, 2 seeds")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "weather.json")
+    a = ap.parse_args()
+    paper = load(None)
+    scenarios = [("paper", lambda seed: paper)]
+    seeds = 2 if a.quick else a.seeds
+    if not a.quick and a.uavs:
+        scenarios.append((f"N={a.uavs}", lambda seed: random_mission(paper, a.uavs, seed)))
+    rows = []
+    t0 = time.perf_counter()
+    print(f"{'scenario':9} {'law':6} {'wind':>4} {'turb':9} {'sensors':8} {'arr':>5} "
+          f"{'spread@1m':>10} {'floor@1m':>9} {'spread@0.1':>10} {'floor@0.1':>9} {'mean s':>7} {'min sep':>7}")
+    for name, base_of in scenarios:
+        for wind in WINDS:
+            for turb in TURBULENCE:
+                for sensors in SENSORS:
+                    for law in LAWS:
+                        r = cell(base_of, law, wind, turb, sensors, seeds) | {"scenario": name}
+                        rows.append(r)
+                        mean = "-" if r["mean_arrival_s"] is None else f"{r['mean_arrival_s']:.2f}"
+                        sep = "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.2f}"
+                        print(f"{name:9} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
+                              f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
+                              f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
+                              f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
+    a.json.write_text(json.dumps({"seeds": seeds, "wall_s": time.perf_counter() - t0, "rows": rows}, indent=1))
+    print(f"spreads and floors in ms (means over the missions where every UAV crossed the radius); "
+          f"wrote {a.json} in {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
