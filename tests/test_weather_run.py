@@ -25,7 +25,7 @@ from companion.link.tlog import read_tlog
 from mission import cli, commands
 from mission import metrics as mx
 from mission.batch import Batch
-from mission.report import read_logs, sources_in
+from mission.report import read_logs, report, sources_in
 from mission.rundir import RunDir, classify
 from mission.simbuild import drag_model, sensor_model, vehicle_configs, wind_spec
 from mission.spec import (
@@ -384,6 +384,9 @@ def test_rtk_telemetry_is_the_truth_plus_noise_of_the_presets_size_and_metrics_u
     from_truth, from_link = mx.compute(logs.traces, **kw), mx.compute(link_traces, **kw)  # type: ignore[arg-type]
     assert metrics["arrival_s"] == from_truth["arrival_s"] != from_link["arrival_s"]
     assert metrics["final_altitude_m"] == from_truth["final_altitude_m"] != from_link["final_altitude_m"]
+    again, _ = report([run.path], out=tmp_path / "again", plots=False)  # `rendezvous report` reads the same logs
+    assert {k: v for k, v in again.items() if k != "wall_time_s"} == {k: v for k, v in metrics.items()
+                                                                     if k not in ("wall_time_s", "plots")}
 
 
 def test_realtime_clock_flies_a_windy_mission(tmp_path: Path) -> None:
