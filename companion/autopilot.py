@@ -16,13 +16,14 @@ from typing import Literal
 from . import flight
 from . import rendezvous as rv
 from .arrival import within
+from .filters import RhoFilter, filter_rho
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.codec import MAV, Codec, MAVLinkMessage
 from .link.signing import UtcClock
 from .link.texts import PEER_WAIT_TIMEOUT_TEXT
 from .peers import PeerTable, decode_distance, encode_distance
 from .phase import Phase
-from .translation import AttitudeThrust, TranslationGains, VehicleModel
+from .translation import AttitudeThrust, Observer, TranslationGains, VehicleModel
 
 Destination = Literal["vehicle", "peers", "monitor"]
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -49,6 +50,8 @@ class CompanionConfig:
     protocol: bool = True
     law: str = "paper"  # "paper" (eq 37) or "logn" (rate-normalised log-distance consensus)
     logn: rv.LognParams = field(default_factory=rv.LognParams)
+    kdot: bool = True  # logn: dK_r/dt in the reference acceleration ([gains] reference_kdot)
+    rho_filter_pole_radps: float = 0.0  # the distance filter's double pole; 0: off, rho as measured
     peer_timeout_s: float = 1.0
     lockstep: bool = False  # wait (bounded) for the peers' distances of the same tick: reproducible runs
     peer_wait_s: float = 1.0  # wall-clock bound of that wait (long enough for a loaded machine, paid once per
@@ -66,7 +69,7 @@ class CompanionConfig:
     def flight_law(self) -> flight.FlightLaw:
         """The part of the configuration the pure flight tick uses."""
         return flight.FlightLaw(self.goal_xy_m, self.altitude_m, self.psi_d_rad, self.unicycle, self.translation,
-                                self.model, self.protocol, self.law, self.logn)
+                                self.model, self.protocol, self.law, self.logn, self.kdot)
 
 
 @dataclass
@@ -87,7 +90,12 @@ class Telemetry:
     rx_wall: float = -math.inf
 
     def vehicle_state(self) -> flight.VehicleState:
-        return flight.VehicleState(self.pos_m, self.vel_mps, self.phi_rad, self.theta_rad)
+        return flight.VehicleState(self.pos_m, self.vel_mps, self.phi_rad, self.theta_rad, self.psi_rad)
+
+    @property
+    def actuated(self) -> bool:
+        """The vehicle flies our setpoints (armed, OFFBOARD): the disturbance observer's model holds."""
+        return self.armed and self.main_mode == PX4_MAIN_OFFBOARD
 
 
 @dataclass
@@ -96,6 +104,7 @@ class Acquisition:
 
     setpoints_sent: int = 0
     hold_m: tuple[float, float, float] | None = None  # where the UAV holds until the flight (re)starts
+    observer: Observer | None = None  # the disturbance observer while holding (carried into the flight)
 
 
 class Companion:
@@ -124,7 +133,8 @@ class Companion:
         self._law = cfg.flight_law()
         self.flight: flight.Flight | None = None  # the rendezvous flight, from the mission start on
         self.arrived_ms: int | None = None
-        self.rho_m = math.nan
+        self.rho_m = math.nan  # our distance to the goal: as measured, or filtered ([gains] rho_filter_pole)
+        self.rho_filter = RhoFilter()
         self._mode_seq: int | None = None  # stream position of the frame our mode information came from
         self._seq_newest: int | None = None  # stream position of the newest vehicle frame
         self.peer_wait_timeouts = 0
@@ -205,6 +215,9 @@ class Companion:
         t = self.tel
         gx, gy = self.cfg.goal_xy_m
         self.rho_m = math.hypot(t.pos_m[0] - gx, t.pos_m[1] - gy)
+        if self.cfg.rho_filter_pole_radps > 0.0:  # what K_r uses and the peers get: the filtered distance
+            self.rho_filter = filter_rho(self.rho_filter, self.rho_m, t.stamp_ms, self.cfg.rho_filter_pole_radps)
+            self.rho_m = self.rho_filter.rho_m
         frame = encode_distance(self.codec, t.stamp_ms, self.rho_m)
         self._out.append(("peers", frame))
         self._out.append(("monitor", frame))
@@ -274,6 +287,7 @@ class Companion:
         self._seq_newest = None
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
             self.arrived_ms = None
+            self.rho_filter = RhoFilter()
             self._radii_left = self._all_radii()
             self.tel.stamp_ms = -1
             self.tel.main_mode = 0
@@ -365,7 +379,8 @@ class Companion:
         else:
             if self._acq.hold_m is None:
                 self._acq.hold_m = t.pos_m  # hold where the UAV is until the flight (re)starts
-            att = flight.hold(self._law, t.vehicle_state(), self._acq.hold_m)
+            self._acq.observer, att = flight.hold(self._law, t.vehicle_state(), self._acq.hold_m,
+                                                  self._acq.observer, now_ms, t.actuated)
         self._send_setpoint(now_ms, att)
 
     def _all_radii(self) -> list[float]:
@@ -384,7 +399,8 @@ class Companion:
 
     def _start(self, now_ms: int) -> None:
         pos = self.tel.pos_m
-        self.flight = flight.start((pos[0], pos[1]), self.cfg.goal_xy_m, self.cfg.heading_rad, now_ms)
+        self.flight = flight.start((pos[0], pos[1]), self.cfg.goal_xy_m, self.cfg.heading_rad, now_ms,
+                                   self._acq.observer)
         self._to(Phase.FLYING)
 
     def _fly(self, now_ms: int) -> AttitudeThrust:
@@ -392,8 +408,12 @@ class Companion:
         monitor link."""
         cfg = self.cfg
         assert self.flight is not None
+        filtered = cfg.rho_filter_pole_radps > 0.0
         self.flight, att = flight.tick(self.flight, self._law, self.tel.vehicle_state(), self.rho_m,
-                                       self.peers.fresh_with_age(now_ms), now_ms)
+                                       self.peers.fresh_with_age(now_ms), now_ms,
+                                       peer_previous=self.peers.previous(now_ms),
+                                       rho_log_rate=self.rho_filter.log_rate if filtered else None,
+                                       actuated=self.tel.actuated)
         while self._radii_left and within(self.rho_m, self._radii_left[0]):
             r = self._radii_left.pop(0)
             self.events.append((now_ms / 1000.0, f"within {r:g} m of the goal, "

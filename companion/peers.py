@@ -32,10 +32,12 @@ RHO_NAME = "rho"
 
 @dataclass
 class PeerValue:
-    """Newest distance heard from one peer."""
+    """Newest distance heard from one peer, and the one it replaced (the peer's rate comes from the two)."""
 
     stamp_ms: int
     rho_m: float
+    prev_stamp_ms: int | None = None
+    prev_rho_m: float = math.nan
 
 
 class PeerTable:
@@ -58,7 +60,11 @@ class PeerTable:
         if reason:
             self.dropped[reason] += 1
             return False
-        self.values[system_id] = PeerValue(stamp_ms, rho_m)
+        held = self.values.get(system_id)
+        if held is not None and held.stamp_ms < stamp_ms:
+            self.values[system_id] = PeerValue(stamp_ms, rho_m, held.stamp_ms, held.rho_m)
+        else:
+            self.values[system_id] = PeerValue(stamp_ms, rho_m)
         if system_id in self.lagging and stamp_ms >= self.lagging[system_id]:
             del self.lagging[system_id]
         return True
@@ -94,6 +100,12 @@ class PeerTable:
         """(distance, age in s) of the peers that are not stale at `now_ms`; age = now - the value's stamp."""
         return {i: (v.rho_m, (now_ms - v.stamp_ms) / 1000.0) for i, v in self.values.items()
                 if now_ms - v.stamp_ms <= self.timeout_ms}
+
+    def previous(self, now_ms: int) -> dict[int, tuple[float, float]]:
+        """(the distance before the newest, s between their stamps) of the fresh peers that have one: each peer's
+        rate from its own stamped successive values (dK_r/dt), whatever was lost or reordered on the way."""
+        return {i: (v.prev_rho_m, (v.stamp_ms - v.prev_stamp_ms) / 1000.0) for i, v in self.values.items()
+                if v.prev_stamp_ms is not None and now_ms - v.stamp_ms <= self.timeout_ms}
 
     def synced(self, tick_ms: int, slack_ms: int) -> bool:
         """True when no peer that keeps up is missing this tick's distance."""

@@ -88,8 +88,12 @@ def step(s: Polar, k: float, g: UnicycleGains, dt: float) -> Polar:
     )
 
 
-def reference(s: Polar, k: float, g: UnicycleGains, goal_xy_m: tuple[float, float]) -> Reference:
-    """Cartesian reference of the unicycle: p = goal - rho (cos delta, sin delta), heading h = delta - gamma."""
+def reference(s: Polar, k: float, g: UnicycleGains, goal_xy_m: tuple[float, float], k_dot: float = 0.0) -> Reference:
+    """Cartesian reference of the unicycle: p = goal - rho (cos delta, sin delta), heading h = delta - gamma.
+
+    Acceleration from v = K k1 rho cos(gamma): v' = k1 (K' rho cos(gamma) + K (rho' cos(gamma) - rho sin(gamma)
+    gamma')), a = v' e_h + v omega n_h. `k_dot` is K' (0: the gain taken as constant, eq 38 as printed).
+    """
     rho, gam, dl = s.rho_m, s.gamma_rad, s.delta_rad
     h = dl - gam
     ch, sh = math.cos(h), math.sin(h)
@@ -98,6 +102,8 @@ def reference(s: Polar, k: float, g: UnicycleGains, goal_xy_m: tuple[float, floa
     omega = k * (g.k2 * gam + g.k1 * sincos_over(gam) * (gam + g.k3 * dl))
     rho_dot, gamma_dot, _ = polar_rates(s, k, g)
     v_dot = k * g.k1 * (rho_dot * cg - rho * sg * gamma_dot)
+    if k_dot:
+        v_dot += k_dot * g.k1 * rho * cg
     return Reference(
         (goal_xy_m[0] - rho * math.cos(dl), goal_xy_m[1] - rho * math.sin(dl)),
         (v * ch, v * sh),
@@ -131,6 +137,23 @@ class LognParams:
     aging: bool = True
 
 
+def logn_disagreement(rho_self_m: float, rho_peers_m: Iterable[float], p: LognParams) -> float:
+    """e_i = ln rho_i - mean_j ln rho_j (ln guarded at rho_min_m); 0 without peers."""
+    peers = [math.log(max(r, p.rho_min_m)) for r in rho_peers_m]
+    return math.log(max(rho_self_m, p.rho_min_m)) - sum(peers) / len(peers) if peers else 0.0
+
+
+def logn_gain_of(e: float, gamma_self_rad: float, p: LognParams) -> float:
+    """K = clip((1 + c e) / cos^2(gamma), K_min, K_max), at its clip where cos^2(gamma) < cos2_min."""
+    cg = math.cos(gamma_self_rad)
+    cos2 = cg * cg
+    num = 1.0 + p.c * e
+    if cos2 < p.cos2_min:
+        return p.k_max if num > 0 else p.k_min
+    k = num / cos2
+    return p.k_min if k < p.k_min else p.k_max if k > p.k_max else k
+
+
 def logn_gain(rho_self_m: float, rho_peers_m: Iterable[float], gamma_self_rad: float, p: LognParams) -> float:
     """K_i = clip((1 + c (ln rho_i - mean_j ln rho_j)) / cos^2(gamma_i), K_min, K_max).
 
@@ -139,15 +162,17 @@ def logn_gain(rho_self_m: float, rho_peers_m: Iterable[float], gamma_self_rad: f
     and every radius is reached at the same instant. No peers: K = 1 / cos^2(gamma) (clipped), i.e. the agent
     keeps the nominal log-rate -k1.
     """
-    peers = [math.log(max(r, p.rho_min_m)) for r in rho_peers_m]
-    e = math.log(max(rho_self_m, p.rho_min_m)) - sum(peers) / len(peers) if peers else 0.0
-    cg = math.cos(gamma_self_rad)
-    cos2 = cg * cg
-    num = 1.0 + p.c * e
-    if cos2 < p.cos2_min:
-        return p.k_max if num > 0 else p.k_min
-    k = num / cos2
-    return p.k_min if k < p.k_min else p.k_max if k > p.k_max else k
+    return logn_gain_of(logn_disagreement(rho_self_m, rho_peers_m, p), gamma_self_rad, p)
+
+
+def logn_gain_rate(k: float, e: float, e_rate: float, gamma_prev_rad: float, dt: float, p: LognParams) -> float:
+    """dK/dt over the last tick: (K - K_prev) / dt, K_prev the gain at the previous tick's gamma and at the
+    disagreement e - e_rate dt (e_rate from the distances' own successive stamped values).
+
+    With every distance fresh at both ticks this is exactly the backward difference of the gains the agent
+    flew; with lost or late values the rates still come from each distance's own stamps, and a peer joining or
+    leaving the mean moves e but not e_rate, so it adds no spike."""
+    return (k - logn_gain_of(e - e_rate * dt, gamma_prev_rad, p)) / dt
 
 
 def aged(rho_m: float, age_s: float, k1: float) -> float:

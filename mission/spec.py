@@ -52,9 +52,15 @@ class VehicleSpec:
     heading_deg: float | None  # None: pointing at the goal
 
 
+_AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
+_AUTO_RHO_FILTER = "auto, 5 rad/s when [sensors] adds position noise, 0 (off) otherwise"
+
+
 @dataclass(frozen=True)
 class Gains:
-    """[gains]: the control poles, the tilt clip and the unicycle gains."""
+    """[gains]: the control poles, the tilt clip, the unicycle gains, and the flight software's weather gains:
+    the disturbance observer's and the distance filter's double poles (rad/s; 0 off, None = -1 in TOML auto,
+    resolved by mission/build.py) and the logn reference's dK_r/dt term."""
 
     attitude_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(10.0, 15.0))
     altitude_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(2.0, 3.0))
@@ -63,6 +69,9 @@ class Gains:
     k1: float = toml_key("gains", Num(0.0, strict_lo=True), default=0.2)
     k2: float = toml_key("gains", Num(0.0, strict_lo=True), default=1.0)
     k3: float = toml_key("gains", Num(0.0, strict_lo=True), default=1.0)
+    observer_pole: float | None = toml_key("gains", Unset(Num(0.0, 100.0), _AUTO_OBSERVER), default=None)
+    rho_filter_pole: float | None = toml_key("gains", Unset(Num(0.0, 100.0), _AUTO_RHO_FILTER), default=None)
+    reference_kdot: bool = toml_key("gains", Bool(), default=True)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,9 @@ project's, so that a mistake in either shows up when the tests compare the two:
   the goal), sin(gamma)cos(gamma)/gamma as sin(2 gamma)/(2 gamma) (no series guard); the project integrates the
   polar form instead;
 - reference acceleration from differentiating the Cartesian unicycle velocity v (cos theta, sin theta):
-  v' = K k1 d/dt((goal - p) . e_theta) = K k1 (omega (goal - p) . n_theta - v), a = v' e_theta + v omega n_theta;
+  v' = K' k1 (goal - p) . e_theta + K k1 (omega (goal - p) . n_theta - v), a = v' e_theta + v omega n_theta; for
+  the logn law K' is the backward difference of the agent's own gain history over the last sample,
+  (K_k - K_{k-1}) / dt (0 at the first sample; RefParams.kdot), for the paper law 0 (eq 38 as printed);
 - plant: the 12-state model of eq 2 (errata: z up, a_i and b_i of Bouabdallah) integrated by an adaptive
   Runge-Kutta 5(4) at rtol 1e-10 (the simulator: fixed-step RK4 at 1 kHz), with the attitude feedback
   linearization of eqs 25-27 (errata: K1 = d1 d2, K2 = d1 + d2) sampled at 500 Hz and held, as the reference
@@ -60,6 +62,7 @@ class RefParams:
     logn_c: float = 5.0
     logn_k_min: float = 0.5
     logn_k_max: float = 1.6
+    kdot: bool = True  # logn: the gain's rate in the reference acceleration
 
 
 def _attitude_inputs(x: np.ndarray, cmd: Command, p: RefParams) -> tuple[float, float, float]:
@@ -152,14 +155,18 @@ def _unicycle_rhs(u: np.ndarray, k: float, goal: Vec2, delta_near: float, p: Ref
     return np.array([v * math.cos(u[2]), v * math.sin(u[2]), omega])
 
 
-def _reference(u: np.ndarray, k: float, goal: Vec2, delta_near: float, p: RefParams) -> tuple[Vec2, Vec2, Vec2]:
-    """Position, velocity and acceleration of the unicycle (what the UAV tracks), differentiated in Cartesian."""
+def _reference(u: np.ndarray, k: float, goal: Vec2, delta_near: float, p: RefParams,
+               k_dot: float = 0.0) -> tuple[Vec2, Vec2, Vec2]:
+    """Position, velocity and acceleration of the unicycle (what the UAV tracks), differentiated in Cartesian;
+    k_dot is the gain's rate."""
     v, omega = _unicycle_control(u, k, goal, delta_near, p)
     e = (math.cos(u[2]), math.sin(u[2]))
     n = (-e[1], e[0])
     to_goal = (goal[0] - u[0], goal[1] - u[1])
-    # v = K k1 (goal - p) . e_theta; d/dt: K k1 ((-p') . e + (goal - p) . e' ) = K k1 (-v + omega (goal - p) . n)
-    v_dot = k * p.k1 * (-v + omega * (to_goal[0] * n[0] + to_goal[1] * n[1]))
+    # v = K k1 (goal - p) . e_theta; d/dt: K' k1 (goal - p) . e + K k1 ((-p') . e + (goal - p) . e')
+    #                                     = K' k1 (goal - p) . e + K k1 (-v + omega (goal - p) . n)
+    v_dot = (k_dot * p.k1 * (to_goal[0] * e[0] + to_goal[1] * e[1])
+             + k * p.k1 * (-v + omega * (to_goal[0] * n[0] + to_goal[1] * n[1])))
     acc = (v_dot * e[0] + v * omega * n[0], v_dot * e[1] + v * omega * n[1])
     return (float(u[0]), float(u[1])), (v * e[0], v * e[1]), acc
 
@@ -230,6 +237,7 @@ def simulate(starts: list[tuple[float, float, float]], altitudes: list[float], *
     ts = np.arange(steps + 1) * dt
     rho_hist = np.zeros((n, steps + 1))
     z_hist = np.zeros((n, steps + 1))
+    kr_prev: list[float] | None = None  # the gains of the previous sample (their backward difference is K')
     for k in range(steps + 1):
         rhos = [math.hypot(x[8] - goal[0], x[10] - goal[1]) for x in planes]
         rho_hist[:, k] = rhos
@@ -242,7 +250,11 @@ def simulate(starts: list[tuple[float, float, float]], altitudes: list[float], *
             kr = gains_paper(rhos, protocol)
         else:
             raise ValueError(f"unknown law {law!r}")
-        cmds = [_outer(planes[i], _reference(unis[i], kr[i], goal, deltas[i], p), altitudes[i], p) for i in range(n)]
+        use_kdot = p.kdot and protocol and law == "logn" and kr_prev is not None
+        kdots = [(kr[i] - kr_prev[i]) * p.rate_hz if use_kdot else 0.0 for i in range(n)]  # type: ignore[index]
+        kr_prev = kr
+        cmds = [_outer(planes[i], _reference(unis[i], kr[i], goal, deltas[i], p, kdots[i]), altitudes[i], p)
+                for i in range(n)]
         y = _advance_fleet(np.concatenate(planes), cmds, dt, p)
         planes = [y[12 * i:12 * i + 12] for i in range(n)]
         u = solve_ivp(lambda _t, s, kr=kr, d0=tuple(deltas): np.concatenate(

@@ -7,6 +7,7 @@ import random
 
 import pytest
 
+from companion import flight as fl
 from companion import rendezvous as rv
 from companion.autopilot import Companion, CompanionConfig
 from companion.link.codec import Codec
@@ -54,6 +55,107 @@ def test_reference_acceleration_is_derivative_of_velocity():
     b = rv.reference(rv.step(s, 1.0, G, dt), 1.0, G, (0, 0))
     for i in range(2):
         assert (b.vel_xy_mps[i] - a.vel_xy_mps[i]) / dt == pytest.approx(a.acc_xy_mps2[i], rel=1e-3, abs=1e-6)
+
+
+def test_reference_acceleration_includes_the_gain_rate():
+    """With a time-varying gain K(t) = 1 + 0.3 sin(2 t) the reference velocity's derivative is the acceleration
+    with k_dot = K'(t) (within 1e-3 relative); without the term it misses by K' k1 rho cos(gamma) along the path
+    (here about 0.24 m/s^2)."""
+    s = rv.step(rv.polar_from_start((8.0, 20.0), (0.0, 0.0), 0.4), 1.0, G, 1.0)
+    dt = 1e-5
+
+    def k(t: float) -> float:
+        return 1.0 + 0.3 * math.sin(2.0 * t)
+
+    t0 = 0.3
+    a = rv.reference(s, k(t0), G, (0, 0), 0.6 * math.cos(2.0 * t0))
+    b = rv.reference(rv.step(s, k(t0 + dt / 2), G, dt), k(t0 + dt), G, (0, 0))
+    for i in range(2):
+        assert (b.vel_xy_mps[i] - a.vel_xy_mps[i]) / dt == pytest.approx(a.acc_xy_mps2[i], rel=1e-3, abs=1e-6)
+    held = rv.reference(s, k(t0), G, (0, 0))
+    assert math.dist(held.acc_xy_mps2, a.acc_xy_mps2) == pytest.approx(
+        0.6 * math.cos(0.6) * G.k1 * s.rho_m * abs(math.cos(s.gamma_rad)), rel=1e-9)
+
+
+def _law(law: str = "logn", kdot: bool = True) -> fl.FlightLaw:
+    return fl.FlightLaw((0.0, 0.0), 1.0, 0.0, G, TranslationGains(), VehicleModel(), True, law, rv.LognParams(),
+                        kdot)
+
+
+def test_gain_rate_is_the_backward_difference_of_the_flown_gains():
+    """Every distance fresh at both ticks: dK/dt of the logn tick is (K_k - K_{k-1}) / dt of the gains it flew
+    (to 1e-9; the independent reference, tests/reference.py, uses exactly that); the paper law and kdot = False
+    give 0 (eq 38 as printed)."""
+    v = fl.VehicleState((4.0, -20.0, 1.0), (0.0, 0.0, 0.0), 0.0, 0.0)
+    f = fl.start((4.0, -20.0), (0.0, 0.0), math.atan2(20.0, -4.0) - 0.3, 0)  # gamma = 0.3: curved, unclipped
+    lw = _law()
+    rhos = [(20.4, 21.5), (20.3, 21.35), (20.18, 21.2), (20.1, 21.02)]
+    prev = None
+    for k, (mine, peer) in enumerate(rhos):
+        previous = {2: (prev, 0.02)} if prev is not None else {}
+        g_prev = f.gain
+        f1, _ = fl.tick(f, lw, v, mine, {2: (peer, 0.0)}, 20 * k, peer_previous=previous)
+        dt = 0.02 if k else 0.0
+        if k >= 1:
+            rate = fl.gain_rate(lw, f, f1.gain, mine, {2: (peer, 0.0)}, previous, None, dt)
+            assert rate == pytest.approx((f1.gain - g_prev) / dt, rel=1e-9, abs=1e-9)
+            assert abs(rate) > 0.01
+            assert fl.gain_rate(_law("paper"), f, f1.gain, mine, {2: (peer, 0.0)}, previous, None, dt) == 0.0
+            assert fl.gain_rate(_law(kdot=False), f, f1.gain, mine, {2: (peer, 0.0)}, previous, None, dt) == 0.0
+        f, prev = f1, peer
+
+
+def test_a_peer_joining_the_mean_adds_no_spike_to_the_gain_rate():
+    """Peer 3 comes back between two ticks: the gain jumps (the mean changed), its backward difference would
+    command a spike of about 0.6 1/s x k1 rho; the rate from each distance's own stamped values does not see it
+    (within 1e-9 of the rate with peer 3 present at both ticks)."""
+    lw = _law()
+    f = fl.Flight(rv.Polar(20.0, 0.05, 0.3), 1.0, 1000, 0, 20.0)
+    one = {2: (21.0, 0.0)}
+    both = {2: (21.0, 0.0), 3: (23.0, 0.0)}
+    previous = {2: (21.1, 0.02), 3: (23.1, 0.02)}
+    k_one = fl.gain(lw, 20.0, 0.05, one)
+    k_both = fl.gain(lw, 19.9, 0.05, both)
+    rate = fl.gain_rate(lw, f, k_both, 19.9, both, previous, None, 0.02)
+    f_both = fl.Flight(f.polar, fl.gain(lw, 20.0, 0.05, {2: (21.1, 0.0), 3: (23.1, 0.0)}), 1000, 0, 20.0)
+    assert abs((k_both - k_one) / 0.02) > 2.0  # what the gains' own difference would say
+    assert rate == pytest.approx((k_both - f_both.gain) / 0.02, abs=1e-9)
+    assert abs(rate) < 0.5
+
+
+def test_peer_table_keeps_the_previous_value_for_rates():
+    """The distance a newer one replaced stays, with its stamp: the peer's rate over whatever interval the link
+    delivered (a lost value widens it, a late older one changes nothing)."""
+    t = PeerTable((2,), timeout_s=1.0)
+    assert t.previous(100) == {}
+    assert t.update(2, 100, 5.0, now_ms=100)
+    assert t.previous(100) == {}
+    assert t.update(2, 140, 4.9, now_ms=140)  # 120 was lost
+    assert not t.update(2, 120, 4.95, now_ms=140)  # arrives late: not newer, the history is unchanged
+    assert t.previous(140) == {2: (5.0, pytest.approx(0.04))}
+    assert t.previous(1141) == {}  # stale peers have no rate either
+
+
+def test_the_observer_runs_only_while_the_vehicle_flies_our_setpoints():
+    """Disturbance observer on, simulator vehicle in still air: no estimate while the vehicle sits on its crane
+    (not armed), one from READY on, carried into the flight; with nothing to reject the estimate stays small
+    (measured 6.8e-4 m/s^2 over the flight's first 3 s, the tilt clip active; bound 0.01)."""
+    v, c = _pair(translation=TranslationGains(observer_pole_radps=4.0))
+    wall = [0.0]
+    seen_unarmed = seen_ready = False
+    worst = 0.0
+    for _ in range(200):
+        _exchange(v, c, wall, ticks=1, peer_rho=5.0)
+        if not c.tel.armed:
+            assert c._acq.observer is None
+            seen_unarmed = True
+        if c.phase == "READY":
+            seen_ready |= c._acq.observer is not None
+        if c.flight is not None:
+            assert c.flight.observer is not None
+            worst = max(worst, max(abs(x) for x in c.flight.observer.dist_mps2))
+    assert seen_unarmed and seen_ready and c.phase == "FLYING"
+    assert worst < 0.01, worst
 
 
 def test_rho_decays_as_exp_minus_k1_k_t_on_straight_line():

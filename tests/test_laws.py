@@ -94,15 +94,17 @@ def test_paper_scenario_project_matches_reference(paper_scenario: dict[str, dict
 
 
 def test_logn_paper_scenario_arrives_together(paper_scenario: dict[str, dict]) -> None:
-    """logn on the paper scenario (project's cores): spread at 0.1 m 2.47 us measured (README: 0.00 ms), bound
-    7.5 us (3x); the paper law's 10.13 ms (README) for contrast, within 5 us (printed precision)."""
-    assert paper_scenario["logn"]["spread_s"]["0.1"] <= 7.5e-6
+    """logn on the paper scenario (project's cores): spread at 0.1 m 0.022 us measured with the reference's dK_r/dt
+    term (2.47 us without it; README: 0.00 ms), bound 0.07 us (3x); the paper law's 10.13 ms (README) for
+    contrast, within 5 us (printed precision)."""
+    assert paper_scenario["logn"]["spread_s"]["0.1"] <= 0.07e-6
     assert paper_scenario["paper"]["spread_s"]["0.1"] == pytest.approx(0.01013, abs=5e-6)
 
 
 def test_logn_arrives_sooner_than_paper_law(paper_scenario: dict[str, dict]) -> None:
     """README: mean arrival at 0.1 m 26.73 s (logn) against 28.21 s (paper law) on the paper scenario; measured
-    26.7279 s and 28.2067 s: each within 5 ms (the README's printed precision), logn sooner."""
+    26.7284 s (26.7279 s without dK_r/dt) and 28.2067 s: each within 5 ms (the README's printed precision), logn
+    sooner."""
     logn, paper = (paper_scenario[k]["mean_arrival_s"]["0.1"] for k in ("logn", "paper"))
     assert logn == pytest.approx(26.73, abs=0.005)
     assert paper == pytest.approx(28.21, abs=0.005)
@@ -118,32 +120,46 @@ def _run(tmp: Path, *args: str) -> dict:
 
 
 def test_full_stack_n10_each_law(tmp_path: Path) -> None:
-    """N = 10 (seed 2) lockstep over MAVLink, both laws. Measured: spread at 0.1 m logn 0.087 ms, paper 392.3 ms;
-    mean arrival logn 25.549 s, paper 27.031 s. Bounds: logn spread <= 0.26 ms (3x), paper spread in
-    [131, 1177] ms (3x either way), each mean arrival within 10 ms of its measured figure (a lockstep run is
-    reproducible; the stack agrees with the batch cores to microseconds), logn sooner."""
+    """N = 10 (seed 2) lockstep over MAVLink, both laws. Measured: spread at 0.1 m logn 0.96 us (87 us before the
+    reference's dK_r/dt term), paper 392.3 ms; mean arrival logn 25.554 s, paper 27.031 s. Bounds: logn spread
+    <= 2.9 us (3x), paper spread in [131, 1177] ms (3x either way), each mean arrival within 10 ms of its measured
+    figure (a lockstep run is reproducible; the stack agrees with the batch cores to microseconds), logn
+    sooner."""
     logn = _run(tmp_path / "logn", "--uavs", "10", "--seed", "2", "--law", "logn")
     paper = _run(tmp_path / "paper", "--uavs", "10", "--seed", "2", "--law", "paper")
     for m in (logn, paper):
         assert_clean_lockstep(m)
         assert m["uavs"] == list(range(1, 11)) and m["arrived_all"]
     assert logn["law"] == "logn" and paper["law"] == "paper"
-    assert logn["spread_s"]["0.1"] <= 0.26e-3
+    assert logn["spread_s"]["0.1"] <= 2.9e-6
     assert 0.131 <= paper["spread_s"]["0.1"] <= 1.177
-    assert logn["mean_arrival_s"]["0.1"] == pytest.approx(25.549, abs=0.01)
+    assert logn["mean_arrival_s"]["0.1"] == pytest.approx(25.554, abs=0.01)
     assert paper["mean_arrival_s"]["0.1"] == pytest.approx(27.031, abs=0.01)
     assert logn["mean_arrival_s"]["0.1"] < paper["mean_arrival_s"]["0.1"]
 
 
 def test_lossy_delayed_peer_link_needs_aging() -> None:
     """30 % loss + 100 ms delay on the peer link (batch mode, the project's cores), N = 10 seed 4, logn. Measured:
-    spread at 0.1 m 0.080 ms with aging (0.080 ms on an ideal link), 3.35 ms without. Bounds (3x): aged <= 0.24 ms,
-    unaged >= 1.1 ms, and unaged/aged >= 14 (measured 42)."""
+    spread at 0.1 m 0.92 us with aging (0.86 us on an ideal link: the peers' rates of dK_r/dt come from their own
+    stamps, so loss and delay cost the term little), 2.49 ms without. Bounds (3x): aged <= 2.8 us, unaged
+    >= 0.83 ms, and unaged/aged >= 900 (measured 2690). Before the dK_r/dt term: 80 us, 3.35 ms, 42."""
     m = replace(random_mission(load(), 10, 4), law="logn")
     imp = Impairment(loss=0.3, delay_s=0.1, seed=7)
     aged_run = Batch(m, peer_impairment=imp).run()
     raw_run = Batch(replace(m, logn_aging=False), peer_impairment=imp).run()
     aged, raw = aged_run["spread_s"]["0.1"], raw_run["spread_s"]["0.1"]
-    assert aged <= 0.24e-3
-    assert raw >= 1.1e-3
-    assert raw >= 14 * aged
+    assert aged <= 2.8e-6
+    assert raw >= 0.83e-3
+    assert raw >= 900 * aged
+
+
+def test_logn_n10_spread_with_the_gain_rate_term() -> None:
+    """The issue's target: logn N = 10, mean spread at 0.1 m over seeds 1-5 (batch, the project's cores) <= 10 us
+    with the reference's dK_r/dt term. Measured 0.87 us (per seed 0.90, 0.90, 0.90, 0.86, 0.79 us); without the
+    term 84.9 us (89.1, 86.9, 80.2, 80.0, 88.2 us). Bounds: mean <= 2.6 us (3x), and seed 1 without the term
+    >= 30 us (measured 89.1 us, the old code's figure bit for bit: the switch off restores it)."""
+    spreads = [Batch(replace(random_mission(load(), 10, s), law="logn")).run()["spread_s"]["0.1"] for s in range(1, 6)]
+    assert sum(spreads) / len(spreads) <= 2.6e-6, spreads
+    m = replace(random_mission(load(), 10, 1), law="logn")
+    off = Batch(replace(m, gains=replace(m.gains, reference_kdot=False))).run()["spread_s"]["0.1"]
+    assert off >= 30e-6, off
