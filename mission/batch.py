@@ -14,7 +14,7 @@ from dataclasses import replace
 from companion.arrival import ArrivalWatch
 from companion.autopilot import Companion
 from companion.link import frame as wire
-from companion.link.codec import MAV, Codec
+from companion.link.codec import named_value_float
 from simlink import dynamics as dyn
 from simlink.vehicle import VehicleCore
 from simlink.world import World
@@ -43,7 +43,6 @@ class Batch:
         self.world = World(self.vehicles, clock_config(replace(m, clock="lockstep"), expect=len(self.vehicles)))
         self.companions = [Companion(companion_config(m, v.id, protocol=protocol, lockstep=True), clock_utc=clock,
                                      session_id=v.id) for v in m.vehicles]
-        self._monitor = Codec(255, 0)
         self.index = {v.id: i for i, v in enumerate(m.vehicles)}
         self.traces = {v.id: mx.Trace() for v in m.vehicles}
         self.drop_peer = drop_peer  # a companion that falls silent (stops everything) at drop_after_s
@@ -56,10 +55,14 @@ class Batch:
         net = MemoryNet()
         for i, c in enumerate(self.companions):
             net.attach(("vehicle", i), lambda d, _src, i=i: self.world.on_datagram(i, d, ("companion", i), self.wall))
-            net.attach(("companion", i),
-                       lambda d, _src, i=i, c=c: self._alive(i) and c.on_vehicle_datagram(d, self.wall))
-            net.attach(("peer", i), lambda d, _src, i=i, c=c: self._alive(i) and c.on_peer_datagram(d))
             net.attach(("monitor", i), lambda d, _src, i=i: self._on_monitor(i, d))
+            if self.drop_peer is None:  # the hot path: nobody ever falls silent
+                net.attach(("companion", i), lambda d, _src, f=c.on_vehicle_datagram: f(d, self.wall))
+                net.attach(("peer", i), lambda d, _src, f=c.on_peer_datagram: f(d))
+            else:
+                net.attach(("companion", i),
+                           lambda d, _src, i=i, c=c: self._alive(i) and c.on_vehicle_datagram(d, self.wall))
+                net.attach(("peer", i), lambda d, _src, i=i, c=c: self._alive(i) and c.on_peer_datagram(d))
         imp = peer_impairment if peer_impairment is not None and peer_impairment.active else None
         if imp:
             n = len(self.companions)
@@ -96,13 +99,11 @@ class Batch:
 
     def _on_monitor(self, i: int, frame: bytes) -> None:
         """K_r as the stack's monitor log records it: the "kr" frames only (not "rho"), with their own stamp."""
-        if wire.msg_id(frame) != MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            return
-        for msg in self._monitor.parse(frame):
-            if mx._name(msg) == "kr":
-                tr = self.traces[self.m.vehicles[i].id]
-                tr.kr_t_s.append(msg.time_boot_ms / 1000.0)
-                tr.kr.append(float(msg.value))
+        nvf = named_value_float(frame)
+        if nvf is not None and nvf[0] == "kr":
+            tr = self.traces[self.m.vehicles[i].id]
+            tr.kr_t_s.append(nvf[1] / 1000.0)
+            tr.kr.append(nvf[2])
 
     def _route(self, i: int, out: list[tuple[str, bytes]]) -> bool:
         """Send what companion i's core returned over the in-memory links; True if there was anything."""

@@ -21,7 +21,6 @@ class MemoryNet:
     def __init__(self) -> None:
         self._handlers: dict[Hashable, Handler] = {}
         self._edges: dict[tuple[Hashable, Hashable], Impairer] = {}
-        self.delivered = 0
 
     def attach(self, name: Hashable, handler: Handler) -> None:
         """An endpoint: `handler(data, src)` receives what is sent to `name`."""
@@ -32,11 +31,14 @@ class MemoryNet:
         self._edges[(src, dst)] = Impairer(spec, stream)
 
     def send(self, src: Hashable, dst: Hashable, data: bytes, now_s: float) -> None:
-        edge = self._edges.get((src, dst))
-        if edge is not None:
-            edge.submit(data, now_s)
-            return
-        self._deliver(src, dst, data)
+        if self._edges:  # (the per-tick hot path of batch runs: no lookup at all on an unimpaired network)
+            edge = self._edges.get((src, dst))
+            if edge is not None:
+                edge.submit(data, now_s)
+                return
+        handler = self._handlers.get(dst)
+        if handler is not None:  # an endpoint that is gone (a dead companion) receives nothing
+            handler(data, src)
 
     def deliver_due(self, now_s: float) -> None:
         """Hand over every impaired datagram due by `now_s`, edge by edge in the order the edges were made."""
@@ -46,8 +48,7 @@ class MemoryNet:
 
     def _deliver(self, src: Hashable, dst: Hashable, data: bytes) -> None:
         handler = self._handlers.get(dst)
-        if handler is not None:  # an endpoint that is gone (a dead companion) receives nothing
-            self.delivered += 1
+        if handler is not None:
             handler(data, src)
 
     def detach(self, name: Hashable) -> None:

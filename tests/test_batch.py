@@ -31,7 +31,8 @@ def test_batch_k_r_trace_equals_the_stack_monitor_log(tmp_path: Path) -> None:
         mx.read_gains(out / f"companion_v{vid}_monitor.tlog", vid, stack)
         ours = batch.traces[vid]
         assert len(set(ours.kr_t_s)) == len(ours.kr_t_s)  # one sample per control tick
-        # where each run stopped differs by a tick or two (the launcher's stop races the flight by design)
+        # batch stops exactly TAIL_MS after the last arrival; the stack stops by the same rule but some ticks
+        # later (the launcher's stop races the flight by design): it covers batch's whole trace but the tail
         n = min(len(ours.kr), len(stack.kr))
-        assert n > 1000 and abs(len(ours.kr) - len(stack.kr)) <= 3
+        assert n > 1000 and n >= len(ours.kr) - 2
         assert stack.kr_t_s[:n] == ours.kr_t_s[:n] and stack.kr[:n] == ours.kr[:n]

@@ -6,6 +6,7 @@ and keeps globals). Each UDP datagram is parsed on its own: a truncated frame ne
 
 from __future__ import annotations
 
+import struct
 from collections import Counter
 from typing import Any
 
@@ -32,18 +33,22 @@ class _FastDecoder:
                       for ch, o in zip(self.chars, cls.orders)])
         self.names = list(cls.fieldnames)
         self.template = {k: v for k, v in proto.__dict__.items() if k not in self.names}
-        self.extra = cls.crc_extra
+        self.extra = bytes([cls.crc_extra])
         self.size = cls.unpacker.size
         lengths, orders = cls.lengths, cls.orders
         self.arrays = any(n > 1 for n in lengths)
         # (start, length) in the unpacked tuple of each field in declaration order
         self.reorder = [(sum(lengths[:o]), lengths[o]) for o in orders]
 
-    def decode(self, frame: bytes, hdr: wire.Header) -> Any:
-        if not wire.crc_ok(frame, self.extra):
+    def decode(self, frame: bytes, mid: int, raw: tuple[int, ...]) -> Any:
+        """The message of one complete MAVLink 2 frame (`raw`: its header fields from frame.strict_v2), or None
+        if its CRC fails."""
+        mlen = raw[wire.RAW_LEN]
+        end = wire.HEADER_LEN_V2 + mlen
+        crc = frame[end] | frame[end + 1] << 8
+        if wire.crc16(frame[1:end] + self.extra) != crc:
             return None
-        mlen = hdr.payload_len
-        payload = wire.payload(frame)
+        payload = frame[wire.HEADER_LEN_V2:end]
         if mlen < self.size:
             payload = payload + bytes(self.size - mlen)
         t = self.cls.unpacker.unpack(payload[: self.size])
@@ -61,10 +66,10 @@ class _FastDecoder:
             d[name] = v
         d["_signed"] = False
         d["_msgbuf"] = bytearray(frame)
-        d["_payload"] = bytearray(frame[6:wire.HEADER_LEN_V2 + mlen])  # pymavlink keeps the header tail with it
-        d["_crc"] = wire.crc_of(frame)
-        d["_header"] = mavlink2.MAVLink_header(hdr.msg_id, hdr.incompat_flags, hdr.compat_flags, mlen, hdr.seq,
-                                               hdr.system_id, hdr.component_id)
+        d["_payload"] = bytearray(frame[6:end])  # pymavlink keeps the header tail with it
+        d["_crc"] = crc
+        d["_header"] = mavlink2.MAVLink_header(mid, raw[wire.RAW_INCOMPAT], raw[wire.RAW_COMPAT], mlen,
+                                               raw[wire.RAW_SEQ], raw[wire.RAW_SYSID], raw[wire.RAW_COMPID])
         return m
 
 
@@ -163,9 +168,9 @@ class Codec:
         if frames is None:
             return None
         out = []
-        for mid, f, hdr in frames:
+        for mid, f, raw in frames:
             dec = _FAST.get(mid)
-            m = None if dec is None else dec.decode(f, hdr)
+            m = None if dec is None else dec.decode(f, mid, raw)
             if m is None:
                 return None
             out.append(m)
@@ -187,6 +192,19 @@ class Codec:
                 self.dropped[reason] += 1
         return b"".join(keep)
 
+
+
+_NVF = struct.Struct("<If10s")  # NAMED_VALUE_FLOAT payload: time_boot_ms, value, name
+
+
+def named_value_float(frame: bytes) -> tuple[str, int, float] | None:
+    """(name, time_boot_ms, value) of one NAMED_VALUE_FLOAT frame we built ourselves (no CRC check: for
+    recording our own monitor stream cheaply), or None for any other message."""
+    if not wire.is_v2(frame) or wire.msg_id(frame) != mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+        return None
+    p = wire.payload(frame).ljust(_NVF.size, b"\x00")
+    stamp, value, name = _NVF.unpack_from(p)
+    return name.split(b"\x00", 1)[0].decode("ascii", "replace"), stamp, value
 
 
 def split_frames(data: bytes) -> list[bytes]:

@@ -130,33 +130,43 @@ def iter_v2(data: bytes) -> Iterator[bytes]:
         i += length
 
 
-def strict_v2(data: bytes) -> list[tuple[int, bytes, Header]] | None:
-    """Every frame of a datagram as (msg_id, frame, header) when the datagram is exactly a run of complete
-    MAVLink 2 frames with no unknown incompatibility flag; None for anything unusual (the caller then takes the
-    robust path that counts what is wrong). The per-tick hot path of the codec."""
+def strict_v2(data: bytes) -> list[tuple[int, bytes, tuple[int, ...]]] | None:
+    """Every frame of a datagram as (msg_id, frame, raw header fields) when the datagram is exactly a run of
+    complete MAVLink 2 frames with no unknown incompatibility flag; None for anything unusual (the caller then
+    takes the robust path that counts what is wrong). The per-tick hot path of the codec: the raw fields are the
+    `RAW_*` positions of the header as unpacked (a plain tuple, no object built per frame)."""
     out = []
     i, n = 0, len(data)
     unpack = _HEADER_V2.unpack_from
     while i < n:
         if n - i < MIN_LEN_V2 or data[i] != STX_V2:
             return None
-        _, plen, incompat, compat, seq, sysid, compid, lo, hi = unpack(data, i)
+        raw = unpack(data, i)
+        incompat = raw[RAW_INCOMPAT]
         if incompat & ~INCOMPAT_SIGNED:
             return None
-        length = MIN_LEN_V2 + plen + (SIGNATURE_LEN if incompat else 0)
+        length = MIN_LEN_V2 + raw[RAW_LEN] + (SIGNATURE_LEN if incompat else 0)
         if i + length > n:
             return None
-        mid = lo | hi << 16
-        out.append((mid, data[i:i + length], Header(2, plen, incompat, compat, seq, sysid, compid, mid)))
+        out.append((raw[RAW_MSGID_LO] | raw[RAW_MSGID_HI] << 16, data[i:i + length], raw))
         i += length
     return out
 
 
-def crc16(data: bytes) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25 CRC) of `data`."""
-    if _MCRF4XX is not None:
-        return _MCRF4XX(data, 0xFFFF)
+# positions in the raw MAVLink 2 header tuple of `strict_v2`
+RAW_LEN, RAW_INCOMPAT, RAW_COMPAT, RAW_SEQ, RAW_SYSID, RAW_COMPID, RAW_MSGID_LO, RAW_MSGID_HI = range(1, 9)
+
+
+def _crc16_py(data: bytes) -> int:
     return _dialect.x25crc(data).crc
+
+
+def _crc16_fast(data: bytes) -> int:
+    return _MCRF4XX(data, 0xFFFF)  # type: ignore[misc]
+
+
+crc16 = _crc16_fast if _MCRF4XX is not None else _crc16_py
+crc16.__doc__ = "CRC-16/MCRF4XX (MAVLink's X.25 CRC) of `data`."
 
 
 def crc_extra(message_id: int) -> int | None:
