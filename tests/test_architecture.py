@@ -15,7 +15,8 @@ WIRE_OWNER = "companion/link/frame.py"
 # the modules the README tags [pure]: time, randomness and files come in as arguments or injected objects
 PURE = ("companion/rendezvous.py", "companion/translation.py", "companion/frames.py", "companion/autopilot.py",
         "companion/flight.py", "companion/phase.py", "companion/arrival.py", "companion/peers.py",
-        "companion/filters.py", "companion/airframe.py", "companion/link/codec.py", "companion/link/signing.py", "companion/link/frame.py",
+        "companion/filters.py", "companion/airframe.py",
+        "companion/link/codec.py", "companion/link/signing.py", "companion/link/frame.py",
         "simlink/dynamics.py", "simlink/attitude.py", "simlink/vehicle.py", "simlink/wire.py", "simlink/world.py")
 FORBIDDEN_IMPORTS = {"socket", "time", "secrets", "threading", "selectors", "asyncio", "random", "os", "pathlib"}
 FILE_CALLS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "unlink", "mkdir"}
