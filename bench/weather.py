@@ -6,12 +6,14 @@ lockstep): the paper scenario (N = 2; the seed only changes the weather and the 
 missions. It reports the spread at 1 m and 0.1 m, the mean arrival, the minimum pairwise separation, and the
 noise floor of the spread next to it:
 
-    floor(R) = sqrt(2) * sigma_rho / (k1 * R)
+    floor(R) = sqrt(2) * sqrt(sigma_sensor^2 + sigma_track^2) / (k1 * R)
 
-sigma_rho is the measured error of the distance each companion computes (its telemetry, noise and latency
-included, against the ground truth, over the final approach rho < 2R); k1 R is the approach speed at R (K ~ 1
-there). Two UAVs whose distance estimates are off by independent errors of that size cannot cross R closer in
-time than that, whatever the law: a spread within ~2x of the floor is at the floor.
+sigma_sensor is the measured error of the distance each companion computes (its telemetry, noise and latency
+included, against the ground truth), sigma_track the measured tracking error (true distance minus the distance
+of the companion's own unicycle reference: what turbulence does to the flight), both over the final approach
+rho < 2R; k1 R is the approach speed at R (K ~ 1 there). Two UAVs whose distances are off by independent errors
+of that size cannot cross R closer in time than that, whatever the law: a spread within ~2x of the floor is at
+the floor.
 
 Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--quick] [--json bench/weather.json]
 """
@@ -46,14 +48,14 @@ class MeasuredBatch(Batch):
 
     def __init__(self, m: Mission, **kw) -> None:
         super().__init__(m, **kw)
-        self.rho_pairs: list[tuple[float, float]] = []  # (true rho, the companion's rho)
+        self.rho_pairs: list[tuple[float, float, float]] = []  # (true rho, the companion's rho, its reference's)
 
     def _record(self) -> None:
         super()._record()
         for v, c in zip(self.m.vehicles, self.companions):
             tr = self.traces[v.id]
-            if tr.rho_m and math.isfinite(c.rho_m):
-                self.rho_pairs.append((tr.rho_m[-1], c.rho_m))
+            if tr.rho_m and math.isfinite(c.rho_m) and c.polar is not None:
+                self.rho_pairs.append((tr.rho_m[-1], c.rho_m, c.polar.rho_m))
 
 
 def mission_for(base: Mission, law: str, wind: float, turb: str, sensors: str, seed: int) -> Mission:
@@ -62,7 +64,7 @@ def mission_for(base: Mission, law: str, wind: float, turb: str, sensors: str, s
                    sensors=Sensors(preset=sensors), radii_m=(1.0, 0.5, 0.1))
 
 
-def fly(m: Mission) -> tuple[dict, list[tuple[float, float]]]:
+def fly(m: Mission) -> tuple[dict, list[tuple[float, float, float]]]:
     b = MeasuredBatch(m, protocol=m.protocol)
     return b.run(), b.rho_pairs
 
@@ -73,6 +75,7 @@ def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) ->
     means: list[float] = []
     seps: list[float] = []
     errors: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
+    tracking: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
     arrived = 0
     for seed in range(1, seeds + 1):
         m = mission_for(base_of(seed), law, wind, turb, sensors, seed)
@@ -81,7 +84,8 @@ def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) ->
             key = mx.radius_key(r)
             if res["spread_s"][key] is not None:
                 spreads[key].append(res["spread_s"][key])
-            errors[key] += [meas - true for true, meas in pairs if true < 2 * r]
+            errors[key] += [meas - true for true, meas, _ in pairs if true < 2 * r]
+            tracking[key] += [true - ref for true, _, ref in pairs if true < 2 * r]
         arrived += bool(res["arrived_all"])
         if res["mean_arrival_s"]["0.1"] is not None:
             means.append(res["mean_arrival_s"]["0.1"])
@@ -94,11 +98,11 @@ def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) ->
     for r in RADII:
         key = mx.radius_key(r)
         s = spreads[key]
-        err = errors[key]
-        sigma = statistics.pstdev(err) if len(err) > 1 else 0.0
+        sd = [statistics.pstdev(e) if len(e) > 1 else 0.0 for e in (errors[key], tracking[key])]
         out[f"spread_{key}_s"] = statistics.fmean(s) if s else None
         out[f"arrived_{key}"] = len(s)
-        out[f"floor_{key}_s"] = math.sqrt(2) * sigma / (k1 * r)
+        out[f"sigma_sensor_{key}_m"], out[f"sigma_track_{key}_m"] = sd
+        out[f"floor_{key}_s"] = math.sqrt(2) * math.hypot(*sd) / (k1 * r)
     return out
 
 
