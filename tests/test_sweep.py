@@ -31,11 +31,14 @@ def test_sweep_runs_every_mission_and_summarises_per_law(tmp_path):
 
 # The table of the sweep above as printed before the reshape (issue 11): batch runs are deterministic, so the
 # jobs as dataclasses, the split cmd_sweep and the outcome rows must reproduce it to the last digit.
+# captured before the reshape; the logn row changed once since, on purpose: the weather issue added dK_r/dt to
+# logn's reference (spread 0.04 -> 0.00 ms, mean arrival 25.332 -> 25.340 s); the paper law and no protocol are
+# as they were
 TABLE_BEFORE_RESHAPE = """\
 law    protocol runs arrived   spread@0.1 m mean    median       max  mean arrival      sd
 paper  yes         2       2           174.92 ms 174.92 ms 259.66 ms      26.617 s   0.075
 paper  no          2       2          4093.98 ms 4093.98 ms 4163.97 ms      26.619 s   0.078
-logn   yes         2       2             0.04 ms   0.04 ms   0.06 ms      25.332 s   0.188
+logn   yes         2       2             0.00 ms   0.00 ms   0.00 ms      25.340 s   0.172
 logn   no          2       2          4093.98 ms 4093.98 ms 4163.97 ms      26.619 s   0.078"""
 
 
