@@ -152,6 +152,11 @@ def sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
         _stop(p)
 
 
+# metrics.json keys that depend on where the launcher stopped the processes (a race by design): the same run's
+# metrics agree on everything else
+TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots", "min_separation")
+
+
 def assert_clean_lockstep(metrics: dict) -> None:
     """Fail loudly if any bounded lockstep wait fired: such a run (a starved process on a loaded machine) is not
     the deterministic run, so its numbers must not be compared with a reference or another run."""

@@ -13,7 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import assert_clean_lockstep
+from conftest import TAIL_DEPENDENT, assert_clean_lockstep
 
 from companion.link.tlog import read_tlog
 from mission.batch import Batch
@@ -28,7 +28,6 @@ STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED",
 # it the simulator got is a race by design. Up to one tick before the limit every frame was sent and consumed
 # (lockstep only advanced past a tick once every setpoint for it had been received).
 LAST_MS = 5000 - 20
-TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots", "min_separation")
 
 
 def _run(out: Path) -> dict:

@@ -17,7 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import Gcs, assert_clean_lockstep
+from conftest import TAIL_DEPENDENT, Gcs, assert_clean_lockstep
 
 from companion import frames
 from companion.link.codec import MAV, Codec
@@ -328,7 +328,7 @@ def test_weather_lockstep_run_is_the_same_run_twice(tmp_path: Path) -> None:
     for m in runs:
         assert_clean_lockstep(m)
         m.pop("wall_time_s")
-        for key in ("sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots"):
+        for key in TAIL_DEPENDENT:
             m.pop(key, None)  # where the launcher stopped the processes is a race by design (tests/test_perf.py)
     assert runs[0] == runs[1]
     for vid in (1, 2):
