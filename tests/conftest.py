@@ -83,6 +83,17 @@ def gcs() -> Gcs:
     return Gcs()
 
 
+def wait_json(path: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> dict:
+    """The JSON a child process writes (e.g. its bound ports), waiting at most `timeout_s`; fails if it dies."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            return json.loads(path.read_text())
+        assert proc.poll() is None, f"process died before writing {path.name}"
+        time.sleep(0.02)
+    raise AssertionError(f"{path} not written")
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago (bind 0, read it, close)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

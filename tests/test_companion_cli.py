@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import re
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from conftest import wait_json
 
 from companion.link.codec import Codec
 from companion.peers import encode_distance
@@ -18,16 +19,6 @@ MISSION = ('[mission]\nstart_s = 1.0\nland_after_s = 0.5\n[clock]\nmode = "locks
            '[rendezvous]\nlaw = "paper"\n'
            '[[vehicles]]\nid = 1\nstart_m = [3.0, 0.0, 1.0]\naltitude_m = 1.0\n'
            '[[vehicles]]\nid = 2\nstart_m = [0.0, 3.0, 1.0]\naltitude_m = 1.5\n')
-
-
-def _wait_json(path: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists():
-            return json.loads(path.read_text())
-        assert proc.poll() is None, "process died before writing its ports"
-        time.sleep(0.02)
-    raise AssertionError(f"{path} not written")
 
 
 def _fly(tmp_path: Path, *extra: str) -> list[str]:
@@ -47,14 +38,14 @@ def _fly(tmp_path: Path, *extra: str) -> list[str]:
                                      "--ports-file", str(tmp_path / "s.json")],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         procs.append(sim)
-        vport = _wait_json(tmp_path / "s.json", sim)["vehicles"][0]["port"]
+        vport = wait_json(tmp_path / "s.json", sim)["vehicles"][0]["port"]
         comp = subprocess.Popen(PY + ["companion", "--mission", str(mission), "--id", "1", "--vehicle",
                                       f"udpout://127.0.0.1:{vport}", "--listen", "127.0.0.1:0",
                                       "--ports-file", str(tmp_path / "c.json"),
                                       "--monitor", f"127.0.0.1:{mon.getsockname()[1]}", *extra],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         procs.append(comp)
-        peer_port = _wait_json(tmp_path / "c.json", comp)["peers"]
+        peer_port = wait_json(tmp_path / "c.json", comp)["peers"]
         codec, me = Codec(255, 0), Codec(2, 191)
         done = False
         deadline = time.monotonic() + 40.0

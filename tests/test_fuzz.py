@@ -10,23 +10,13 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
+from conftest import wait_json
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import Codec
 
 PY = [sys.executable, "-m", "mission.cli"]
-
-
-def _wait_file(path: Path, proc: subprocess.Popen, timeout: float = 20) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists():
-            return json.loads(path.read_text())
-        assert proc.poll() is None, "process died"
-        time.sleep(0.05)
-    raise AssertionError(f"{path} not written")
 
 
 def _hostile(rng: random.Random) -> bytes:
@@ -73,13 +63,13 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
         sim = subprocess.Popen(PY + ["sitl", "--mission", str(mission), "--ports-file", str(tmp_path / "s.json")],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         procs.append(sim)
-        vport = _wait_file(tmp_path / "s.json", sim)["vehicles"][0]["port"]
+        vport = wait_json(tmp_path / "s.json", sim)["vehicles"][0]["port"]
         comp = subprocess.Popen(PY + ["companion", "--mission", str(mission), "--id", "1", "--vehicle",
                                       f"udpout://127.0.0.1:{vport}", "--listen", "127.0.0.1:0", "--ports-file",
                                       str(tmp_path / "c.json"), "--monitor", f"127.0.0.1:{mon.getsockname()[1]}"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(comp)
-        cports = _wait_file(tmp_path / "c.json", comp)
+        cports = wait_json(tmp_path / "c.json", comp)
         codec = Codec(255, 0)
 
         kr_values: list[float] = []
