@@ -140,7 +140,7 @@ def open_client(stack: ExitStack, plan: SweepPlan) -> Any:
             raise SweepSetupError(f"--scheduler {plan.scheduler}: cannot connect: {exc}") from None
     cluster = stack.enter_context(LocalCluster(n_workers=plan.workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                               silence_logs=logging.ERROR))
+                                               silence_logs=logging.ERROR, preload=["mission.sweepengine"]))
     return stack.enter_context(Client(cluster))
 
 
@@ -178,6 +178,7 @@ def run_sweep(plan: SweepPlan, client: Any, bar_stream: Any = sys.stderr) -> tup
                 bar.update(bool(row["arrived_all"]) and not row["error"])
     except KeyboardInterrupt:
         interrupted = True
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)  # the shutdown's complaints are expected
         try:
             client.cancel(list(futures))
         except Exception:  # shutting down anyway; the rows are on disk
@@ -218,6 +219,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"{len(rows)} runs, {sim_s:.0f} s simulated in {wall_s:.1f} s wall ({sim_s / wall_s:.0f}x real time "
           f"overall); wrote {plan.out}/sweep.csv, sweep.jsonl, sweep.json")
     if interrupted:
+        print(f"interrupted: {len(rows)} of {len(plan.jobs)} jobs in the table; --resume flies the rest",
+              file=sys.stderr)
         return 130
     return 0 if all(r["arrived_all"] and not r["error"] for r in rows) else 1
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -28,7 +29,6 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from .impair import Impairment
@@ -175,6 +175,10 @@ def run_chunk(fly: Fly, jobs: list[SweepJob]) -> list[dict[str, Any]]:
     return out
 
 
-def job_dir(out: Path, name: str) -> str:
-    """Where a job's run directory goes."""
-    return str(out / name)
+def dask_setup(worker: Any) -> None:
+    """Preload of the sweep's own local workers: Ctrl-C is the sweep's to handle (it flushes the table, then
+    closes the cluster); a worker process that took the terminal's SIGINT itself would die mid-job."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread (an in-process worker): nothing to do
+        pass
