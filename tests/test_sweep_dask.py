@@ -246,3 +246,20 @@ def test_sweep_file_errors_name_the_field(tmp_path, text, error):
     with pytest.raises(MissionError) as exc:
         load_sweep(p)
     assert str(exc.value).startswith(f"{p}: {error}"), str(exc.value)
+
+
+def test_the_readme_sweep_file_is_a_valid_sweep(tmp_path):
+    """The README's sweep file example plans as it says: 2 laws x 2 sizes x 2 sensor presets x 50 draws."""
+    from mission.cli import build_parser
+    from mission.sweep import plan_sweep
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme[readme.index("  ```toml\n  [sweep]") + len("  ```toml\n"):]
+    block = block[:block.index("  ```\n")]
+    (tmp_path / "study.toml").write_text("\n".join(line[2:] for line in block.splitlines()))
+    (tmp_path / "mission.toml").write_text((Path(__file__).resolve().parents[1] / "mission/paper.toml").read_text())
+    plan = plan_sweep(build_parser().parse_args(["sweep", str(tmp_path / "study.toml")]))
+    assert len(plan.jobs) == 2 * 2 * 2 * 50 and plan.engine == "batch"
+    assert plan.sweep.cell_axes == ["law", "protocol", "uavs", "sensors"]
+    assert plan.jobs[0].mission().radii_m == (1.0, 0.1)
+    assert all(0.0 <= r["wind_mps"] <= 8.0 and r["turbulence"] in ("none", "light") for r in plan.rows.values())
