@@ -233,7 +233,8 @@ def test_without_dask_the_sweep_names_the_extra(tmp_path):
      "random.uavs.int: must be an integer in [2, 250], got 1"),
     ("[sweep]\n[grid]\nseed = [1]\n[random]\ncount = 1\nseed = { int = [1, 9] }\n",
      "random.seed: also a [grid] axis; give it in one of them"),
-    ("[sweep]\n[base.mission]\nradii_m = 3\n", "base: mission.radii_m: must be a non-empty list of positive numbers, got 3"),
+    ("[sweep]\n[base.mission]\nradii_m = 3\n",
+     "base: mission.radii_m: must be a non-empty list of positive numbers, got 3"),
     ("[sweep]\n[grids]\n", "grids: unknown table (allowed: sweep, base, grid, random)"),
     ("[sweep]\n[grid]\nwind = ['6']\n", "grid.wind[0]: --wind '6': expected SPEED@DIR"),
 ])
