@@ -135,9 +135,13 @@ def open_client(stack: ExitStack, plan: SweepPlan) -> Any:
         raise SweepSetupError(DASK_MISSING) from None
     if plan.scheduler:
         try:
-            return stack.enter_context(Client(plan.scheduler, timeout=10))
+            client = stack.enter_context(Client(plan.scheduler, timeout=10))
         except (OSError, TimeoutError, ValueError) as exc:
             raise SweepSetupError(f"--scheduler {plan.scheduler}: cannot connect: {exc}") from None
+        n = len(client.scheduler_info().get("workers", {}))
+        print(f"{plan.scheduler}: {n} workers" + ("; the jobs wait for some to join" if not n else ""),
+              file=sys.stderr, flush=True)
+        return client
     cluster = stack.enter_context(LocalCluster(n_workers=plan.workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                                silence_logs=logging.ERROR, preload=["mission.sweepengine"]))
