@@ -107,7 +107,8 @@ def plan_sweep(args: argparse.Namespace) -> SweepPlan:
     d = sweep_of_args(args)
     engine = args.engine or ("batch" if args.batch else None) or d.engine or "stack"
     if engine not in ENGINES:
-        raise MissionError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+        where = "--engine" if engine in (args.engine, "batch") else f"{d.source}: sweep.engine"
+        raise MissionError(f"{where}: expected one of {', '.join(ENGINES)}, got {engine!r}")
     if args.workers is not None and args.workers < 1:
         raise MissionError(f"--workers: must be >= 1, got {args.workers}")
     out = args.out or Path("runs") / "sweep"
