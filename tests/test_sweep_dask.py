@@ -215,6 +215,40 @@ def test_a_failing_job_is_a_row_with_its_error_and_resume_flies_it_again(tmp_pat
     assert not again[1]["error"] and again[1]["sim_time_s"] == pytest.approx(1.0, abs=0.05)
 
 
+def fly_or_die(jobs):
+    """A test engine: the worker process running seed 2 dies (as on an out-of-memory kill)."""
+    from mission.sweepengine import fly_batch
+
+    if any(j.params["seed"] == 2 for j in jobs):
+        os._exit(1)
+    return fly_batch(jobs)
+
+
+def test_a_job_whose_worker_dies_is_a_row_too(tmp_path, monkeypatch):
+    """The worker process dies mid-job: Dask gives up on that task (allowed-failures 0 here, 3 by default), the
+    nanny starts a new worker, and the job is a row with the error; the other jobs fly. Worker saturation 1.0:
+    the worker holds only the task it runs (Dask's default 1.1 hands a one-thread worker a second one, which
+    would die with it and, with no retries allowed here, be a KilledWorker row as well)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from mission import sweepengine
+    from mission.cli import build_parser
+    from mission.sweep import plan_sweep, run_sweep
+
+    monkeypatch.setitem(sweepengine.ENGINES, "mortal", sweepengine.EngineSpec(f"{__name__}:fly_or_die"))
+    args = build_parser().parse_args(["sweep", "--law", "logn", "--uavs", "2", "--seeds", "1-3", "--time-limit",
+                                      "1", "--engine", "mortal", "--out", str(tmp_path)])
+    config = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    with dask.config.set(config), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address="127.0.0.1:0", silence_logs=50) as lc, Client(lc) as client:
+        rows, _ = run_sweep(plan_sweep(args), client, bar_stream=open(os.devnull, "w"))
+    assert [r["seed"] for r in rows] == [1, 2, 3] and rows_of(tmp_path) == rows
+    assert rows[1]["error"].startswith("KilledWorker") and rows[1]["sim_time_s"] is None
+    assert not rows[0]["error"] and not rows[2]["error"] and rows[0]["sim_time_s"] == pytest.approx(1.0, abs=0.05)
+
+
 def test_without_dask_the_sweep_names_the_extra(tmp_path):
     probe = ("import sys; sys.modules['distributed'] = None\n"
              "from mission.cli import main\n"
