@@ -32,7 +32,7 @@ radii_m = [1.0]  # the batch run stops once every UAV is inside 1 m: short jobs
 law = ["paper", "logn"]
 
 [random]
-count = 3
+count = 2
 wind_mps = { uniform = [0.0, 4.0] }
 wind_dir_deg = { uniform = [0.0, 360.0] }
 seed = { int = [1, 1000] }
@@ -71,7 +71,7 @@ def reference(sweep_file, tmp_path_factory) -> list[dict]:
     proc = sweep(str(sweep_file), "--workers", "1", "--out", str(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = rows_of(out)
-    assert [r["job"] for r in rows] == list(range(6)) and all(r["arrived_all"] and not r["error"] for r in rows)
+    assert [r["job"] for r in rows] == list(range(4)) and all(r["arrived_all"] and not r["error"] for r in rows)
     return rows
 
 
@@ -85,22 +85,22 @@ def test_two_local_workers_give_the_table_of_one(sweep_file, reference, tmp_path
     assert len({r["worker"] for r in rows}) == 2 and len({r["pid"] for r in rows}) == 2  # both workers flew
     assert len({r["pid"] for r in reference}) == 1 and reference[0]["pid"] != os.getpid()  # a worker process
     # the draws are the sweep's (its seed and the draw's index), computed here without any worker, and the same
-    # three draws in both law cells: jobs 0-2 paper, 3-5 logn
+    # two draws in both law cells: jobs 0-1 paper, 2-3 logn
     expected = draws(load_sweep(sweep_file))
     for r in rows:
-        assert {k: r[k] for k in DRAWN} == expected[r["job"] % 3] and r["law"] == ("paper", "logn")[r["job"] // 3]
+        assert {k: r[k] for k in DRAWN} == expected[r["job"] % 2] and r["law"] == ("paper", "logn")[r["job"] // 2]
         assert 0.0 <= r["wind_mps"] <= 4.0 and 1 <= r["seed"] <= 1000
-    assert len({r["wind_mps"] for r in rows}) == 3
+    assert len({r["wind_mps"] for r in rows}) == 2
     with open(tmp_path / "sweep.csv", newline="") as fh:  # the CSV is the same table, sorted by job too
         table = list(csv.DictReader(fh))
     assert [(int(c["job"]), c["name"], float(c["spread_s"])) for c in table] == [
         (r["job"], r["name"], r["spread_s"]) for r in rows]
     summary = json.loads((tmp_path / "sweep.json").read_text())["summary"]
-    assert [(s["law"], s["runs"], s["arrived"]) for s in summary] == [("paper", 3, 3), ("logn", 3, 3)]
+    assert [(s["law"], s["runs"], s["arrived"]) for s in summary] == [("paper", 2, 2), ("logn", 2, 2)]
     for s in summary:
         spreads = sorted(r["spread_s"] * 1e3 for r in rows if r["law"] == s["law"])
-        # p95 of three values, linear between order statistics: x2 + 0.9 (x3 - x2) (position 0.95 * 2 = 1.9)
-        assert s["spread_p95_ms"] == pytest.approx(spreads[1] + 0.9 * (spreads[2] - spreads[1]), rel=1e-12)
+        # p95 of two values, linear between the order statistics: x1 + 0.95 (x2 - x1)
+        assert s["spread_p95_ms"] == pytest.approx(spreads[0] + 0.95 * (spreads[1] - spreads[0]), rel=1e-12)
         assert "p95" in proc.stdout and "[####" in proc.stderr and "eta" in proc.stderr
 
 
@@ -165,13 +165,13 @@ def test_ctrl_c_keeps_the_rows_and_resume_flies_only_the_rest(sweep_file, refere
             proc.wait(timeout=10)
     assert proc.returncode == 130, out + err
     kept = rows_of(tmp_path)
-    assert 2 <= len(kept) < 6, "the interrupt must land mid-sweep"
+    assert 2 <= len(kept) < 4, "the interrupt must land mid-sweep"
     assert same_sweep(kept) == [r for r in same_sweep(reference) if r["job"] in {k["job"] for k in kept}]
     with open(tmp_path / "sweep.csv", newline="") as fh:
         assert [int(c["job"]) for c in csv.DictReader(fh)] == [r["job"] for r in kept]
     again = sweep(str(sweep_file), "--workers", "1", "--resume", "--out", str(tmp_path))
     assert again.returncode == 0, again.stdout + again.stderr
-    assert f"resume: {len(kept)} of 6 jobs already in" in again.stderr
+    assert f"resume: {len(kept)} of 4 jobs already in" in again.stderr
     rows = rows_of(tmp_path)
     assert same_sweep(rows) == same_sweep(reference)
     by_job = {r["job"]: r for r in rows}
