@@ -12,9 +12,10 @@ mission, the companion on a real vehicle and the simulator never need it.
 
 Jobs (mission/sweepfile.py) go to the workers in chunks (an engine's `chunk`, mission/sweepengine.py); each row
 goes to the table (mission/sweeptable.py) the moment its job finishes, and the table is sorted by job at the end,
-so a sweep gives the same table whatever the number of workers or the order of completion (but wall times and
-which worker ran what). A job that raised is a row with its error. `--resume` skips the jobs already in the
-table (and flies again those whose row is an error); Ctrl-C keeps every row written.
+so a sweep gives the same table whatever the number of workers or the order of completion (all but the wall
+times and which worker ran each job: sweeptable.RUN_DEPENDENT). A job that raised is a row with its error.
+`--resume` skips the jobs already in the table (and flies again those whose row is an error); Ctrl-C keeps every
+row written.
 """
 
 from __future__ import annotations
