@@ -10,10 +10,10 @@ when to call again. Behaviour runs on the vehicle's clock (telemetry time stamps
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from . import flight
+from . import dialect, flight
 from . import rendezvous as rv
 from .arrival import within
 from .filters import RhoFilter, filter_rho
@@ -86,6 +86,7 @@ class Telemetry:
     main_mode: int = 0
     sub_mode: int = 0
     failsafe: bool = False  # HEARTBEAT system_status CRITICAL: the vehicle's own failsafe is active
+    in_control: bool = False  # the vehicle's mode flies our setpoints (PX4 OFFBOARD, ArduCopter GUIDED_NOGPS)
     heartbeat_wall: float = -math.inf
     rx_wall: float = -math.inf
 
@@ -95,7 +96,7 @@ class Telemetry:
     @property
     def actuated(self) -> bool:
         """The vehicle flies our setpoints (armed, OFFBOARD): the disturbance observer's model holds."""
-        return self.armed and self.main_mode == PX4_MAIN_OFFBOARD
+        return self.armed and self.in_control
 
 
 @dataclass
@@ -141,6 +142,7 @@ class Companion:
         self._radii_left = self._all_radii()
         self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
         self.session_id = session_id
+        self.dialect: dialect.Dialect = dialect.Px4()  # how to speak to the vehicle: from its HEARTBEAT
 
     @property
     def gain(self) -> float:
@@ -170,6 +172,8 @@ class Companion:
             if self.phase == Phase.LINK_LOST:
                 self._reacquire("vehicle link back")
             seq = self._unwrap(m.get_seq())
+            if self.dialect.on_message(m):
+                self._law = replace(self._law, model=self.dialect.model(self.cfg.model))  # MOT_THST_HOVER
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 if t.stamp_ms >= 0 and m.time_boot_ms + 1000 < t.stamp_ms:
                     self._reacquire("vehicle time went back: the vehicle restarted", reset=True)
@@ -186,10 +190,14 @@ class Companion:
                 t.main_mode = (m.custom_mode >> 16) & 0xFF
                 t.sub_mode = (m.custom_mode >> 24) & 0xFF
                 t.failsafe = m.system_status == MAV.MAV_STATE_CRITICAL
+                if self.phase in (Phase.CONNECTING, Phase.STREAMING) and not self.dialect.speaks(m.autopilot):
+                    self.dialect = self._new_dialect(m.autopilot)
+                    self.events.append((t.stamp_ms / 1000.0, f"autopilot {self.dialect.name}"))
+                t.in_control = self.dialect.controlling(m.custom_mode)
                 t.heartbeat_wall = now_wall
                 if self.phase == Phase.CONNECTING:
                     self._to(Phase.STREAMING)
-                elif self.phase == Phase.OFFBOARD and t.main_mode == PX4_MAIN_OFFBOARD:
+                elif self.phase == Phase.OFFBOARD and t.in_control:
                     self._cmd = None  # the ACK was lost but the heartbeat shows the mode
                     self._to(Phase.ARMING)
                     self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
@@ -234,6 +242,7 @@ class Companion:
             # the vehicle's next heartbeat will say so; heartbeats sent before the ACK arrived before it
             if m.command == MAV.MAV_CMD_DO_SET_MODE:
                 self.tel.main_mode, self.tel.sub_mode = PX4_MAIN_OFFBOARD, 0
+                self.tel.in_control = True
             elif m.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.tel.armed = True
             if self.phase == Phase.OFFBOARD:
@@ -277,6 +286,9 @@ class Companion:
             return True
         return False
 
+    def _new_dialect(self, autopilot: int) -> dialect.Dialect:
+        return dialect.for_autopilot(autopilot, self.cfg.control_rate_hz, self.cfg.command_retry_s)
+
     def _reacquire(self, why: str, reset: bool = False) -> None:
         """Start the acquisition again (stream, OFFBOARD, arm); the flight resumes from where the UAV is."""
         self.events.append((self.tel.stamp_ms / 1000.0, why))
@@ -291,6 +303,8 @@ class Companion:
             self._radii_left = self._all_radii()
             self.tel.stamp_ms = -1
             self.tel.main_mode = 0
+            self.tel.in_control = False
+            self.dialect = self._new_dialect(self.dialect.autopilot)  # its parameters are set again
             self.tel.armed = False
         self._to(Phase.STREAMING)
 
@@ -318,6 +332,8 @@ class Companion:
             self._pending_tick = False
             self._control_tick()
         self._send_command(now_wall)
+        if self.phase == Phase.STREAMING:  # the autopilot's own set-up before the mode switch (ArduCopter)
+            self._vehicle_out += self.dialect.poll(now_wall, self.codec.mav, self.cfg.vehicle_id)
         # commands before the setpoint: in lockstep the setpoint releases the tick, so the command must land
         # first; packed only now, in sending order, so signed time stamps never go backwards on the link
         msgs = sorted(self._vehicle_out, key=lambda m: m.get_msgId() != MAV.MAVLINK_MSG_ID_COMMAND_LONG)
@@ -329,6 +345,8 @@ class Companion:
     def next_wake(self, now_wall: float) -> float:
         """Wall time of the next thing `poll` wants to do (for the shell's select timeout)."""
         t = min(self._next_heartbeat_wall, self._cmd_next_wall if self._cmd else math.inf)
+        if self.phase == Phase.STREAMING:
+            t = min(t, self.dialect.next_wake())
         if self._pending_tick and self._tick_wait_since is not None:
             t = min(t, self._tick_wait_since + self.cfg.peer_wait_s)
         return t
@@ -359,11 +377,11 @@ class Companion:
             return
         now_ms = t.stamp_ms
         self._note_peers(now_ms)
-        in_offboard = t.main_mode == PX4_MAIN_OFFBOARD
-        if self.phase == Phase.STREAMING and self._acq.setpoints_sent >= self.cfg.setpoints_before_offboard:
+        in_offboard = t.in_control
+        if self.phase == Phase.STREAMING and self.dialect.ready_for_mode(self._acq.setpoints_sent,
+                                                                         self.cfg.setpoints_before_offboard):
             self._to(Phase.OFFBOARD)
-            base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if t.armed else 0)
-            self._command(MAV.MAV_CMD_DO_SET_MODE, (float(base), float(PX4_MAIN_OFFBOARD), 0.0))
+            self._command(MAV.MAV_CMD_DO_SET_MODE, self.dialect.mode_params(t.armed))
         if self.phase == Phase.READY and now_ms >= round(self.cfg.start_s * 1000):
             self._start(now_ms)
         left_offboard = not in_offboard and t.heartbeat_wall > -math.inf

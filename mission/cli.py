@@ -37,7 +37,7 @@ SITL_DEFAULTS = {"vehicles": 1, "clock": "realtime", "speedup": 1.0, "base_port"
 
 def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     """`rendezvous sitl`: every flag defaults to None, so an explicitly given one is known (it wins over a mission)."""
-    p = sub.add_parser("sitl", help="run N simulated PX4-like vehicles over MAVLink/UDP",
+    p = sub.add_parser("sitl", help="run N simulated PX4- or ArduCopter-like vehicles over MAVLink/UDP",
                        description="Without --mission the defaults apply; with one, its values do, and every flag "
                                    "given explicitly wins (a contradiction of the mission is an error).")
     d = SITL_DEFAULTS
@@ -71,6 +71,8 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--key", type=Path,
                    help="MAVLink 2 signing key file (see `rendezvous keygen`): every link signed (overrides the "
                         "mission's)")
+    p.add_argument("--autopilot", choices=["px4", "ardupilot"],
+                   help="every vehicle's personality: PX4 or ArduCopter (default px4; or the mission's per vehicle)")
     p.add_argument("--mission", type=Path,
                    help="take the vehicles (starts), airframe, rates, clock, ports and key from a mission file")
     p.set_defaults(func=cmd_sitl)
@@ -116,7 +118,8 @@ def _sitl_standalone(args: argparse.Namespace) -> SitlSetup:
     rate = _given(args, "telemetry_rate", d["telemetry_rate"])
     key = load_key(args.key) if args.key else None
     cfgs = [VehicleConfig(instance=i, spawn_pos_nwu_m=spawns[i], telemetry_rate_hz=rate, signing_key=key,
-                          signing_stamp_file=_stamp_file(args.key, i) if args.key else None) for i in range(n)]
+                          signing_stamp_file=_stamp_file(args.key, i) if args.key else None,
+                          autopilot=args.autopilot or "px4") for i in range(n)]
     clock = ClockConfig(mode=_given(args, "clock", d["clock"]), speedup=_given(args, "speedup", d["speedup"]),
                         period_s=1.0 / rate, expect=args.expect,
                         lockstep_timeout_s=_given(args, "lockstep_timeout", d["lockstep_timeout"]))
@@ -142,6 +145,8 @@ def _sitl_from_mission(args: argparse.Namespace) -> SitlSetup:
     cfgs = vehicle_configs(m)
     if args.spawn:
         cfgs = [replace(c, spawn_pos_nwu_m=s) for c, s in zip(cfgs, args.spawn, strict=True)]
+    if args.autopilot:
+        cfgs = [replace(c, autopilot=args.autopilot) for c in cfgs]
     clock = clock_config(m, expect=args.expect)
     if args.telemetry_rate is not None:
         cfgs = [replace(c, telemetry_rate_hz=args.telemetry_rate) for c in cfgs]

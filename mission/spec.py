@@ -39,6 +39,7 @@ from .tomlkeys import (
 )
 
 DEFAULT_MISSION = "paper.toml"
+AUTOPILOTS = ("px4", "ardupilot")
 
 
 # ------------------------------------------------------------------------------------ the mission
@@ -50,6 +51,7 @@ class VehicleSpec:
     start_m: tuple[float, float, float]
     altitude_m: float
     heading_deg: float | None  # None: pointing at the goal
+    autopilot: str = "px4"  # the simulated vehicle's personality: "px4" or "ardupilot" (ArduCopter)
 
 
 _AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
@@ -289,7 +291,7 @@ _CHECKS: dict[str, Callable[[dict[str, Any]], None]] = {
 
 
 def _vehicle(v: Any, path: str) -> VehicleSpec:
-    """One [[vehicles]] table (every key but heading_deg is required)."""
+    """One [[vehicles]] table (every key but heading_deg and autopilot is required)."""
     _table(v, path, {f.name for f in fields(VehicleSpec)})
     if "id" not in v:
         raise MissionError(f"{path}.id: missing (system id 1..250)")
@@ -301,7 +303,8 @@ def _vehicle(v: Any, path: str) -> VehicleSpec:
     if alt is None:
         raise MissionError(f"{path}.altitude_m: missing (the assigned altitude, m)")
     heading = None if v.get("heading_deg", "goal") == "goal" else Num(-360.0, 360.0).read(v, "heading_deg", path, 0.0)
-    return VehicleSpec(vid, start, alt, heading)
+    autopilot = Str(choices=AUTOPILOTS).read(v, "autopilot", path, "px4")
+    return VehicleSpec(vid, start, alt, heading, autopilot)
 
 
 def _vehicles(raw: Any) -> tuple[VehicleSpec, ...]:
@@ -350,7 +353,8 @@ def to_toml(m: Mission) -> str:
         heading = "goal" if v.heading_deg is None else v.heading_deg
         sections.append("\n".join(["[[vehicles]]", f"id = {v.id}", f"start_m = {toml_value(v.start_m)}",
                                    f"altitude_m = {toml_value(v.altitude_m)}",
-                                   f"heading_deg = {toml_value(heading)}"]))
+                                   f"heading_deg = {toml_value(heading)}"]
+                                  + ([f"autopilot = {toml_value(v.autopilot)}"] if v.autopilot != "px4" else [])))
     return "\n\n".join(sections) + "\n"
 
 

@@ -33,6 +33,9 @@ class Transition(NamedTuple):
 class Commander:
     """Arming state, mode and failsafe of one vehicle."""
 
+    autopilot = MAV.MAV_AUTOPILOT_PX4  # HEARTBEAT.autopilot (simlink/ardupilot.py is the other personality)
+    flight_sw_version = px4.VERSION
+
     def __init__(self, offboard_loss_timeout_s: float, failsafe_hold_s: float,
                  disarm_after_landing_s: float = 1.0) -> None:
         self.offboard_loss_timeout_s = offboard_loss_timeout_s  # COM_OF_LOSS_T
@@ -129,9 +132,14 @@ class Commander:
         if self.mode == MODE_LAND and landed and now_s - landed_since_s >= self.disarm_after_landing_s:
             self._disarm(now_s)
 
-    def offboard_flying(self, pinned: bool, landed: bool) -> bool:
+    def offboard_flying(self, pinned: bool, landed: bool, now_s: float = 0.0, last_setpoint_s: float = 0.0) -> bool:
         """Armed in OFFBOARD and in the air: the setpoint alone decides the step (the fused hot path)."""
         return self.armed and self.mode == MODE_OFFBOARD and not pinned and not landed
+
+    @property
+    def is_landing(self) -> bool:
+        """Armed in LAND (EXTENDED_SYS_STATE reports LANDING)."""
+        return self.armed and self.mode == MODE_LAND
 
     @property
     def system_status(self) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from .ardupilot import ArduParams
 from .attitude import AttitudeGains
 from .drag import Drag
 from .dynamics import Airframe
@@ -39,6 +40,8 @@ class VehicleConfig:
     sensors: SensorSpec = field(default_factory=SensorSpec)  # what LOCAL_POSITION_NED / ATTITUDE carry
     weather_seed: int = 0  # with `instance`, seeds this vehicle's turbulence and sensor streams
     weather_from_s: float = 0.0  # wind and sensor errors begin at this simulation time (a mission: its start)
+    autopilot: str = "px4"  # the personality: "px4" (simlink/commander.py) or "ardupilot" (simlink/ardupilot.py)
+    ardupilot: ArduParams = field(default_factory=ArduParams)  # its parameters (the ArduCopter personality only)
 
     @property
     def weather(self) -> bool:

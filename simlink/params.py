@@ -1,7 +1,8 @@
 """The vehicle's parameters (PARAM_* protocol) and its refusal of MAVLink FTP, the other way to fetch them.
 
-Three REAL32 parameters: COM_OF_LOSS_T (PX4's offboard-loss timeout), SIM_MASS and SIM_THRUST_MAX (the
-airframe). MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in,
+The PX4 personality has three REAL32 parameters: COM_OF_LOSS_T (PX4's offboard-loss timeout), SIM_MASS and
+SIM_THRUST_MAX (the airframe); the ArduCopter one has GUID_OPTIONS (INT32), GUID_TIMEOUT, MOT_THST_HOVER (read
+only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scale) and the two SIM_ ones. MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in,
 new configs and message fields out.
 """
 
@@ -16,12 +17,20 @@ from companion.link.codec import MAV, MAVLinkMessage
 
 from .config import VehicleConfig
 
-NAMES = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")
+NAMES = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")  # the PX4 personality's
+ARDUPILOT_NAMES = ("GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
+                   "SIM_MASS", "SIM_THRUST_MAX")
+INT32_PARAMS = ("GUID_OPTIONS",)  # sent as MAV_PARAM_TYPE_INT32 with the value C-cast to float, as ArduPilot
 FTP_NAK = 129
 FTP_PAYLOAD_LEN = 251
 FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 FTP_FILE_OPCODES = (4, 5, 6, 7, 8)  # OpenFileRO, ReadFile, CreateFile, WriteFile, RemoveFile
+
+
+def names(cfg: VehicleConfig) -> tuple[str, ...]:
+    """The parameters of the vehicle's personality, in index order."""
+    return ARDUPILOT_NAMES if cfg.autopilot == "ardupilot" else NAMES
 
 
 def param_id(raw: Any) -> str:
@@ -31,27 +40,54 @@ def param_id(raw: Any) -> str:
     return str(raw).rstrip("\x00").strip()
 
 
-def index_of(msg: MAVLinkMessage) -> int:
+def index_of(msg: MAVLinkMessage, cfg: VehicleConfig) -> int:
     """The parameter a PARAM_REQUEST_READ asks for (by index, or by name when the index is -1); -1 if unknown."""
+    table = names(cfg)
     if msg.param_index >= 0:
-        return msg.param_index if msg.param_index < len(NAMES) else -1
+        return msg.param_index if msg.param_index < len(table) else -1
     pid = param_id(msg.param_id)
-    return NAMES.index(pid) if pid in NAMES else -1
+    return table.index(pid) if pid in table else -1
+
+
+def hover_thrust(cfg: VehicleConfig) -> float:
+    """MOT_THST_HOVER: the normalized thrust that holds the airframe's weight (derived; the thrust is linear)."""
+    af = cfg.airframe
+    return af.mass_kg * af.g_mps2 / af.max_thrust_n
 
 
 def value(cfg: VehicleConfig, idx: int) -> float:
     """The current value of parameter `idx`."""
-    name = NAMES[idx]
-    if name == "COM_OF_LOSS_T":
-        return cfg.offboard_loss_timeout_s
-    if name == "SIM_MASS":
-        return cfg.airframe.mass_kg
-    return cfg.airframe.max_thrust_n
+    name = names(cfg)[idx]
+    ap = cfg.ardupilot
+    values = {"COM_OF_LOSS_T": lambda: cfg.offboard_loss_timeout_s, "SIM_MASS": lambda: cfg.airframe.mass_kg,
+              "SIM_THRUST_MAX": lambda: cfg.airframe.max_thrust_n, "GUID_OPTIONS": lambda: float(ap.guid_options),
+              "GUID_TIMEOUT": lambda: ap.guid_timeout_s, "MOT_THST_HOVER": lambda: hover_thrust(cfg),
+              "WPNAV_SPEED_UP": lambda: ap.wpnav_speed_up_cms, "WPNAV_SPEED_DN": lambda: ap.wpnav_speed_dn_cms}
+    return values[name]()
+
+
+def _ardupilot_value(cfg: VehicleConfig, name: str, v: float) -> VehicleConfig | None:
+    """An ArduCopter parameter set within its range (GUID_OPTIONS an integer bitmask, GUID_TIMEOUT 0.1..5 s,
+    WPNAV speeds 10..1000 cm/s); None when refused. MOT_THST_HOVER is the airframe's (derived, not settable)."""
+    ap = cfg.ardupilot
+    if name == "GUID_OPTIONS" and v == int(v) and 0 <= v <= 0xFFFF:
+        return replace(cfg, ardupilot=replace(ap, guid_options=int(v)))
+    if name == "GUID_TIMEOUT" and 0.1 <= v <= 5.0:
+        return replace(cfg, ardupilot=replace(ap, guid_timeout_s=float(v)))
+    if name in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN") and 10.0 <= v <= 1000.0:
+        field_name = "wpnav_speed_up_cms" if name == "WPNAV_SPEED_UP" else "wpnav_speed_dn_cms"
+        return replace(cfg, ardupilot=replace(ap, **{field_name: float(v)}))
+    return None
 
 
 def with_value(cfg: VehicleConfig, name: str, v: float) -> VehicleConfig | None:
-    """The config with parameter `name` set to `v`, or None when the name is unknown or the value not positive."""
-    if name not in NAMES or not math.isfinite(v) or v <= 0:
+    """The config with parameter `name` set to `v`, or None when the name is unknown or the value out of range
+    (PX4's and the SIM_ parameters: positive)."""
+    if name not in names(cfg) or not math.isfinite(v):
+        return None
+    if name not in NAMES:
+        return _ardupilot_value(cfg, name, v)
+    if v <= 0:
         return None
     if name == "COM_OF_LOSS_T":
         return replace(cfg, offboard_loss_timeout_s=float(v))
@@ -62,7 +98,9 @@ def with_value(cfg: VehicleConfig, name: str, v: float) -> VehicleConfig | None:
 
 def param_value(mav: Any, cfg: VehicleConfig, idx: int) -> MAVLinkMessage:
     """PARAM_VALUE of parameter `idx`."""
-    return mav.param_value_encode(NAMES[idx].encode(), value(cfg, idx), MAV.MAV_PARAM_TYPE_REAL32, len(NAMES), idx)
+    table = names(cfg)
+    ptype = MAV.MAV_PARAM_TYPE_INT32 if table[idx] in INT32_PARAMS else MAV.MAV_PARAM_TYPE_REAL32
+    return mav.param_value_encode(table[idx].encode(), value(cfg, idx), ptype, len(table), idx)
 
 
 def ftp_nak(mav: Any, request: MAVLinkMessage) -> MAVLinkMessage:

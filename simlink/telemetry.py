@@ -10,7 +10,7 @@ links rebuild the pymavlink message from the same fields and let the codec sign 
 - REQUEST: only when asked (HOME_POSITION, AUTOPILOT_VERSION).
 MAV_CMD_SET_MESSAGE_INTERVAL (interval in us; -1 disables, 0 restores the default) gives a message its own
 interval, kept on the simulation clock at the samples (at most one per sample; its own grid, so 200 ms at 50 Hz
-is exactly every 10th sample); MAV_CMD_REQUEST_MESSAGE sends one now, whatever its schedule. HEARTBEAT itself
+is exactly every 10th sample; at most the sample period: every sample); MAV_CMD_REQUEST_MESSAGE sends one now, whatever its schedule. HEARTBEAT itself
 stays the shell's: it is the link's liveness.
 
 What the messages carry: the exact state by default (`sensors` None: today's bytes, bit for bit); with a sensor
@@ -154,9 +154,10 @@ def _extended_sys_state(v: VehicleCore, k: Ned) -> Fields:
 
 
 def _heartbeat(v: VehicleCore, k: Ned) -> Fields:
-    """HEARTBEAT: custom_mode (PX4 word), type, autopilot, base_mode, system_status, mavlink_version."""
+    """HEARTBEAT: custom_mode (PX4 word or ArduCopter mode number), type, autopilot (the personality's),
+    base_mode, system_status, mavlink_version."""
     c = v.commander
-    return c.mode.custom_mode, MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, c.base_mode, c.system_status, 3
+    return c.mode.custom_mode, MAV.MAV_TYPE_QUADROTOR, c.autopilot, c.base_mode, c.system_status, 3
 
 
 def _sys_status(v: VehicleCore, k: Ned) -> Fields:
@@ -176,7 +177,7 @@ def _home_position(v: VehicleCore, k: Ned) -> Fields:
 
 def _autopilot_version(v: VehicleCore, k: Ned) -> Fields:
     """AUTOPILOT_VERSION: capabilities, uid, versions, vendor and product ids, custom versions, uid2 (none)."""
-    return (px4.CAPABILITIES, UID_BASE + v.cfg.system_id, px4.VERSION, 0, 0, 0, px4.VENDOR_ID, px4.PRODUCT_ID,
+    return (px4.CAPABILITIES, UID_BASE + v.cfg.system_id, v.commander.flight_sw_version, 0, 0, 0, px4.VENDOR_ID, px4.PRODUCT_ID,
             *bytes(8), *bytes(8), *bytes(8), *bytes(18))
 
 
@@ -253,8 +254,9 @@ class Telemetry:
             on_change = m is EXTENDED_SYS_STATE and iv != DISABLED
             if iv is None:
                 plan_iv = 0 if m.default == SAMPLE else CHANGE_ONLY
-            else:
-                plan_iv = iv if iv > 0 else CHANGE_ONLY
+            else:  # an interval of at most the sample period: every sample (also the repeated ones of a frozen
+                # lockstep clock, which the companion's tick needs); else every that many us
+                plan_iv = (0 if iv <= self.sample_period_us else iv) if iv > 0 else CHANGE_ONLY
             if plan_iv != CHANGE_ONLY or on_change:
                 plan.append((m, m.encode, PACKERS[m.msg_id].frame, plan_iv, on_change))
         return plan

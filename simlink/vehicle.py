@@ -21,6 +21,7 @@ from companion.link.signing import UtcClock
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
 
 from . import params
+from .ardupilot import ArduCopter, stream_messages
 from .commander import Commander, Transition
 from .config import VehicleConfig
 from .dynamics import State
@@ -48,7 +49,11 @@ class VehicleCore:
         that clock (`codec.signer.last_stamp`)."""
         self.cfg = cfg
         self.codec = Codec(cfg.system_id, AUTOPILOT_COMPONENT, cfg.signing_key, clock=clock_utc)
-        self.commander = Commander(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s)
+        self.commander: Commander | ArduCopter = Commander(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s)
+        self.ardupilot: ArduCopter | None = None  # the ArduCopter personality (cfg.autopilot), else PX4's
+        if cfg.autopilot == "ardupilot":
+            self.commander = self.ardupilot = ArduCopter(cfg.ardupilot)
+        self._stream_group_us: dict[int, int] = {}  # intervals REQUEST_DATA_STREAM set (ArduCopter)
         air = None
         if not cfg.wind.still or cfg.drag.active:
             air = Air(cfg.wind.at_vehicle(cfg.weather_seed, cfg.instance), cfg.drag, cfg.airframe.mass_kg,
@@ -110,11 +115,11 @@ class VehicleCore:
                                                          msg.get_srcComponent()), addr)
             return True
         if mid == MAV.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
-            for i in range(len(params.NAMES)):
+            for i in range(len(params.names(self.cfg))):
                 self._send(params.param_value(self.codec.mav, self.cfg, i), addr)
             return True
         if mid == MAV.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
-            idx = params.index_of(msg)
+            idx = params.index_of(msg, self.cfg)
             if idx >= 0:
                 self._send(params.param_value(self.codec.mav, self.cfg, idx), addr)
             else:
@@ -126,6 +131,8 @@ class VehicleCore:
         if mid == MAV.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
             self._send(params.ftp_nak(self.codec.mav, msg), addr)
             return True
+        if self.ardupilot is not None and self._on_ardupilot_message(msg, now_s):
+            return True
         self.dropped["unhandled_message"] += 1
         return False
 
@@ -136,6 +143,30 @@ class VehicleCore:
             return False
         self.last_setpoint_s = now_s
         self.setpoint_since_step = True
+        return True
+
+    def _on_ardupilot_message(self, msg: MAVLinkMessage, now_s: float) -> bool:
+        """What only the ArduCopter personality handles: SET_MODE and REQUEST_DATA_STREAM (a group's rate in Hz,
+        0 or start_stop 0 = off). One schedule per vehicle here (ArduPilot keeps one per link), so a message's
+        explicit SET_MESSAGE_INTERVAL wins over a group rate: a ground station's REQUEST_DATA_STREAM (MAVProxy
+        asks 4 Hz) cannot slow the stream the companion asked for."""
+        assert self.ardupilot is not None
+        mid = msg.get_msgId()
+        if mid == MAV.MAVLINK_MSG_ID_SET_MODE:
+            if msg.target_system != self.cfg.system_id:
+                return False
+            self.ardupilot.set_mode(msg.base_mode, msg.custom_mode, now_s)
+            self._apply(self.ardupilot.take_transitions())
+            return True
+        if mid != MAV.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+            return False
+        rate_hz = msg.req_message_rate if msg.start_stop else 0
+        interval_us = round(1e6 / rate_hz) if rate_hz > 0 else -1
+        tel = self.telemetry
+        for m in stream_messages(msg.req_stream_id):
+            explicit = m in tel.intervals_us and tel.intervals_us[m] != self._stream_group_us.get(m)
+            if not explicit and tel.set_interval(m, interval_us) == MAV.MAV_RESULT_ACCEPTED:
+                self._stream_group_us[m] = tel.intervals_us[m]
         return True
 
     def _on_command(self, msg: MAVLinkMessage, addr: Any, now_s: float) -> int:
@@ -171,14 +202,18 @@ class VehicleCore:
             self.dropped["bad_param_set"] += 1
         else:
             self._configure(new)
-        if pid in params.NAMES:
-            self._send(params.param_value(self.codec.mav, self.cfg, params.NAMES.index(pid)), addr)
+        table = params.names(self.cfg)
+        if pid in table:
+            self._send(params.param_value(self.codec.mav, self.cfg, table.index(pid)), addr)
 
     def _configure(self, cfg: VehicleConfig) -> None:
         """Take a changed config (a parameter was set) into every room that keeps a copy of it."""
         airframe_changed = cfg.airframe != self.cfg.airframe
         self.cfg = cfg
-        self.commander.offboard_loss_timeout_s = cfg.offboard_loss_timeout_s
+        if self.ardupilot is not None:
+            self.ardupilot.params = cfg.ardupilot
+        else:
+            self.commander.offboard_loss_timeout_s = cfg.offboard_loss_timeout_s
         if airframe_changed:
             self.plant.set_airframe(cfg.airframe)
             self.holdland = HoldLand.for_airframe(cfg.airframe, cfg.max_tilt_internal_rad, cfg.land_speed_mps,
@@ -205,7 +240,7 @@ class VehicleCore:
         steps = plant.steps_in(period_s)
         self.setpoint_since_step = False
         while steps > 0:
-            if commander.offboard_flying(plant.pinned, plant.landed):
+            if commander.offboard_flying(plant.pinned, plant.landed, plant.time_s, self.last_setpoint_s):
                 sp = self.setpoint
                 steps -= plant.fly(sp.thrust_norm * self.cfg.airframe.max_thrust_n, sp.phi_rad, sp.theta_rad,
                                    sp.psi_rad, steps, self.last_setpoint_s, commander.offboard_loss_timeout_s)
@@ -223,6 +258,9 @@ class VehicleCore:
         commander, plant = self.commander, self.plant
         if not commander.armed or plant.pinned:
             return NO_INPUTS
+        if self.ardupilot is not None:
+            return self.ardupilot.control(plant, self.setpoint, self.last_setpoint_s, self.holdland,
+                                          self.cfg.airframe)
         max_thrust_n = self.cfg.airframe.max_thrust_n
         if commander.mode == MODE_OFFBOARD:
             sp = self.setpoint
@@ -292,7 +330,7 @@ class VehicleCore:
         """MAV_LANDED_STATE: on the ground, landing (armed in LAND), else in the air."""
         if self.plant.landed:
             return MAV.MAV_LANDED_STATE_ON_GROUND
-        if self.commander.armed and self.commander.mode == MODE_LAND:
+        if self.commander.is_landing:
             return MAV.MAV_LANDED_STATE_LANDING
         return MAV.MAV_LANDED_STATE_IN_AIR
 

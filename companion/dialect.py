@@ -1,0 +1,170 @@
+"""How the companion speaks to each kind of autopilot, recognised from its HEARTBEAT. Pure: no I/O, wall time in.
+
+- PX4 (any autopilot that is not ArduPilot; ../shared/mavlink-notes.md): stream setpoints first, then
+  DO_SET_MODE OFFBOARD (main mode 6 in param2), then arm; OFFBOARD is custom_mode main 6 (<< 16); normalized
+  thrust as sent; the mission's thrust model.
+- ArduCopter (HEARTBEAT autopilot ARDUPILOTMEGA; ../shared/real-world.md section 4): before the mode switch,
+  in order, each retried until answered: SET_MESSAGE_INTERVAL of LOCAL_POSITION_NED and ATTITUDE at the control
+  rate (ArduCopter's stream groups default to 0 Hz), read GUID_OPTIONS and set bit 3 (thrust is a throttle, not
+  a climb rate) confirmed from PARAM_VALUE, read MOT_THST_HOVER; then DO_SET_MODE GUIDED_NOGPS (param2 = 20),
+  which needs no setpoint stream first, then arm. The hover throttle gives the thrust model: with thrust linear
+  in the throttle, max thrust = m g / MOT_THST_HOVER (the mission's mass and g).
+PARAM_VALUEs are taken whenever they come (a fact, asked for or not), so replaying the logs (`verify`) learns
+the same values in the same order whatever the replay's wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+from .link.codec import MAV, MAVLinkMessage
+from .translation import VehicleModel
+
+PX4_MAIN_OFFBOARD = 6
+COPTER_GUIDED_NOGPS = 20
+GUID_OPTIONS_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is a throttle
+SETUP_STREAMS = (MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MAV.MAVLINK_MSG_ID_ATTITUDE)
+
+
+def param_name(raw: Any) -> str:
+    """A PARAM_VALUE's param_id as text."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).rstrip("\x00").strip()
+
+
+class Px4:
+    """PX4's terms: OFFBOARD after a short setpoint stream; the mission's thrust model."""
+
+    name = "PX4"
+    autopilot = MAV.MAV_AUTOPILOT_PX4
+
+    def speaks(self, autopilot: int) -> bool:
+        """Is this the dialect of a HEARTBEAT's autopilot field? (PX4's: every autopilot but ArduPilot)"""
+        return autopilot != MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def controlling(self, custom_mode: int) -> bool:
+        """Does the HEARTBEAT custom_mode say the vehicle flies our setpoints (OFFBOARD)?"""
+        return (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
+
+    def ready_for_mode(self, setpoints_sent: int, setpoints_before_offboard: int) -> bool:
+        """May the mode switch be asked for now? PX4 wants a setpoint stream first."""
+        return setpoints_sent >= setpoints_before_offboard
+
+    def mode_params(self, armed: bool) -> tuple[float, float, float]:
+        """DO_SET_MODE param1..3 of the mode the companion flies in."""
+        base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        return float(base), float(PX4_MAIN_OFFBOARD), 0.0
+
+    def model(self, mission_model: VehicleModel) -> VehicleModel:
+        """The thrust model the flight uses."""
+        return mission_model
+
+    def on_message(self, msg: MAVLinkMessage) -> bool:
+        """Take a vehicle message; True when the thrust model changed."""
+        return False
+
+    def poll(self, now_wall: float, mav: Any, vehicle_id: int) -> list[MAVLinkMessage]:
+        """The set-up messages due now."""
+        return []
+
+    def next_wake(self) -> float:
+        return math.inf
+
+
+class ArduCopter:
+    """ArduCopter's terms: configure (streams, GUID_OPTIONS, MOT_THST_HOVER), then GUIDED_NOGPS, then arm."""
+
+    name = "ArduCopter"
+    autopilot = MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def __init__(self, control_rate_hz: float, retry_s: float = 0.5) -> None:
+        self.interval_us = round(1e6 / control_rate_hz)
+        self.retry_s = retry_s
+        self.streams_acked = 0  # SET_MESSAGE_INTERVAL commands answered, in SETUP_STREAMS order
+        self.guid_options: int | None = None  # as the vehicle last reported it
+        self.hover_thrust: float | None = None  # MOT_THST_HOVER
+        self._next_wall = -math.inf
+        self._step: str | None = None  # what was last sent (a new step is sent at once)
+
+    @property
+    def configured(self) -> bool:
+        return (self.streams_acked >= len(SETUP_STREAMS) and self.guid_options is not None
+                and bool(self.guid_options & GUID_OPTIONS_THRUST) and self.hover_thrust is not None)
+
+    def speaks(self, autopilot: int) -> bool:
+        return autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def controlling(self, custom_mode: int) -> bool:
+        return custom_mode == COPTER_GUIDED_NOGPS
+
+    def ready_for_mode(self, setpoints_sent: int, setpoints_before_offboard: int) -> bool:
+        return self.configured  # GUIDED_NOGPS holds level by itself: no setpoint stream needed first
+
+    def mode_params(self, armed: bool) -> tuple[float, float, float]:
+        return float(MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(COPTER_GUIDED_NOGPS), 0.0
+
+    def model(self, mission_model: VehicleModel) -> VehicleModel:
+        """The mission's mass and g with the thrust at throttle 1 that MOT_THST_HOVER implies."""
+        if self.hover_thrust is None:
+            return mission_model
+        m = mission_model
+        return replace(m, max_thrust_n=m.mass_kg * m.g_mps2 / self.hover_thrust)
+
+    def on_message(self, msg: MAVLinkMessage) -> bool:
+        mid = msg.get_msgId()
+        if mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK and msg.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if self.streams_acked < len(SETUP_STREAMS):
+                self.streams_acked += 1  # refused or not: the vehicle answered; its stream is what it is
+            return False
+        if mid != MAV.MAVLINK_MSG_ID_PARAM_VALUE:
+            return False
+        name, value = param_name(msg.param_id), float(msg.param_value)
+        if name == "GUID_OPTIONS" and math.isfinite(value):
+            self.guid_options = int(value)  # INT32, C-cast to float by ArduPilot
+        elif name == "MOT_THST_HOVER" and 0.0 < value < 1.0 and value != self.hover_thrust:
+            self.hover_thrust = value
+            return True
+        return False
+
+    def _due_step(self) -> str | None:
+        if self.streams_acked < len(SETUP_STREAMS):
+            return f"stream{self.streams_acked}"
+        if self.guid_options is None:
+            return "read GUID_OPTIONS"
+        if not self.guid_options & GUID_OPTIONS_THRUST:
+            return "set GUID_OPTIONS"
+        if self.hover_thrust is None:
+            return "read MOT_THST_HOVER"
+        return None
+
+    def poll(self, now_wall: float, mav: Any, vehicle_id: int) -> list[MAVLinkMessage]:
+        """The next set-up request: at once when the step is new, else every `retry_s` until answered."""
+        step = self._due_step()
+        if step is None or (step == self._step and now_wall < self._next_wall):
+            return []
+        self._step, self._next_wall = step, now_wall + self.retry_s
+        if step.startswith("stream"):
+            msg_id = SETUP_STREAMS[self.streams_acked]
+            return [mav.command_long_encode(vehicle_id, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(msg_id),
+                                            float(self.interval_us), 0.0, 0.0, 0.0, 0.0, 0.0)]
+        if step == "set GUID_OPTIONS":
+            value = float((self.guid_options or 0) | GUID_OPTIONS_THRUST)
+            return [mav.param_set_encode(vehicle_id, 1, b"GUID_OPTIONS", value, MAV.MAV_PARAM_TYPE_INT32)]
+        name = step.split()[-1].encode()
+        return [mav.param_request_read_encode(vehicle_id, 1, name, -1)]
+
+    def next_wake(self) -> float:
+        return self._next_wall if self._due_step() is not None else math.inf
+
+
+Dialect = Px4 | ArduCopter
+
+
+def for_autopilot(autopilot: int, control_rate_hz: float, retry_s: float) -> Dialect:
+    """The dialect of a HEARTBEAT's autopilot field: ArduPilot's, or PX4's for everything else."""
+    if autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ArduCopter(control_rate_hz, retry_s)
+    return Px4()
