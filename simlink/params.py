@@ -2,8 +2,9 @@
 
 The PX4 personality has three REAL32 parameters: COM_OF_LOSS_T (PX4's offboard-loss timeout), SIM_MASS and
 SIM_THRUST_MAX (the airframe); the ArduCopter one has GUID_OPTIONS (INT32), GUID_TIMEOUT, MOT_THST_HOVER (read
-only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scale) and the two SIM_ ones. MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in,
-new configs and message fields out.
+only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scale) and the two SIM_ ones.
+MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in, new configs
+and message fields out.
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ links rebuild the pymavlink message from the same fields and let the codec sign 
 - REQUEST: only when asked (HOME_POSITION, AUTOPILOT_VERSION).
 MAV_CMD_SET_MESSAGE_INTERVAL (interval in us; -1 disables, 0 restores the default) gives a message its own
 interval, kept on the simulation clock at the samples (at most one per sample; its own grid, so 200 ms at 50 Hz
-is exactly every 10th sample; at most the sample period: every sample); MAV_CMD_REQUEST_MESSAGE sends one now, whatever its schedule. HEARTBEAT itself
-stays the shell's: it is the link's liveness.
+is exactly every 10th sample; at most the sample period: every sample); MAV_CMD_REQUEST_MESSAGE sends one now,
+whatever its schedule. HEARTBEAT itself stays the shell's: it is the link's liveness.
 
 What the messages carry: the exact state by default (`sensors` None: today's bytes, bit for bit); with a sensor
 model (`simlink.sensors`, the mission's [sensors]), ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and
@@ -177,8 +177,8 @@ def _home_position(v: VehicleCore, k: Ned) -> Fields:
 
 def _autopilot_version(v: VehicleCore, k: Ned) -> Fields:
     """AUTOPILOT_VERSION: capabilities, uid, versions, vendor and product ids, custom versions, uid2 (none)."""
-    return (px4.CAPABILITIES, UID_BASE + v.cfg.system_id, v.commander.flight_sw_version, 0, 0, 0, px4.VENDOR_ID, px4.PRODUCT_ID,
-            *bytes(8), *bytes(8), *bytes(8), *bytes(18))
+    return (px4.CAPABILITIES, UID_BASE + v.cfg.system_id, v.commander.flight_sw_version, 0, 0, 0, px4.VENDOR_ID,
+            px4.PRODUCT_ID, *bytes(8), *bytes(8), *bytes(8), *bytes(18))
 
 
 ATTITUDE = Message(MAV.MAVLink_attitude_message, _attitude, SAMPLE)
