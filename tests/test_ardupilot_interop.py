@@ -1,0 +1,183 @@
+"""The ArduCopter personality over UDP: a mixed PX4 + ArduCopter mission on the full stack, MAVProxy and MAVSDK."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import pytest
+from conftest import assert_clean_lockstep, free_udp_port
+from pymavlink import mavutil
+from test_sim_interop import LineReader, mavproxy_exe, need_mavsdk, until
+
+from mission.spec import load, to_toml
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from conftest import SitlProcess
+
+
+def run_cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mission.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _fly(tmp_path: Path, name: str, kinds: tuple[str, str]) -> dict:
+    """`rendezvous run` (lockstep, full stack) of the paper scenario with these autopilots; its metrics."""
+    m = load(None)
+    m = replace(m, vehicles=tuple(replace(v, autopilot=k) for v, k in zip(m.vehicles, kinds, strict=True)))
+    mission = tmp_path / f"{name}.toml"
+    mission.write_text(to_toml(m))
+    out = tmp_path / name
+    proc = run_cli("run", str(mission), "--quiet", "--out", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert_clean_lockstep(metrics)
+    return metrics | {"dir": str(out), "stdout": proc.stdout}
+
+
+def test_mixed_px4_and_arducopter_stack_arrives_as_all_px4(tmp_path: Path) -> None:
+    """Vehicle 1 PX4, vehicle 2 ArduCopter, over UDP in lockstep: the same arrivals as the all-PX4 run.
+
+    Tolerance: the ArduCopter companion's thrust model comes from MOT_THST_HOVER = m g / (2 m g) = 0.5, exact in
+    float32, so both companions command the same thrust for the same state; the only difference left is when
+    each vehicle is armed (ArduCopter's set-up round trips against PX4's 5-setpoint stream), which happens held
+    by the crane at rest and so cannot change the flight. The stack's own float32 floor (tests/test_run.py) is
+    1 us; measured: equal to the last bit. `verify` regenerates every setpoint of both companions bitwise, the
+    ArduCopter one included (its PARAM_VALUEs are in its vehicle-link log)."""
+    px4 = _fly(tmp_path, "px4", ("px4", "px4"))
+    mixed = _fly(tmp_path, "mixed", ("px4", "ardupilot"))
+    assert mixed["arrived_all"] and not mixed["failures"]
+    for rad, per in px4["arrival_s"].items():
+        for uav, t in per.items():
+            assert mixed["arrival_s"][rad][uav] == pytest.approx(t, abs=1e-6), (rad, uav)
+    for rad, spread in px4["spread_s"].items():
+        assert mixed["spread_s"][rad] == pytest.approx(spread, abs=1e-6)
+    sitl2 = mavutil.mavlink_connection(str(Path(mixed["dir"]) / "sitl_v2.tlog"))
+    hb = sitl2.recv_match(type="HEARTBEAT", condition="HEARTBEAT.custom_mode == 20")
+    assert hb is not None and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    proc = run_cli("verify", mixed["dir"])
+    assert proc.returncode == 0 and "verify: OK" in proc.stdout, proc.stdout + proc.stderr
+
+
+# ---------------------------------------------------------------------------------------------- MAVProxy
+def test_mavproxy_shows_arducopter_mode_names(sitl: Callable[..., SitlProcess], tmp_path: Path) -> None:
+    """MAVProxy on an ArduCopter-personality vehicle: it shows STABILIZE, loads the 7 parameters, switches
+    modes with its own `mode` command (ArduCopter names), arms in GUIDED_NOGPS, and every name it prints is
+    pymavlink's mode_string_v10 of the vehicle's HEARTBEAT as our own listener decodes it."""
+    exe = mavproxy_exe()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc: subprocess.Popen | None = None
+    try:
+        for _attempt in range(3):  # MAVProxy binds the probed port itself: if taken meanwhile, take another
+            gcs_port = free_udp_port()
+            sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port), "--autopilot", "ardupilot")
+            proc = subprocess.Popen(
+                [sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env=env)
+            out = LineReader(proc)
+            try:
+                out.wait_for("Detected vehicle 1:1", 15.0)
+                break
+            except AssertionError:
+                if not any("Address already in use" in ln for ln in out.lines):
+                    raise
+                proc.kill()
+                proc.wait(timeout=5.0)
+                sim.proc.terminate()
+        else:
+            raise AssertionError("three probed GCS ports were all taken before MAVProxy bound them")
+        out.wait_for("Mode STABILIZE", 5.0)
+        out.wait_for("Received 7 parameters", 10.0)
+        assert proc.stdin is not None
+        listener = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sim.ports[0]}", source_system=200)
+        try:
+            for name, arm in (("GUIDED_NOGPS", True), ("LOITER", False), ("ALT_HOLD", False), ("BRAKE", False),
+                              ("LAND", False)):
+                proc.stdin.write(f"mode {name}\n".encode())
+                proc.stdin.flush()
+                out.wait_for(f"Mode {name}", 5.0)
+                deadline = time.monotonic() + 5.0
+                shown = None
+                while time.monotonic() < deadline and shown != name:
+                    listener.mav.heartbeat_send(6, 8, 0, 0, 0)  # the vehicle answers whoever talks to it
+                    hb = listener.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+                    if hb is not None and hb.get_srcSystem() == 1:
+                        shown = mavutil.mode_string_v10(hb)
+                assert shown == name
+                if arm:
+                    proc.stdin.write(b"arm throttle\n")
+                    proc.stdin.flush()
+                    out.wait_for("COMPONENT_ARM_DISARM: ACCEPTED", 5.0)
+                    out.wait_for("ARMED", 5.0)
+        finally:
+            listener.close()
+    finally:
+        if proc is not None and proc.poll() is None:
+            try:
+                proc.communicate(input=b"", timeout=10.0)  # stdin EOF: MAVProxy exits
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5.0)
+
+
+# ------------------------------------------------------------------------------------------------ MAVSDK
+async def mavsdk_sees_ardupilot(port: int, report: dict) -> None:
+    """Discover: autopilot type ArduPilot, quadrotor, version 4.x; flight modes decoded with ArduCopter's table
+    (STABILIZE -> STABILIZED, MAVSDK's hold -> BRAKE -> HOLD, land -> LAND, RTL -> RETURN_TO_LAUNCH)."""
+    from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.info import InfoAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK did not discover the vehicle"
+        report["autopilot"] = await system.autopilot_type()
+        assert report["autopilot"] == Autopilot.ARDUPILOT
+        assert await system.vehicle_type() == Vehicle.MULTICOPTER
+        tel, act = TelemetryAsync(system), ActionAsync(system)
+        version = await InfoAsync(system).get_version()
+        report["version"] = (version.flight_sw_major, version.flight_sw_minor)
+        assert version.flight_sw_major == 4
+        await until(tel.flight_mode, lambda m: m == FlightMode.STABILIZED, 5.0, "flight_mode STABILIZED")
+        await act.arm()
+        await until(tel.armed, lambda a: a is True, 3.0, "armed")
+        await act.hold()
+        await until(tel.flight_mode, lambda m: m == FlightMode.HOLD, 3.0, "flight_mode HOLD (BRAKE)")
+        await act.return_to_launch()
+        await until(tel.flight_mode, lambda m: m == FlightMode.RETURN_TO_LAUNCH, 3.0, "flight_mode RTL")
+        await act.land()
+        await until(tel.flight_mode, lambda m: m == FlightMode.LAND, 3.0, "flight_mode LAND")
+        await until(tel.armed, lambda a: a is False, 5.0, "disarmed after landing")
+
+
+def test_mavsdk_discovers_an_arducopter(sitl: Callable[..., SitlProcess]) -> None:
+    """MAVSDK-Python finds the vehicle as ArduPilot and maps its modes by ArduCopter's numbers."""
+    need_mavsdk()
+    from mavsdk.asyncio.exceptions import MavsdkConnectionError
+
+    report: dict = {}
+    for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
+        port = free_udp_port()
+        sim = sitl("--clock", "realtime", "--base-port", str(port), "--autopilot", "ardupilot")
+        try:
+            asyncio.run(asyncio.wait_for(mavsdk_sees_ardupilot(port, report), timeout=60.0))
+            break
+        except MavsdkConnectionError as exc:
+            if "BIND_ERROR" not in str(exc):
+                raise
+            sim.proc.terminate()
+    else:
+        raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+    print(f"MAVSDK: {report}")
