@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
@@ -341,3 +342,34 @@ def test_arducopter_companion_uses_the_vehicles_hover_thrust() -> None:
     nominal_alt = nominal["final_altitude_m"]["2"]
     assert abs(results["ardupilot"]["final_altitude_m"]["2"] - nominal_alt) <= 2 * eps * G / 6.0
     assert results["px4"]["final_altitude_m"]["2"] - nominal_alt == pytest.approx(0.1 * G / 6.6, abs=1e-3)
+
+
+# --------------------------------------------------------------------------------- mission key, sitl flag
+def test_mission_key_autopilot_and_the_sitl_flag(tmp_path: Any) -> None:
+    """`autopilot` per [[vehicles]] table: px4 by default, kept through to_toml, passed to the simulator's
+    configs; a bad value names the field; `sitl --autopilot` sets every vehicle and wins over the mission."""
+    from mission.cli import _sitl_from_mission, _sitl_standalone, build_parser
+    from mission.simbuild import vehicle_configs
+    from mission.spec import MissionError, parse, to_toml
+
+    m = load(None)
+    assert [v.autopilot for v in m.vehicles] == ["px4", "px4"]
+    mixed = _with(m, "px4", "ardupilot")
+    text = to_toml(mixed)
+    assert text.count('autopilot = "ardupilot"') == 1 and "px4" not in text  # the default is not written
+    assert parse(tomllib.loads(text)) == mixed
+    assert [c.autopilot for c in vehicle_configs(mixed)] == ["px4", "ardupilot"]
+    doc = tomllib.loads(text)
+    doc["vehicles"][0]["autopilot"] = "apm"
+    with pytest.raises(MissionError, match=r"^vehicles\[0\]\.autopilot: must be one of px4, ardupilot, got 'apm'$"):
+        parse(doc)
+    path = tmp_path / "mixed.toml"
+    path.write_text(text)
+    parser = build_parser()
+    setup = _sitl_from_mission(parser.parse_args(["sitl", "--mission", str(path)]))
+    assert [c.autopilot for c in setup.cfgs] == ["px4", "ardupilot"]
+    setup = _sitl_from_mission(parser.parse_args(["sitl", "--mission", str(path), "--autopilot", "px4"]))
+    assert [c.autopilot for c in setup.cfgs] == ["px4", "px4"]
+    setup = _sitl_standalone(parser.parse_args(["sitl", "--vehicles", "3", "--autopilot", "ardupilot"]))
+    assert [c.autopilot for c in setup.cfgs] == ["ardupilot"] * 3
+    assert [c.autopilot for c in _sitl_standalone(parser.parse_args(["sitl"])).cfgs] == ["px4"]
