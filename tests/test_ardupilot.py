@@ -373,3 +373,19 @@ def test_mission_key_autopilot_and_the_sitl_flag(tmp_path: Any) -> None:
     setup = _sitl_standalone(parser.parse_args(["sitl", "--vehicles", "3", "--autopilot", "ardupilot"]))
     assert [c.autopilot for c in setup.cfgs] == ["ardupilot"] * 3
     assert [c.autopilot for c in _sitl_standalone(parser.parse_args(["sitl"])).cfgs] == ["px4"]
+
+
+def test_arducopter_whose_companion_dies_levels_and_holds_altitude() -> None:
+    """Companion 2 (ArduCopter) falls silent at 8 s: GUID_TIMEOUT (3 s) later its vehicle levels and holds a zero
+    climb rate, still armed in GUIDED_NOGPS (ArduCopter has no offboard-loss failsafe: PX4's HOLD -> LAND ->
+    disarm does not happen); level without position control it coasts at the speed it had (still air, no drag);
+    companion 1 (PX4) carries on and arrives."""
+    m = replace(_with(load(None), "px4", "ardupilot"), time_limit_s=40.0)
+    b = Batch(m, drop_peer=2, drop_after_s=8.0)
+    r = b.run()
+    v = b.vehicles[1]
+    assert r["arrival_s"]["0.1"]["1"] is not None
+    assert v.mode_name == "GUIDED_NOGPS" and v.armed and not [e for _, e in v.events if "failsafe" in e]
+    assert v.time_s - v.last_setpoint_s > 3.0
+    assert abs(v.state[0]) < 1e-6 and abs(v.state[2]) < 1e-6 and abs(v.state[7]) < 1e-6
+    assert math.hypot(v.state[9], v.state[11]) > 0.05  # coasting: GUIDED_NOGPS has no position loop
