@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from companion.link.codec import MAV
 
@@ -33,6 +33,11 @@ from .dynamics import Airframe, euler_rad, velocity_mps
 from .holdland import HoldLand
 from .plant import NO_INPUTS, Inputs, Plant
 from .setpoint import Setpoint
+
+if TYPE_CHECKING:
+    from companion.link.codec import MAVLinkMessage
+
+    from .telemetry import Telemetry
 
 # ArduCopter mode numbers (mode.h; pymavlink mode_mapping_acm has the names MAVProxy shows)
 STABILIZE, ACRO, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, CIRCLE, LAND = 0, 1, 2, 3, 4, 5, 6, 7, 9
@@ -117,6 +122,7 @@ class ArduCopter:
         self.mode = CopterMode(STABILIZE)
         self.guided_since_s = math.inf  # when GUIDED/GUIDED_NOGPS was entered (setpoints before are not flown)
         self.landed = True  # as the last supervised step saw it (HEARTBEAT system_status)
+        self.stream_group_us: dict[int, int] = {}  # the intervals REQUEST_DATA_STREAM set, per message
         self._transitions: list[Transition] = []
 
     @property
@@ -212,6 +218,28 @@ class ArduCopter:
     def base_mode(self) -> int:
         flags = BASE_MODE | (MAV.MAV_MODE_FLAG_GUIDED_ENABLED if self.mode.number in POSITION_CONTROLLED else 0)
         return flags | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+
+    # ------------------------------------------------------------ messages
+    def on_message(self, msg: MAVLinkMessage, system_id: int, telemetry: Telemetry, now_s: float) -> bool:
+        """What only ArduCopter handles: SET_MODE, and REQUEST_DATA_STREAM (a group's rate in Hz; 0 or
+        start_stop 0 = off). One schedule per vehicle here (ArduPilot keeps one per link), so a message's explicit
+        SET_MESSAGE_INTERVAL wins over a group rate: a ground station's REQUEST_DATA_STREAM (MAVProxy asks 4 Hz)
+        cannot slow the stream the companion asked for. False: not one of these (or not for us)."""
+        mid = msg.get_msgId()
+        if mid == MAV.MAVLINK_MSG_ID_SET_MODE:
+            if msg.target_system != system_id:
+                return False
+            self.set_mode(msg.base_mode, msg.custom_mode, now_s)
+            return True
+        if mid != MAV.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+            return False
+        rate_hz = msg.req_message_rate if msg.start_stop else 0
+        interval_us = round(1e6 / rate_hz) if rate_hz > 0 else -1
+        for m in stream_messages(msg.req_stream_id):
+            explicit = m in telemetry.intervals_us and telemetry.intervals_us[m] != self.stream_group_us.get(m)
+            if not explicit and telemetry.set_interval(m, interval_us) == MAV.MAV_RESULT_ACCEPTED:
+                self.stream_group_us[m] = telemetry.intervals_us[m]
+        return True
 
     # ---------------------------------------------------------------- control
     def control(self, plant: Plant, sp: Setpoint, last_setpoint_s: float, holdland: HoldLand,

@@ -21,7 +21,7 @@ from companion.link.signing import UtcClock
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
 
 from . import params
-from .ardupilot import ArduCopter, stream_messages
+from .ardupilot import ArduCopter
 from .commander import Commander, Transition
 from .config import VehicleConfig
 from .dynamics import State
@@ -53,7 +53,6 @@ class VehicleCore:
         self.ardupilot: ArduCopter | None = None  # the ArduCopter personality (cfg.autopilot), else PX4's
         if cfg.autopilot == "ardupilot":
             self.commander = self.ardupilot = ArduCopter(cfg.ardupilot)
-        self._stream_group_us: dict[int, int] = {}  # intervals REQUEST_DATA_STREAM set (ArduCopter)
         air = None
         if not cfg.wind.still or cfg.drag.active:
             air = Air(cfg.wind.at_vehicle(cfg.weather_seed, cfg.instance), cfg.drag, cfg.airframe.mass_kg,
@@ -131,7 +130,8 @@ class VehicleCore:
         if mid == MAV.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
             self._send(params.ftp_nak(self.codec.mav, msg), addr)
             return True
-        if self.ardupilot is not None and self._on_ardupilot_message(msg, now_s):
+        if self.ardupilot is not None and self.ardupilot.on_message(msg, self.cfg.system_id, self.telemetry, now_s):
+            self._apply(self.ardupilot.take_transitions())  # SET_MODE, REQUEST_DATA_STREAM
             return True
         self.dropped["unhandled_message"] += 1
         return False
@@ -143,30 +143,6 @@ class VehicleCore:
             return False
         self.last_setpoint_s = now_s
         self.setpoint_since_step = True
-        return True
-
-    def _on_ardupilot_message(self, msg: MAVLinkMessage, now_s: float) -> bool:
-        """What only the ArduCopter personality handles: SET_MODE and REQUEST_DATA_STREAM (a group's rate in Hz,
-        0 or start_stop 0 = off). One schedule per vehicle here (ArduPilot keeps one per link), so a message's
-        explicit SET_MESSAGE_INTERVAL wins over a group rate: a ground station's REQUEST_DATA_STREAM (MAVProxy
-        asks 4 Hz) cannot slow the stream the companion asked for."""
-        assert self.ardupilot is not None
-        mid = msg.get_msgId()
-        if mid == MAV.MAVLINK_MSG_ID_SET_MODE:
-            if msg.target_system != self.cfg.system_id:
-                return False
-            self.ardupilot.set_mode(msg.base_mode, msg.custom_mode, now_s)
-            self._apply(self.ardupilot.take_transitions())
-            return True
-        if mid != MAV.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
-            return False
-        rate_hz = msg.req_message_rate if msg.start_stop else 0
-        interval_us = round(1e6 / rate_hz) if rate_hz > 0 else -1
-        tel = self.telemetry
-        for m in stream_messages(msg.req_stream_id):
-            explicit = m in tel.intervals_us and tel.intervals_us[m] != self._stream_group_us.get(m)
-            if not explicit and tel.set_interval(m, interval_us) == MAV.MAV_RESULT_ACCEPTED:
-                self._stream_group_us[m] = tel.intervals_us[m]
         return True
 
     def _on_command(self, msg: MAVLinkMessage, addr: Any, now_s: float) -> int:
