@@ -77,6 +77,9 @@ class CompanionApp:
         if self.psock:  # peers first: their distances for this tick are usually already queued
             self.loop.add(self.psock, self._on_peer_datagram, priority=0)
         self.loop.add(self.vsock, self._on_vehicle_datagram, priority=1)
+        if self.psock:
+            core.peer_link.claims.own_addr = self.psock.getsockname()
+        self.refused: str | None = None  # a duplicate system id before the flight: the one-line error (exit 2)
         vid = core.cfg.vehicle_id
         self.vlog = TlogWriter(log_dir / f"companion_v{vid}_vehicle.tlog") if log_dir else None
         self.plog = TlogWriter(log_dir / f"companion_v{vid}_peers.tlog") if log_dir else None
@@ -94,11 +97,14 @@ class CompanionApp:
         c = self.core
         vehicle = dict(c.codec.dropped)
         held = ",".join(str(i) for i in sorted(c.peers.values)) or "none"
+        dup = c.vehicle_claims.dropped + c.peer_link.claims.dropped
         return (f"companion v{c.cfg.vehicle_id}: phase {c.phase}; dropped on the links {vehicle or 'nothing'}; "
+                f"duplicate-id frames dropped {dict(dup) or 'none'}; "
+                f"peer heartbeats {dict(sorted(c.peer_link.heartbeats.items())) or 'none'}; "
                 f"peer values rejected {dict(c.peers.dropped) or 'none'}; peers held {held}")
 
     def _on_vehicle_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
-        used = self.core.on_vehicle_datagram(data, now_s)
+        used = self.core.on_vehicle_datagram(data, now_s, addr)
         if used and self.vehicle_addr != addr:
             self.vehicle_addr = addr  # udpin: answer whoever the vehicle is
         if self.vlog:
@@ -106,7 +112,7 @@ class CompanionApp:
                 self.vlog.write(bytes(m.get_msgbuf()))
 
     def _on_peer_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
-        self.core.on_peer_datagram(data)
+        self.core.on_peer_datagram(data, addr, now_s)
         if self.plog:
             self.plog.write_all(split_frames(data))
 
@@ -144,6 +150,10 @@ class CompanionApp:
     def _service(self, now_s: float) -> float:
         """Run what the core has due, send it, log events; the wall time the core next wants to run."""
         self._send(self.core.poll(now_s))
+        refusal = self.core.refusal
+        if refusal is not None:  # two systems with one id before the flight: refuse to start
+            self.refused = refusal
+            self.loop.stop()
         if self.echo and len(self.core.events) > self._echoed:
             self._echo_events()
         self.signing.tick(now_s)

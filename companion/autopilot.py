@@ -18,16 +18,18 @@ from . import rendezvous as rv
 from .arrival import within
 from .filters import RhoFilter, filter_rho
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
+from .link.claims import SystemClaims, addr_text
 from .link.codec import MAV, Codec, MAVLinkMessage
 from .link.signing import UtcClock
 from .link.texts import PEER_WAIT_TIMEOUT_TEXT
-from .peers import PeerTable, decode_distance, encode_distance
+from .peers import PeerLink, PeerTable, decode_distance, encode_distance
 from .phase import Phase
 from .translation import AttitudeThrust, Observer, TranslationGains, VehicleModel
 
 Destination = Literal["vehicle", "peers", "monitor"]
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 PX4_MAIN_OFFBOARD = 6
+PEER_LOST_NAME, PEER_BACK_NAME = b"peer_lost", b"peer_back"  # monitor link: a peer's distance went stale / back
 SETPOINT_TYPE_MASK = (MAV.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # attitude + thrust
                       | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                       | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
@@ -143,6 +145,10 @@ class Companion:
         self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
         self.session_id = session_id
         self.dialect: dialect.Dialect = dialect.Px4()  # how to speak to the vehicle: from its HEARTBEAT
+        self.peer_link = PeerLink(cfg.vehicle_id)  # peer heartbeats (vehicle time), who speaks for which id
+        self._conflicts_logged = 0
+        self._ever_started = False  # the flight started once (duplicate ids no longer refuse the start)
+        self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
 
     @property
     def gain(self) -> float:
@@ -158,12 +164,22 @@ class Companion:
         return self.flight.start_ms if self.flight else None
 
     # ----------------------------------------------------------------- input
-    def on_vehicle_datagram(self, data: bytes, now_wall: float) -> list[MAVLinkMessage]:
-        """Telemetry, heartbeats and ACKs from the vehicle; returns the messages used."""
+    def on_vehicle_datagram(self, data: bytes, now_wall: float, addr: object = None) -> list[MAVLinkMessage]:
+        """Telemetry, heartbeats and ACKs from the vehicle (at `addr`, if the shell knows it: a second system
+        using the vehicle's id is a conflict, `vehicle_claims`); returns the messages used."""
         used = []
         vid = self.cfg.vehicle_id
         for m in self.codec.parse(data):
-            if m.get_srcSystem() != vid or m.get_srcComponent() != 1:
+            if m.get_srcSystem() != vid:
+                continue
+            if m.get_srcComponent() != 1:  # our id, not the autopilot: from elsewhere, someone else uses it
+                owner = self.vehicle_claims.owner(vid)
+                if owner is not None and addr is not None and addr != owner:
+                    self.vehicle_claims.report(vid, f"a system at {addr_text(addr)} (component "
+                                               f"{m.get_srcComponent()}) uses system id {vid}, this companion's "
+                                               f"(the vehicle is at {addr_text(owner)})", addr)
+                continue
+            if not self.vehicle_claims.observe(vid, addr, now_wall):
                 continue
             used.append(m)
             mid = m.get_msgId()
@@ -208,10 +224,13 @@ class Companion:
                 self._on_ack(m)
         return used
 
-    def on_peer_datagram(self, data: bytes) -> int:
-        """Distances from peers; returns how many were accepted as newest values."""
+    def on_peer_datagram(self, data: bytes, addr: object = None, now_wall: float = 0.0) -> int:
+        """Distances (and heartbeats, counted and otherwise ignored) from peers at `addr` (if the shell knows it:
+        duplicate ids are conflicts, `peer_link.claims`); returns how many were accepted as newest values."""
         n = 0
         for m in self.codec.parse(data):
+            if not self.peer_link.admit(m, addr, now_wall):
+                continue
             d = decode_distance(m)
             if d is None:
                 self.peers.dropped["not_a_distance"] += 1
@@ -228,6 +247,8 @@ class Companion:
             self.rho_m = self.rho_filter.rho_m
         frame = encode_distance(self.codec, t.stamp_ms, self.rho_m)
         self._out.append(("peers", frame))
+        if self.peer_link.heartbeat_due(t.stamp_ms, now_wall):  # after the distance: a datagram's first frame
+            self._out.append(("peers", self._peer_heartbeat()))  # stays its stamp (mission.impair's hub clock)
         self._out.append(("monitor", frame))
         if not self._pending_tick:  # the bounded peer wait runs from the first tick still unserved
             self._tick_wait_since = now_wall
@@ -325,9 +346,10 @@ class Companion:
             self._cmd = None
         if now_wall >= self._next_heartbeat_wall:
             self._next_heartbeat_wall = now_wall + 1.0
-            hb = self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0,
-                                                 self.session_id, MAV.MAV_STATE_ACTIVE, 3)
-            self._vehicle_out.append(hb)
+            self._vehicle_out.append(self._heartbeat_msg())
+        if self.peer_link.heartbeat_due_wall(now_wall):  # no vehicle time runs: the wall clock keeps it alive
+            self._out.append(("peers", self._peer_heartbeat()))
+        self._log_conflicts()
         if self._pending_tick and self._tick_ready(now_wall):
             self._pending_tick = False
             self._control_tick()
@@ -342,9 +364,35 @@ class Companion:
         self._out = []
         return out
 
+    def _log_conflicts(self) -> None:
+        """One event per new duplicate-id conflict (after the start they are logged and counted, not fatal)."""
+        lines = self.vehicle_claims.conflicts + self.peer_link.claims.conflicts
+        for line in lines[self._conflicts_logged:]:
+            self.events.append((self.tel.stamp_ms / 1000.0, f"duplicate system id: {line}"))
+        self._conflicts_logged = len(lines)
+
+    def _heartbeat_msg(self) -> MAVLinkMessage:
+        """Our HEARTBEAT: an onboard controller, no autopilot; custom_mode = the session nonce."""
+        return self.codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0,
+                                               self.session_id, MAV.MAV_STATE_ACTIVE, 3)
+
+    def _peer_heartbeat(self) -> bytes:
+        """The HEARTBEAT every peer (and a ground station watching the peer link) sees, signed with a key."""
+        return self.codec.pack(self._heartbeat_msg())
+
+    @property
+    def refusal(self) -> str | None:
+        """The first duplicate-id conflict on either link, while the flight has not started yet (the shell then
+        refuses to start: exit 2); None once flying (conflicts are then logged and counted, the owner kept)."""
+        if self._ever_started:
+            return None
+        lines = self.vehicle_claims.conflicts + self.peer_link.claims.conflicts
+        return lines[0] if lines else None
+
     def next_wake(self, now_wall: float) -> float:
         """Wall time of the next thing `poll` wants to do (for the shell's select timeout)."""
-        t = min(self._next_heartbeat_wall, self._cmd_next_wall if self._cmd else math.inf)
+        t = min(self._next_heartbeat_wall, self._cmd_next_wall if self._cmd else math.inf,
+                self.peer_link.next_wall_heartbeat(now_wall))
         if self.phase == Phase.STREAMING:
             t = min(t, self.dialect.next_wake())
         if self._pending_tick and self._tick_wait_since is not None:
@@ -411,14 +459,24 @@ class Companion:
         timeout_s = self.peers.timeout_ms / 1000.0
         for i in sorted(self._peers_heard - heard):
             self.events.append((now_ms / 1000.0, f"peer {i} lost (no distance for {timeout_s:g} s)"))
+            self._peer_event(PEER_LOST_NAME, i, now_ms)
         for i in sorted(heard - self._peers_heard):
             self.events.append((now_ms / 1000.0, f"peer {i} heard" if self.start_ms is None else f"peer {i} back"))
+            if self.start_ms is not None:
+                self._peer_event(PEER_BACK_NAME, i, now_ms)
         self._peers_heard = heard
+
+    def _peer_event(self, name: bytes, peer_id: int, now_ms: int) -> None:
+        """A peer lost/back to the monitor link (NAMED_VALUE_FLOAT, value = the peer's id, stamped in vehicle
+        time): the launcher's progress line and the metrics (mission/metrics.py) read it from there."""
+        msg = self.codec.mav.named_value_float_encode(now_ms & 0xFFFFFFFF, name, float(peer_id))
+        self._out.append(("monitor", self.codec.pack(msg)))
 
     def _start(self, now_ms: int) -> None:
         pos = self.tel.pos_m
         self.flight = flight.start((pos[0], pos[1]), self.cfg.goal_xy_m, self.cfg.heading_rad, now_ms,
                                    self._acq.observer)
+        self._ever_started = True
         self._to(Phase.FLYING)
 
     def _fly(self, now_ms: int) -> AttitudeThrust:

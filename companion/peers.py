@@ -17,6 +17,10 @@ with a far-future stamp cannot make every genuine value "not newer" afterwards; 
 window. Distances above `max_rho_m` (10 km) are implausible and rejected. Every rejection is counted by reason.
 The legitimate lead of a peer is one control tick (lockstep: it may publish tick k before we read our own
 tick k) plus link jitter, far inside 0.5 s.
+
+Manners (`PeerLink`): every companion also sends its HEARTBEAT on the peer link, at 1 Hz of vehicle time, so
+a log reader or a ground station sees every peer; and every frame's sender id is checked against the address
+that holds it (companion.link.claims): two peers with one id, or a peer with our own id, is a conflict.
 """
 
 from __future__ import annotations
@@ -25,9 +29,67 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
+from .link.claims import SystemClaims
 from .link.codec import MAV, Codec, MAVLinkMessage
 
 RHO_NAME = "rho"
+PEER_HEARTBEAT_PERIOD_MS = 1000
+WALL_HEARTBEAT_AFTER_S = 2.0  # no vehicle-time heartbeat for this long (no telemetry): the wall clock sends it
+PEER_LIVE_S = 3.0  # an address silent this long (wall) no longer holds its system id (MAVSDK's link timeout)
+
+
+class PeerLink:
+    """The peer link's manners: our HEARTBEAT at 1 Hz, and who speaks for which system id.
+
+    The heartbeat is scheduled in vehicle time (the first telemetry tick at or after each whole second), so a
+    lockstep run sends it at the same ticks every time, however slowly it runs; only while no vehicle time runs
+    (no telemetry tick for `WALL_HEARTBEAT_AFTER_S`: connecting, link lost) does the wall clock send it, so a
+    ground station watching the peer link still sees every companion. Received heartbeats are counted per peer
+    and otherwise ignored: distances alone drive the control law, and a peer's liveness is its distance's age
+    (PeerTable).
+    """
+
+    def __init__(self, vehicle_id: int) -> None:
+        self.next_hb_ms = 0
+        self.last_hb_wall = -math.inf  # wall time of our last peer heartbeat
+        self.last_tick_wall = -math.inf  # wall time of the last telemetry tick (vehicle time ran then)
+        self.heartbeats: Counter[int] = Counter()  # heartbeats received, per peer system id
+        self.claims = SystemClaims(f"peer link of companion {vehicle_id}", PEER_LIVE_S, own_id=vehicle_id,
+                                   own_what=f"companion {vehicle_id}")
+
+    def heartbeat_due(self, stamp_ms: int, now_wall: float) -> bool:
+        """At a telemetry tick stamped `stamp_ms`: True when our peer heartbeat is due (vehicle time)."""
+        self.last_tick_wall = now_wall
+        if stamp_ms + PEER_HEARTBEAT_PERIOD_MS < self.next_hb_ms:
+            self.next_hb_ms = 0  # vehicle time went back (the vehicle restarted): schedule afresh
+        if stamp_ms < self.next_hb_ms:
+            return False
+        self.next_hb_ms = (stamp_ms // PEER_HEARTBEAT_PERIOD_MS + 1) * PEER_HEARTBEAT_PERIOD_MS
+        self.last_hb_wall = now_wall
+        return True
+
+    def heartbeat_due_wall(self, now_wall: float) -> bool:
+        """True when neither a heartbeat nor a telemetry tick happened for `WALL_HEARTBEAT_AFTER_S` (no vehicle
+        time runs; a slow lockstep run still ticks, so it never gets here): send one now, then 1 Hz."""
+        if now_wall < self.next_wall_heartbeat(now_wall):
+            return False
+        self.last_hb_wall = now_wall - (WALL_HEARTBEAT_AFTER_S - 1.0)
+        return True
+
+    def next_wall_heartbeat(self, now_wall: float) -> float:
+        """When `heartbeat_due_wall` would next fire."""
+        return max(self.last_hb_wall, self.last_tick_wall) + WALL_HEARTBEAT_AFTER_S
+
+    def admit(self, msg: MAVLinkMessage, addr: object, now_wall: float) -> bool:
+        """False for a frame the distance table must not see: a heartbeat (counted), or a frame from an address
+        refused for its system id (a duplicate id)."""
+        sid = msg.get_srcSystem()
+        if not self.claims.observe(sid, addr, now_wall, what="a peer"):
+            return False
+        if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+            self.heartbeats[sid] += 1
+            return False
+        return True
 
 
 @dataclass

@@ -100,10 +100,12 @@ class Batch:
     def _on_monitor(self, i: int, frame: bytes) -> None:
         """K_r as the stack's monitor log records it: the "kr" frames only (not "rho"), with their own stamp."""
         nvf = named_value_float(frame)
+        tr = self.traces[self.m.vehicles[i].id]
         if nvf is not None and nvf[0] == "kr":
-            tr = self.traces[self.m.vehicles[i].id]
             tr.kr_t_s.append(nvf[1] / 1000.0)
             tr.kr.append(nvf[2])
+        elif nvf is not None:
+            mx.note_peer_event(tr, nvf[0], nvf[1], nvf[2])
 
     def _route(self, i: int, out: list[tuple[str, bytes]]) -> bool:
         """Send what companion i's core returned over the in-memory links; True if there was anything."""

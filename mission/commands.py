@@ -134,6 +134,9 @@ def cmd_companion(args: argparse.Namespace) -> int:
         tmp.write_text(json.dumps(app.ports()))
         tmp.replace(args.ports_file)
     app.run()
+    if app.refused:
+        print(f"error: {app.refused}", file=sys.stderr, flush=True)
+        return 2
     print(app.summary(), file=sys.stderr, flush=True)
     return 0
 

@@ -66,6 +66,7 @@ class Progress:
     rho: dict[int, tuple[int, float]] = field(default_factory=dict)  # id -> (stamp ms, distance m)
     kr: dict[int, float] = field(default_factory=dict)
     sim_ms: int = 0
+    peer_events: dict[int, mx.Trace] = field(default_factory=dict)  # observer -> its peer lost/back events
 
     def line(self, start_s: float) -> str:
         """One progress line: mission time, each distance and gain."""
@@ -74,6 +75,11 @@ class Progress:
         for vid in sorted(self.rho):
             k = self.kr.get(vid)
             cells.append(f"rho{vid}={self.rho[vid][1]:6.2f}" + (f" K{vid}={k:.3f}" if k is not None else ""))
+        latest: dict[int, dict] = {}  # each peer's latest silence, as its first observer saw it
+        for e in mx.peers_lost(self.peer_events, start_s):
+            if e["peer"] not in latest or e["lost_s"] > latest[e["peer"]]["lost_s"]:
+                latest[e["peer"]] = e
+        cells += [mx.peer_silence_text(e) for _, e in sorted(latest.items())]
         return f"t={t_s:7.2f}s  " + "  ".join(cells)
 
     def on_monitor(self, msg: Any) -> None:
@@ -89,6 +95,8 @@ class Progress:
             self.sim_ms = max(self.sim_ms, msg.time_boot_ms)
         elif name == "kr":
             self.kr[sid] = float(msg.value)
+        else:
+            mx.note_peer_event(self.peer_events.setdefault(sid, mx.Trace()), name, msg.time_boot_ms, msg.value)
 
 
 class RunError(RuntimeError):

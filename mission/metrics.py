@@ -11,7 +11,9 @@ metrics.json (a documented interface, see README):
   protocol, law, clock, mission, uavs, start_s, radii_m, arrival_s {radius: {id: s | null}},
   spread_s {radius: s | null}, mean_arrival_s {radius: s | null}, final_altitude_m {id: m},
   sim_time_s, wall_time_s, arrived_all, failures [text], skipped_bytes,
-  lockstep_timeouts {simulator: n, peer_wait: n} (bounded lockstep waits that fired; 0 in a reproducible run).
+  lockstep_timeouts {simulator: n, peer_wait: n} (bounded lockstep waits that fired; 0 in a reproducible run),
+  peers_lost [{peer, by, lost_s, back_s | null}] (a companion `by` saw peer `peer`'s distance go stale, s after
+  the start; from the monitor logs' "peer_lost"/"peer_back" NAMED_VALUE_FLOATs).
 """
 
 from __future__ import annotations
@@ -50,6 +52,40 @@ class Trace:
     at_limit: list[bool] = field(default_factory=list)  # commanded roll or pitch at the tilt clip
     simulator_timeouts: int = 0  # lockstep barrier stepped without this vehicle's setpoint
     peer_wait_timeouts: int = 0  # this companion's bounded wait for its peers' distances expired
+    peer_events: list[tuple[float, str, int]] = field(default_factory=list)  # (vehicle s, "lost"|"back", peer id)
+
+
+PEER_EVENTS = {"peer_lost": "lost", "peer_back": "back"}  # the monitor link's names (companion.autopilot)
+
+
+def note_peer_event(trace: Trace, name: str, stamp_ms: int, value: float) -> bool:
+    """Record a companion's peer lost/back event (a monitor NAMED_VALUE_FLOAT); False if `name` is not one."""
+    kind = PEER_EVENTS.get(name)
+    if kind is None:
+        return False
+    trace.peer_events.append((stamp_ms / 1000.0, kind, int(value)))
+    return True
+
+
+def peers_lost(traces: dict[int, Trace], start_s: float) -> list[dict]:
+    """Every silence of a peer as its observers saw it: lost at, back at (null: never back), s after the start."""
+    out: list[dict] = []
+    for by, tr in sorted(traces.items()):
+        open_at: dict[int, dict] = {}
+        for t_s, kind, peer in tr.peer_events:
+            if kind == "lost" and peer not in open_at:
+                open_at[peer] = {"peer": peer, "by": by, "lost_s": round(t_s - start_s, 3), "back_s": None}
+                out.append(open_at[peer])
+            elif kind == "back" and peer in open_at:
+                open_at.pop(peer)["back_s"] = round(t_s - start_s, 3)
+    return sorted(out, key=lambda e: (e["lost_s"], e["peer"], e["by"]))
+
+
+def peer_silence_text(e: dict) -> str:
+    """"peer 2 lost at 8.1 s, back at 9.3 s (seen by 1)": one entry of `peers_lost`, as the table and the
+    progress line say it."""
+    back = "never back" if e["back_s"] is None else f"back at {e['back_s']:.1f} s"
+    return f"peer {e['peer']} lost at {e['lost_s']:.1f} s, {back} (seen by {e['by']})"
 
 
 def radius_key(r: float) -> str:
@@ -121,10 +157,13 @@ def add_gains(records: Records, system_id: int, trace: Trace) -> None:
             if m.get_msgId() == MAV.MAVLINK_MSG_ID_STATUSTEXT and m.get_srcSystem() == system_id:
                 trace.peer_wait_timeouts += PEER_WAIT_TIMEOUT_TEXT in _text(m)
                 continue
-            if (m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == system_id
-                    and _name(m) == "kr"):
-                trace.kr_t_s.append(m.time_boot_ms / 1000.0)
-                trace.kr.append(float(m.value))
+            if m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == system_id:
+                name = _name(m)
+                if name == "kr":
+                    trace.kr_t_s.append(m.time_boot_ms / 1000.0)
+                    trace.kr.append(float(m.value))
+                else:
+                    note_peer_event(trace, name, m.time_boot_ms, m.value)
 
 
 def _text(m: Any) -> str:
@@ -183,6 +222,7 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
         "lockstep_timeouts": {"simulator": sum(tr.simulator_timeouts for tr in traces.values()),
                               "peer_wait": sum(tr.peer_wait_timeouts for tr in traces.values())},
         "min_separation": min_separation(traces, start_s),
+        "peers_lost": peers_lost(traces, start_s),
     }
 
 
@@ -247,6 +287,7 @@ def table(metrics: dict) -> str:
     if sep:
         a, b = sep["uavs"]
         lines.append(f"min separation {sep['m']:.3f} m (UAVs {a} and {b}, t={sep['t_s']:.2f} s)")
+    lines += [peer_silence_text(e) for e in metrics.get("peers_lost", [])]
     if metrics.get("wall_time_s") is not None:
         lines.append(f"sim {metrics['sim_time_s']:.1f} s in {metrics['wall_time_s']:.1f} s wall")
     for f in metrics.get("failures", []):

@@ -9,6 +9,7 @@ from .ardupilot import ArduParams
 from .attitude import AttitudeGains
 from .drag import Drag
 from .dynamics import Airframe
+from .identity import Identity
 from .sensors import SensorSpec
 from .weather import WindSpec
 
@@ -42,6 +43,7 @@ class VehicleConfig:
     weather_from_s: float = 0.0  # wind and sensor errors begin at this simulation time (a mission: its start)
     autopilot: str = "px4"  # the personality: "px4" (simlink/commander.py) or "ardupilot" (simlink/ardupilot.py)
     ardupilot: ArduParams = field(default_factory=ArduParams)  # its parameters (the ArduCopter personality only)
+    identity: Identity | None = None  # what AUTOPILOT_VERSION / PROTOCOL_VERSION say; None: the personality's
 
     @property
     def weather(self) -> bool:

@@ -70,6 +70,7 @@ class SitlServer:
         self.signing = SigningClocks([(v.codec.signer, Path(v.cfg.signing_stamp_file)) for v in world.vehicles
                                       if v.codec.signer and v.cfg.signing_stamp_file])
         self.send_errors = 0
+        self.refused: str | None = None  # a duplicate system id before any vehicle armed: the error line
 
     def describe(self) -> dict:
         """Bound ports and targets, e.g. for a launcher that used ephemeral ports."""
@@ -104,7 +105,14 @@ class SitlServer:
             _log_frames(self.logs[i], data)
 
     def _receive(self, i: int, data: bytes, addr: Any, now: float) -> None:
+        claims = self.world.vehicles[i].claims
+        known = len(claims.conflicts)
         msgs = self.world.on_datagram(i, data, addr, now)
+        for line in claims.conflicts[known:]:  # two senders with one system id (simlink.identity)
+            if not any(v.ever_armed for v in self.world.vehicles):
+                self.refused = self.refused or line  # before the flight: refuse to go on (exit 2)
+                self.loop.stop()
+            print(f"simulator: {line}", file=sys.stderr, flush=True)
         if msgs:
             peers = self.peers[i]
             if addr not in peers and len(peers) >= 16:
@@ -162,6 +170,9 @@ def serve_forever(server: SitlServer, ports_file: Path | None = None) -> int:
         tgt = ", ".join(f"{h}:{p}" for h, p in v["targets"]) or "(replies only)"
         print(f"vehicle sysid {v['system_id']}: udp 127.0.0.1:{v['port']} -> {tgt}", flush=True)
     server.run()
+    if server.refused:
+        print(f"error: {server.refused}", file=sys.stderr, flush=True)
+        return 2
     for v in server.world.vehicles:
         dropped = dict(v.dropped) | {f"link:{k}": n for k, n in v.codec.dropped.items() if n}
         print(f"vehicle sysid {v.cfg.system_id}: {v.mode_name}, {'armed' if v.armed else 'disarmed'}; "

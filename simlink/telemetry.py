@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 from companion.frames import quat_from_euler
 from companion.link.codec import MAV, Codec, MAVLinkMessage
 
-from . import px4, wire
+from . import identity, wire
 from .dynamics import State, euler_rad, euler_rates_radps, position_m, velocity_mps
 from .sensors import Sensors
 
@@ -51,7 +51,6 @@ HEARTBEAT_INTERVAL_US = 1_000_000  # what GET_MESSAGE_INTERVAL reports for the w
 SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20  # gyro, accel, mag, baro, GPS
 PREARM_CHECK = 0x10000000
 EARTH_RADIUS_M = 6378137.0
-UID_BASE = 0x5253494D00000000  # "RSIM"; + system id: unique per instance
 
 
 class Ned(NamedTuple):
@@ -169,16 +168,13 @@ def _sys_status(v: VehicleCore, k: Ned) -> Fields:
 
 
 def _home_position(v: VehicleCore, k: Ned) -> Fields:
-    """HOME_POSITION: lat, lon [degE7], alt [mm], local x, y, z, q, approach x, y, z, time_usec."""
-    c = v.cfg
-    return (int(round(c.home_lat_deg * 1e7)), int(round(c.home_lon_deg * 1e7)), int(round(c.home_alt_m * 1000)),
-            0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, int(v.time_s * 1e6))
+    """HOME_POSITION: simlink.identity (home is set at arming, as PX4)."""
+    return identity.home_position_fields(v)
 
 
 def _autopilot_version(v: VehicleCore, k: Ned) -> Fields:
-    """AUTOPILOT_VERSION: capabilities, uid, versions, vendor and product ids, custom versions, uid2 (none)."""
-    return (px4.CAPABILITIES, UID_BASE + v.cfg.system_id, v.commander.flight_sw_version, 0, 0, 0, px4.VENDOR_ID,
-            px4.PRODUCT_ID, *bytes(8), *bytes(8), *bytes(8), *bytes(18))
+    """AUTOPILOT_VERSION: simlink.identity (the vehicle's Identity: capabilities, versions, unique uid)."""
+    return identity.autopilot_version_fields(v)
 
 
 ATTITUDE = Message(MAV.MAVLink_attitude_message, _attitude, SAMPLE)

@@ -20,7 +20,7 @@ from companion.link.codec import MAV, Codec, MAVLinkMessage
 from companion.link.signing import UtcClock
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
 
-from . import params
+from . import identity, params
 from .ardupilot import ArduCopter
 from .commander import Commander, Transition
 from .config import VehicleConfig
@@ -66,6 +66,10 @@ class VehicleCore:
         self.telemetry = Telemetry(self.codec, round(1e6 / cfg.telemetry_rate_hz), cfg.home_lat_deg, sensors,
                                    cfg.weather_from_s)
         self.setpoint = Setpoint(psi_rad=cfg.spawn_yaw_rad)
+        self.home = identity.Home.at_spawn(cfg.spawn_pos_nwu_m)
+        self.identity = cfg.identity or identity.default_for(self.commander)  # AUTOPILOT_VERSION's values
+        self.claims = identity.link_claims(cfg.system_id)  # which address speaks for which system id
+        self.ever_armed = False
         self.last_setpoint_s = -math.inf
         self.setpoint_since_step = False
         self.dropped: Counter[str] = Counter()
@@ -81,6 +85,8 @@ class VehicleCore:
         if not msgs and self.codec.dropped.total() == codec_drops:
             self.dropped["no_frame"] += 1  # e.g. an empty datagram: nothing the codec could even count
         for msg in msgs:
+            if not identity.claim(self, msg, addr, now_s):
+                continue  # a second address using an established system id (simlink.identity)
             if self._handle(msg, addr, now_s):
                 handled.append(msg)
         return handled
@@ -156,9 +162,14 @@ class VehicleCore:
         tel = self.telemetry
         if command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
             return tel.set_interval(p[0], p[1])
-        if command in (MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            wanted = p[0] if command == MAV.MAV_CMD_REQUEST_MESSAGE else MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-            reply = tel.request(wanted, self)
+        asked = identity.request(self, command, p[0])  # who we are: AUTOPILOT_VERSION, HOME, PROTOCOL_VERSION
+        if asked is not None:
+            result, frame = asked
+            if frame is not None:
+                self._outbox.append((frame, addr))  # the message first, then the ACK (as PX4)
+            return result
+        if command == MAV.MAV_CMD_REQUEST_MESSAGE:
+            reply = tel.request(p[0], self)
             if isinstance(reply, int):
                 return reply
             self._outbox.append((reply, addr))
@@ -200,6 +211,8 @@ class VehicleCore:
         for t in transitions:
             if t.armed:
                 self.plant.release(t.t_s)
+                self._outbox.append((identity.set_home_here(self), None))  # PX4 sets and announces home
+                self.ever_armed = True
             if t.armed or t.hold:
                 self.holdland.capture(self.plant.state)
             self._event(t.t_s, t.text)

@@ -88,6 +88,13 @@ def test_killed_companion_vehicle_fails_safe_and_the_other_arrives(tmp_path):
     assert at["mode LAND"] - at["mode HOLD"] == FAILSAFE_HOLD_MS  # 2 s of HOLD, on the same step grid
     assert at["disarmed"] > at["mode LAND"]  # landed (from 1.5 m at 0.7 m/s), then disarmed
     assert "FAILURE: companion_v2 exited early with code -9" in proc.stdout
+    # companion 1 reports peer 2 lost, never back: companion 2's last distance was stamped with its last
+    # setpoint's tick or the next one (published before that tick's setpoint); it goes stale at the first tick
+    # more than peer_timeout_s (1 s) after it, i.e. 1020 ms later; start_s = 2 s
+    (lost,) = m["peers_lost"]
+    assert (lost["peer"], lost["by"], lost["back_s"]) == (2, 1, None)
+    assert round((lost["lost_s"] + 2.0) * 1000) in (last_sp + 1020, last_sp + 1040), (lost, last_sp)
+    assert f"peer 2 lost at {lost['lost_s']:.1f} s, never back (seen by 1)" in proc.stdout
     records, skipped = read_tlog(tmp_path / "k" / "companion_v2_vehicle.tlog")  # what it recorded survived
     assert records and skipped == 0
     assert _gone(json.loads((tmp_path / "k" / "pids.json").read_text()))

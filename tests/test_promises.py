@@ -358,8 +358,8 @@ def impaired_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _peer_receptions(run: Path, vid: int) -> tuple[list[tuple[int, int, bytes]], int]:
     """What companion `vid` received on its peer link, in arrival order: (stamp_ms of the value, its own vehicle
-    time when it arrived, the frame), from its peer and vehicle tlogs (one process, one wall clock); and how many
-    distances it sent."""
+    time when it arrived, the frame) of every distance, from its peer and vehicle tlogs (one process, one wall
+    clock); and how many datagrams it sent (a distance each, the odd heartbeat-only one before its telemetry)."""
     codec = Codec(255, 0)
     clock: list[tuple[int, int]] = []  # (wall us, vehicle ms) of each telemetry sample it read
     for us, f in read_tlog(run / f"companion_v{vid}_vehicle.tlog")[0]:
@@ -367,9 +367,16 @@ def _peer_receptions(run: Path, vid: int) -> tuple[list[tuple[int, int, bytes]],
             if msg.get_type() == "LOCAL_POSITION_NED" and msg.get_srcComponent() == 1:
                 clock.append((us, msg.time_boot_ms))
     got, sent, k = [], 0, 0
+    after_own_distance = False  # the previous record was a distance we sent (a datagram's first frame)
     for us, f in read_tlog(run / f"companion_v{vid}_peers.tlog")[0]:
         for msg in codec.parse(f):
-            if msg.get_srcSystem() == vid:
+            own = msg.get_srcSystem() == vid
+            if msg.get_type() == "HEARTBEAT":  # the 1 Hz heartbeats: no value, no stamp; ours ride behind a
+                sent += own and not after_own_distance  # distance, or alone before the first telemetry
+                after_own_distance = False
+                continue
+            after_own_distance = own
+            if own:
                 sent += 1
                 continue
             while k + 1 < len(clock) and clock[k + 1][0] <= us:

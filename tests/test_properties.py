@@ -251,8 +251,9 @@ def test_companion_peer_table_holds_exactly_the_newest_valid_distances(scenario)
         assert got == newest
         taken += got
     assert {i: (v.stamp_ms, v.rho_m) for i, v in c.peers.values.items()} == expect
-    # every message that reached the table and was not taken is counted under a reason
-    assert taken + sum(c.peers.dropped.values()) == offered
+    # every message that reached the table and was not taken is counted under a reason; heartbeats (accepted
+    # from anyone, ignored for control) are counted apart
+    assert taken + sum(c.peers.dropped.values()) + sum(c.peer_link.heartbeats.values()) == offered
 
 
 @SETTINGS

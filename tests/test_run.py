@@ -210,7 +210,8 @@ def test_random_mission_geometry_and_completion(stack: Callable[[str], tuple[Pat
 
 def test_peer_link_carries_only_distances(paper_runs: tuple[Path, str]) -> None:
     """Every frame on the peer link (both directions, both companions) is a 'rho' NAMED_VALUE_FLOAT whose value
-    is the sender's own horizontal distance at that stamp: no position, velocity or other state crosses it.
+    is the sender's own horizontal distance at that stamp, or the sender's HEARTBEAT (an onboard controller, no
+    state: 1 Hz of vehicle time): no position, velocity or other state crosses it.
 
     Measured: all 6307 frames carry exactly float32(rho) of the simulator's LOCAL_POSITION_NED at their stamp, and
     every flight tick's distance is there in both directions."""
@@ -228,10 +229,16 @@ def test_peer_link_carries_only_distances(paper_runs: tuple[Path, str]) -> None:
         records, skipped = read_tlog(d / f"companion_v{vid}_peers.tlog")
         assert skipped == 0 and records
         stamps: dict[int, set[int]] = {1: set(), 2: set()}
+        heartbeats = {1: 0, 2: 0}
         for _, frame in records:
             msgs = codec.parse(frame)
             assert len(msgs) == 1
             msg = msgs[0]
+            if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+                assert (msg.type, msg.autopilot, msg.base_mode, msg.get_srcComponent()) == (
+                    MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, MAV.MAV_COMP_ID_ONBOARD_COMPUTER)
+                heartbeats[msg.get_srcSystem()] += 1
+                continue
             assert msg.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
             assert mx._name(msg) == "rho"
             sender = msg.get_srcSystem()
@@ -245,6 +252,11 @@ def test_peer_link_carries_only_distances(paper_runs: tuple[Path, str]) -> None:
         end_ms = max(truth[vid]) - 100
         flight = {t for t in truth[vid] if start_ms <= t <= end_ms}
         assert flight <= stamps[1] and flight <= stamps[2], (vid, len(flight - stamps[1]), len(flight - stamps[2]))
+        # one heartbeat per whole second of vehicle time each sender's distances covered (0 s included), plus
+        # at most a few on the wall clock before its first telemetry
+        for sender in (1, 2):
+            seconds = max(stamps[sender]) // 1000 + 1
+            assert seconds <= heartbeats[sender] <= seconds + 3, (vid, sender, heartbeats, seconds)
 
 
 def _wait_for_pids(path: Path, count: int, deadline_s: float) -> dict[str, int]:
