@@ -1,11 +1,88 @@
-"""The fleet engine."""
+"""The fleet engine: many missions stepped together as numpy arrays, for studies (`fly_fleet(jobs)`).
+
+The vehicle axis is every vehicle of every mission: the plant (simlink/dynamics.py's RK4 at the physics rate,
+simlink/attitude.py's inner loop), the weather (simlink/weather.py's steady wind, gusts and Dryden turbulence,
+drag.py, sensors.py), the companion's translational loop with its disturbance observer
+(companion/translation.py), the distance filter (companion/filters.py), the unicycle and both laws with logn's
+dK_r/dt (companion/rendezvous.py, companion/flight.py), and no protocol. No MAVLink: the distances a companion
+would send its peers are exchanged in memory with batch's lockstep timing (engine.py says which tick's).
+Modules: `plant` (physics), `laws` (unicycle, gains), `control` (translational loop, observer, filter),
+`weather` (wind and sensors), `setup` (the configs, from mission/build.py and mission/simbuild.py),
+`engine` (the loop, traces, metrics).
+
+Design choice: two implementations, pinned together by tests. The issue prefers one implementation of each law
+and controller over an array namespace (SciPy's array-API `xp`), so flight code and fleet cannot drift. Measured
+(`python bench/fleet.py`, the "xp" table, side by side in one run): the companion's per-tick scalar code on
+plain floats against the same code written over arrays and called with one vehicle, as the flight path would
+call it: the array version costs many times more per tick (numpy's per-call overhead on 1-element arrays
+dwarfs the arithmetic; the companion's whole tick is a few tens of microseconds of `math`). That would slow
+every flight, batch and full stack alike, so the flight code stays on floats and the fleet has its own array
+code, written in the scalar code's order of operations. What keeps them together: tests/test_fleet_laws.py
+pins every array function to its scalar original on random inputs, and tests/test_fleet.py flies the same
+missions in fleet and batch (arrival within 1 ms, positions within 1 cm; measured: about 1e-7 s and 1e-8 m,
+the float32 rounding of the MAVLink fields batch has and the fleet has not).
+"""
 
 from __future__ import annotations
 
-from ..spec import Mission
+from collections.abc import Sequence
+from typing import Protocol
+
+from .. import metrics as mx
+from ..spec import Mission, MissionError
 from .engine import Fleet
-from .setup import build
+from .setup import build, check
+
+CHUNK_VEHICLES = 1024  # vehicles per fleet: past ~500 numpy's per-call cost is amortised; bounds the trace memory
 
 
-def fly_missions(missions: list[Mission], protocols: list[bool]) -> list[dict]:
-    return Fleet(build(missions, protocols)).run()
+class Job(Protocol):
+    """What `fly_fleet` needs of a job (mission/sweep.py's SweepJob has it)."""
+
+    protocol: bool
+
+    def build(self) -> Mission: ...
+
+
+def fly_missions(missions: Sequence[Mission], protocols: Sequence[bool]) -> list[dict]:
+    """Fly missions as one fleet (same [rates] and start_s); one metrics dict per mission, in order."""
+    return Fleet(build(list(missions), list(protocols))).run()
+
+
+def error_row(m: Mission | None, protocol: bool, text: str) -> dict:
+    """The metrics of a job that could not fly (batch's keys, nothing arrived, the reason in failures)."""
+    return mx.compute({}, start_s=m.start_s if m else 0.0, radii_m=m.radii_m if m else (0.1,), protocol=protocol,
+                      law=m.law if m else "", clock="fleet", mission=m.name if m else "", wall_time_s=0.0,
+                      failures=[text])
+
+
+def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list[dict]:
+    """One metrics row per job (the keys of batch's metrics.json, clock "fleet"), in job order.
+
+    Jobs are flown in fleets of up to `chunk_vehicles` vehicles, grouped by clock ([rates], start_s); a job whose
+    mission cannot be built or flown by the fleet gets a row with its error in `failures`. `wall_time_s` of a
+    row is its fleet's wall time divided by the fleet's missions (what one mission cost)."""
+    rows: list[dict | None] = [None] * len(jobs)
+    groups: dict[tuple, list[tuple[int, Mission, bool]]] = {}
+    for i, job in enumerate(jobs):
+        m = None
+        try:
+            m = job.build()
+            check(m)
+        except (MissionError, ValueError, OSError) as exc:
+            rows[i] = error_row(m, job.protocol, f"{type(exc).__name__}: {exc}")
+            continue
+        groups.setdefault((m.rates, m.start_s), []).append((i, m, job.protocol))
+    for members in groups.values():
+        chunk: list[tuple[int, Mission, bool]] = []
+        size = 0
+        for item in members + [None]:  # type: ignore[list-item]
+            if item is not None and (size + len(item[1].vehicles) <= chunk_vehicles or not chunk):
+                chunk.append(item)
+                size += len(item[1].vehicles)
+                continue
+            out = fly_missions([m for _, m, _ in chunk], [p for _, _, p in chunk])
+            for (i, _m, _p), row in zip(chunk, out):
+                rows[i] = row
+            chunk, size = ([item], len(item[1].vehicles)) if item is not None else ([], 0)
+    return [r for r in rows if r is not None]

@@ -64,7 +64,7 @@ class Fleet:
         self.arrived_ms = np.full(n, -1, dtype=np.int64)
         self.end_col = np.full(len(fs.missions), -1)
         self.failed = np.zeros(len(fs.missions), dtype=bool)
-        self._traces = np.zeros((5, n, 1024))  # x, y, z, tilt deg, at limit; one column per tick from the start
+        self._traces = np.zeros((1024, 5, n))  # per tick from the start: x, y, z, tilt deg, at limit
         self.at_limit = np.zeros(n, dtype=bool)
         self._hold_state()
 
@@ -139,13 +139,13 @@ class Fleet:
         return phi_d, th_d, psi_d, thrust
 
     def _record(self, col: int) -> None:
-        if col >= self._traces.shape[2]:
-            self._traces = np.concatenate((self._traces, np.zeros_like(self._traces)), axis=2)
+        if col >= self._traces.shape[0]:
+            self._traces = np.concatenate((self._traces, np.zeros_like(self._traces)), axis=0)
         s, rows = self.plant.s, self.orig
-        t = self._traces
-        t[0, rows, col], t[1, rows, col], t[2, rows, col] = s[X], s[Y], s[Z]
-        t[3, rows, col] = np.degrees(np.arccos(np.clip(np.cos(s[PHI]) * np.cos(s[TH]), -1.0, 1.0)))
-        t[4, rows, col] = self.at_limit
+        t = self._traces[col]
+        t[0:3, rows] = s[X:Z + 1]
+        t[3, rows] = np.degrees(np.arccos(np.clip(np.cos(s[PHI]) * np.cos(s[TH]), -1.0, 1.0)))
+        t[4, rows] = self.at_limit
 
     def _finish(self, k: int, col: int) -> np.ndarray | None:
         """Missions whose stop rule holds at tick k, or whose time limit is reached, end here; returns the
@@ -228,7 +228,7 @@ class Fleet:
             traces = {}
             gx, gy = m.goal_xy_m
             for j, v in enumerate(m.vehicles):
-                x, y, z, tilt, lim = (self._traces[r, first + j, :cols].tolist() for r in range(5))
+                x, y, z, tilt, lim = (self._traces[:cols, r, first + j].tolist() for r in range(5))
                 traces[v.id] = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)),
                                         rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
                                         tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim])
