@@ -28,7 +28,7 @@ from companion.arrival import TAIL_MS
 from .. import metrics as mx
 from . import laws as lw
 from .control import LogTrack, Observer, control, filter_rho, observe, thrust_axis
-from .plant import PHI, PSI, TH, VX, VZ, X, Y, Z, Plant, at_rest
+from .plant import PHI, PSI, TH, VX, VZ, Plant, X, Y, Z, at_rest
 from .setup import FleetSetup, heading, logn, plant_params, translation, unicycle
 from .weather import FleetAir, FleetSensors
 
@@ -199,7 +199,7 @@ class Fleet:
     def run(self) -> list[dict]:
         fs = self.fs
         wall0 = time.perf_counter()
-        k0 = math.ceil(round(fs.start_s * 1000) / (fs.period_s * 1000) - 1e-9)
+        k0 = self._k0 = math.ceil(round(fs.start_s * 1000) / (fs.period_s * 1000) - 1e-9)
         k, col = k0, 0
         physics_tick = k0 * fs.steps_per_tick
         while self.orig.size:
@@ -215,26 +215,30 @@ class Fleet:
             physics_tick = self.plant.fly(physics_tick, fs.steps_per_tick, thrust, phi_d, th_d, psi_d, self.air)
             k += 1
             col += 1
-        return self._metrics(k0, (time.perf_counter() - wall0) / len(fs.missions))
+        return self._metrics((time.perf_counter() - wall0) / len(fs.missions))
 
-    def _metrics(self, k0: int, wall_per_mission_s: float) -> list[dict]:
+    def traces(self, i: int) -> dict[int, mx.Trace]:
+        """Mission i's traces from the start to its end, as batch records them (true state, 50 Hz)."""
+        fs = self.fs
+        m = fs.missions[i]
+        first = int(np.sum(fs.sizes[:i]))
+        cols = int(self.end_col[i]) + 1
+        t_s = [round((self._k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)]
+        gx, gy = m.goal_xy_m
+        out = {}
+        for j, v in enumerate(m.vehicles):
+            x, y, z, tilt, lim = (self._traces[:cols, r, first + j].tolist() for r in range(5))
+            out[v.id] = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)),
+                                 rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
+                                 tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim])
+        return out
+
+    def _metrics(self, wall_per_mission_s: float) -> list[dict]:
         fs = self.fs
         out = []
-        first = 0
         for i, m in enumerate(fs.missions):
-            n = len(m.vehicles)
-            cols = self.end_col[i] + 1
-            t_s = [round((k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)]
-            traces = {}
-            gx, gy = m.goal_xy_m
-            for j, v in enumerate(m.vehicles):
-                x, y, z, tilt, lim = (self._traces[:cols, r, first + j].tolist() for r in range(5))
-                traces[v.id] = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)),
-                                        rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
-                                        tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim])
-            first += n
             failures = [f"time limit of {m.time_limit_s:g} s (simulated) reached"] if self.failed[i] else []
-            out.append(mx.compute(traces, start_s=m.start_s, radii_m=m.radii_m, protocol=fs.protocols[i],
+            out.append(mx.compute(self.traces(i), start_s=m.start_s, radii_m=m.radii_m, protocol=fs.protocols[i],
                                   law=m.law, clock="fleet", mission=m.name,
                                   altitudes_m={v.id: v.altitude_m for v in m.vehicles},
                                   wall_time_s=wall_per_mission_s, failures=failures))

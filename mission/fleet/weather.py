@@ -15,8 +15,20 @@ import math
 
 import numpy as np
 
-from simlink.weather import (FT_M, MAX_ALTITUDE_M, MIN_AIRSPEED_MPS, MIN_ALTITUDE_M, REUSE_REL, SQRT3, STREAM_SENSORS,
-                             STREAM_WIND, dryden_advance, steady_wind_ned_mps, turbulence_w20_mps, vehicle_rng)
+from simlink.weather import (
+    FT_M,
+    MAX_ALTITUDE_M,
+    MIN_AIRSPEED_MPS,
+    MIN_ALTITUDE_M,
+    REUSE_REL,
+    SQRT3,
+    STREAM_SENSORS,
+    STREAM_WIND,
+    dryden_advance,
+    steady_wind_ned_mps,
+    turbulence_w20_mps,
+    vehicle_rng,
+)
 
 from .plant import PHI, PSI, TH, VX, VY, VZ, X, Y, Z
 

@@ -1,0 +1,124 @@
+"""The fleet engine against batch: the same missions flown both ways give the same flights; and the fleet is
+deterministic (same inputs, same outputs; a mission's flight does not depend on its fleet mates).
+
+Tolerances. The issue's bounds are 1 ms in every arrival time and 1 cm in position. Both engines run the same
+closed loop in float64; batch also passes every value through MAVLink's float32 fields (telemetry, setpoint
+quaternion, distances), the fleet does not. That rounding (relative 6e-8, i.e. ~1.5e-6 m at 25 m, ~4e-9 m near
+the goal) is the whole expected difference: measured up to 2.2e-7 s in arrival and 5.2e-7 m in position in still
+air, 4.7e-7 s and 2.4e-6 m in the weather mission. So besides the issue's bounds the test holds them to
+SAME_LOOP_S / SAME_LOOP_M, 20x the measured gap:
+tight enough to catch a dropped term (logn without dK_r/dt moves the paper scenario's arrivals by 1.2 ms and an
+N = 5 mission's by 11 ms; a one-tick shift of the start moves them by ~20 ms).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from mission.batch import Batch
+from mission.fleet import fly_fleet
+from mission.fleet.engine import Fleet
+from mission.fleet.setup import build
+from mission.spec import Environment, GustSpec, MissionError, Sensors, load, random_mission
+from mission.sweep import SweepJob
+
+ISSUE_S, ISSUE_M = 1e-3, 1e-2
+SAME_LOOP_S, SAME_LOOP_M = 1e-5, 5e-5
+
+BASE = load(None)
+STILL = [(replace(BASE, law="paper"), True), (replace(BASE, law="logn"), True), (replace(BASE, law="paper"), False),
+         (replace(random_mission(BASE, 2, 11), law="paper"), True),
+         (replace(random_mission(BASE, 3, 12), law="logn"), True),
+         (replace(random_mission(BASE, 4, 13), law="logn"), True),
+         (replace(random_mission(BASE, 5, 14), law="paper"), False)]
+WINDY = Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", gusts=(GustSpec(5.0, 4.0, 2.0, 200.0),),
+                    seed=3)
+WEATHER = [(replace(BASE, law="logn", environment=WINDY, sensors=Sensors(preset="rtk")), True)]
+
+
+def _fly_both(cases: list) -> list[tuple[dict, dict, dict, dict]]:
+    """(batch metrics, fleet metrics, batch traces, fleet traces) per case; the fleet flies all cases at once."""
+    fleet = Fleet(build([m for m, _ in cases], [p for _, p in cases]))
+    rows = fleet.run()
+    out = []
+    for i, (m, protocol) in enumerate(cases):
+        b = Batch(m, protocol=protocol)
+        out.append((b.run(), rows[i], b.traces, fleet.traces(i)))
+    return out
+
+
+def _compare(b: dict, f: dict, bt: dict, ft: dict) -> tuple[float, float]:
+    """Worst arrival gap [s] and position gap [m]; everything else that must be equal, asserted."""
+    assert f.keys() == b.keys()
+    for key in ("uavs", "arrived_all", "failures", "sim_time_s", "start_s", "radii_m", "law", "protocol"):
+        assert f[key] == b[key], key
+    dt = 0.0
+    for r, per in b["arrival_s"].items():
+        for vid, t in per.items():
+            assert (t is None) == (f["arrival_s"][r][vid] is None), (r, vid)
+            if t is not None:
+                dt = max(dt, abs(t - f["arrival_s"][r][vid]))
+    dp = 0.0
+    for vid, tr in ft.items():
+        ref = {round(t * 1000): p for t, p in zip(bt[vid].t_s, bt[vid].pos_m)}
+        assert len(tr.t_s) > 1000
+        for t, p in zip(tr.t_s, tr.pos_m):
+            dp = max(dp, math.dist(p, ref[round(t * 1000)]))  # every fleet sample has batch's twin
+    return dt, dp
+
+
+@pytest.mark.parametrize("cases", [STILL, WEATHER], ids=["still", "weather"])
+def test_fleet_flies_the_missions_batch_flies(cases: list) -> None:
+    """Paper scenario (paper, logn, no protocol), random N = 2..5 missions, and a windy (6 m/s, light Dryden,
+    a gust) + noisy (rtk) mission: arrivals within 1 ms and positions within 1 cm of batch, sample for sample."""
+    for b, f, bt, ft in _fly_both(cases):
+        dt, dp = _compare(b, f, bt, ft)
+        assert dt <= ISSUE_S and dp <= ISSUE_M
+        assert dt <= SAME_LOOP_S and dp <= SAME_LOOP_M, (b["mission"], dt, dp)
+
+
+def test_fleet_is_deterministic_and_missions_do_not_interact() -> None:
+    """Same inputs, same outputs (bit for bit but the wall time); a mission flown alone or among others: the same."""
+    cases = [STILL[1], STILL[5], WEATHER[0]]
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
+    once = strip(Fleet(build([m for m, _ in cases], [p for _, p in cases])).run())
+    again = strip(Fleet(build([m for m, _ in cases], [p for _, p in cases])).run())
+    assert once == again
+    alone = strip(Fleet(build([STILL[5][0]], [True])).run())
+    assert alone == [once[1]]
+
+
+def test_fly_fleet_gives_one_batch_row_per_job_in_order() -> None:
+    """fly_fleet: a row per job in job order, batch's keys; chunks do not change a row; a job the fleet cannot fly
+    is a row with its error, the others fly."""
+    jobs = [SweepJob(name=f"s{s}", law=law, protocol=p, seed=s, mission=None, uavs=2, time_limit_s=40.0,
+                     timeout_s=60.0, out=None)
+            for s, law, p in ((1, "logn", True), (2, "paper", False), (3, "logn", True))]
+    rows = fly_fleet(jobs)
+    small = fly_fleet(jobs, chunk_vehicles=2)
+    assert [r["mission"] for r in rows] == ["random-n2-s1", "random-n2-s2", "random-n2-s3"]
+    assert [r["protocol"] for r in rows] == [True, False, True]
+    assert all(r["arrived_all"] for r in rows)
+    assert [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows] == \
+        [{k: v for k, v in r.items() if k != "wall_time_s"} for r in small]
+    batch = Batch(jobs[0].build(), protocol=True).run()
+    assert rows[0].keys() == batch.keys()
+
+    class Landing(SweepJob):
+        def build(self):  # noqa: ANN202
+            return replace(super().build(), land_after_s=1.0)
+
+    bad = Landing(**{**jobs[0].__dict__})
+    out = fly_fleet([bad, jobs[1]])
+    assert out[0]["arrived_all"] is False and "land_after_s" in out[0]["failures"][0]
+    assert out[1] == {**rows[1], "wall_time_s": out[1]["wall_time_s"]}
+
+
+def test_fleet_refuses_what_it_does_not_model() -> None:
+    with pytest.raises(MissionError, match="land_after_s"):
+        build([replace(BASE, land_after_s=2.0)], [True])
+    with pytest.raises(MissionError, match="start_s"):
+        build([replace(BASE, start_s=0.1)], [True])
