@@ -1,0 +1,182 @@
+"""Every array function of the fleet pinned to the scalar code it re-implements (the flight software and the
+simulator), on seeded random inputs that reach every branch (clips, guards, series).
+
+Tolerance: both sides do the same float64 operations in the same order; numpy's sin/cos/exp/log may differ
+from libm by 1 ulp (relative 1.1e-16), which the few operations after them grow by at most a few ulps of the
+largest intermediate value: TOL = 1e-12 relative to max(1, |value|) leaves ~1e4 of margin, while any formula
+difference (a sign, a dropped term, another order of the RK4 stages) is orders of magnitude larger.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion import filters
+from companion import rendezvous as rv
+from companion import translation as tr
+from mission.fleet import control as fc
+from mission.fleet import laws as lw
+from mission.fleet import weather as fw
+from mission.fleet.plant import Plant, PlantParams
+from simlink import weather as sw
+from simlink.attitude import AttitudeGains, fly_attitude
+from simlink.dynamics import Airframe, Model
+
+TOL = 1e-12
+N = 400
+RNG = np.random.default_rng(2026)
+
+
+def close(a, b, tol: float = TOL) -> None:  # noqa: ANN001
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert np.all(np.abs(a - b) <= tol * np.maximum(1.0, np.abs(b))), np.max(np.abs(a - b))
+
+
+def _plant(model: Model, gains: AttitudeGains, drag: tuple[float, float, float], s: np.ndarray) -> Plant:
+    prm = PlantParams(model.a1, model.a2, model.a3, model.a4, model.a5, model.b1, model.b2, model.b3, model.omega_r,
+                      model.inv_m, model.airframe.mass_kg * model.g, model.g, gains.k1, gains.k2,
+                      model.airframe.max_thrust_n, *drag)
+    return Plant(prm, s, np.zeros(s.shape[1], dtype=bool), 0.001, 2)
+
+
+# the fleet's rows (PHI, TH, PSI, P, Q, R, X, Y, Z, VX, VY, VZ) from the simulator's (phi, p, th, q, psi, r, ...)
+TO_FLEET = [0, 2, 4, 1, 3, 5, 8, 10, 6, 9, 11, 7]
+
+
+def _states(n: int) -> np.ndarray:
+    """Simulator-order states: tilted up to 0.6 rad, spinning, moving, well above the ground."""
+    s = RNG.uniform(-1, 1, (n, 12)) * [0.6, 3, 0.6, 3, 3, 2, 1, 3, 20, 5, 20, 5]
+    s[:, 6] += 5.0  # z > 0
+    return s
+
+
+@pytest.mark.parametrize("omega_r", [0.0, 300.0])
+def test_plant_fly_equals_the_simulators_fused_offboard_loop(omega_r: float) -> None:
+    """20 steps (inner loop every 2nd) from random states to random setpoints: simlink.attitude.fly_attitude."""
+    model = Model(Airframe(omega_r_radps=omega_r, ix_kgm2=7.0e-3))  # Ix != Iy: a5 != 0, every term live
+    gains = AttitudeGains()
+    s = _states(N)
+    thrust = RNG.uniform(0.0, 1.0, N)
+    sp = RNG.uniform(-0.5, 0.5, (3, N))
+    plant = _plant(model, gains, (0.0, 0.0, 0.0), s[:, TO_FLEET].T.copy())
+    plant.fly(40, 20, thrust, sp[0], sp[1], sp[2])
+    for i in range(N):
+        ref, *_ = fly_attitude(model, gains, tuple(s[i]), (0.0,) * 4, thrust[i] * model.airframe.max_thrust_n,
+                               sp[0, i], sp[1, i], sp[2, i], 40, 20, 2, 0.001, math.inf, 1.0)
+        close(plant.s[:, i], np.array(ref)[TO_FLEET])
+
+
+def test_plant_drag_step_equals_the_simulators_rk4_air() -> None:
+    model = Model(Airframe())
+    k_lin, qxy, qz = 0.39, 0.012, 0.024
+    c_xy, c_dz = qxy / 0.65, (qz - qxy) / 0.65
+    s = _states(N)
+    wind = RNG.uniform(-8, 8, (3, N))
+    u = RNG.uniform(-1, 1, (4, N)) * [[12], [0.1], [0.1], [0.05]]
+    plant = _plant(model, AttitudeGains(), (k_lin, c_xy, c_dz), s[:, TO_FLEET].T.copy())
+    plant.f = u[0] * model.inv_m
+    plant.bu = np.stack((model.b1 * u[1], model.b2 * u[2], model.b3 * u[3]))
+    plant._rk4(wind)
+    for i in range(N):
+        ref = model.rk4_air(tuple(s[i]), *u[:, i], 0.001, tuple(wind[:, i]), k_lin, c_xy, c_dz)
+        close(plant.s[:, i], np.array(ref)[TO_FLEET])
+
+
+def test_unicycle_step_and_reference() -> None:
+    g = rv.UnicycleGains(0.2, 1.0, 1.0)
+    rho = RNG.uniform(0.01, 30, N)
+    gam = RNG.uniform(-1.5, 1.5, N) * np.where(RNG.uniform(size=N) < 0.3, 1e-5, 1.0)  # series branch too
+    dl = RNG.uniform(-3, 3, N)
+    k = RNG.uniform(0.5, 1.6, N)
+    k_dot = RNG.uniform(-2, 2, N)
+    ug = lw.Unicycle(0.2, 1.0, 1.0)
+    st = lw.step(rho, gam, dl, k, ug, 0.02)
+    ref = lw.reference(*st, k, ug, 1.5, -2.0, k_dot)
+    for i in range(N):
+        p = rv.step(rv.Polar(rho[i], gam[i], dl[i]), k[i], g, 0.02)
+        close([a[i] for a in st], [p.rho_m, p.gamma_rad, p.delta_rad])
+        r = rv.reference(p, k[i], g, (1.5, -2.0), k_dot[i])
+        close([a[i] for a in ref], [*r.pos_xy_m, *r.vel_xy_mps, *r.acc_xy_mps2])
+
+
+def test_gains_paper_logn_and_dk_dt() -> None:
+    """Per mission (sizes 1..5, rho down to 0 and below the ln guard): each vehicle's gain from its peers."""
+    sizes = np.array([1, 2, 3, 4, 5] * 10)
+    grp = lw.Groups(sizes)
+    n = int(sizes.sum())
+    rho = RNG.uniform(0, 25, n) * np.where(RNG.uniform(size=n) < 0.1, 1e-4, 1.0)
+    gam = RNG.uniform(-1.6, 1.6, n)
+    gam[::7] = math.pi / 2 - 1e-3  # cos^2 < cos2_min: the clip guard
+    p = rv.LognParams()
+    lp = lw.Logn(p.c, p.k_min, p.k_max, p.cos2_min, p.rho_min_m)
+    paper = lw.paper_gain(rho, grp)
+    e = lw.logn_disagreement(lw.log_guarded(rho, lp), grp)
+    logn = lw.logn_gain_of(e, gam, lp)
+    e_rate = RNG.uniform(-1, 1, n)
+    rate = lw.logn_gain_rate(logn, e, e_rate, gam[::-1], 0.02, lp)
+    for a, size in zip(grp.starts, sizes):
+        for i in range(a, a + size):
+            peers = [rho[j] for j in range(a, a + size) if j != i]
+            close(paper[i], rv.paper_gain(rho[i], peers))
+            ei = rv.logn_disagreement(rho[i], peers, p)
+            close(e[i], ei)
+            close(logn[i], rv.logn_gain(rho[i], peers, gam[i], p))
+            close(rate[i], rv.logn_gain_rate(logn[i], ei, e_rate[i], gam[::-1][i], 0.02, p))
+
+
+def test_translation_control_and_observer() -> None:
+    gains = tr.TranslationGains(observer_pole_radps=4.0)
+    model = tr.VehicleModel()
+    t = fc.Translation(6.0, 5.0, 4.0, 4.0, gains.max_tilt_rad, model.mass_kg, model.g_mps2, model.max_thrust_n, 4.0)
+    pos = RNG.uniform(-20, 20, (3, N))
+    vel = RNG.uniform(-6, 6, (3, N))
+    att = RNG.uniform(-0.6, 0.6, (3, N))
+    ref = tuple(RNG.uniform(-20, 20, (6, N)) * [[1], [1], [0.3], [0.3], [0.5], [0.5]])
+    dist = RNG.uniform(-3, 3, (3, N))
+    o = fc.Observer(RNG.uniform(-6, 6, (3, N)), dist.copy(), RNG.uniform(0, 12.7, N), RNG.uniform(-1, 1, (3, N)))
+    o0 = fc.Observer(o.vel.copy(), o.dist.copy(), o.thrust_n.copy(), o.e3.copy())
+    e3 = fc.thrust_axis(*att)
+    fc.observe(o, vel, e3, 0.02, t)
+    out = fc.control(pos, vel, att[0], att[1], ref, 1.5, 0.0, t, o.dist)
+    for i in range(N):
+        close(e3[:, i], tr.thrust_axis(*att[:, i]))
+        so = tr.Observer(1000, tuple(o0.vel[:, i]), tuple(o0.dist[:, i]), o0.thrust_n[i], tuple(o0.e3[:, i]))
+        so = tr.observe(so, tuple(vel[:, i]), tuple(att[:, i]), 1020, gains, model)
+        close(o.vel[:, i], so.vel_mps)
+        close(o.dist[:, i], so.dist_mps2)
+        c = tr.control(tuple(pos[:, i]), tuple(vel[:, i]), att[0, i], att[1, i], (ref[0][i], ref[1][i]),
+                       (ref[2][i], ref[3][i]), (ref[4][i], ref[5][i]), 1.5, 0.0, gains, model, so.dist_mps2)
+        close([a[i] for a in out], [c.phi_rad, c.theta_rad, c.psi_rad, c.thrust_norm])
+    assert np.any(np.abs(out[0]) >= gains.max_tilt_rad - 1e-12)  # the tilt clip was exercised
+
+
+def test_distance_filter() -> None:
+    value, rate = RNG.uniform(-3, 3, N), RNG.uniform(-1, 1, N)
+    rho = RNG.uniform(0, 25, N)
+    f = fc.LogTrack(value.copy(), rate.copy())
+    out = fc.filter_rho(f, rho, 0.02, 5.0)
+    for i in range(N):
+        s = filters.filter_rho(filters.RhoFilter(filters.Track(value[i], rate[i], 980)), rho[i], 1000, 5.0)
+        close([out[i], f.rate[i]], [s.rho_m, s.log_rate])
+
+
+# The Dryden noise factors come from the closed form i2 = 0.25 - e^{-2r}(r^2/2 + r/2 + 1/4) ~ r^3/3 (used from
+# r = 0.01 up): a 1-ulp difference in exp is amplified by 0.25 / i2 <= 7.5e5, then once more in the Cholesky's
+# q22 - l21^2: up to ~1e-10 relative (measured 7.7e-11), so those entries get NOISE_TOL; the rest TOL.
+NOISE_TOL = 1e-9
+NOISE_ROWS = [5, 6, 7, 11, 12, 13]
+
+
+def test_dryden_coefficients_both_branches() -> None:
+    tau_uv = np.exp(RNG.uniform(-2, 6, N))  # r = dt / tau from 1e-6 (series) to 0.007 and past 0.01
+    tau_w = np.exp(RNG.uniform(-6, 3, N))
+    out = fw.dryden_coefficients(0.001, tau_uv, tau_w)
+    assert np.any(0.001 / tau_w > 0.01) and np.any(0.001 / tau_uv < 0.01)
+    filt = [i for i in range(14) if i not in NOISE_ROWS]
+    for i in range(N):
+        ref = np.array(sw.dryden_coefficients(0.001, tau_uv[i], tau_w[i]))
+        close(out[filt, i], ref[filt])
+        close(out[NOISE_ROWS, i], ref[NOISE_ROWS], NOISE_TOL)
