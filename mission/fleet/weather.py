@@ -36,13 +36,25 @@ BLOCK_STEPS = 1024
 
 
 def _second_order_noise(r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """simlink.weather._second_order_noise on arrays (series below r = 0.01, closed form above)."""
-    e2 = np.exp(-2.0 * r)
+    """simlink.weather._second_order_noise on arrays (series below r = 0.01, closed form above; each branch
+    evaluated only where it applies)."""
+    i0, i1, i2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
     small = r < 0.01
-    i0 = np.where(small, r - r * r + 2 * r**3 / 3 - r**4 / 3 + 2 * r**5 / 15, 0.5 * (1.0 - e2))
-    i1 = np.where(small, r * r / 2 - 2 * r**3 / 3 + r**4 / 2 - 4 * r**5 / 15 + r**6 / 9, 0.25 - e2 * (0.5 * r + 0.25))
-    i2 = np.where(small, r**3 / 3 - r**4 / 2 + 2 * r**5 / 5 - 2 * r**6 / 9 + 2 * r**7 / 21,
-                  0.25 - e2 * (0.5 * r * r + 0.5 * r + 0.25))
+    if small.any():
+        x = r[small]
+        x2 = x * x  # powers by products (pow is ~10x slower on arrays; they agree to an ulp)
+        x3, x4 = x2 * x, x2 * x2
+        x5, x6, x7 = x4 * x, x3 * x3, x4 * x3
+        i0[small] = x - x2 + 2 * x3 / 3 - x4 / 3 + 2 * x5 / 15
+        i1[small] = x2 / 2 - 2 * x3 / 3 + x4 / 2 - 4 * x5 / 15 + x6 / 9
+        i2[small] = x3 / 3 - x4 / 2 + 2 * x5 / 5 - 2 * x6 / 9 + 2 * x7 / 21
+    big = ~small
+    if big.any():
+        x = r[big]
+        e2 = np.exp(-2.0 * x)
+        i0[big] = 0.5 * (1.0 - e2)
+        i1[big] = 0.25 - e2 * (0.5 * x + 0.25)
+        i2[big] = 0.25 - e2 * (0.5 * x * x + 0.5 * x + 0.25)
     q11, q12, q22 = i2, i1 - i2, i0 - 2.0 * i1 + i2
     l11 = np.sqrt(q11)
     l21 = q12 / l11
@@ -148,8 +160,8 @@ class FleetAir:
             return
         ned = self._mean(t_s)
         if self.turb.size:
-            ned = ned.copy()
-            ti = self.turb
+            ned = ned.copy() if ned is self.steady else ned
+            ti = slice(None) if self.turb.size == self.w20.size else self.turb
             m = ned[:, ti]
             van, vae, vad = s[VX, ti] - m[0], -s[VY, ti] - m[1], -s[VZ, ti] - m[2]
             u, v, w = self._dryden(dt, s[Z, ti], np.sqrt(van * van + vae * vae + vad * vad))

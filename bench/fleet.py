@@ -1,0 +1,174 @@
+"""The fleet engine's numbers (not a test), measured side by side in one run (one process: one core).
+
+    .venv/bin/python bench/fleet.py            # ~2-4 min
+    .venv/bin/python bench/fleet.py --quick    # ~1 min (200 missions in the sweep line)
+
+- xp: why two implementations. The companion's per-tick law + controller (unicycle step, gain, dK_r/dt,
+  reference, disturbance observer, translational FL) as the flight code runs it (companion/flight.py `tick` on
+  floats) against the fleet's array code for the same tick (mission/fleet), called with one vehicle (what the
+  flight path would pay if it ran code written once over an array namespace) and per vehicle at 1000;
+- throughput: vehicle-simulated seconds per wall second of fleets of random N = 2 missions, 2 to 2048 vehicles,
+  still air and in weather (6 m/s, light turbulence, rtk sensors), with batch (one mission in memory) beside it;
+- sweep: `fly_fleet` over random N = 2 missions (logn, protocol) flown to the end, wall time.
+Writes bench/fleet.json (or --json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from companion import flight  # noqa: E402
+from mission.batch import Batch  # noqa: E402
+from mission.build import companion_config  # noqa: E402
+from mission.fleet import fly_fleet  # noqa: E402
+from mission.fleet.engine import Fleet  # noqa: E402
+from mission.fleet.setup import build  # noqa: E402
+from mission.spec import Environment, Sensors, load, random_mission  # noqa: E402
+from mission.sweep import SweepJob  # noqa: E402
+
+BASE = load(None)
+WEATHER = {"environment": Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", seed=1),
+           "sensors": Sensors(preset="rtk")}
+
+
+def _best(f, repeats: int) -> float:  # noqa: ANN001
+    """The fastest of `repeats` timings of f() (s): the least disturbed by the machine's other load."""
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        f()
+        out.append(time.perf_counter() - t)
+    return min(out)
+
+
+def bench_xp(ticks: int, repeats: int) -> dict:
+    """Microseconds per companion tick: scalar flight code, the fleet's array code at 1 and at 1000 vehicles."""
+    m = replace(BASE, law="logn", gains=replace(BASE.gains, observer_pole=4.0))
+    cfg = companion_config(m, 1, lockstep=True)
+    law = cfg.flight_law()
+    v = flight.VehicleState((4.0, -20.0, 0.5), (0.1, 0.2, 0.0), 0.05, -0.03, 0.0)
+
+    def scalar() -> None:
+        f = flight.start((4.0, -20.0), law.goal_xy_m, None, 2000)
+        for k in range(ticks):
+            now = 2000 + 20 * k
+            f, _ = flight.tick(f, law, v, 20.0 - 0.01 * k, {2: (21.0 - 0.01 * k, 0.0)}, now,
+                               peer_previous={2: (21.0 - 0.01 * (k - 1), 0.02)}, actuated=True)
+
+    def array(n_missions: int, one: bool) -> float:
+        ms = [replace(m, vehicles=m.vehicles[:1]) if one else m for _ in range(n_missions)]
+        fl = Fleet(build(ms, [True] * n_missions))
+        fl._meas = fl.plant.s
+        fl._control_tick(True)
+        return _best(lambda: [fl._control_tick(False) for _ in range(ticks)], repeats) / ticks / fl.orig.size
+
+    s = _best(scalar, repeats) / ticks
+    one = array(1, True)
+    many = array(500, False)
+    return {"scalar_us": s * 1e6, "array_1_us": one * 1e6, "array_1000_us_per_vehicle": many * 1e6,
+            "array_1_over_scalar": one / s}
+
+
+def _fleet_rate(n_missions: int, sim_s: float, weather: bool) -> float:
+    """Vehicle-simulated seconds per wall second of one fleet of random N = 2 missions (flown `sim_s`)."""
+    ms = [replace(random_mission(BASE, 2, s), law="logn", time_limit_s=sim_s, **(WEATHER if weather else {}))
+          for s in range(1, n_missions + 1)]
+    t = time.perf_counter()
+    rows = Fleet(build(ms, [True] * n_missions)).run()
+    wall = time.perf_counter() - t
+    return sum(r["sim_time_s"] * len(r["uavs"]) for r in rows) / wall
+
+
+def bench_throughput(sizes: list[int], sim_s: float) -> list[dict]:
+    rows = []
+    for veh in sizes:
+        rows.append({"vehicles": veh, "still": _fleet_rate(veh // 2, sim_s, False),
+                     "weather": _fleet_rate(veh // 2, sim_s, True) if veh in (2, 512) else None})
+    return rows
+
+
+def bench_batch() -> dict:
+    out = {}
+    for name, extra in (("still", {}), ("weather", WEATHER)):
+        m = replace(BASE, law="logn", **extra)
+        r = Batch(m).run()
+        out[name] = r["sim_time_s"] * len(r["uavs"]) / r["wall_time_s"]
+    return out
+
+
+def bench_sweep(n: int) -> dict:
+    jobs = [SweepJob(name=f"logn_p_s{s}", law="logn", protocol=True, seed=s, mission=None, uavs=2,
+                     time_limit_s=None, timeout_s=900.0, out=None) for s in range(1, n + 1)]
+    t = time.perf_counter()
+    rows = fly_fleet(jobs)
+    wall = time.perf_counter() - t
+    spreads = [r["spread_s"]["0.1"] for r in rows if r["arrived_all"]]
+    return {"missions": n, "wall_s": wall, "arrived": sum(r["arrived_all"] for r in rows),
+            "sim_s": sum(r["sim_time_s"] for r in rows),
+            "spread_0.1_median_ms": statistics.median(spreads) * 1e3 if spreads else None}
+
+
+def table(res: dict) -> str:
+    x = res["xp"]
+    lines = ["fleet engine (one process)",
+             "companion tick (law + controller), us: scalar flight code "
+             f"{x['scalar_us']:.1f} | fleet array code, 1 vehicle {x['array_1_us']:.1f} "
+             f"({x['array_1_over_scalar']:.1f}x) | per vehicle at 1000 {x['array_1000_us_per_vehicle']:.2f}",
+             "vehicle-sim-s per wall s:  vehicles   still  weather"]
+    b = res["batch"]
+    lines.append(f"  batch (one mission)            2 {b['still']:7.0f}  {b['weather']:7.0f}")
+    for r in res["throughput"]:
+        w = f"{r['weather']:7.0f}" if r["weather"] is not None else "      -"
+        lines.append(f"  fleet                     {r['vehicles']:6d} {r['still']:7.0f}  {w}")
+    s = res["sweep"]
+    lines.append(f"sweep: fly_fleet of {s['missions']} random N = 2 missions (logn): {s['wall_s']:.1f} s wall, "
+                 f"{s['arrived']} arrived, {s['sim_s']:.0f} s simulated, median spread at 0.1 m "
+                 f"{s['spread_0.1_median_ms']:.3f} ms")
+    return "\n".join(lines)
+
+
+def run(quick: bool, log=lambda text: None) -> dict:  # noqa: ANN001
+    """Every measurement of this bench; `log` gets progress lines."""
+    res: dict = {"date": time.strftime("%Y-%m-%d %H:%M"), "load_avg_start": os.getloadavg()}
+    log("fleet: xp ...\n")
+    res["xp"] = bench_xp(200 if quick else 500, 3 if quick else 5)
+    log("fleet: batch ...\n")
+    res["batch"] = bench_batch()
+    log("fleet: throughput ...\n")
+    res["throughput"] = bench_throughput([2, 64, 512, 1024, 2048], 2.0 if quick else 4.0)
+    log("fleet: sweep ...\n")
+    res["sweep"] = bench_sweep(200 if quick else 1000)
+    res["load_avg_end"] = os.getloadavg()
+    return res
+
+
+def report_for_run(res: dict, quick: bool, log) -> None:  # noqa: ANN001
+    """bench/run.py's hook: measure, print the table after run.py's, keep the numbers in its results."""
+    res["fleet"] = run(quick, log)
+    print("\n" + table(res["fleet"]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="shorter: fewer repeats, 200 missions in the sweep")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "fleet.json")
+    args = ap.parse_args(argv)
+    res = run(args.quick, lambda text: print(text, end="", file=sys.stderr, flush=True))
+    args.json.write_text(json.dumps(res, indent=2))
+    print(table(res))
+    print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
