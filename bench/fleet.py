@@ -79,14 +79,16 @@ def bench_xp(ticks: int, repeats: int) -> dict:
             "array_1_over_scalar": one / s}
 
 
-def _fleet_rate(n_missions: int, sim_s: float, weather: bool) -> float:
-    """Vehicle-simulated seconds per wall second of one fleet of random N = 2 missions (flown `sim_s`)."""
+def _fleet_rate(n_missions: int, sim_s: float, weather: bool) -> tuple[float, float]:
+    """Vehicle-simulated seconds per wall second and per CPU second of this process (one core: numpy's
+    element-wise functions run on one thread) of one fleet of random N = 2 missions flown `sim_s`."""
     ms = [replace(random_mission(BASE, 2, s), law="logn", time_limit_s=sim_s, **(WEATHER if weather else {}))
           for s in range(1, n_missions + 1)]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     rows = Fleet(build(ms, [True] * n_missions)).run()
-    wall = time.perf_counter() - t
-    return sum(r["sim_time_s"] * len(r["uavs"]) for r in rows) / wall
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    veh_s = sum(r["sim_time_s"] * len(r["uavs"]) for r in rows)
+    return veh_s / wall, veh_s / cpu
 
 
 def bench_throughput(sizes: list[int], sim_s: float) -> list[dict]:
@@ -98,22 +100,26 @@ def bench_throughput(sizes: list[int], sim_s: float) -> list[dict]:
 
 
 def bench_batch() -> dict:
+    """Batch's rate (wall, CPU) for the paper scenario, still air and in weather."""
     out = {}
     for name, extra in (("still", {}), ("weather", WEATHER)):
         m = replace(BASE, law="logn", **extra)
+        t, c = time.perf_counter(), time.process_time()
         r = Batch(m).run()
-        out[name] = r["sim_time_s"] * len(r["uavs"]) / r["wall_time_s"]
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        veh_s = r["sim_time_s"] * len(r["uavs"])
+        out[name] = (veh_s / wall, veh_s / cpu)
     return out
 
 
 def bench_sweep(n: int) -> dict:
     jobs = [SweepJob(name=f"logn_p_s{s}", law="logn", protocol=True, seed=s, mission=None, uavs=2,
                      time_limit_s=None, timeout_s=900.0, out=None) for s in range(1, n + 1)]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     rows = fly_fleet(jobs)
-    wall = time.perf_counter() - t
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     spreads = [r["spread_s"]["0.1"] for r in rows if r["arrived_all"]]
-    return {"missions": n, "wall_s": wall, "arrived": sum(r["arrived_all"] for r in rows),
+    return {"missions": n, "wall_s": wall, "cpu_s": cpu, "arrived": sum(r["arrived_all"] for r in rows),
             "sim_s": sum(r["sim_time_s"] for r in rows),
             "spread_0.1_median_ms": statistics.median(spreads) * 1e3 if spreads else None}
 
@@ -124,14 +130,15 @@ def table(res: dict) -> str:
              "companion tick (law + controller), us: scalar flight code "
              f"{x['scalar_us']:.1f} | fleet array code, 1 vehicle {x['array_1_us']:.1f} "
              f"({x['array_1_over_scalar']:.1f}x) | per vehicle at 1000 {x['array_1000_us_per_vehicle']:.2f}",
-             "vehicle-sim-s per wall s:  vehicles   still  weather"]
+             "vehicle-sim-s per s (wall | CPU)  vehicles         still        weather"]
+    pair = lambda v: "            -" if v is None else f"{v[0]:6.0f} |{v[1]:6.0f}"  # noqa: E731
     b = res["batch"]
-    lines.append(f"  batch (one mission)            2 {b['still']:7.0f}  {b['weather']:7.0f}")
+    lines.append(f"  batch (one mission)                    2 {pair(b['still'])} {pair(b['weather'])}")
     for r in res["throughput"]:
-        w = f"{r['weather']:7.0f}" if r["weather"] is not None else "      -"
-        lines.append(f"  fleet                     {r['vehicles']:6d} {r['still']:7.0f}  {w}")
+        lines.append(f"  fleet                             {r['vehicles']:6d} {pair(r['still'])} {pair(r['weather'])}")
     s = res["sweep"]
-    lines.append(f"sweep: fly_fleet of {s['missions']} random N = 2 missions (logn): {s['wall_s']:.1f} s wall, "
+    lines.append(f"sweep: fly_fleet of {s['missions']} random N = 2 missions (logn): {s['wall_s']:.1f} s wall "
+                 f"({s['cpu_s']:.1f} s CPU), "
                  f"{s['arrived']} arrived, {s['sim_s']:.0f} s simulated, median spread at 0.1 m "
                  f"{s['spread_0.1_median_ms']:.3f} ms")
     return "\n".join(lines)
@@ -152,10 +159,11 @@ def run(quick: bool, log=lambda text: None) -> dict:  # noqa: ANN001
     return res
 
 
-def report_for_run(res: dict, quick: bool, log) -> None:  # noqa: ANN001
-    """bench/run.py's hook: measure, print the table after run.py's, keep the numbers in its results."""
-    res["fleet"] = run(quick, log)
+def report_for_run(res: dict, args: argparse.Namespace) -> None:
+    """bench/run.py's hook (after its table): measure, print the fleet's table, add it to run.py's results."""
+    res["fleet"] = run(args.quick, lambda text: print(text, end="", file=sys.stderr, flush=True))
     print("\n" + table(res["fleet"]))
+    args.json.write_text(json.dumps(res, indent=2))
 
 
 def main(argv: list[str] | None = None) -> int:

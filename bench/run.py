@@ -441,6 +441,7 @@ def main(argv: list[str] | None = None) -> int:
     res["load_avg_end"] = os.getloadavg()
     args.json.write_text(json.dumps(res, indent=2))
     print(table(res))
+    __import__("fleet").report_for_run(res, args)  # the fleet engine beside batch and stack (bench/fleet.py)
     print(f"\nwrote {args.json}" + (f"; runs in {tmp}" if args.keep else ""))
     if not args.keep:
         import shutil
