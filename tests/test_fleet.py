@@ -29,9 +29,16 @@ ISSUE_S, ISSUE_M = 1e-3, 1e-2
 SAME_LOOP_S, SAME_LOOP_M = 1e-5, 5e-5
 
 BASE = load(None)
+
+
+def _headings(m, degs: tuple[float, ...]):  # noqa: ANN001, ANN202
+    """`m` with initial unicycle headings away from the goal (gamma0 != 0)."""
+    return replace(m, vehicles=tuple(replace(v, heading_deg=d) for v, d in zip(m.vehicles, degs)))
+
+
 STILL = [(replace(BASE, law="paper"), True), (replace(BASE, law="logn"), True), (replace(BASE, law="paper"), False),
          (replace(random_mission(BASE, 2, 11), law="paper"), True),
-         (replace(random_mission(BASE, 3, 12), law="logn"), True),
+         (replace(_headings(random_mission(BASE, 3, 12), (40.0, -120.0, 170.0)), law="logn"), True),
          (replace(random_mission(BASE, 4, 13), law="logn"), True),
          (replace(random_mission(BASE, 5, 14), law="paper"), False)]
 WINDY = Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", gusts=(GustSpec(5.0, 4.0, 2.0, 200.0),),
@@ -72,7 +79,8 @@ def _compare(b: dict, f: dict, bt: dict, ft: dict) -> tuple[float, float]:
 
 @pytest.mark.parametrize("cases", [STILL, WEATHER], ids=["still", "weather"])
 def test_fleet_flies_the_missions_batch_flies(cases: list) -> None:
-    """Paper scenario (paper, logn, no protocol), random N = 2..5 missions, and a windy (6 m/s, light Dryden,
+    """Paper scenario (paper, logn, no protocol), random N = 2..5 missions (one with headings away from the
+    goal), and a windy (6 m/s, light Dryden,
     a gust) + noisy (rtk) mission: arrivals within 1 ms and positions within 1 cm of batch, sample for sample."""
     for b, f, bt, ft in _fly_both(cases):
         dt, dp = _compare(b, f, bt, ft)

@@ -85,6 +85,15 @@ def test_plant_drag_step_equals_the_simulators_rk4_air() -> None:
         close(plant.s[:, i], np.array(ref)[TO_FLEET])
 
 
+def test_unicycle_start() -> None:
+    x, y = RNG.uniform(-25, 25, (2, N))
+    heading = np.where(RNG.uniform(size=N) < 0.5, np.nan, RNG.uniform(-2 * math.pi, 2 * math.pi, N))
+    out = lw.polar_from_start(x, y, 1.5, -2.0, heading)
+    for i in range(N):
+        p = rv.polar_from_start((x[i], y[i]), (1.5, -2.0), None if math.isnan(heading[i]) else heading[i])
+        close([a[i] for a in out], [p.rho_m, p.gamma_rad, p.delta_rad])
+
+
 def test_unicycle_step_and_reference() -> None:
     g = rv.UnicycleGains(0.2, 1.0, 1.0)
     rho = RNG.uniform(0.01, 30, N)

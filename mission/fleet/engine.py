@@ -108,12 +108,8 @@ class Fleet:
         if filtered.any():
             rho = np.where(filtered, filter_rho(self.filt, rho, h, np.where(filtered, self.filter_pole, 1.0)), rho)
         if first:
-            dx, dy = gx - pos[0], gy - pos[1]
-            delta = np.arctan2(dy, dx)
-            gam = np.where(np.isnan(self.heading), 0.0,
-                           (delta - np.nan_to_num(self.heading) + math.pi) % (2.0 * math.pi) - math.pi)
-            self.polar = (np.hypot(dx, dy), gam, delta)
-            gamma_prev = gam
+            self.polar = lw.polar_from_start(pos[0], pos[1], gx, gy, self.heading)
+            gamma_prev = self.polar[1]
         else:
             assert self.polar is not None
             gamma_prev = self.polar[1]

@@ -10,6 +10,7 @@ computes from the same tick's distances (mission/batch.py's lockstep exchange).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,16 @@ class Unicycle:
     k1: Param
     k2: Param
     k3: Param
+
+
+def polar_from_start(x: np.ndarray, y: np.ndarray, gx: Param, gy: Param, heading: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The initial polar state (companion.rendezvous.polar_from_start); heading nan: pointing at the goal."""
+    dx, dy = gx - x, gy - y
+    delta = np.arctan2(dy, dx)
+    at_goal = np.isnan(heading)
+    gam = np.where(at_goal, 0.0, (delta - np.where(at_goal, 0.0, heading) + math.pi) % (2.0 * math.pi) - math.pi)
+    return np.hypot(dx, dy), gam, delta
 
 
 def polar_rates(rho: np.ndarray, gam: np.ndarray, dl: np.ndarray, k: np.ndarray, g: Unicycle
