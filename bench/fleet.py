@@ -95,7 +95,7 @@ def bench_throughput(sizes: list[int], sim_s: float) -> list[dict]:
     rows = []
     for veh in sizes:
         rows.append({"vehicles": veh, "still": _fleet_rate(veh // 2, sim_s, False),
-                     "weather": _fleet_rate(veh // 2, sim_s, True) if veh in (2, 512) else None})
+                     "weather": _fleet_rate(veh // 2, sim_s, True) if veh in (2, 512, 2048) else None})
     return rows
 
 

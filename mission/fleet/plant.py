@@ -126,22 +126,19 @@ class Plant:
         d[R] = p_.a5 * p * q + self.bu[2] if self._a5 else self.bu[2]
         d[X:Z + 1] = s[VX:VZ + 1]
         cs = cphi * sth
-        bx = cs * cpsi + sphi * spsi
-        by = cs * spsi - sphi * cpsi
-        bz = cphi * cth
-        f = self.f
+        b = np.empty((3, s.shape[1]))  # the thrust axis R e3
+        b[0] = cs * cpsi + sphi * spsi
+        b[1] = cs * spsi - sphi * cpsi
+        b[2] = cphi * cth
         if wind is None:
-            d[VX] = bx * f
-            d[VY] = by * f
-            d[VZ] = -p_.g + bz * f
-            return d
-        ax, ay, az = s[VX] - wind[0], s[VY] - wind[1], s[VZ] - wind[2]
-        speed = np.sqrt(ax * ax + ay * ay + az * az)
-        lin = p_.k_lin + speed * p_.c_xy
-        along = speed * p_.c_dz * (ax * bx + ay * by + az * bz)
-        d[VX] = bx * f + (-lin * ax - along * bx)
-        d[VY] = by * f + (-lin * ay - along * by)
-        d[VZ] = -p_.g + bz * f + (-lin * az - along * bz)
+            d[VX:VZ + 1] = b * self.f
+        else:  # simlink.dynamics._drag: -(k_lin + |a| c_xy) a - |a| c_dz (a . b) b, a = v - w
+            a = s[VX:VZ + 1] - wind
+            speed = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+            lin = p_.k_lin + speed * p_.c_xy
+            along = speed * p_.c_dz * (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+            d[VX:VZ + 1] = b * self.f + (-lin * a - along * b)
+        d[VZ] -= p_.g
         return d
 
     def _rk4(self, wind: np.ndarray | None) -> None:
