@@ -1,7 +1,7 @@
 """The fleet engine's numbers (not a test), measured side by side in one run (one process: one core).
 
     .venv/bin/python bench/fleet.py            # ~2-4 min
-    .venv/bin/python bench/fleet.py --quick    # ~1 min (200 missions in the sweep line)
+    .venv/bin/python bench/fleet.py --quick    # ~1 min (seeds 1-100 in the sweep line)
 
 - xp: why two implementations. The companion's per-tick law + controller (unicycle step, gain, dK_r/dt,
   reference, disturbance observer, translational FL) as the flight code runs it (companion/flight.py `tick` on
@@ -9,13 +9,15 @@
   flight path would pay if it ran code written once over an array namespace) and per vehicle at 1000;
 - throughput: vehicle-simulated seconds per wall second of fleets of random N = 2 missions, 2 to 2048 vehicles,
   still air and in weather (6 m/s, light turbulence, rtk sensors), with batch (one mission in memory) beside it;
-- sweep: `fly_fleet` over random N = 2 missions (logn, protocol) flown to the end, wall time.
+- sweep: `fly_fleet` over the jobs of `rendezvous sweep --uavs 2 --seeds 1-1000` (2000 missions: paper and logn),
+  flown to the end, in this process and split over every core (the rows must not change).
 Writes bench/fleet.json (or --json).
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import os
 import statistics
@@ -34,7 +36,7 @@ from mission.fleet import fly_fleet  # noqa: E402
 from mission.fleet.engine import Fleet  # noqa: E402
 from mission.fleet.setup import build  # noqa: E402
 from mission.spec import Environment, Sensors, load, random_mission  # noqa: E402
-from mission.sweep import SweepJob  # noqa: E402
+from mission.sweep import add_sweep_parser, plan_sweep  # noqa: E402
 
 BASE = load(None)
 WEATHER = {"environment": Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", seed=1),
@@ -112,16 +114,32 @@ def bench_batch() -> dict:
     return out
 
 
-def bench_sweep(n: int) -> dict:
-    jobs = [SweepJob(name=f"logn_p_s{s}", law="logn", protocol=True, seed=s, mission=None, uavs=2,
-                     time_limit_s=None, timeout_s=900.0, out=None) for s in range(1, n + 1)]
+def _sweep_jobs(seeds: str) -> list:
+    """The jobs of `rendezvous sweep --uavs 2 --seeds SEEDS` (default laws paper and logn, protocol on)."""
+    ap = argparse.ArgumentParser()
+    add_sweep_parser(ap.add_subparsers())
+    return plan_sweep(ap.parse_args(["sweep", "--uavs", "2", "--seeds", seeds, "--batch"])).jobs
+
+
+def bench_sweep(seeds: str, workers: int) -> dict:
+    """fly_fleet over the sweep's jobs: in this process, then split over `workers` processes."""
+    jobs = _sweep_jobs(seeds)
     t, c = time.perf_counter(), time.process_time()
     rows = fly_fleet(jobs)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
-    spreads = [r["spread_s"]["0.1"] for r in rows if r["arrived_all"]]
-    return {"missions": n, "wall_s": wall, "cpu_s": cpu, "arrived": sum(r["arrived_all"] for r in rows),
-            "sim_s": sum(r["sim_time_s"] for r in rows),
-            "spread_0.1_median_ms": statistics.median(spreads) * 1e3 if spreads else None}
+    parts = [jobs[i::workers] for i in range(workers)]
+    t = time.perf_counter()
+    with cf.ProcessPoolExecutor(workers) as pool:
+        split = [r for part in pool.map(fly_fleet, parts) for r in part]
+    wall_pool = time.perf_counter() - t
+    strip = lambda rs: sorted(({k: v for k, v in r.items() if k != "wall_time_s"} for r in rs),  # noqa: E731
+                              key=lambda r: (r["mission"], r["law"]))
+    spreads = {law: [r["spread_s"]["0.1"] for r in rows if r["arrived_all"] and r["law"] == law]
+               for law in ("paper", "logn")}
+    return {"seeds": seeds, "missions": len(jobs), "wall_s": wall, "cpu_s": cpu, "workers": workers,
+            "wall_s_workers": wall_pool, "same_rows_split": strip(rows) == strip(split),
+            "arrived": sum(r["arrived_all"] for r in rows), "sim_s": sum(r["sim_time_s"] for r in rows),
+            "spread_0.1_median_ms": {k: statistics.median(v) * 1e3 if v else None for k, v in spreads.items()}}
 
 
 def table(res: dict) -> str:
@@ -137,10 +155,12 @@ def table(res: dict) -> str:
     for r in res["throughput"]:
         lines.append(f"  fleet                             {r['vehicles']:6d} {pair(r['still'])} {pair(r['weather'])}")
     s = res["sweep"]
-    lines.append(f"sweep: fly_fleet of {s['missions']} random N = 2 missions (logn): {s['wall_s']:.1f} s wall "
-                 f"({s['cpu_s']:.1f} s CPU), "
-                 f"{s['arrived']} arrived, {s['sim_s']:.0f} s simulated, median spread at 0.1 m "
-                 f"{s['spread_0.1_median_ms']:.3f} ms")
+    med = s["spread_0.1_median_ms"]
+    lines.append(f"sweep --uavs 2 --seeds {s['seeds']} (paper, logn): fly_fleet of {s['missions']} missions "
+                 f"{s['wall_s']:.1f} s wall ({s['cpu_s']:.1f} s CPU) in one process, {s['wall_s_workers']:.1f} s "
+                 f"over {s['workers']} (same rows: {s['same_rows_split']}); {s['arrived']} arrived, "
+                 f"{s['sim_s']:.0f} s simulated; median spread at 0.1 m paper {med['paper']:.2f} ms, "
+                 f"logn {med['logn']:.4f} ms")
     return "\n".join(lines)
 
 
@@ -154,7 +174,7 @@ def run(quick: bool, log=lambda text: None) -> dict:  # noqa: ANN001
     log("fleet: throughput ...\n")
     res["throughput"] = bench_throughput([2, 64, 512, 1024, 2048], 2.0 if quick else 4.0)
     log("fleet: sweep ...\n")
-    res["sweep"] = bench_sweep(200 if quick else 1000)
+    res["sweep"] = bench_sweep("1-100" if quick else "1-1000", os.cpu_count() or 1)
     res["load_avg_end"] = os.getloadavg()
     return res
 
@@ -168,7 +188,7 @@ def report_for_run(res: dict, args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="shorter: fewer repeats, 200 missions in the sweep")
+    ap.add_argument("--quick", action="store_true", help="shorter: fewer repeats, seeds 1-100 in the sweep")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "fleet.json")
     args = ap.parse_args(argv)
     res = run(args.quick, lambda text: print(text, end="", file=sys.stderr, flush=True))

@@ -14,9 +14,9 @@ Design choice: two implementations, pinned together by tests. The issue prefers 
 and controller over an array namespace (SciPy's array-API `xp`), so flight code and fleet cannot drift. Measured
 (`python bench/fleet.py`, the "xp" table, side by side in one run): the companion's per-tick scalar code on
 plain floats against the same code written over arrays and called with one vehicle, as the flight path would
-call it: 701 us against 31 us per tick, 22.7x (numpy's per-call overhead on 1-element arrays dwarfs the
-arithmetic; the companion's whole tick is a few tens of microseconds of `math`), while at 1000 vehicles the
-array code costs 1.56 us per vehicle. That would slow
+call it: 419 us against 35 us per tick, 11.8x (22.7x in a run under heavier load): numpy's per-call overhead on
+1-element arrays dwarfs the arithmetic of the companion's whole tick, a few tens of microseconds of `math`;
+at 1000 vehicles the same array code costs 0.9 us per vehicle. That would slow
 every flight, batch and full stack alike, so the flight code stays on floats and the fleet has its own array
 code, written in the scalar code's order of operations. What keeps them together: tests/test_fleet_laws.py
 pins every array function to its scalar original on random inputs, and tests/test_fleet.py flies the same

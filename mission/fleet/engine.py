@@ -60,7 +60,6 @@ class Fleet:
         self.air = FleetAir.of(fs)
         self.sensors = FleetSensors.of(fs)
         self.groups = lw.Groups(fs.sizes)
-        self.alive = np.ones(len(fs.missions), dtype=bool)
         self.arrived_ms = np.full(n, -1, dtype=np.int64)
         self.end_col = np.full(len(fs.missions), -1)
         self.failed = np.zeros(len(fs.missions), dtype=bool)
