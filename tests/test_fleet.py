@@ -119,10 +119,17 @@ def test_fly_fleet_gives_one_batch_row_per_job_in_order() -> None:
         def build(self):  # noqa: ANN202
             return replace(super().build(), land_after_s=1.0)
 
+    class Unkeyed(SweepJob):
+        def build(self):  # noqa: ANN202
+            return replace(super().build(), key_file="/nonexistent/rendezvous.key")
+
     bad = Landing(**{**jobs[0].__dict__})
-    out = fly_fleet([bad, jobs[1]])
+    keyless = Unkeyed(**{**jobs[2].__dict__})
+    out = fly_fleet([bad, jobs[1], keyless])  # refused before flying; fails while the fleet is built
     assert out[0]["arrived_all"] is False and "land_after_s" in out[0]["failures"][0]
+    assert out[2]["arrived_all"] is False and "rendezvous.key" in out[2]["failures"][0]
     assert out[1] == {**rows[1], "wall_time_s": out[1]["wall_time_s"]}
+    assert out[0].keys() == out[2].keys() == batch.keys()
 
 
 def test_fleet_refuses_what_it_does_not_model() -> None:

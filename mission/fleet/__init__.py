@@ -57,6 +57,22 @@ def error_row(m: Mission | None, protocol: bool, text: str) -> dict:
                       failures=[text])
 
 
+def _fly_chunk(chunk: list[tuple[int, Mission, bool]]) -> list[dict]:
+    """One fleet's rows; if the fleet cannot fly (one mission's configuration fails, e.g. its key file), each
+    mission alone, so only the failing ones become error rows (one bad job must not stop the sweep)."""
+    try:
+        return fly_missions([m for _, m, _ in chunk], [p for _, _, p in chunk])
+    except Exception:  # noqa: BLE001 - isolated below, mission by mission
+        pass
+    out = []
+    for _, m, p in chunk:
+        try:
+            out += fly_missions([m], [p])
+        except Exception as exc:  # noqa: BLE001 - becomes the job's row
+            out.append(error_row(m, p, f"{type(exc).__name__}: {exc}"))
+    return out
+
+
 def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list[dict]:
     """One metrics row per job (the keys of batch's metrics.json, clock "fleet"), in job order.
 
@@ -82,8 +98,7 @@ def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list
                 chunk.append(item)
                 size += len(item[1].vehicles)
                 continue
-            out = fly_missions([m for _, m, _ in chunk], [p for _, _, p in chunk])
-            for (i, _m, _p), row in zip(chunk, out):
+            for (i, _m, _p), row in zip(chunk, _fly_chunk(chunk)):
                 rows[i] = row
             chunk, size = ([item], len(item[1].vehicles)) if item is not None else ([], 0)
     return [r for r in rows if r is not None]
