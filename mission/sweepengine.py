@@ -139,6 +139,7 @@ def fly_stack(jobs: list[SweepJob]) -> list[Any]:
 ENGINES: dict[str, EngineSpec] = {
     "batch": EngineSpec("mission.sweepengine:fly_batch", chunk=1, per_core=True),
     "stack": EngineSpec("mission.sweepengine:fly_stack", chunk=1, per_core=False),
+    "fleet": EngineSpec("mission.fleet:fly_fleet", chunk=256, per_core=True),  # many missions as arrays
 }
 
 

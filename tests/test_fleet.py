@@ -13,6 +13,7 @@ N = 5 mission's by 11 ms; a one-tick shift of the start moves them by ~20 ms).
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import replace
 
@@ -23,7 +24,8 @@ from mission.fleet import fly_fleet
 from mission.fleet.engine import Fleet
 from mission.fleet.setup import build
 from mission.spec import Environment, GustSpec, MissionError, Sensors, load, random_mission
-from mission.sweep import SweepJob
+from mission.sweep import add_sweep_parser, plan_sweep
+from mission.sweepengine import SweepJob
 
 ISSUE_S, ISSUE_M = 1e-3, 1e-2
 SAME_LOOP_S, SAME_LOOP_M = 1e-5, 5e-5
@@ -99,37 +101,42 @@ def test_fleet_is_deterministic_and_missions_do_not_interact() -> None:
     assert alone == [once[1]]
 
 
+def _jobs(*argv: str) -> list[SweepJob]:
+    """The jobs of `rendezvous sweep ARGV` (mission/sweep.py's plan)."""
+    ap = argparse.ArgumentParser()
+    add_sweep_parser(ap.add_subparsers())
+    return plan_sweep(ap.parse_args(["sweep", *argv])).jobs
+
+
 def test_fly_fleet_gives_one_batch_row_per_job_in_order() -> None:
-    """fly_fleet: a row per job in job order, batch's keys; chunks do not change a row; a job the fleet cannot fly
-    is a row with its error, the others fly."""
-    jobs = [SweepJob(name=f"s{s}", law=law, protocol=p, seed=s, mission=None, uavs=2, time_limit_s=40.0,
-                     timeout_s=60.0, out=None)
-            for s, law, p in ((1, "logn", True), (2, "paper", False), (3, "logn", True))]
+    """fly_fleet (the sweep engine): a result per job in job order, batch's keys; chunks do not change a row; a
+    job the fleet cannot fly is its exception (refused before flying, or failing while the fleet is built), the
+    others fly."""
+    jobs = _jobs("--uavs", "2", "--seeds", "1-2", "--time-limit", "40")  # paper s1, s2, logn s1, s2
     rows = fly_fleet(jobs)
     small = fly_fleet(jobs, chunk_vehicles=2)
-    assert [r["mission"] for r in rows] == ["random-n2-s1", "random-n2-s2", "random-n2-s3"]
-    assert [r["protocol"] for r in rows] == [True, False, True]
-    assert all(r["arrived_all"] for r in rows)
-    assert [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows] == \
-        [{k: v for k, v in r.items() if k != "wall_time_s"} for r in small]
-    batch = Batch(jobs[0].build(), protocol=True).run()
+    assert [(r["mission"], r["law"]) for r in rows] == [("random-n2-s1", "paper"), ("random-n2-s2", "paper"),
+                                                          ("random-n2-s1", "logn"), ("random-n2-s2", "logn")]
+    assert all(r["arrived_all"] and r["clock"] == "fleet" for r in rows)
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rs]  # noqa: E731
+    assert strip(rows) == strip(small)
+    batch = Batch(jobs[0].mission()).run()
     assert rows[0].keys() == batch.keys()
 
     class Landing(SweepJob):
-        def build(self):  # noqa: ANN202
-            return replace(super().build(), land_after_s=1.0)
+        def mission(self):  # noqa: ANN202
+            return replace(super().mission(), land_after_s=1.0)
 
     class Unkeyed(SweepJob):
-        def build(self):  # noqa: ANN202
-            return replace(super().build(), key_file="/nonexistent/rendezvous.key")
+        def mission(self):  # noqa: ANN202
+            return replace(super().mission(), key_file="/nonexistent/rendezvous.key")
 
-    bad = Landing(**{**jobs[0].__dict__})
-    keyless = Unkeyed(**{**jobs[2].__dict__})
-    out = fly_fleet([bad, jobs[1], keyless])  # refused before flying; fails while the fleet is built
-    assert out[0]["arrived_all"] is False and "land_after_s" in out[0]["failures"][0]
-    assert out[2]["arrived_all"] is False and "rendezvous.key" in out[2]["failures"][0]
-    assert out[1] == {**rows[1], "wall_time_s": out[1]["wall_time_s"]}
-    assert out[0].keys() == out[2].keys() == batch.keys()
+    impaired = _jobs("--uavs", "2", "--seeds", "3", "--law", "logn", "--impair", "loss=0.3")[0]
+    out = fly_fleet([Landing(*jobs[0].__dict__.values()), jobs[1], Unkeyed(*jobs[2].__dict__.values()), impaired])
+    assert isinstance(out[0], MissionError) and "land_after_s" in str(out[0])
+    assert isinstance(out[2], OSError | ValueError) and "rendezvous.key" in str(out[2])
+    assert isinstance(out[3], ValueError) and "impair" in str(out[3])
+    assert strip([out[1]]) == strip([rows[1]])
 
 
 def test_fleet_refuses_what_it_does_not_model() -> None:
@@ -137,3 +144,6 @@ def test_fleet_refuses_what_it_does_not_model() -> None:
         build([replace(BASE, land_after_s=2.0)], [True])
     with pytest.raises(MissionError, match="start_s"):
         build([replace(BASE, start_s=0.1)], [True])
+    ardu = replace(BASE, vehicles=(BASE.vehicles[0], replace(BASE.vehicles[1], autopilot="ardupilot")))
+    with pytest.raises(MissionError, match="PX4 vehicles only"):
+        build([ardu], [True])

@@ -27,10 +27,9 @@ the float32 rounding of the MAVLink fields batch has and the fleet has not).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
-from .. import metrics as mx
-from ..spec import Mission, MissionError
+from ..spec import Mission
 from .engine import Fleet
 from .setup import build, check
 
@@ -38,11 +37,11 @@ CHUNK_VEHICLES = 1024  # vehicles per fleet: past ~500 numpy's per-call cost is 
 
 
 class Job(Protocol):
-    """What `fly_fleet` needs of a job (mission/sweep.py's SweepJob has it)."""
+    """What `fly_fleet` needs of a job (mission/sweepengine.py's SweepJob has it)."""
 
-    protocol: bool
+    def mission(self) -> Mission: ...
 
-    def build(self) -> Mission: ...
+    def impairment(self) -> Any: ...
 
 
 def fly_missions(missions: Sequence[Mission], protocols: Sequence[bool]) -> list[dict]:
@@ -50,55 +49,52 @@ def fly_missions(missions: Sequence[Mission], protocols: Sequence[bool]) -> list
     return Fleet(build(list(missions), list(protocols))).run()
 
 
-def error_row(m: Mission | None, protocol: bool, text: str) -> dict:
-    """The metrics of a job that could not fly (batch's keys, nothing arrived, the reason in failures)."""
-    return mx.compute({}, start_s=m.start_s if m else 0.0, radii_m=m.radii_m if m else (0.1,), protocol=protocol,
-                      law=m.law if m else "", clock="fleet", mission=m.name if m else "", wall_time_s=0.0,
-                      failures=[text])
-
-
-def _fly_chunk(chunk: list[tuple[int, Mission, bool]]) -> list[dict]:
-    """One fleet's rows; if the fleet cannot fly (one mission's configuration fails, e.g. its key file), each
-    mission alone, so only the failing ones become error rows (one bad job must not stop the sweep)."""
+def _fly_chunk(chunk: list[tuple[int, Mission]]) -> list[dict | BaseException]:
+    """One fleet's rows; if the fleet cannot be built (one mission's configuration fails, e.g. its key file),
+    each mission alone, so only the failing ones become errors (one bad job must not stop the sweep)."""
     try:
-        return fly_missions([m for _, m, _ in chunk], [p for _, _, p in chunk])
+        return list(fly_missions([m for _, m in chunk], [m.protocol for _, m in chunk]))
     except Exception:  # noqa: BLE001 - isolated below, mission by mission
         pass
-    out = []
-    for _, m, p in chunk:
+    out: list[dict | BaseException] = []
+    for _, m in chunk:
         try:
-            out += fly_missions([m], [p])
-        except Exception as exc:  # noqa: BLE001 - becomes the job's row
-            out.append(error_row(m, p, f"{type(exc).__name__}: {exc}"))
+            out += fly_missions([m], [m.protocol])
+        except Exception as exc:  # noqa: BLE001 - the job's result
+            out.append(exc)
     return out
 
 
-def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list[dict]:
-    """One metrics row per job (the keys of batch's metrics.json, clock "fleet"), in job order.
+def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list[dict | BaseException]:
+    """The sweep engine (mission/sweepengine.py): per job, in job order, its metrics (the keys of batch's
+    metrics.json, clock "fleet") or the exception that stopped it (the mission cannot be built, or asks for
+    what the fleet does not model: landing, link impairment, an ArduCopter vehicle, a start before 0.5 s).
 
-    Jobs are flown in fleets of up to `chunk_vehicles` vehicles, grouped by clock ([rates], start_s); a job whose
-    mission cannot be built or flown by the fleet gets a row with its error in `failures`. `wall_time_s` of a
-    row is its fleet's wall time divided by the fleet's missions (what one mission cost)."""
-    rows: list[dict | None] = [None] * len(jobs)
-    groups: dict[tuple, list[tuple[int, Mission, bool]]] = {}
+    Jobs are flown in fleets of up to `chunk_vehicles` vehicles, grouped by clock ([rates], start_s); a
+    mission's metrics do not depend on its fleet mates (tests/test_fleet.py). `wall_time_s` of a row is its
+    fleet's wall time divided by the fleet's missions (what one mission cost)."""
+    results: list[dict | BaseException | None] = [None] * len(jobs)
+    groups: dict[tuple, list[tuple[int, Mission]]] = {}
     for i, job in enumerate(jobs):
-        m = None
         try:
-            m = job.build()
+            m = job.mission()
             check(m)
-        except (MissionError, ValueError, OSError) as exc:
-            rows[i] = error_row(m, job.protocol, f"{type(exc).__name__}: {exc}")
+            imp = job.impairment()
+            if imp is not None and imp.active:
+                raise ValueError("the fleet engine has ideal peer links only (impaired jobs: --engine batch)")
+        except Exception as exc:  # noqa: BLE001 - the job's result
+            results[i] = exc
             continue
-        groups.setdefault((m.rates, m.start_s), []).append((i, m, job.protocol))
+        groups.setdefault((m.rates, m.start_s), []).append((i, m))
     for members in groups.values():
-        chunk: list[tuple[int, Mission, bool]] = []
-        size = 0
-        for item in members + [None]:  # type: ignore[list-item]
-            if item is not None and (size + len(item[1].vehicles) <= chunk_vehicles or not chunk):
-                chunk.append(item)
-                size += len(item[1].vehicles)
-                continue
-            for (i, _m, _p), row in zip(chunk, _fly_chunk(chunk)):
-                rows[i] = row
-            chunk, size = ([item], len(item[1].vehicles)) if item is not None else ([], 0)
-    return [r for r in rows if r is not None]
+        start = 0
+        while start < len(members):
+            end, size = start, 0
+            while end < len(members) and (end == start or size + len(members[end][1].vehicles) <= chunk_vehicles):
+                size += len(members[end][1].vehicles)
+                end += 1
+            chunk = members[start:end]
+            for (i, _m), res in zip(chunk, _fly_chunk(chunk)):
+                results[i] = res
+            start = end
+    return [r for r in results if r is not None]

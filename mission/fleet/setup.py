@@ -45,6 +45,10 @@ def check(m: Mission) -> None:
     """What the fleet does not model; a MissionError naming the field."""
     if m.land_after_s is not None:
         raise MissionError("mission.land_after_s: the fleet engine does not land (use --engine batch)")
+    bad = [v.id for v in m.vehicles if v.autopilot != "px4"]
+    if bad:
+        raise MissionError(f"vehicles: the fleet engine flies PX4 vehicles only (UAV {bad[0]}: "
+                           f"{m.vehicles[[v.id for v in m.vehicles].index(bad[0])].autopilot}; use --engine batch)")
     if m.start_s < MIN_START_S:
         raise MissionError(f"mission.start_s: the fleet engine needs >= {MIN_START_S} s (arming), got {m.start_s}")
 
