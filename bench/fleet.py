@@ -118,7 +118,7 @@ def _sweep_jobs(seeds: str) -> list:
     """The jobs of `rendezvous sweep --uavs 2 --seeds SEEDS` (default laws paper and logn, protocol on)."""
     ap = argparse.ArgumentParser()
     add_sweep_parser(ap.add_subparsers())
-    return plan_sweep(ap.parse_args(["sweep", "--uavs", "2", "--seeds", seeds, "--batch"])).jobs
+    return plan_sweep(ap.parse_args(["sweep", "--uavs", "2", "--seeds", seeds, "--engine", "fleet"])).jobs
 
 
 def bench_sweep(seeds: str, workers: int) -> dict:

@@ -8,7 +8,7 @@ seed and the draw's index alone, never from a worker: the same sweep is the same
 
     [sweep]
     mission = "mission.toml"   # the base mission, relative to this file (default: the paper scenario)
-    engine = "batch"           # batch | stack (default stack, like the command line)
+    engine = "batch"           # batch | stack | fleet (default stack, like the command line)
     seed = 7                   # seeds the [random] draws (default 0)
 
     [base.mission]             # [base.TABLE]: any mission-file keys applied over the base mission

@@ -91,7 +91,7 @@ def test_sweep_jobs_are_dataclasses_and_a_stack_job_is_a_run_command(tmp_path):
                        (["--wind", "6"], "--wind: --wind '6': expected SPEED@DIR (m/s @ deg the wind blows from), "
                                          "e.g. 6@270"),
                        (["--impair", "vehicle:loss=0.1"], "--impair: the sweep impairs the peer link only (peers:...)"),
-                       (["--engine", "warp"], "--engine: expected one of batch, stack, got 'warp'")):
+                       (["--engine", "warp"], "--engine: expected one of batch, stack, fleet, got 'warp'")):
         with pytest.raises(MissionError, match="^" + re.escape(text) + "$"):
             plan_sweep(parser.parse_args(["sweep", *argv]))
 

@@ -62,6 +62,7 @@ class Fleet:
         self.groups = lw.Groups(fs.sizes)
         self.arrived_ms = np.full(n, -1, dtype=np.int64)
         self.end_col = np.full(len(fs.missions), -1)
+        self.t_end = np.array([m.start_s + m.time_limit_s for m in fs.missions])  # batch's loop bound
         self.failed = np.zeros(len(fs.missions), dtype=bool)
         self._traces = np.zeros((1024, 5, n))  # per tick from the start: x, y, z, tilt deg, at limit
         self.at_limit = np.zeros(n, dtype=bool)
@@ -156,10 +157,8 @@ class Fleet:
         all_in = np.minimum.reduceat(self.arrived_ms >= 0, g.starts)
         last = np.maximum.reduceat(self.arrived_ms, g.starts)
         done = all_in & (t_ms >= last + TAIL_MS)
-        missions = np.unique(self.mission_of)  # active missions, in order
-        t_s = k * fs.period_s
-        limit = np.array([t_s >= fs.missions[i].start_s + fs.missions[i].time_limit_s for i in missions])
-        ending = done | limit
+        missions = self.mission_of[g.starts]  # active missions, in order
+        ending = done | (k * fs.period_s >= self.t_end[missions])
         if not ending.any():
             return None
         self.end_col[missions[ending]] = col
@@ -187,7 +186,7 @@ class Fleet:
             self.air.select(keep)
         if self.sensors is not None:
             self.sensors.select(keep)
-        _, sizes = np.unique(self.mission_of, return_counts=True)
+        _, sizes = np.unique(self.mission_of, return_counts=True)  # missions stay contiguous and in order
         self.groups = lw.Groups(sizes)
 
     # ------------------------------------------------------------------ the run
