@@ -185,7 +185,10 @@ def test_dryden_coefficients_both_branches() -> None:
     out = fw.dryden_coefficients(0.001, tau_uv, tau_w)
     assert np.any(0.001 / tau_w > 0.01) and np.any(0.001 / tau_uv < 0.01)
     filt = [i for i in range(14) if i not in NOISE_ROWS]
-    for i in range(N):
-        ref = np.array(sw.dryden_coefficients(0.001, tau_uv[i], tau_w[i]))
-        close(out[filt, i], ref[filt])
-        close(out[NOISE_ROWS, i], ref[NOISE_ROWS], NOISE_TOL)
+    calm = tau_w > 0.1  # every r below 0.01: the fleet's unmasked path
+    out_calm = fw.dryden_coefficients(0.001, tau_uv[calm], tau_w[calm])
+    for got, tu, tw in ((out, tau_uv, tau_w), (out_calm, tau_uv[calm], tau_w[calm])):
+        for i in range(tu.size):
+            ref = np.array(sw.dryden_coefficients(0.001, tu[i], tw[i]))
+            close(got[filt, i], ref[filt])
+            close(got[NOISE_ROWS, i], ref[NOISE_ROWS], NOISE_TOL)

@@ -33,23 +33,30 @@ from simlink.weather import (
 from .plant import PHI, PSI, TH, VX, VY, VZ, X, Y, Z
 
 BLOCK_STEPS = 1024
+NED_TO_NWU = np.array([[1.0], [-1.0], [-1.0]])  # companion.frames.ned_to_nwu, per row
+
+
+def _series(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The series of the noise covariance's integrals below r = 0.01 (powers by products: pow is ~10x slower
+    on arrays; the two agree to an ulp)."""
+    x2 = x * x
+    x3, x4 = x2 * x, x2 * x2
+    x5, x6, x7 = x4 * x, x3 * x3, x4 * x3
+    return (x - x2 + 2 * x3 / 3 - x4 / 3 + 2 * x5 / 15, x2 / 2 - 2 * x3 / 3 + x4 / 2 - 4 * x5 / 15 + x6 / 9,
+            x3 / 3 - x4 / 2 + 2 * x5 / 5 - 2 * x6 / 9 + 2 * x7 / 21)
 
 
 def _second_order_noise(r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """simlink.weather._second_order_noise on arrays (series below r = 0.01, closed form above; each branch
     evaluated only where it applies)."""
-    i0, i1, i2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
     small = r < 0.01
-    if small.any():
-        x = r[small]
-        x2 = x * x  # powers by products (pow is ~10x slower on arrays; they agree to an ulp)
-        x3, x4 = x2 * x, x2 * x2
-        x5, x6, x7 = x4 * x, x3 * x3, x4 * x3
-        i0[small] = x - x2 + 2 * x3 / 3 - x4 / 3 + 2 * x5 / 15
-        i1[small] = x2 / 2 - 2 * x3 / 3 + x4 / 2 - 4 * x5 / 15 + x6 / 9
-        i2[small] = x3 / 3 - x4 / 2 + 2 * x5 / 5 - 2 * x6 / 9 + 2 * x7 / 21
-    big = ~small
-    if big.any():
+    if small.all():  # the usual case near the ground (r = dt V / L, L of metres): no masks
+        i0, i1, i2 = _series(r)
+    else:
+        i0, i1, i2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
+        if small.any():
+            i0[small], i1[small], i2[small] = _series(r[small])
+        big = ~small
         x = r[big]
         e2 = np.exp(-2.0 * x)
         i0[big] = 0.5 * (1.0 - e2)
@@ -122,7 +129,7 @@ class FleetAir:
         self._gust_groups = [(gs, np.array(ix)) for gs, ix in groups.items()]
 
     def _set(self, ned: np.ndarray) -> None:
-        self.wind_nwu = np.stack((ned[0], -ned[1], -ned[2]))
+        self.wind_nwu = ned * NED_TO_NWU
 
     def select(self, keep: np.ndarray) -> None:
         mask = np.zeros(self.w20.size, dtype=bool)
