@@ -14,14 +14,14 @@ Design choice: two implementations, pinned together by tests. The issue prefers 
 and controller over an array namespace (SciPy's array-API `xp`), so flight code and fleet cannot drift. Measured
 (`python bench/fleet.py`, the "xp" table, side by side in one run): the companion's per-tick scalar code on
 plain floats against the same code written over arrays and called with one vehicle, as the flight path would
-call it: 419 us against 35 us per tick, 11.8x (22.7x in a run under heavier load): numpy's per-call overhead on
-1-element arrays dwarfs the arithmetic of the companion's whole tick, a few tens of microseconds of `math`;
-at 1000 vehicles the same array code costs 0.9 us per vehicle. That would slow
+call it: 349 us against 25.5 us per tick, 13.7x (11.8x and 22.7x in two earlier runs): numpy's per-call
+overhead on 1-element arrays dwarfs the arithmetic of the companion's whole tick, a few tens of microseconds of
+`math`; at 1000 vehicles the same array code costs 0.75 us per vehicle. That would slow
 every flight, batch and full stack alike, so the flight code stays on floats and the fleet has its own array
 code, written in the scalar code's order of operations. What keeps them together: tests/test_fleet_laws.py
 pins every array function to its scalar original on random inputs, and tests/test_fleet.py flies the same
-missions in fleet and batch (arrival within 1 ms, positions within 1 cm; measured: about 1e-7 s and 1e-8 m,
-the float32 rounding of the MAVLink fields batch has and the fleet has not).
+missions in fleet and batch (arrival within 1 ms, positions within 1 cm; measured: at most 4.7e-7 s and
+2.4e-6 m, the float32 rounding of the MAVLink fields batch has and the fleet has not).
 """
 
 from __future__ import annotations
