@@ -45,7 +45,12 @@ STILL = [(replace(BASE, law="paper"), True), (replace(BASE, law="logn"), True), 
          (replace(random_mission(BASE, 5, 14), law="paper"), False)]
 WINDY = Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", gusts=(GustSpec(5.0, 4.0, 2.0, 200.0),),
                     seed=3)
-WEATHER = [(replace(BASE, law="logn", environment=WINDY, sensors=Sensors(preset="rtk")), True)]
+WEATHER = [(replace(BASE, law="logn", environment=WINDY, sensors=Sensors(preset="rtk")), True),
+           # gps: 5 Hz error redraws, 100 ms latency; UAV 1 (spawned at 0.1 m) meets the ground; time limit
+           (replace(BASE, law="logn", sensors=Sensors(preset="gps"), time_limit_s=40.0), True),
+           # mocap: redraws faster than the samples, 10 ms latency; 3 UAVs, no protocol, in the wind
+           (replace(random_mission(BASE, 3, 7), law="logn", environment=WINDY, sensors=Sensors(preset="mocap")),
+            False)]
 
 
 def _fly_both(cases: list) -> list[tuple[dict, dict, dict, dict]]:
@@ -82,8 +87,8 @@ def _compare(b: dict, f: dict, bt: dict, ft: dict) -> tuple[float, float]:
 @pytest.mark.parametrize("cases", [STILL, WEATHER], ids=["still", "weather"])
 def test_fleet_flies_the_missions_batch_flies(cases: list) -> None:
     """Paper scenario (paper, logn, no protocol), random N = 2..5 missions (one with headings away from the
-    goal), and a windy (6 m/s, light Dryden,
-    a gust) + noisy (rtk) mission: arrivals within 1 ms and positions within 1 cm of batch, sample for sample."""
+    goal), and in weather: windy (6 m/s, light Dryden, a gust) + rtk, gps (ground contact, time limit), windy +
+    mocap N = 3 without the protocol: arrivals within 1 ms and positions within 1 cm of batch, sample for sample."""
     for b, f, bt, ft in _fly_both(cases):
         dt, dp = _compare(b, f, bt, ft)
         assert dt <= ISSUE_S and dp <= ISSUE_M
