@@ -19,7 +19,6 @@ import statistics
 import struct
 import subprocess
 import sys
-from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -385,9 +384,19 @@ def _peer_receptions(run: Path, vid: int) -> tuple[list[tuple[int, int, bytes]],
     return got, sent
 
 
-def _copies(got: list[tuple[int, int, bytes]]) -> int:
-    """Frames received more than once byte for byte (same seq too): the hub's duplicates, not resends."""
-    return sum(n - 1 for n in Counter(f for _, _, f in got).values())
+def _copies(got: list[tuple[int, int, bytes]], window: int = 128) -> int:
+    """Frames received more than once byte for byte (same seq too) within `window` receptions: the hub's
+    duplicates, not resends. The hub delivers a duplicate within its in-flight count (~31 frames here) of the
+    original; the sender's 8-bit seq repeats only after 256 of its frames, and before the lockstep start its
+    stamp and distance stand still, so a byte-identical frame further back is a later frame (a loaded machine
+    sends more of them before the start), not a copy."""
+    last_seen: dict[bytes, int] = {}
+    copies = 0
+    for i, (_, _, f) in enumerate(got):
+        if f in last_seen and i - last_seen[f] <= window:
+            copies += 1
+        last_seen[f] = i
+    return copies
 
 
 def test_impaired_peer_link_through_the_cli_delays_in_sim_time_dups_reorders_and_still_converges(impaired_run,

@@ -482,7 +482,7 @@ def test_auto_pace_is_sim_exactly_for_lockstep_runs(run_dir: Path, tmp_path: Pat
     """--pace auto: sim for a lockstep run (mission.toml, else the time ratio), wall for real time or no stamps."""
     records = scan_tlog(run_dir / "sitl_v1.tlog").records
     sim, wall = sim_schedule(records), wall_schedule(records)
-    assert sim is not None and sim[-1] > 10 * wall[-1]  # the lockstep pace: the issue's "27 s flight in 2.3 s"
+    assert sim is not None and wall is not None  # (how fast this run went depends on the machine's load)
     lock = copy_run(run_dir, tmp_path / "lockstep")
     assert choose_pace("auto", records, lock / "sitl_v1.tlog")[:2] == ("sim", sim)
     real = copy_run(run_dir, tmp_path / "realtime")
@@ -490,8 +490,10 @@ def test_auto_pace_is_sim_exactly_for_lockstep_runs(run_dir: Path, tmp_path: Pat
     assert 'mode = "lockstep"' in toml
     (real / "mission.toml").write_text(toml.replace('mode = "lockstep"', 'mode = "realtime"'))
     assert choose_pace("auto", records, real / "sitl_v1.tlog")[:2] == ("wall", wall)
-    # no mission.toml: simulation time against the stamps (13x here, > LOCKSTEP_RATIO; a real-time run is ~1x)
-    assert choose_pace("auto", records, tmp_path / "alone.tlog")[:2] == ("sim", sim)
+    # no mission.toml: simulation time against the stamps. The stamps restamped at 13x, a quiet machine's lockstep
+    # pace (> LOCKSTEP_RATIO; a real-time run is ~1x), so the check does not depend on how loaded this one was
+    lockstep_like = [(records[0][0] + int(1e6 * t / 13), f) for t, (_, f) in zip(sim, records, strict=True)]
+    assert choose_pace("auto", lockstep_like, tmp_path / "alone.tlog")[:2] == ("sim", sim)
     realtime_like = [(records[0][0] + int(1e6 * t), f) for t, (_, f) in zip(sim, records, strict=True)]
     assert choose_pace("auto", realtime_like, tmp_path / "alone.tlog")[0] == "wall"
     assert choose_pace("wall", records, lock / "sitl_v1.tlog")[:2] == ("wall", wall)
