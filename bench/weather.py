@@ -139,6 +139,8 @@ def main() -> None:
                               f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
                               f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
                               f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
+                        partial = {"seeds": seeds, "wall_s": time.perf_counter() - t0, "rows": rows}
+                        a.json.write_text(json.dumps(partial | {"partial": True}, indent=1))  # a cut run keeps its rows
     a.json.write_text(json.dumps({"seeds": seeds, "wall_s": time.perf_counter() - t0, "rows": rows}, indent=1))
     print(f"spreads and floors in ms (means over the missions where every UAV crossed the radius); "
           f"wrote {a.json} in {time.perf_counter() - t0:.0f} s")

@@ -22,6 +22,7 @@ from simlink.world import World
 from . import metrics as mx
 from .build import companion_config
 from .impair import Impairment
+from .logtail import distances_estimated
 from .memnet import MemoryNet
 from .simbuild import clock_config, vehicle_configs
 from .spec import Mission
@@ -98,13 +99,17 @@ class Batch:
             tr.at_limit.append(max(abs(sp.phi_rad), abs(sp.theta_rad)) >= mx.TILT_LIMIT_RAD - 1e-4)
 
     def _on_monitor(self, i: int, frame: bytes) -> None:
-        """K_r as the stack's monitor log records it: the "kr" frames only (not "rho"), with their own stamp."""
+        """K_r and the companion's own distance as the stack's monitor log records them, with their own stamp."""
         nvf = named_value_float(frame)
+        if nvf is None:
+            return
         tr = self.traces[self.m.vehicles[i].id]
-        if nvf is not None and nvf[0] == "kr":
+        if nvf[0] == "kr":
             tr.kr_t_s.append(nvf[1] / 1000.0)
             tr.kr.append(nvf[2])
-        elif nvf is not None:
+        elif nvf[0] == "rho":
+            mx.add_estimate(tr, nvf[1], nvf[2])
+        else:
             mx.note_peer_event(tr, nvf[0], nvf[1], nvf[2])
 
     def _route(self, i: int, out: list[tuple[str, bytes]]) -> bool:
@@ -151,4 +156,5 @@ class Batch:
                 self.wall = max(self.wall + 1e-6, min(wakes))
         return mx.compute(self.traces, start_s=m.start_s, radii_m=m.radii_m, protocol=self.protocol, law=m.law,
                           clock="batch", mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
-                          wall_time_s=time.perf_counter() - wall0, failures=failures)
+                          wall_time_s=time.perf_counter() - wall0, failures=failures,
+                          estimates=distances_estimated(m))

@@ -27,6 +27,7 @@ from companion.link.udp import bind_udp
 
 from . import metrics as mx
 from .impair import Impairment, PeerHub, VehicleLinkRelay, link_counts
+from .logtail import PositionTail, truth_tails
 from .report import metrics_from_logs, read_logs, sources_in
 from .rundir import SITL_PROCESS, RunDir, companion_process
 from .signals import StopOnSignal
@@ -125,6 +126,7 @@ class Launcher:
         self.hub: PeerHub | None = None
         self.relay: VehicleLinkRelay | None = None
         self._peer_socks: list[socket.socket] = []  # kept open only to restart a companion
+        self.truth: dict[int, PositionTail] = {}  # the stop rule's source when distances are estimates
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
         self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget_s)
@@ -286,6 +288,7 @@ class Launcher:
         sel.register(monitor, selectors.EVENT_READ)
         m = self.m
         watch = ArrivalWatch(round(m.start_s * 1000), min(m.radii_m))
+        self.truth = truth_tails(self.m, self.run_dir)
         end_ms = round((m.start_s + m.time_limit_s) * 1000)
         next_print_wall_s = 0.0
         dead: set[str] = set()
@@ -347,13 +350,23 @@ class Launcher:
                     self.progress.on_monitor(msg)
 
     def _flight_over(self, watch: ArrivalWatch, dead: set[str], end_ms: int) -> bool:
-        """Every UAV whose companion is alive has arrived (companion.arrival's rule), or the time limit is up."""
+        """Every UAV whose companion is alive has arrived (companion.arrival's rule, on the simulator's truth),
+        or the time limit is up."""
         pr = self.progress
-        for vid, (stamp_ms, rho_m) in pr.rho.items():
-            if vid in pr.kr:  # its flight runs
-                watch.sample(vid, stamp_ms, rho_m)
         live = {v.id for v in self.m.vehicles if companion_process(v.id) not in dead}
-        if watch.done(live, pr.sim_ms):
+        if self.truth:
+            for vid, tail in self.truth.items():
+                for stamp_ms, rho_m in tail.new_samples():
+                    if vid in pr.kr:  # its flight runs
+                        watch.sample(vid, stamp_ms, rho_m)
+            # the tail is counted in the truth's own time (its log is flushed behind the monitor)
+            now_ms = min((self.truth[v].last_ms for v in live), default=pr.sim_ms)
+        else:
+            for vid, (stamp_ms, rho_m) in pr.rho.items():
+                if vid in pr.kr:  # its flight runs
+                    watch.sample(vid, stamp_ms, rho_m)
+            now_ms = pr.sim_ms
+        if watch.done(live, now_ms):
             return True
         if pr.sim_ms >= end_ms:
             self.failures.append(f"time limit of {self.m.time_limit_s:g} s (simulated) reached")

@@ -13,7 +13,10 @@ metrics.json (a documented interface, see README):
   sim_time_s, wall_time_s, arrived_all, failures [text], skipped_bytes,
   lockstep_timeouts {simulator: n, peer_wait: n} (bounded lockstep waits that fired; 0 in a reproducible run),
   peers_lost [{peer, by, lost_s, back_s | null}] (a companion `by` saw peer `peer`'s distance go stale, s after
-  the start; from the monitor logs' "peer_lost"/"peer_back" NAMED_VALUE_FLOATs).
+  the start; from the monitor logs' "peer_lost"/"peer_back" NAMED_VALUE_FLOATs),
+  min_separation {m, t_s, uavs}, and when the companions' distances are estimates (sensor errors or a distance
+  filter) estimates {arrival_s, spread_s}: the same arrivals from each companion's own distance (the "rho" its
+  monitor tlog records), beside the truth's.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from companion.link.codec import MAV, Codec
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT, PEER_WAIT_TIMEOUT_TEXT
 from companion.link.tlog import read_tlog
 
+WIND_NAME = "wind_ned"  # the truth log's DEBUG_VECT (simlink/telemetry.py WIND_NAME; tests keep them equal)
 TILT_LIMIT_RAD = math.radians(30.0)  # the reference parameter set's per-angle clip
 
 
@@ -53,6 +57,10 @@ class Trace:
     simulator_timeouts: int = 0  # lockstep barrier stepped without this vehicle's setpoint
     peer_wait_timeouts: int = 0  # this companion's bounded wait for its peers' distances expired
     peer_events: list[tuple[float, str, int]] = field(default_factory=list)  # (vehicle s, "lost"|"back", peer id)
+    est_t_s: list[float] = field(default_factory=list)  # the companion's own distance to the goal (its estimate)
+    est_rho_m: list[float] = field(default_factory=list)
+    wind_t_s: list[float] = field(default_factory=list)  # the wind at the vehicle (the truth log's DEBUG_VECT)
+    wind_ned_mps: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 PEER_EVENTS = {"peer_lost": "lost", "peer_back": "back"}  # the monitor link's names (companion.autopilot)
@@ -105,8 +113,8 @@ def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], t
 
 
 def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, float], trace: Trace) -> None:
-    """Append `system_id`'s positions, measured tilt, tilt-limit flags and simulator lockstep timeouts from
-    tlog records (one sample per distinct stamp)."""
+    """Append `system_id`'s positions, measured tilt, tilt-limit flags, simulator lockstep timeouts and (a truth
+    log) the wind from tlog records (one sample per distinct stamp)."""
     codec = Codec(255, 0)
     last_ms = None
     last_att_ms = last_tgt_ms = -1
@@ -122,6 +130,12 @@ def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, floa
                 last_att_ms = m.time_boot_ms
                 trace.tilt_t_s.append(m.time_boot_ms / 1000.0)
                 trace.tilt_deg.append(tilt_deg(m.roll, m.pitch))
+                continue
+            if mid == MAV.MAVLINK_MSG_ID_DEBUG_VECT and _name(m) == WIND_NAME:
+                t_s = m.time_usec / 1e6
+                if not trace.wind_t_s or t_s > trace.wind_t_s[-1]:
+                    trace.wind_t_s.append(t_s)
+                    trace.wind_ned_mps.append((m.x, m.y, m.z))
                 continue
             if mid == MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET and m.time_boot_ms > last_tgt_ms:
                 last_tgt_ms = m.time_boot_ms
@@ -149,21 +163,32 @@ def read_gains(path: Path, system_id: int, trace: Trace) -> int:
 
 
 def add_gains(records: Records, system_id: int, trace: Trace) -> None:
-    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) of companion `system_id` from tlog records, and count its
-    expired peer waits."""
+    """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) and the companion's own distances ('rho', one per distinct
+    stamp) of companion `system_id` from tlog records, and count its expired peer waits."""
     codec = Codec(255, 0)
     for _, frame in records:
         for m in codec.parse(frame):
             if m.get_msgId() == MAV.MAVLINK_MSG_ID_STATUSTEXT and m.get_srcSystem() == system_id:
                 trace.peer_wait_timeouts += PEER_WAIT_TIMEOUT_TEXT in _text(m)
                 continue
-            if m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == system_id:
-                name = _name(m)
-                if name == "kr":
-                    trace.kr_t_s.append(m.time_boot_ms / 1000.0)
-                    trace.kr.append(float(m.value))
-                else:
-                    note_peer_event(trace, name, m.time_boot_ms, m.value)
+            if m.get_msgId() != MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT or m.get_srcSystem() != system_id:
+                continue
+            name = _name(m)
+            if name == "kr":
+                trace.kr_t_s.append(m.time_boot_ms / 1000.0)
+                trace.kr.append(float(m.value))
+            elif name == "rho":
+                add_estimate(trace, m.time_boot_ms, float(m.value))
+            else:
+                note_peer_event(trace, name, m.time_boot_ms, m.value)
+
+
+def add_estimate(trace: Trace, t_ms: int, rho_m: float) -> None:
+    """One of the companion's own distances, kept if newer than the last (a wall-paced repeat at t = 0 is not)."""
+    t_s = t_ms / 1000.0
+    if not trace.est_t_s or t_s > trace.est_t_s[-1]:
+        trace.est_t_s.append(t_s)
+        trace.est_rho_m.append(rho_m)
 
 
 def _text(m: Any) -> str:
@@ -178,24 +203,34 @@ def _name(m: Any) -> str:
     return (n.decode("ascii", "replace") if isinstance(n, bytes) else str(n)).rstrip("\x00")
 
 
-def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, ...], protocol: bool, law: str,
-            clock: str, mission: str, altitudes_m: dict[int, float] | None = None,
-            wall_time_s: float | None = None, failures: list[str] | None = None, skipped_bytes: int = 0) -> dict:
-    """The metrics dictionary written as metrics.json."""
+def arrivals(series: dict[int, tuple[list[float], list[float]]], radii_m: tuple[float, ...], start_s: float
+             ) -> tuple[dict[str, dict[str, float | None]], dict[str, float | None], dict[str, float | None]]:
+    """Arrival of each UAV at each radius from its (times, distances) after the start, and per radius the
+    spread and mean (None unless every UAV arrived)."""
     arrival: dict[str, dict[str, float | None]] = {}
     spread: dict[str, float | None] = {}
     mean: dict[str, float | None] = {}
     for r in radii_m:
         key = radius_key(r)
         arr = {}
-        for vid, tr in sorted(traces.items()):
-            t = first_crossing(tr.t_s, tr.rho_m, r, start_s)
+        for vid, (t_s, rho_m) in sorted(series.items()):
+            t = first_crossing(t_s, rho_m, r, start_s)
             arr[str(vid)] = None if t is None else t - start_s
         arrival[key] = arr
         vals = [v for v in arr.values() if v is not None]
         complete = len(vals) == len(arr) and vals
         spread[key] = (max(vals) - min(vals)) if complete else None
         mean[key] = (sum(vals) / len(vals)) if complete else None
+    return arrival, spread, mean
+
+
+def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, ...], protocol: bool, law: str,
+            clock: str, mission: str, altitudes_m: dict[int, float] | None = None,
+            wall_time_s: float | None = None, failures: list[str] | None = None, skipped_bytes: int = 0,
+            estimates: bool = False) -> dict:
+    """The metrics dictionary written as metrics.json; `estimates`: the companions' distances are estimates
+    (sensor errors or a filter), so their own arrivals are reported beside the truth's."""
+    arrival, spread, mean = arrivals({v: (tr.t_s, tr.rho_m) for v, tr in traces.items()}, radii_m, start_s)
     sim_end = max((tr.t_s[-1] for tr in traces.values() if tr.t_s), default=start_s)
     smallest = radius_key(min(radii_m))
     return {
@@ -223,30 +258,45 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
                               "peer_wait": sum(tr.peer_wait_timeouts for tr in traces.values())},
         "min_separation": min_separation(traces, start_s),
         "peers_lost": peers_lost(traces, start_s),
-    }
+    } | ({"estimates": _estimates(traces, radii_m, start_s)} if estimates else {})
+
+
+def _estimates(traces: dict[int, Trace], radii_m: tuple[float, ...], start_s: float) -> dict:
+    """The arrivals and spreads each companion's own distance gives (what it believed, not what happened)."""
+    arrival, spread, _ = arrivals({v: (tr.est_t_s, tr.est_rho_m) for v, tr in traces.items()}, radii_m, start_s)
+    return {"arrival_s": arrival, "spread_s": spread}
+
+
+def separation_series(traces: dict[int, Trace], start_s: float) -> list[tuple[float, float, int, int]]:
+    """(t_s after the start, smallest 3-D distance between any two UAVs, that pair) at every instant sampled for
+    all of them from the start on, in time order; empty with fewer than two UAVs."""
+    ids = sorted(traces)
+    if len(ids) < 2:
+        return []
+    by_ms = [{round(t * 1000): p for t, p in zip(traces[i].t_s, traces[i].pos_m) if t >= start_s} for i in ids]
+    out = []
+    for ms in sorted(set(by_ms[0]).intersection(*by_ms[1:])):
+        best: tuple[float, int, int] | None = None
+        for a in range(len(ids)):
+            pa = by_ms[a][ms]
+            for b in range(a + 1, len(ids)):
+                d = math.dist(pa, by_ms[b][ms])
+                if best is None or d < best[0]:
+                    best = (d, ids[a], ids[b])
+        assert best is not None
+        out.append((ms / 1000.0 - start_s, *best))
+    return out
 
 
 def min_separation(traces: dict[int, Trace], start_s: float) -> dict | None:
     """The smallest 3-D distance between any two UAVs from the start on (every UAV converges to one point:
     this is the safety number), over the instants sampled for all of them: {"m", "t_s" (after the start),
-    "uavs": [a, b]}; None with fewer than two UAVs."""
-    ids = sorted(traces)
-    if len(ids) < 2:
+    "uavs": [a, b]} (the earliest instant of a tie); None with fewer than two UAVs."""
+    series = separation_series(traces, start_s)
+    if not series:
         return None
-    by_ms = [{round(t * 1000): p for t, p in zip(traces[i].t_s, traces[i].pos_m) if t >= start_s} for i in ids]
-    common = set(by_ms[0]).intersection(*by_ms[1:])
-    best: tuple[float, int, int, int] | None = None
-    for ms in common:
-        for a in range(len(ids)):
-            pa = by_ms[a][ms]
-            for b in range(a + 1, len(ids)):
-                d = math.dist(pa, by_ms[b][ms])
-                if best is None or d < best[0] or (d == best[0] and ms < best[1]):
-                    best = (d, ms, ids[a], ids[b])
-    if best is None:
-        return None
-    d, ms, a, b = best
-    return {"m": d, "t_s": ms / 1000.0 - start_s, "uavs": [a, b]}
+    t_s, d, a, b = min(series, key=lambda x: x[1])  # min keeps the first of equal values: the earliest
+    return {"m": d, "t_s": t_s, "uavs": [a, b]}
 
 
 def _peak(tr: Trace, start_s: float) -> float | None:
@@ -272,17 +322,11 @@ def table(metrics: dict) -> str:
     head = "protocol" if metrics["protocol"] else "no protocol"
     lines = [f"{metrics['mission']} ({head}, law {metrics['law']}, {metrics['clock']})",
              "  UAV " + "".join(f"{'t(rho<' + r + ' m) [s]':>18}" for r in radii)]
-    for vid in metrics["uavs"]:
-        cells = []
-        for r in radii:
-            t = metrics["arrival_s"][r][str(vid)]
-            cells.append(f"{'-' if t is None else f'{t:.3f}':>18}")
-        lines.append(f"  {vid:>3} " + "".join(cells))
-    cells = []
-    for r in radii:
-        s = metrics["spread_s"][r]
-        cells.append(f"{'-' if s is None else f'{s * 1000:.1f} ms':>18}")
-    lines.append("spread " + "".join(cells)[1:])
+    lines += _arrival_rows(metrics["uavs"], radii, metrics["arrival_s"], metrics["spread_s"])
+    est = metrics.get("estimates")
+    if est:
+        lines.append("as each companion estimated it (its own distance):")
+        lines += _arrival_rows(metrics["uavs"], radii, est["arrival_s"], est["spread_s"])
     sep = metrics.get("min_separation")
     if sep:
         a, b = sep["uavs"]
@@ -293,6 +337,23 @@ def table(metrics: dict) -> str:
     for f in metrics.get("failures", []):
         lines.append(f"FAILURE: {f}")
     return "\n".join(lines)
+
+
+def _arrival_rows(uavs: list[int], radii: list[str], arrival: dict, spread: dict) -> list[str]:
+    """One row per UAV (its arrival at each radius) and the spread row."""
+    lines = []
+    for vid in uavs:
+        cells = []
+        for r in radii:
+            t = arrival[r][str(vid)]
+            cells.append(f"{'-' if t is None else f'{t:.3f}':>18}")
+        lines.append(f"  {vid:>3} " + "".join(cells))
+    cells = []
+    for r in radii:
+        s = spread[r]
+        cells.append(f"{'-' if s is None else f'{s * 1000:.1f} ms':>18}")
+    lines.append("spread " + "".join(cells)[1:])
+    return lines
 
 
 def spread_line(with_p: dict, without_p: dict) -> str:

@@ -1,7 +1,10 @@
-"""PNG plots of a run: the paper's Fig 6 (x-y trajectories with z(t)) and Fig 7 (rho(t) linear and log, K_r(t))."""
+"""PNG plots of a run: the paper's Fig 6 (x-y trajectories with z(t)), Fig 7 (rho(t) linear and log, K_r(t)) and,
+with two UAVs or more, the safety plot: the minimum pairwise 3-D separation over time and, when the run has
+wind, the wind speed at each UAV (from the simulator's truth log)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -9,13 +12,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .metrics import Trace  # noqa: E402
+from .metrics import Trace, separation_series  # noqa: E402
 from .rundir import RunDir  # noqa: E402
 
 
 def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,
              title: str) -> list[Path]:
-    """Write the run's trajectories.png (Fig 6) and distance.png (Fig 7); returns their paths."""
+    """Write the run's trajectories.png (Fig 6), distance.png (Fig 7) and separation.png; returns their paths."""
     out.path.mkdir(parents=True, exist_ok=True)
     paths = []
     fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": [1.2, 1]})
@@ -66,4 +69,38 @@ def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, f
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
-    return paths
+    sep = plot_separation(traces, start_s, out, title)
+    return paths + ([sep] if sep else [])
+
+
+def plot_separation(traces: dict[int, Trace], start_s: float, out: RunDir, title: str) -> Path | None:
+    """separation.png: the minimum pairwise separation over time (and the wind speed at each UAV when the truth
+    log has wind); None with fewer than two UAVs."""
+    series = separation_series(traces, start_s)
+    if not series:
+        return None
+    windy = any(any(w != (0.0, 0.0, 0.0) for w in tr.wind_ned_mps) for tr in traces.values())
+    fig, axes = plt.subplots(2 if windy else 1, 1, figsize=(9, 7 if windy else 4), sharex=True, squeeze=False)
+    ax = axes[0][0]
+    t_min, d_min, a, b = min(series, key=lambda x: x[1])
+    ax.plot([x[0] for x in series], [x[1] for x in series], color="k")
+    ax.plot(t_min, d_min, "ro", label=f"min {d_min:.3f} m (UAVs {a} and {b}, t={t_min:.2f} s)")
+    ax.set_ylabel("min pairwise 3-D separation [m]")
+    ax.set_title("separation (the closest pair at each instant)")
+    if windy:
+        ax_w = axes[1][0]
+        for vid, tr in sorted(traces.items()):
+            ax_w.plot([t - start_s for t in tr.wind_t_s], [math.hypot(*w) for w in tr.wind_ned_mps], label=f"UAV {vid}")
+        ax_w.set_ylabel("wind speed at the UAV [m/s]")
+        ax_w.set_title("wind (steady + turbulence + gusts, 3-D)")
+    for row in axes:
+        row[0].grid(True, alpha=0.3)
+        row[0].legend()
+        row[0].set_xlim(left=0.0)
+    axes[-1][0].set_xlabel("time since start [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    p = out.separation_png
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

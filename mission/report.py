@@ -25,6 +25,7 @@ from companion.link.codec import MAV
 from companion.link.tlog import scan_tlog
 
 from . import metrics as mx
+from .logtail import distances_estimated
 from .rundir import InputError, RunDir, classify, scan_log
 from .spec import Mission
 
@@ -156,6 +157,7 @@ def _use_truth(tr: mx.Trace, path: Path, vehicle_id: int, m: Mission, logs: RunL
     if truth.t_s:
         tr.t_s, tr.pos_m, tr.rho_m = truth.t_s, truth.pos_m, truth.rho_m
         tr.tilt_t_s, tr.tilt_deg = truth.tilt_t_s, truth.tilt_deg
+        tr.wind_t_s, tr.wind_ned_mps = truth.wind_t_s, truth.wind_ned_mps
 
 
 def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool, wall_time_s: float | None,
@@ -165,7 +167,8 @@ def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool
     result's "plots"); `extra`: keys only a live run knows (the impairment relays' counters)."""
     result = mx.compute(logs.traces, start_s=m.start_s, radii_m=m.radii_m, protocol=protocol, law=m.law,
                         clock=m.clock, mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
-                        wall_time_s=wall_time_s, failures=failures, skipped_bytes=logs.skipped_bytes)
+                        wall_time_s=wall_time_s, failures=failures, skipped_bytes=logs.skipped_bytes,
+                        estimates=distances_estimated(m))
     result.update(extra or {})
     dest.path.mkdir(parents=True, exist_ok=True)
     dest.metrics_json.write_text(json.dumps(result, indent=2, allow_nan=False))

@@ -108,6 +108,11 @@ class RunDir:
         """Fig 7: distances and gains."""
         return self.path / "distance.png"
 
+    @property
+    def separation_png(self) -> Path:
+        """The safety plot: minimum pairwise separation, and the wind of a weather run."""
+        return self.path / "separation.png"
+
     def process_log(self, process: str) -> Path:
         """stdout/stderr of a child process (`sitl`, `companion_v{id}`)."""
         return self.path / f"{process}.log"
