@@ -105,7 +105,8 @@ class Telemetry:
 class Acquisition:
     """Where the acquisition of the vehicle stands (stream, OFFBOARD, arm); replaced whole to start over."""
 
-    setpoints_sent: int = 0
+    setpoints_sent: int = 0  # setpoints of distinct ticks
+    last_setpoint_ms: int = -1
     hold_m: tuple[float, float, float] | None = None  # where the UAV holds until the flight (re)starts
     observer: Observer | None = None  # the disturbance observer while holding (carried into the flight)
 
@@ -350,10 +351,14 @@ class Companion:
         if self.peer_link.heartbeat_due_wall(now_wall):  # no vehicle time runs: the wall clock keeps it alive
             self._out.append(("peers", self._peer_heartbeat()))
         self._log_conflicts()
-        if self._pending_tick and self._tick_ready(now_wall):
+        ticked = self._pending_tick and self._tick_ready(now_wall)
+        if ticked:
             self._pending_tick = False
             self._control_tick()
-        self._send_command(now_wall)
+        if ticked or not self.cfg.lockstep:
+            # lockstep: a command goes out only just before a tick's setpoint, so it lands on that tick whether
+            # or not the simulator has stepped since the ACK or HEARTBEAT that prompted it (else a one-tick wobble)
+            self._send_command(now_wall)
         if self.phase == Phase.STREAMING:  # the autopilot's own set-up before the mode switch (ArduCopter)
             self._vehicle_out += self.dialect.poll(now_wall, self.codec.mav, self.cfg.vehicle_id)
         # commands before the setpoint: in lockstep the setpoint releases the tick, so the command must land
@@ -515,4 +520,6 @@ class Companion:
             now_ms & 0xFFFFFFFF, self.cfg.vehicle_id, 1, SETPOINT_TYPE_MASK, q, 0.0, 0.0, 0.0, att.thrust_norm
         )
         self._vehicle_out.append(msg)
-        self._acq.setpoints_sent += 1
+        if now_ms != self._acq.last_setpoint_ms:  # one per tick: not the wall-paced repeats of a frozen t = 0
+            self._acq.setpoints_sent += 1
+            self._acq.last_setpoint_ms = now_ms
