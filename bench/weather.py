@@ -15,7 +15,10 @@ rho < 2R; k1 R is the approach speed at R (K ~ 1 there). Two UAVs whose distance
 of that size cannot cross R closer in time than that, whatever the law: a spread within ~2x of the floor is at
 the floor.
 
-Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--quick] [--json bench/weather.json]
+Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--scenario both|paper|uavs]
+         [--cells "6,light,rtk;0,none,gps"] [--append] [--quick] [--json bench/weather.json]
+(`--cells`: only those wind,turbulence,sensors cells; `--append`: merge the rows into the JSON file, replacing
+rows of the same scenario, law and cell, so a grid too long for one sitting is run in parts.)
 """
 
 from __future__ import annotations
@@ -110,38 +113,53 @@ def fmt_ms(v: float | None) -> str:
     return "-" if v is None else f"{v * 1000:.2f}"
 
 
+def _key(r: dict) -> tuple:
+    return r["scenario"], r["law"], r["wind_mps"], r["turbulence"], r["sensors"]
+
+
+def _write(path: Path, kept: list[dict], rows: list[dict], wall_s: float, partial: bool) -> None:
+    """The JSON file: the kept rows (an earlier part of the grid) with this run's rows replacing their cells."""
+    new = {_key(r) for r in rows}
+    doc = {"rows": [r for r in kept if _key(r) not in new] + rows, "wall_s_last_part": wall_s}
+    path.write_text(json.dumps(doc | ({"partial": True} if partial else {}), indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--uavs", type=int, default=10, help="random missions of N UAVs beside the paper scenario")
+    ap.add_argument("--scenario", choices=("both", "paper", "uavs"), default="both")
+    ap.add_argument("--cells", help='only these cells: "WIND,TURBULENCE,SENSORS;..." (default: the whole grid)')
+    ap.add_argument("--append", action="store_true", help="merge into the JSON file instead of replacing it")
     ap.add_argument("--quick", action="store_true", help="paper scenario only, 2 seeds")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "weather.json")
     a = ap.parse_args()
     paper = load(None)
-    scenarios = [("paper", lambda seed: paper)]
+    scenarios = [("paper", lambda seed: paper)] if a.scenario != "uavs" else []
     seeds = 2 if a.quick else a.seeds
-    if not a.quick and a.uavs:
+    if not a.quick and a.uavs and a.scenario != "paper":
         scenarios.append((f"N={a.uavs}", lambda seed: random_mission(paper, a.uavs, seed)))
+    grid = [(w, t, s) for w in WINDS for t in TURBULENCE for s in SENSORS]
+    if a.cells:
+        grid = [(float(w), t, s) for w, t, s in (c.split(",") for c in a.cells.split(";"))]
+    kept = json.loads(a.json.read_text())["rows"] if a.append and a.json.exists() else []
     rows = []
     t0 = time.perf_counter()
     print(f"{'scenario':9} {'law':6} {'wind':>4} {'turb':9} {'sensors':8} {'arr':>5} "
           f"{'spread@1m':>10} {'floor@1m':>9} {'spread@0.1':>10} {'floor@0.1':>9} {'mean s':>7} {'min sep':>7}")
     for name, base_of in scenarios:
-        for wind in WINDS:
-            for turb in TURBULENCE:
-                for sensors in SENSORS:
-                    for law in LAWS:
-                        r = cell(base_of, law, wind, turb, sensors, seeds) | {"scenario": name}
-                        rows.append(r)
-                        mean = "-" if r["mean_arrival_s"] is None else f"{r['mean_arrival_s']:.2f}"
-                        sep = "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.2f}"
-                        print(f"{name:9} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
-                              f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
-                              f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
-                              f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
-                        partial = {"seeds": seeds, "wall_s": time.perf_counter() - t0, "rows": rows}
-                        a.json.write_text(json.dumps(partial | {"partial": True}, indent=1))  # a cut run keeps its rows
-    a.json.write_text(json.dumps({"seeds": seeds, "wall_s": time.perf_counter() - t0, "rows": rows}, indent=1))
+        for wind, turb, sensors in grid:
+            for law in LAWS:
+                r = cell(base_of, law, wind, turb, sensors, seeds) | {"scenario": name, "seeds": seeds}
+                rows.append(r)
+                mean = "-" if r["mean_arrival_s"] is None else f"{r['mean_arrival_s']:.2f}"
+                sep = "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.2f}"
+                print(f"{name:9} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
+                      f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
+                      f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
+                      f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
+                _write(a.json, kept, rows, time.perf_counter() - t0, partial=True)  # a cut run keeps its rows
+    _write(a.json, kept, rows, time.perf_counter() - t0, partial=False)
     print(f"spreads and floors in ms (means over the missions where every UAV crossed the radius); "
           f"wrote {a.json} in {time.perf_counter() - t0:.0f} s")
 

@@ -100,6 +100,7 @@ def plot_separation(traces: dict[int, Trace], start_s: float, out: RunDir, title
     axes[-1][0].set_xlabel("time since start [s]")
     fig.suptitle(title)
     fig.tight_layout()
+    out.path.mkdir(parents=True, exist_ok=True)
     p = out.separation_png
     fig.savefig(p, dpi=110)
     plt.close(fig)

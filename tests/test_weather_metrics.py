@@ -33,3 +33,29 @@ def test_min_separation_appears_in_metrics_and_the_table():
     assert m["min_separation"]["uavs"] == [1, 2] and m["min_separation"]["t_s"] == 0.020000000000000018
     assert m["min_separation"]["m"] == math.dist((2.0, 0.0, 1.0), (0.0, 2.0, 1.5))
     assert "min separation 2.872 m (UAVs 1 and 2, t=0.02 s)" in mx.table(m)
+
+
+def _png_size(path) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR chunk."""
+    data = path.read_bytes()[:24]
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_separation_series_and_the_safety_plot_with_and_without_wind(tmp_path) -> None:
+    """The series is the closest pair at every common instant after the start, its minimum the metric; the plot
+    gets a wind panel (a taller figure: 7 in vs 4 in at 110 dpi) only when a trace has wind."""
+    from mission.plots import plot_separation
+    from mission.rundir import RunDir
+
+    a = _trace([(1.0, (0.0, 0.0, 1.0)), (2.0, (3.0, 0.0, 1.0)), (2.02, (2.0, 0.0, 1.0)), (2.04, (1.0, 0.0, 1.0))])
+    b = _trace([(1.0, (0.0, 0.0, 1.0)), (2.0, (0.0, 0.0, 1.0)), (2.02, (0.0, 0.0, 1.0)), (2.04, (0.0, 0.0, 1.0))])
+    series = mx.separation_series({1: a, 2: b}, start_s=2.0)
+    assert [(round(t, 3), d) for t, d, _, _ in series] == [(0.0, 3.0), (0.02, 2.0), (0.04, 1.0)]
+    assert mx.min_separation({1: a, 2: b}, 2.0)["m"] == 1.0
+    still = plot_separation({1: a, 2: b}, 2.0, RunDir(tmp_path / "still"), "t")
+    b.wind_t_s, b.wind_ned_mps = [2.0, 2.02], [(0.0, -6.0, 0.0), (0.5, -6.0, 0.0)]
+    windy = plot_separation({1: a, 2: b}, 2.0, RunDir(tmp_path / "windy"), "t")
+    assert still is not None and windy is not None
+    assert _png_size(still)[1] == 4 * 110 and _png_size(windy)[1] == 7 * 110
+    assert plot_separation({1: a}, 2.0, RunDir(tmp_path / "one"), "t") is None
