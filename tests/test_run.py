@@ -163,7 +163,7 @@ def test_run_directory_holds_exactly_the_rundir_names(paper_runs: tuple[Path, st
         d = RunDir(out / variant)
         m = d.load_mission()
         expected = {d.mission_toml, d.metrics_json, d.pids_json, d.ports_json, d.trajectories_png, d.distance_png,
-                    d.process_log(SITL_PROCESS)}
+                    d.separation_png, d.process_log(SITL_PROCESS)}
         for vid in m.ids:
             expected |= {d.sitl_tlog(vid), d.process_log(companion_process(vid))}
             expected |= {d.companion_tlog(vid, link) for link in COMPANION_LINKS}
