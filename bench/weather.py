@@ -17,7 +17,8 @@ the floor.
 
 Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--scenario both|paper|uavs]
          [--cells "6,light,rtk;0,none,gps"] [--append] [--quick] [--json bench/weather.json]
-(`--cells`: only those wind,turbulence,sensors cells; `--append`: merge the rows into the JSON file, replacing
+(`--cells`: only those wind,turbulence,sensors cells; `--set KEY=VALUE`: a [gains] or mission field changed in
+every mission, e.g. `--set observer_pole=12 --set logn_c=15`; `--append`: merge the rows into the JSON file, replacing
 rows of the same scenario, law and cell, so a grid too long for one sitting is run in parts.)
 """
 
@@ -113,6 +114,17 @@ def fmt_ms(v: float | None) -> str:
     return "-" if v is None else f"{v * 1000:.2f}"
 
 
+def with_settings(m: Mission, settings: list[str]) -> Mission:
+    """`m` with each KEY=VALUE applied: a field of its [gains] if it has one, else of the mission."""
+    for kv in settings:
+        key, value = kv.split("=", 1)
+        if hasattr(m.gains, key):
+            m = replace(m, gains=replace(m.gains, **{key: float(value)}))
+        else:
+            m = replace(m, **{key: float(value)})
+    return m
+
+
 def _key(r: dict) -> tuple:
     return r["scenario"], r["law"], r["wind_mps"], r["turbulence"], r["sensors"]
 
@@ -130,11 +142,13 @@ def main() -> None:
     ap.add_argument("--uavs", type=int, default=10, help="random missions of N UAVs beside the paper scenario")
     ap.add_argument("--scenario", choices=("both", "paper", "uavs"), default="both")
     ap.add_argument("--cells", help='only these cells: "WIND,TURBULENCE,SENSORS;..." (default: the whole grid)')
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a [gains] key or Mission field (float) changed in every mission")
     ap.add_argument("--append", action="store_true", help="merge into the JSON file instead of replacing it")
     ap.add_argument("--quick", action="store_true", help="paper scenario only, 2 seeds")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "weather.json")
     a = ap.parse_args()
-    paper = load(None)
+    paper = with_settings(load(None), a.set)
     scenarios = [("paper", lambda seed: paper)] if a.scenario != "uavs" else []
     seeds = 2 if a.quick else a.seeds
     if not a.quick and a.uavs and a.scenario != "paper":
