@@ -26,6 +26,7 @@ import numpy as np
 from companion.arrival import TAIL_MS
 
 from .. import metrics as mx
+from ..logtail import distances_estimated
 from . import laws as lw
 from .control import LogTrack, Observer, control, filter_rho, observe, thrust_axis
 from .plant import PHI, PSI, TH, VX, VZ, Plant, X, Y, Z, at_rest
@@ -64,7 +65,8 @@ class Fleet:
         self.end_col = np.full(len(fs.missions), -1)
         self.t_end = np.array([m.start_s + m.time_limit_s for m in fs.missions])  # batch's loop bound
         self.failed = np.zeros(len(fs.missions), dtype=bool)
-        self._traces = np.zeros((1024, 5, n))  # per tick from the start: x, y, z, tilt deg, at limit
+        # per tick from the start: x, y, z, tilt deg, at limit, the companion's own distance (float32, as monitored)
+        self._traces = np.zeros((1024, 6, n))
         self.at_limit = np.zeros(n, dtype=bool)
         self._hold_state()
 
@@ -200,6 +202,7 @@ class Fleet:
             self._record(col)
             self._meas = self._measure(k)
             phi_d, th_d, psi_d, thrust = self._control_tick(k == k0)
+            self._traces[col][5, self.orig] = self.rho_prev.astype(np.float32)  # batch's monitor "rho"
             keep = self._finish(k, col)
             if not self.orig.size:
                 break
@@ -221,10 +224,11 @@ class Fleet:
         gx, gy = m.goal_xy_m
         out = {}
         for j, v in enumerate(m.vehicles):
-            x, y, z, tilt, lim = (self._traces[:cols, r, first + j].tolist() for r in range(5))
+            x, y, z, tilt, lim, est = (self._traces[:cols, r, first + j].tolist() for r in range(6))
             out[v.id] = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)),
                                  rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
-                                 tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim])
+                                 tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim],
+                                 est_t_s=t_s, est_rho_m=est)
         return out
 
     def _metrics(self, wall_per_mission_s: float) -> list[dict]:
@@ -235,5 +239,6 @@ class Fleet:
             out.append(mx.compute(self.traces(i), start_s=m.start_s, radii_m=m.radii_m, protocol=fs.protocols[i],
                                   law=m.law, clock="fleet", mission=m.name,
                                   altitudes_m={v.id: v.altitude_m for v in m.vehicles},
-                                  wall_time_s=wall_per_mission_s, failures=failures))
+                                  wall_time_s=wall_per_mission_s, failures=failures,
+                                  estimates=distances_estimated(m)))
         return out
