@@ -2,9 +2,14 @@
 
     .venv/bin/python bench/run.py            # full: repeats 3, N = 2 (paper), 5, 10, 20, 50; ~15-25 min
     .venv/bin/python bench/run.py --quick    # short: repeat 1, paper + N = 5, 10; realtime N = 2; ~2 min
+    .venv/bin/python bench/run.py --ticks --baseline DIR   # tick breakdown + an older checkout vs this tree
     options: --repeats R  --uavs 5,10,20,50  --seed S  --timeout S (per run)  --json bench/results.json
 
 Everything is measured in this one run, side by side, as medians over the repeats:
+- where one lockstep tick's wall time goes for N = 2 and 10 (simulator, to companion, companion, peer wait,
+  back; p50/p99), for each configuration of TICK_CONFIGS back to back (unicast peers, the peer radio), from the
+  stamps the shells take under RENDEZVOUS_TICK_PROFILE; CPU seconds per process;
+- with --baseline DIR: an older checkout's whole `rendezvous run` alternating with this tree's;
 - lockstep `rendezvous run` as a whole process (startup, flight, metrics and plots included): real-time factor
   = simulated s / wall s of the process (`rtf`), and of the flight alone (`rtf_flight`: metrics' wall_time_s);
 - the same mission with `--batch` (same cores wired in memory): rtf of the process and of the flight loop, and
@@ -29,6 +34,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -39,6 +45,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+
+from companion.link.tickprof import PROFILE_ENV  # noqa: E402
 
 RENDEZVOUS = [sys.executable, "-m", "mission.cli"]
 SET_ATTITUDE_TARGET = 82
@@ -56,14 +64,25 @@ def _vmhwm_kib(pid: int) -> int | None:
     return None
 
 
-def run_process(argv: list[str], out: Path, timeout_s: float) -> dict:
-    """Run `rendezvous ...` to completion; wall time of the whole process and peak memory per process role."""
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds a process has used so far."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def run_process(argv: list[str], out: Path, timeout_s: float, cwd: Path = ROOT) -> dict:
+    """Run `rendezvous ...` (of the tree at `cwd`) to completion; wall time of the whole process, peak memory
+    and CPU seconds per process role."""
     out.mkdir(parents=True, exist_ok=True)
     peak: dict[str, int] = {}
+    cpu: dict[str, float] = {}  # newest CPU seconds seen per process (children: until they exit)
     t0 = time.perf_counter()
     p = subprocess.Popen(
         RENDEZVOUS + argv,
-        cwd=ROOT,
+        cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
@@ -91,6 +110,9 @@ def run_process(argv: list[str], out: Path, timeout_s: float) -> dict:
             role = "companion" if name.startswith("companion") else name
             if kib is not None:
                 peak[role] = max(peak.get(role, 0), kib)
+            c = _cpu_s(pid)
+            if c is not None:
+                cpu[name] = c
         time.sleep(0.05)
     wall = time.perf_counter() - t0
     text = p.stdout.read().decode(errors="replace") if p.stdout else ""
@@ -105,6 +127,8 @@ def run_process(argv: list[str], out: Path, timeout_s: float) -> dict:
         "timed_out": timed_out,
         "metrics": metrics,
         "peak_kib": peak,
+        "cpu_s": {"sitl": cpu.get("sitl"), "companions": sum(v for k, v in cpu.items() if k.startswith("companion")),
+                  "launcher": cpu.get("launcher")},
         "tail": text.strip().splitlines()[-3:],
     }
 
@@ -263,6 +287,119 @@ def bench_telemetry(repeats: int) -> dict:
     return out
 
 
+# ------------------------------------------------------------------ old tree against this one
+def bench_baseline(ns: list[int | None], old: Path, seed: int, repeats: int, tmp: Path, log) -> list[dict]:
+    """Whole `rendezvous run` of an older checkout (`--baseline DIR`, e.g. `git archive main | tar -x -C DIR`)
+    and of this tree, alternating run by run (the same machine load for both); medians."""
+    rows = []
+    for n in ns:
+        runs: dict[str, list[dict]] = {"old": [], "new": []}
+        for k in range(repeats):
+            for name, cwd in (("old", old), ("new", ROOT)):
+                d = tmp / f"baseline_{name}_{label(n).replace(' ', '_')}_{k}"
+                log(f"  {name} {label(n):12s} run {k + 1}/{repeats} ...")
+                r = run_process(["run", "--quiet", "--out", str(d), *mission_args(n, seed)], d, 900, cwd=cwd)
+                m = r["metrics"]
+                r["rtf"] = m["sim_time_s"] / r["wall_s"] if m.get("sim_time_s") else None
+                r["rtf_flight"] = m["sim_time_s"] / m["wall_time_s"] if m.get("wall_time_s") else None
+                runs[name].append(r)
+                log(f" {r['wall_s']:.2f} s, rtf {r['rtf'] or 0:.1f}x (flight {r['rtf_flight'] or 0:.1f}x)\n")
+        row = {"mission": label(n), "repeats": repeats}
+        for name, rs in runs.items():
+            row[name] = {"rtf": med([r["rtf"] for r in rs]), "rtf_flight": med([r["rtf_flight"] for r in rs]),
+                         "wall_s": med([r["wall_s"] for r in rs])}
+        rows.append(row)
+    return rows
+
+
+def baseline_table(rows: list[dict], old: str) -> list[str]:
+    if not rows:
+        return []
+    lines = ["", f"whole `rendezvous run`, lockstep: old tree ({old}) against this one, alternating runs, medians",
+             f"{'mission':12s} {'old whole':>10s} {'new whole':>10s} {'ratio':>6s} {'old flight':>11s} "
+             f"{'new flight':>11s} {'ratio':>6s} {'old wall s':>10s} {'new wall s':>10s}"]
+    for r in rows:
+        o, n = r["old"], r["new"]
+        ratio = n["rtf"] / o["rtf"] if o["rtf"] and n["rtf"] else None
+        fratio = n["rtf_flight"] / o["rtf_flight"] if o["rtf_flight"] and n["rtf_flight"] else None
+        lines.append(f"{r['mission']:12s} {fmt(o['rtf'], '.1f', 'x'):>10s} {fmt(n['rtf'], '.1f', 'x'):>10s} "
+                     f"{fmt(ratio, '.2f', 'x'):>6s} {fmt(o['rtf_flight'], '.1f', 'x'):>11s} "
+                     f"{fmt(n['rtf_flight'], '.1f', 'x'):>11s} {fmt(fratio, '.2f', 'x'):>6s} "
+                     f"{fmt(o['wall_s'], '.2f'):>10s} {fmt(n['wall_s'], '.2f'):>10s}")
+    return lines
+
+
+# ------------------------------------------------------------------ where a lockstep tick goes
+TICK_PARTS = ("simulator", "to companion", "companion", "peer wait", "back")
+
+
+def tick_parts(d: Path, ids: list[int], start_ms: int) -> list[dict[str, float]]:
+    """Per lockstep tick (from the mission start on), its wall time split along the critical path: the companion
+    whose setpoint reached the simulator last. simulator = that companion's telemetry sent minus the previous
+    tick's last setpoint received (stepping every vehicle, framing, sending); to companion = its receipt minus the
+    send; companion = distance out minus receipt, plus setpoint out minus the moment its peers were in (the
+    control tick); peer wait = peers in minus distance out; back = setpoint received minus sent. The parts add
+    up to the tick (seconds). Stamps: companion/link/tickprof.py."""
+    def load(role: str) -> dict[str, dict[int, float]]:
+        raw = json.loads((d / f"tickprof_{role}.json").read_text())
+        return {ev: {int(k): v for k, v in xs.items()} for ev, xs in raw.items()}
+
+    sim = load("sitl")
+    comp = {i: load(f"companion_v{i}") for i in ids}
+    ticks = sorted(k for k in sim.get(f"tel_sent:{ids[0]}", {}) if k >= start_ms)
+    rows = []
+    for prev, k in zip(ticks, ticks[1:], strict=False):
+        try:
+            rx_prev = max(sim[f"sp_rx:{i}"][prev] for i in ids)
+            c = max(ids, key=lambda i: sim[f"sp_rx:{i}"][k])
+            e = comp[c]
+            sent, rx = sim[f"tel_sent:{c}"][k], e["tel_rx"][k]
+            dist, ready, sp = e["dist_sent"][k], e["ready"][k], e["sp_sent"][k]
+            sp_rx = sim[f"sp_rx:{c}"][k]
+        except KeyError:
+            continue  # a tick some process did not stamp (shutdown)
+        ready = max(ready, dist)  # peers already in when the distance went out: no wait
+        rows.append({"simulator": sent - rx_prev, "to companion": rx - sent,
+                     "companion": (dist - rx) + (sp - ready), "peer wait": ready - dist, "back": sp_rx - sp,
+                     "tick": sp_rx - rx_prev})
+    return rows
+
+
+def _ms(x: float | None) -> float | None:
+    return None if x is None else 1e3 * x
+
+
+def bench_ticks(ns: list[int | None], configs: list[tuple[str, list[str]]], seed: int, tmp: Path,
+                log) -> list[dict]:
+    """The tick breakdown of each mission under each configuration, run back to back (same machine load)."""
+    out = []
+    for n in ns:
+        for name, extra in configs:
+            d = tmp / f"ticks_{label(n).replace(' ', '_')}_{name}"
+            d.mkdir(parents=True, exist_ok=True)
+            log(f"  ticks {label(n):12s} {name:10s} ...")
+            os.environ[PROFILE_ENV] = str(d)
+            try:
+                r = run_process(["run", "--quiet", "--out", str(d), *mission_args(n, seed), *extra], d, 600)
+            finally:
+                del os.environ[PROFILE_ENV]
+            m = r["metrics"]
+            ids = [int(i) for i in m.get("uavs", [])]
+            try:
+                rows = tick_parts(d, ids, round(m["start_s"] * 1000)) if ids else []
+            except (OSError, ValueError, KeyError):
+                rows = []
+            parts = {p: {"p50_ms": _ms(_pct([x[p] for x in rows], 50)), "p99_ms": _ms(_pct([x[p] for x in rows], 99))}
+                     for p in (*TICK_PARTS, "tick")}
+            rtf = m["sim_time_s"] / m["wall_time_s"] if m.get("wall_time_s") else None
+            out.append({"mission": label(n), "config": name, "ticks": len(rows), "parts": parts,
+                        "rtf_flight": rtf, "rtf": m["sim_time_s"] / r["wall_s"] if m.get("sim_time_s") else None,
+                        "clean": not any((m.get("lockstep_timeouts") or {}).values()), "cpu_s": r["cpu_s"],
+                        "wall_s": r["wall_s"]})
+            log(f" {len(rows)} ticks, flight {rtf or 0:.1f}x\n")
+    return out
+
+
 # ------------------------------------------------------------------ real time at 1x
 def _pct(xs: list[float], p: float) -> float | None:
     if not xs:
@@ -386,6 +523,8 @@ def table(res: dict) -> str:
         f"telemetry sample (5-6 frames): {fmt(t['wire_us'])} us (simlink.wire) vs "
         f"{fmt(t['pymavlink_us'])} us (pymavlink)"
     )
+    lines += tick_table(res.get("ticks", []))
+    lines += baseline_table(res.get("baseline", []), str(res.get("baseline_dir")))
     lines += ["", "real time at 1x: setpoint-to-applied and telemetry age, ms"]
     lines.append(
         f"{'N':>3s} {'setpoint p50':>12s} {'p99':>7s} {'max':>7s} {'telemetry age p50':>18s} {'p99':>7s} "
@@ -401,6 +540,36 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def tick_table(rows: list[dict]) -> list[str]:
+    """The tick breakdown: p50 / p99 of each part in ms, per mission and configuration."""
+    if not rows:
+        return []
+    lines = ["", "where one lockstep tick's wall time goes (critical path: the companion whose setpoint came in "
+             "last), ms p50 / p99"]
+    head = f"{'mission':12s} {'config':8s} {'ticks':>5s} " + " ".join(f"{p:>13s}" for p in (*TICK_PARTS, "tick"))
+    lines.append(head + f" {'flight rtf':>10s} {'CPU s sim/comp/launcher':>24s}")
+    for r in rows:
+        cells = " ".join(f"{fmt(r['parts'][p]['p50_ms'], '.3f')}/{fmt(r['parts'][p]['p99_ms'], '.2f')}".rjust(13)
+                         for p in (*TICK_PARTS, "tick"))
+        c = r["cpu_s"]
+        cpu = "/".join(fmt(c.get(k), ".2f") for k in ("sitl", "companions", "launcher"))
+        lines.append(f"{r['mission']:12s} {r['config']:8s} {r['ticks']:5d} {cells} "
+                     f"{fmt(r['rtf_flight'], '.1f', 'x'):>10s} {cpu:>24s}"
+                     + ("" if r["clean"] else " (lockstep timeouts)"))
+    base = {r["mission"]: r for r in rows if r["config"] == rows[0]["config"]}
+    for r in rows:
+        b = base.get(r["mission"])
+        if b is not None and r is not b and b["rtf_flight"] and r["rtf_flight"]:
+            lines.append(f"  {r['mission']}: {r['config']} / {b['config']} flight rtf "
+                         f"{r['rtf_flight'] / b['rtf_flight']:.2f}x, median tick "
+                         f"{b['parts']['tick']['p50_ms'] / r['parts']['tick']['p50_ms']:.2f}x shorter")
+    return lines
+
+
+# (name, extra `rendezvous run` arguments), run back to back; the first is the baseline of the ratios
+TICK_CONFIGS = [("unicast", ["--peer-link", "unicast"]), ("radio", ["--peer-link", "radio"])]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
@@ -414,6 +583,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=900.0, help="wall-clock bound per run [s]")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results.json")
     ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
+    ap.add_argument("--ticks", action="store_true",
+                    help="only the lockstep tick breakdown (N = 2 and 10, every configuration back to back)")
+    ap.add_argument("--baseline", type=Path, metavar="DIR",
+                    help="also run an older checkout's `rendezvous run` alternating with this tree's (paper, N = 10)")
     args = ap.parse_args(argv)
     repeats = args.repeats or (1 if args.quick else 3)
     ns = [int(x) for x in (args.uavs or ("5,10" if args.quick else "5,10,20,50")).split(",") if x]
@@ -428,7 +601,17 @@ def main(argv: list[str] | None = None) -> int:
         "repeats": repeats,
         "quick": args.quick,
         "load_avg_start": os.getloadavg(),
+        "baseline_dir": str(args.baseline) if args.baseline else None,
     }
+    log("lockstep tick breakdown ...\n")
+    res["ticks"] = bench_ticks([None, 10], TICK_CONFIGS, args.seed, tmp, log)
+    if args.baseline:
+        log("old tree against this one ...\n")
+        res["baseline"] = bench_baseline([None, 10], args.baseline, args.seed, repeats, tmp, log)
+    if args.ticks:
+        print("\n".join(tick_table(res["ticks"]) + baseline_table(res.get("baseline", []), str(args.baseline))))
+        shutil.rmtree(tmp, ignore_errors=True) if not args.keep else None
+        return 0
     log("physics ...\n")
     res["physics"] = bench_physics([1, 10, 100, 1000], 20000 if args.quick else 60000, repeats)
     res["telemetry"] = bench_telemetry(repeats)
@@ -444,8 +627,6 @@ def main(argv: list[str] | None = None) -> int:
     __import__("fleet").report_for_run(res, args)  # the fleet engine beside batch and stack (bench/fleet.py)
     print(f"\nwrote {args.json}" + (f"; runs in {tmp}" if args.keep else ""))
     if not args.keep:
-        import shutil
-
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
 

@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from .autopilot import Companion
-from .link.codec import split_frames
+from .link import frame as wire
+from .link import tickprof
+from .link.codec import MAV, named_value_float, split_frames
 from .link.keys import SigningClocks
 from .link.tlog import TlogWriter
 from .link.udp import UdpLoop, bind_udp
@@ -53,6 +55,7 @@ class CompanionApp:
         monitor: tuple[str, int] | None = None,
         log_dir: Path | None = None,
         echo: Callable[[str], None] | None = None,
+        monitor_period_ms: int = 0,
     ) -> None:
         self.core = core
         signer, stamp_file = core.codec.signer, core.cfg.signing_stamp_file
@@ -84,6 +87,12 @@ class CompanionApp:
         self.vlog = TlogWriter(log_dir / f"companion_v{vid}_vehicle.tlog") if log_dir else None
         self.plog = TlogWriter(log_dir / f"companion_v{vid}_peers.tlog") if log_dir else None
         self.mlog = TlogWriter(log_dir / f"companion_v{vid}_monitor.tlog") if log_dir else None
+        self.prof = tickprof.from_env(f"companion_v{vid}")  # per-tick stamps for bench/run.py; None unless asked
+        self._poll_t = 0.0
+        self._monitor_events: list[bytes] = []  # monitor frames not sent yet (see _monitor_due)
+        self._monitor_values: dict[str, bytes] = {}
+        self.monitor_period_ms = monitor_period_ms  # 0: every monitor frame as it comes (see _monitor_due)
+        self._monitor_sent_ms = -monitor_period_ms
 
     def stop(self, *_: Any) -> None:
         self.loop.stop()
@@ -101,10 +110,13 @@ class CompanionApp:
         return (f"companion v{c.cfg.vehicle_id}: phase {c.phase}; dropped on the links {vehicle or 'nothing'}; "
                 f"duplicate-id frames dropped {dict(dup) or 'none'}; "
                 f"peer heartbeats {dict(sorted(c.peer_link.heartbeats.items())) or 'none'}; "
+                f"message intervals {_results(c.interval_acks)}; "
                 f"peer values rejected {dict(c.peers.dropped) or 'none'}; peers held {held}")
 
     def _on_vehicle_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
         used = self.core.on_vehicle_datagram(data, now_s, addr)
+        if self.prof:
+            self.prof.mark("tel_rx", self.core.tel.stamp_ms, now_s)
         if used and self.vehicle_addr != addr:
             self.vehicle_addr = addr  # udpin: answer whoever the vehicle is
         if self.vlog:
@@ -128,10 +140,20 @@ class CompanionApp:
                 targets = [self.vehicle_addr]
                 sock = self.vsock
                 log = self.vlog
+            elif dest == "monitor":
+                if self.mlog:
+                    self.mlog.write_all(frames)  # the log keeps every frame; the monitor gets the newest
+                frames = self._monitor_due(frames)
+                if not frames or not self.monitor:
+                    continue
+                data = b"".join(frames)
+                targets, sock, log = [self.monitor], self.psock or self.vsock, None
             else:
-                targets = self.peer_addrs if dest == "peers" else ([self.monitor] if self.monitor else [])
+                targets = self.peer_addrs
                 sock = self.psock or self.vsock
-                log = self.plog if dest == "peers" else self.mlog
+                log = self.plog
+            if self.prof:  # handed to the kernel now (after sendto the receiver may run on our core)
+                self._stamp_sent(dest, frames)
             for a in targets:
                 try:
                     sock.sendto(data, a)
@@ -139,6 +161,36 @@ class CompanionApp:
                     pass
             if log:
                 log.write_all(frames)
+
+    def _monitor_due(self, frames: list[bytes]) -> list[bytes]:
+        """What goes to the monitor now: with a `monitor_period_ms`, every event (STATUSTEXT) at once, distances
+        and gains at most every that much vehicle time, the newest of each name only (the launcher wants
+        progress, not every tick: two datagrams per companion per tick cost it a core at N = 10); else all."""
+        if not self.monitor_period_ms:
+            return frames
+        for f in frames:
+            nvf = named_value_float(f)
+            if nvf is None:
+                self._monitor_events.append(f)
+            else:
+                self._monitor_values[nvf[0]] = f
+        now_ms = self.core.tel.stamp_ms
+        if not self._monitor_events and 0 <= now_ms - self._monitor_sent_ms < self.monitor_period_ms:
+            return []
+        self._monitor_sent_ms = now_ms
+        out = self._monitor_events + list(self._monitor_values.values())
+        self._monitor_events, self._monitor_values = [], {}
+        return out
+
+    def _stamp_sent(self, dest: str, frames: list[bytes]) -> None:
+        """Profiling: when this tick's distance and setpoint went out (the tick's poll began at `_poll_t`)."""
+        assert self.prof is not None
+        tick = self.core.tel.stamp_ms
+        if dest == "peers":
+            self.prof.mark("dist_sent", tick)
+        elif dest == "vehicle" and any(wire.msg_id(f) == MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET for f in frames):
+            self.prof.mark("sp_sent", tick)
+            self.prof.mark("ready", tick, self._poll_t)
 
     def run(self) -> None:
         """Serve until `stop()` is called (SIGINT/SIGTERM when installed)."""
@@ -149,6 +201,8 @@ class CompanionApp:
 
     def _service(self, now_s: float) -> float:
         """Run what the core has due, send it, log events; the wall time the core next wants to run."""
+        if self.prof:
+            self._poll_t = tickprof.now()
         self._send(self.core.poll(now_s))
         refusal = self.core.refusal
         if refusal is not None:  # two systems with one id before the flight: refuse to start
@@ -171,6 +225,9 @@ class CompanionApp:
 
     def close(self) -> None:
         self.loop.close()
+        if self.prof:
+            self.prof.dump()
+            self.prof = None
         self.signing.save()
         for lg in (self.vlog, self.plog, self.mlog):
             if lg:
@@ -178,6 +235,13 @@ class CompanionApp:
         for s in (self.vsock, self.psock):
             if s:
                 s.close()
+
+
+def _results(acks: dict[int, int]) -> str:
+    """MAV_RESULT counts as 'ACCEPTED x5' (or 'not answered')."""
+    names = MAV.enums["MAV_RESULT"]
+    return ", ".join(f"{names[r].name.removeprefix('MAV_RESULT_') if r in names else r} x{n}"
+                     for r, n in sorted(acks.items())) or "not answered"
 
 
 def install_signals(app: CompanionApp) -> None:

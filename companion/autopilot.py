@@ -22,7 +22,7 @@ from .link.claims import SystemClaims, addr_text
 from .link.codec import MAV, Codec, MAVLinkMessage
 from .link.signing import UtcClock
 from .link.texts import PEER_WAIT_TIMEOUT_TEXT
-from .peers import PeerLink, PeerTable, decode_distance, encode_distance
+from .peers import PeerLink, PeerTable, decode_distance, decode_distances, encode_distance
 from .phase import Phase
 from .translation import AttitudeThrust, Observer, TranslationGains, VehicleModel
 
@@ -33,6 +33,13 @@ PEER_LOST_NAME, PEER_BACK_NAME = b"peer_lost", b"peer_back"  # monitor link: a p
 SETPOINT_TYPE_MASK = (MAV.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # attitude + thrust
                       | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                       | MAV.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+
+# SET_MESSAGE_INTERVAL, asked when the flight starts (in lockstep a fixed tick: the requests ride in the datagram
+# of that tick's setpoint): what the control tick reads at its rate (ATTITUDE_TARGET too: the run's metrics read
+# the flown setpoint from the vehicle's log), the rest at ground-station rates
+CONTROL_RATE_MESSAGES = (MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                         MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET)
+GROUND_STATION_HZ = {MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0, MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0}
 
 
 @dataclass(frozen=True)
@@ -67,6 +74,13 @@ class CompanionConfig:
     signing_key: bytes | None = None  # MAVLink 2 signing on the vehicle and peer links
     signing_stamp_file: str | None = None  # where the shell persists the signing clock (the core opens no file)
     command_retry_s: float = 0.5
+    request_intervals: bool = True  # ask the vehicle for CONTROL_RATE_MESSAGES / GROUND_STATION_HZ
+
+    def message_intervals_us(self) -> dict[int, int]:
+        """The SET_MESSAGE_INTERVAL requests: message id -> interval [us]."""
+        control_us = round(1e6 / self.control_rate_hz)
+        return {mid: control_us for mid in CONTROL_RATE_MESSAGES} | {
+            mid: round(1e6 / hz) for mid, hz in GROUND_STATION_HZ.items()}
 
     def flight_law(self) -> flight.FlightLaw:
         """The part of the configuration the pure flight tick uses."""
@@ -150,6 +164,8 @@ class Companion:
         self._conflicts_logged = 0
         self._ever_started = False  # the flight started once (duplicate ids no longer refuse the start)
         self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
+        self._intervals_asked = not cfg.request_intervals
+        self.interval_acks: dict[int, int] = {}  # MAV_RESULT -> how many SET_MESSAGE_INTERVAL replies said it
 
     @property
     def gain(self) -> float:
@@ -229,6 +245,12 @@ class Companion:
         """Distances (and heartbeats, counted and otherwise ignored) from peers at `addr` (if the shell knows it:
         duplicate ids are conflicts, `peer_link.claims`); returns how many were accepted as newest values."""
         n = 0
+        fast = None if self.codec.verifier is not None else decode_distances(data)  # signed: verify first
+        if fast is not None:  # what peer_link.admit does for a distance: the sender's id claim, then the table
+            for sid, stamp_ms, rho_m in fast:
+                if self.peer_link.claims.observe(sid, addr, now_wall, what="a peer"):
+                    n += self.peers.update(sid, stamp_ms, rho_m, now_ms=self.tel.stamp_ms)
+            return n
         for m in self.codec.parse(data):
             if not self.peer_link.admit(m, addr, now_wall):
                 continue
@@ -256,6 +278,9 @@ class Companion:
         self._pending_tick = True
 
     def _on_ack(self, m: MAVLinkMessage) -> None:
+        if m.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:  # asked once per acquisition, never retried
+            self.interval_acks[m.result] = self.interval_acks.get(m.result, 0) + 1
+            return
         if m.target_system not in (0, self.cfg.vehicle_id) or self._cmd is None or m.command != self._cmd[0]:
             return
         if m.result == MAV.MAV_RESULT_ACCEPTED:
@@ -318,6 +343,7 @@ class Companion:
         self._cmd = None
         self.flight = None  # the flight resumes from where the UAV is when it is back in OFFBOARD
         self._mode_seq = None  # after a silence the 8-bit sequence may have wrapped any number of times
+        self._intervals_asked = not self.cfg.request_intervals  # the vehicle may have restarted: ask again
         self._seq_newest = None
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
             self.arrived_ms = None
@@ -454,6 +480,13 @@ class Companion:
                                                   self._acq.observer, now_ms, t.actuated)
         self._send_setpoint(now_ms, att)
 
+    def _ask_intervals(self) -> None:
+        """SET_MESSAGE_INTERVAL for every message we want at a rate of our own (queued before the setpoint)."""
+        self._intervals_asked = True
+        for mid, us in self.cfg.message_intervals_us().items():
+            self._vehicle_out.append(self.codec.mav.command_long_encode(
+                self.cfg.vehicle_id, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), float(us), 0, 0, 0, 0, 0))
+
     def _all_radii(self) -> list[float]:
         """The radii still to be reported, largest first."""
         return sorted(set(self.cfg.report_radii_m) | {self.cfg.arrival_radius_m}, reverse=True)
@@ -482,6 +515,8 @@ class Companion:
         self.flight = flight.start((pos[0], pos[1]), self.cfg.goal_xy_m, self.cfg.heading_rad, now_ms,
                                    self._acq.observer)
         self._ever_started = True
+        if not self._intervals_asked:
+            self._ask_intervals()
         self._to(Phase.FLYING)
 
     def _fly(self, now_ms: int) -> AttitudeThrust:

@@ -26,9 +26,11 @@ that holds it (companion.link.claims): two peers with one id, or a peer with our
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
 from dataclasses import dataclass
 
+from .link import frame as wire
 from .link.claims import SystemClaims
 from .link.codec import MAV, Codec, MAVLinkMessage
 
@@ -192,3 +194,30 @@ def decode_distance(msg: MAVLinkMessage) -> tuple[int, int, float] | None:
     if name.rstrip("\x00") != RHO_NAME:
         return None
     return msg.get_srcSystem(), int(msg.time_boot_ms), float(msg.value)
+
+
+_STAMP_VALUE = struct.Struct("<If")  # NAMED_VALUE_FLOAT's payload begins time_boot_ms (uint32), value (float)
+_RHO = RHO_NAME.encode()
+_NVF_ID = MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+_NVF_EXTRA = MAV.MAVLink_named_value_float_message.crc_extra
+
+
+def decode_distances(datagram: bytes) -> list[tuple[int, int, float]] | None:
+    """(sender, stamp_ms, rho) of every frame of a peer datagram when each is a well-formed "rho" distance with
+    a good CRC (what a radio datagram of N-1 peers' frames is, every tick); None for anything else, which then
+    takes the codec's robust path and its counters. The same values `decode_distance` reads from pymavlink's
+    message, at a fraction of the cost: a frame's bytes, its CRC and one struct unpack."""
+    frames = wire.strict_v2(datagram)
+    if not frames:
+        return None
+    out = []
+    start = wire.HEADER_LEN_V2
+    for mid, f, raw in frames:
+        if mid != _NVF_ID or not wire.crc_ok(f, _NVF_EXTRA):
+            return None
+        p = f[start:start + raw[wire.RAW_LEN]]  # time_boot_ms, value, name (the name last: never cut short)
+        if len(p) < _STAMP_VALUE.size or p[_STAMP_VALUE.size:].split(b"\x00", 1)[0] != _RHO:
+            return None
+        stamp_ms, rho_m = _STAMP_VALUE.unpack_from(p)
+        out.append((raw[wire.RAW_SYSID], stamp_ms, rho_m))
+    return out

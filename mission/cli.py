@@ -75,6 +75,15 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
                    help="every vehicle's personality: PX4 or ArduCopter (default px4; or the mission's per vehicle)")
     p.add_argument("--mission", type=Path,
                    help="take the vehicles (starts), airframe, rates, clock, ports and key from a mission file")
+    p.add_argument("--radio-members", metavar="ID=HOST:PORT,...",
+                   help="run the companions' peer radio: forward each member's distance frames to the others, "
+                        "one datagram per member per tick (simlink/radio.py)")
+    p.add_argument("--radio-port", type=int, default=0, help="the radio's UDP port (default 0: ephemeral, in "
+                                                              "--ports-file)")
+    p.add_argument("--vehicle-fds", help=argparse.SUPPRESS)  # the launcher's pre-bound sockets (inherited)
+    p.add_argument("--radio-fd", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--radio-impair", metavar="k=v,...",
+                   help="impair the radio per peer pair in simulation time, as `run --impair peers:k=v,...`")
     p.set_defaults(func=cmd_sitl)
 
 
@@ -175,10 +184,42 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         return 2
     n, lp, base = len(setup.cfgs), setup.local_port, setup.base_port
     world = World([VehicleCore(c, clock_utc=time.time) for c in setup.cfgs], setup.clock)
+    try:
+        radio = _radio(args, setup.clock)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     server = SitlServer(world, local_ports=[lp + i if lp else 0 for i in range(n)],
                         companion_ports=[base + i if base else None for i in range(n)],
-                        gcs_port=setup.gcs_port or None, log_dir=args.log_dir)
+                        gcs_port=setup.gcs_port or None, log_dir=args.log_dir, radio=radio,
+                        radio_port=args.radio_port, radio_fd=args.radio_fd,
+                        fds=[int(f) for f in args.vehicle_fds.split(",")] if args.vehicle_fds else None)
     return serve_forever(server, args.ports_file)
+
+
+def _radio(args: argparse.Namespace, clock: Any) -> Any:
+    """The peer radio of `--radio-members` (None without), impaired by `--radio-impair`. Its release bound: half
+    the companions' peer wait in lockstep (their own wait still ends first), one control period in real time."""
+    if not args.radio_members:
+        if args.radio_impair:
+            raise ValueError("--radio-impair needs --radio-members")
+        return None
+    from mission.impair import Impairer, parse_impairment
+    from simlink.radio import Radio
+
+    members = {}
+    for part in filter(None, args.radio_members.split(",")):
+        sid, eq, addr = part.partition("=")
+        host, _, port = addr.rpartition(":")
+        if not eq or not sid.isdigit() or not host or not port.isdigit():
+            raise ValueError(f"--radio-members {part!r}: expected ID=HOST:PORT")
+        members[int(sid)] = (host, int(port))
+    impairer = None
+    if args.radio_impair:
+        _, spec = parse_impairment("peers:" + args.radio_impair)
+        impairer = (lambda a, b: Impairer(spec, 1000 * a + b)) if spec.active else None
+    wait_s = (clock.peer_wait_s or 1.0) / 2.0 if clock.mode == "lockstep" else clock.period_s / clock.speedup
+    return Radio(members, wait_s=wait_s, impairer=impairer)
 
 
 def build_parser() -> argparse.ArgumentParser:

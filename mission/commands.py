@@ -24,6 +24,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--listen", help="HOST:PORT to bind this companion's peer socket")
     c.add_argument("--peer-fd", type=int, help=argparse.SUPPRESS)
     c.add_argument("--monitor", help="HOST:PORT that receives progress (distance, K_r, phase)")
+    c.add_argument("--monitor-period", type=float, default=0.0, metavar="S",
+                   help="send the monitor distance and K_r at most every S s of vehicle time, the newest only "
+                        "(events at once); default 0: every frame")
     c.add_argument("--mission", type=Path, help="mission TOML (default: the embedded paper scenario)")
     c.add_argument("--no-protocol", action="store_true", help="fly with K_r = 1 (baseline)")
     c.add_argument("--no-peer-wait", action="store_true",
@@ -58,6 +61,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="start a companion that died again, up to N times")
     r.add_argument("--kill", action="append", default=[], metavar="NAME@T",
                    help="fault injection: SIGKILL process NAME (e.g. companion_v2, sitl) at mission time T s")
+    r.add_argument("--peer-link", choices=["auto", "radio", "unicast"], default="auto",
+                   help="radio: distances through the simulator's peer radio, one datagram per companion per "
+                        "tick; unicast: every companion sends to every other one; auto (default): unicast for "
+                        "2 UAVs (the same 2 datagrams, one hop less), radio from 3")
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
@@ -127,7 +134,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     echo = None if args.quiet else (lambda line: print(line, flush=True))
     core = Companion(cfg, clock_utc=time.time, session_id=secrets.randbits(32))
     app = CompanionApp(core, args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
-                       log_dir=args.log_dir, echo=echo)
+                       log_dir=args.log_dir, echo=echo, monitor_period_ms=max(0, round(args.monitor_period * 1000)))
     install_signals(app)
     if args.ports_file:
         tmp = args.ports_file.with_suffix(".tmp")
@@ -273,13 +280,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                 code = 1
             continue
         launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair,
-                            restart_companions=args.restart_companions, kills=kills)
+                            restart_companions=args.restart_companions, kills=kills, peer_link=args.peer_link)
         try:
             res = launcher.run()
         except RunError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
-        print(mx.table(res))
+        print(mx.table(res), flush=True)
+        problem = launcher.wait_plots(res)  # rendered in the background while the table was printed
+        if problem:
+            print(f"warning: {problem}", file=sys.stderr)
         print(f"wrote {RunDir(d).metrics_json}, {len(RunDir(d).tlogs())} tlogs, plots: "
               + ", ".join(Path(p).name for p in res.get("plots", [])))
         results.append(res)

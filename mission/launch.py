@@ -1,9 +1,10 @@
 """`rendezvous run`: the simulator + one companion process per UAV over UDP on loopback, supervised.
 
-Every port is ephemeral: the simulator binds port 0 and writes its ports to a file; the launcher binds each
-companion's peer socket (port 0) and hands it over as an inherited file descriptor, so all real ports are known
-before any process starts talking. Children die with the launcher (PR_SET_PDEATHSIG), Ctrl-C stops them all
-(each flushes and closes its tlogs), and the run still writes its metrics from what was recorded.
+Every port is ephemeral: the launcher binds every socket of the run (port 0: the simulator's, one per vehicle and
+the peer radio's; each companion's peer socket) and hands each over as an inherited file descriptor, so all real
+ports are known before any process starts, and the simulator and the companions start at once. Children die with the
+launcher (PR_SET_PDEATHSIG), Ctrl-C stops them all (each flushes and closes its tlogs), and the run still writes its
+metrics from what was recorded.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from companion.link.udp import bind_udp
 from . import metrics as mx
 from .impair import Impairment, PeerHub, VehicleLinkRelay, link_counts
 from .logtail import PositionTail, truth_tails
-from .report import metrics_from_logs, read_logs, sources_in
+from .plotworker import PlotWorker
+from .report import metrics_from_logs, plot_title, read_logs, sources_in
 from .rundir import SITL_PROCESS, RunDir, companion_process
 from .signals import StopOnSignal
 from .spec import Mission, to_toml
@@ -41,6 +43,8 @@ PROGRESS_PERIOD_S = 0.5  # live progress line, wall clock
 # wait stays below it (the mission's [clock] rule): the pair written into the run's mission.toml.
 IMPAIRED_LOCKSTEP_TIMEOUT_S = 0.05
 IMPAIRED_PEER_WAIT_S = 0.025
+MONITOR_PERIOD_S = 0.1  # progress from each companion at most this often (vehicle time): the launcher stays idle
+PEER_LINKS = ("auto", "radio", "unicast")  # how the companions reach each other (`run --peer-link`)
 
 
 def _die_with_parent() -> None:
@@ -100,6 +104,12 @@ class Progress:
             mx.note_peer_event(self.peer_events.setdefault(sid, mx.Trace()), name, msg.time_boot_ms, msg.value)
 
 
+def impairment_arg(spec: Impairment) -> str:
+    """An impairment as the simulator's `--radio-impair` reads it back (mission.impair.parse_impairment)."""
+    return (f"loss={spec.loss!r},delay={spec.delay_s:.9f}s,jitter={spec.jitter_s:.9f}s,dup={spec.duplicate!r},"
+            f"reorder={spec.reorder!r},seed={spec.seed}")
+
+
 class RunError(RuntimeError):
     """The run could not start (a child failed before it was up)."""
 
@@ -109,9 +119,16 @@ class Launcher:
 
     def __init__(self, mission: Mission, out_dir: Path, *, protocol: bool, quiet: bool = False,
                  wall_limit_s: float | None = None, impair: dict[str, Impairment] | None = None,
-                 restart_companions: int = 0, kills: list[tuple[str, float]] | None = None) -> None:
+                 restart_companions: int = 0, kills: list[tuple[str, float]] | None = None,
+                 peer_link: str = "auto") -> None:
         self.impair = {k: v for k, v in (impair or {}).items() if v.active}
         self.m = mission_as_flown(mission, self.impair)
+        if peer_link not in PEER_LINKS:
+            raise ValueError(f"peer link must be one of {', '.join(PEER_LINKS)}, got {peer_link!r}")
+        if peer_link == "auto":  # for N = 2, N(N-1) = N: the radio would only add a hop through the simulator
+            peer_link = "unicast" if len(mission.vehicles) <= 2 else "radio"
+        self.peer_link = peer_link  # radio: through the simulator's radio (O(N) datagrams per tick); unicast
+        self.radio_port: int | None = None
         self.restart_companions = restart_companions  # how many times a dead companion is started again
         self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, vehicle time s)
         self._argv: dict[str, tuple[list[str], tuple[int, ...]]] = {}
@@ -127,6 +144,9 @@ class Launcher:
         self.relay: VehicleLinkRelay | None = None
         self._peer_socks: list[socket.socket] = []  # kept open only to restart a companion
         self.truth: dict[int, PositionTail] = {}  # the stop rule's source when distances are estimates
+        self._sim_socks: list[socket.socket] = []  # the simulator's, until it has inherited them
+        self._radio_sock: socket.socket | None = None
+        self.plots = PlotWorker()  # started when the flight is over; renders after the metrics
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
         self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget_s)
@@ -181,6 +201,7 @@ class Launcher:
             try:
                 self._start(monitor)
                 self._watch(monitor, wall0_s)
+                self.plots.start()  # loads matplotlib while the processes stop and the logs are read
             finally:
                 self._shutdown(monitor)
         wall_s = time.monotonic() - wall0_s
@@ -199,28 +220,56 @@ class Launcher:
 
     def _start(self, monitor: socket.socket) -> None:
         """Start the simulator, the relays and one companion per UAV."""
-        ports = self._start_simulator()
+        peer_ports = self._bind_peer_sockets()
+        ports = self._bind_simulator_sockets()  # every port known before anything starts: start all at once
+        self._start_simulator(peer_ports)
         if "vehicle" in self.impair:
             ids = self.m.ids
             self.relay = VehicleLinkRelay(self.impair["vehicle"], [(LOOPBACK, ports[i]) for i in ids])
             self.relay.start()
             ports = dict(zip(ids, self.relay.front_ports))
-        peer_ports = self._bind_peer_sockets()
-        if "peers" in self.impair:
+        if "peers" in self.impair and self.peer_link == "unicast":
             self.hub = PeerHub(self.impair["peers"],
                                {v.id: (LOOPBACK, peer_ports[i]) for i, v in enumerate(self.m.vehicles)},
                                lockstep=self.m.clock == "lockstep")
             self.hub.start()
         self._start_companions(ports, peer_ports, f"{LOOPBACK}:{monitor.getsockname()[1]}")
+        self._close_sim_sockets()  # the simulator owns them now
         if not self.restart_companions:
             self._close_peer_sockets()  # the companions own them now
+        self._wait_ports()  # the simulator is up (or the run fails here with its reason)
 
-    def _start_simulator(self) -> dict[int, int]:
-        """The simulator of the mission as flown (its lockstep bounds too); returns {vehicle id: its port}."""
+    def _bind_simulator_sockets(self) -> dict[int, int]:
+        """The simulator's sockets, bound here and inherited by it: one per vehicle (the mission's vehicle_base +
+        i, or ephemeral) and the peer radio's; returns {vehicle id: its port}."""
+        base = self.m.vehicle_base_port
+        self._sim_socks = [bind_udp(LOOPBACK, base + i if base else 0, what=f"vehicle {v.id}")
+                           for i, v in enumerate(self.m.vehicles)]
+        if self.peer_link == "radio":
+            self._radio_sock = bind_udp(LOOPBACK, 0, what="peer radio")
+            self.radio_port = self._radio_sock.getsockname()[1]
+        return {v.id: s.getsockname()[1] for v, s in zip(self.m.vehicles, self._sim_socks)}
+
+    def _close_sim_sockets(self) -> None:
+        for s in self._sim_socks + ([self._radio_sock] if self._radio_sock else []):
+            s.close()
+        self._sim_socks, self._radio_sock = [], None
+
+    def _start_simulator(self, peer_ports: list[int]) -> None:
+        """The simulator of the mission as flown (its lockstep bounds too) on the sockets bound for it, with the
+        peer radio unless the peers are unicast."""
         d = self.run_dir
-        self._spawn(SITL_PROCESS, ["sitl", "--mission", str(d.mission_toml), "--ports-file", str(d.ports_json),
-                                   "--log-dir", str(d.path), "--expect", str(len(self.m.vehicles))])
-        return self._wait_ports()
+        fds = [s.fileno() for s in self._sim_socks]
+        argv = ["sitl", "--mission", str(d.mission_toml), "--ports-file", str(d.ports_json),
+                "--log-dir", str(d.path), "--expect", str(len(self.m.vehicles)),
+                "--vehicle-fds", ",".join(map(str, fds))]
+        if self._radio_sock is not None:
+            fds.append(self._radio_sock.fileno())
+            argv += ["--radio-fd", str(fds[-1])]
+            argv += ["--radio-members", ",".join(f"{v.id}={LOOPBACK}:{p}" for v, p in zip(self.m.vehicles, peer_ports))]
+            if "peers" in self.impair:
+                argv += ["--radio-impair", impairment_arg(self.impair["peers"])]
+        self._spawn(SITL_PROCESS, argv, pass_fds=tuple(fds))
 
     def _bind_peer_sockets(self) -> list[int]:
         """One peer socket per companion (the mission's peer_base + i, or ephemeral); returns their ports."""
@@ -233,17 +282,20 @@ class Launcher:
         """One companion per UAV on its vehicle port, its inherited peer socket, the peers (or the hub)."""
         d = self.run_dir
         for i, v in enumerate(self.m.vehicles):
-            if self.hub:
+            if self.radio_port is not None:
+                peers = f"{LOOPBACK}:{self.radio_port}"
+            elif self.hub:
                 peers = f"{LOOPBACK}:{self.hub.port}"
             else:
                 peers = ",".join(f"{LOOPBACK}:{p}" for j, p in enumerate(peer_ports) if j != i)
             fd = self._peer_socks[i].fileno()
             argv = ["companion", "--mission", str(d.mission_toml), "--id", str(v.id),
                     "--vehicle", f"udpout://{LOOPBACK}:{ports[v.id]}", "--peer-fd", str(fd),
-                    "--peers", peers, "--monitor", monitor, "--log-dir", str(d.path)]
+                    "--peers", peers, "--monitor", monitor, "--monitor-period", str(MONITOR_PERIOD_S),
+                    "--log-dir", str(d.path)]
             if not self.protocol:
                 argv.append("--no-protocol")
-            if self.hub:
+            if "peers" in self.impair:
                 argv.append("--no-peer-wait")  # delayed or lost distances never arrive on the same tick
             self._spawn(companion_process(v.id), argv, pass_fds=(fd,))
 
@@ -262,6 +314,7 @@ class Launcher:
             self.relay.stop()
         monitor.close()
         self._close_peer_sockets()
+        self._close_sim_sockets()
 
     def _wait_ports(self) -> dict[int, int]:
         """{vehicle id: port} from the simulator's ports file, once it is up. Raises RunError."""
@@ -277,8 +330,9 @@ class Launcher:
                 tail = log.read_text(errors="replace").strip().splitlines()[-3:]
                 raise RunError("simulator exited before it was up: " + " | ".join(tail))
             time.sleep(0.02)
-        raise RunError(f"simulator did not report its ports within {PORTS_WAIT_S:.0f} s" if not self.interrupted
-                       else "interrupted")
+        if self.interrupted:
+            return {}  # Ctrl-C while it started: the run ends as any interrupted run (exit 130, metrics written)
+        raise RunError(f"simulator did not report its ports within {PORTS_WAIT_S:.0f} s")
 
     # ---------------------------------------------------------------- watch
     def _watch(self, monitor: socket.socket, wall0_s: float) -> None:
@@ -373,6 +427,13 @@ class Launcher:
             return True
         return False
 
+    def _radio_stats(self) -> dict | None:
+        """What the simulator's radio wrote when it stopped (simlink/server.py), or None."""
+        try:
+            return json.loads(self.run_dir.radio_json.read_text())
+        except (OSError, ValueError):
+            return None
+
     def finish(self, wall_time_s: float | None) -> dict:
         """Metrics and plots from the logs in the run directory (report's own functions)."""
         counts = {}
@@ -381,6 +442,22 @@ class Launcher:
         if self.relay:
             counts["vehicle"] = link_counts(self.relay.up + self.relay.down)
         d = self.run_dir
+        radio = self._radio_stats()
+        if radio and radio.get("impairment"):
+            counts["peers"] = radio["impairment"]
         logs = read_logs(self.m, sources_in(d.tlogs(), d))
-        return metrics_from_logs(d, self.m, logs, protocol=self.protocol, wall_time_s=wall_time_s,
-                                 failures=self.failures, extra={"impairment": counts} if counts else None)
+        result = metrics_from_logs(d, self.m, logs, protocol=self.protocol, wall_time_s=wall_time_s,
+                                   failures=self.failures, extra={"impairment": counts} if counts else None,
+                                   plots=False)
+        m = self.m
+        result["plots"] = [str(p) for p in self.plots.submit(logs.traces, m.start_s, m.goal_xy_m, d.path,
+                                                             plot_title(m, self.protocol))]
+        return result
+
+    def wait_plots(self, result: dict | None = None) -> str | None:
+        """Wait for the plots `finish` handed over (call after printing the results); None, or what failed.
+        `result`'s "plots" then lists the files that were written."""
+        problem = self.plots.wait()
+        if result is not None:
+            result["plots"] = [p for p in result.get("plots", []) if Path(p).exists()]
+        return problem

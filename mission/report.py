@@ -175,9 +175,14 @@ def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool
     if plots:
         from .plots import plot_run
 
-        title = f"{m.name}: {f'law {m.law}' if protocol else 'no protocol'} ({m.clock}{note})"
-        result["plots"] = [str(p) for p in plot_run(logs.traces, m.start_s, m.goal_xy_m, dest, title)]
+        result["plots"] = [str(p) for p in plot_run(logs.traces, m.start_s, m.goal_xy_m, dest,
+                                                    plot_title(m, protocol, note))]
     return result
+
+
+def plot_title(m: Mission, protocol: bool, note: str = "") -> str:
+    """The plots' title: mission, law or baseline, clock."""
+    return f"{m.name}: {f'law {m.law}' if protocol else 'no protocol'} ({m.clock}{note})"
 
 
 def report(paths: list[Path], *, mission_file: Path | None = None, out: Path | None = None,

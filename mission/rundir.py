@@ -4,6 +4,7 @@
   mission.toml                      the mission exactly as flown (every process reads it)
   metrics.json                      the metrics (mission/metrics.py), recomputed by `report`
   pids.json, ports.json             the children's pids, the simulator's bound ports
+  radio.json                        the simulator's peer radio: datagrams and frames in and out, releases
   {process}.log                     stdout/stderr of each child: `sitl.log`, `companion_v{id}.log`
   sitl_v{id}.tlog                   the simulator's end of vehicle {id}'s link
   sitl_v{id}_truth.tlog             with weather only: the simulator's ground truth (true ATTITUDE and
@@ -92,6 +93,11 @@ class RunDir:
     def ports_json(self) -> Path:
         """The simulator's bound ports, written by it once it is up."""
         return self.path / "ports.json"
+
+    @property
+    def radio_json(self) -> Path:
+        """The peer radio's counters (and its impairment's), written by the simulator when it stops."""
+        return self.path / "radio.json"
 
     @property
     def comparison_json(self) -> Path:

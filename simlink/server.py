@@ -19,11 +19,18 @@ from pathlib import Path
 from typing import Any
 
 from companion.link import frame as wire
+from companion.link import tickprof
+from companion.link.codec import MAV
 from companion.link.keys import SigningClocks
 from companion.link.tlog import TlogWriter
 from companion.link.udp import UdpLoop, bind_udp
 
+from .radio import Radio
 from .world import World
+
+RADIO_STATS = "radio.json"  # in the log directory: the radio's counters, written when the simulator stops
+
+SET_ATTITUDE_TARGET = MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 
 
 class SitlServer:
@@ -38,13 +45,19 @@ class SitlServer:
         gcs_port: int | None = None,
         log_dir: Path | None = None,
         peer_ttl_s: float = 10.0,
+        radio: Radio | None = None,
+        radio_port: int = 0,
+        fds: list[int] | None = None,
+        radio_fd: int | None = None,
     ) -> None:
         n = len(world.vehicles)
         self.world = world
         self.host = host
         self.peer_ttl_s = peer_ttl_s
         local_ports = local_ports or [0] * n
-        self.socks = [bind_udp(host, local_ports[i], f"vehicle {i + 1}") for i in range(n)]
+        # `fds`: sockets a launcher bound and handed over (inherited), so it knew every port before we started
+        self.socks = [bind_udp(host, local_ports[i], f"vehicle {i + 1}", fd=fds[i] if fds else None)
+                      for i in range(n)]
         self.ports = [s.getsockname()[1] for s in self.socks]
         cps = companion_ports or [None] * n
         self.fixed_targets: list[list[tuple[str, int]]] = []
@@ -59,6 +72,11 @@ class SitlServer:
         self.loop = UdpLoop(burst=256)
         for i, s in enumerate(self.socks):
             self.loop.add(s, lambda data, addr, now, i=i: self._receive(i, data, addr, now))
+        self.radio = radio  # the companions' peer medium (simlink/radio.py), on its own socket
+        self.radio_sock = bind_udp(host, radio_port, "peer radio", fd=radio_fd) if radio is not None else None
+        if self.radio_sock is not None:
+            self.loop.add(self.radio_sock, self._on_radio_datagram, priority=-1)
+        self.log_dir = log_dir
         self.logs = ([TlogWriter(log_dir / f"sitl_v{v.cfg.system_id}.tlog") for v in world.vehicles]
                      if log_dir else None)  # named by system id, as the README and every reader expect
         self.truth_logs: list[tuple[int, TlogWriter]] = []
@@ -71,6 +89,9 @@ class SitlServer:
                                       if v.codec.signer and v.cfg.signing_stamp_file])
         self.send_errors = 0
         self.refused: str | None = None  # a duplicate system id before any vehicle armed: the error line
+        self.prof = tickprof.from_env("sitl")  # per-tick stamps for bench/run.py; None unless asked
+        self._sysids = [v.cfg.system_id for v in world.vehicles]
+        self._sent_at: dict[int, float] = {}  # profiling: when each vehicle's newest datagram went out
 
     def describe(self) -> dict:
         """Bound ports and targets, e.g. for a launcher that used ephemeral ports."""
@@ -83,7 +104,9 @@ class SitlServer:
                 }
                 for i, v in enumerate(self.world.vehicles)
             ]
-        }
+        } | ({"radio": {"port": self.radio_sock.getsockname()[1],
+                        "members": {str(i): list(a) for i, a in self.radio.members.items()}}}
+             if self.radio is not None and self.radio_sock is not None else {})
 
     def stop(self, *_: Any) -> None:
         self.loop.stop()
@@ -96,6 +119,8 @@ class SitlServer:
             targets = list(dict.fromkeys(self.fixed_targets[i] + list(peers)))
         else:
             targets = [addr]
+        if self.prof:  # handed to the kernel now (after sendto the receiver may already run on our core)
+            self._sent_at[i] = tickprof.now()
         for a in targets:
             try:
                 self.socks[i].sendto(data, a)
@@ -115,12 +140,40 @@ class SitlServer:
             print(f"simulator: {line}", file=sys.stderr, flush=True)
         if msgs:
             peers = self.peers[i]
-            if addr not in peers and len(peers) >= 16:
-                del peers[min(peers, key=peers.__getitem__)]
+            if addr not in peers:
+                if len(peers) >= 16:
+                    del peers[min(peers, key=peers.__getitem__)]
+                self._greet(i, addr, now)
             peers[addr] = now  # a valid frame: this address gets the vehicle's telemetry from now on
             if self.logs:
                 for m in msgs:
                     self.logs[i].write(bytes(m.get_msgbuf()))
+            if self.prof:
+                for m in msgs:
+                    if m.get_msgId() == SET_ATTITUDE_TARGET:
+                        self.prof.mark(f"sp_rx:{self._sysids[i]}", m.time_boot_ms, now)
+
+    def _on_radio_datagram(self, data: bytes, addr: Any, now: float) -> None:
+        assert self.radio is not None
+        self.radio.on_datagram(data, addr, self.world.tick_ms, self.world.time_s, now)
+
+    def _radio_service(self, now: float) -> float | None:
+        """Send what the radio releases; the wall time its bound expires."""
+        assert self.radio is not None and self.radio_sock is not None
+        for addr, data in self.radio.service(self.world.tick_ms, self.world.time_s, now):
+            try:
+                self.radio_sock.sendto(data, addr)
+            except OSError:
+                self.send_errors += 1
+        return self.radio.next_wake()
+
+    def _greet(self, i: int, addr: Any, now: float) -> None:
+        """A new address: one HEARTBEAT to it at once, so a client that waits for one (our companion, MAVSDK)
+        need not wait up to a second for the 1 Hz one. Unsigned links only: on a signed one a frame packed now
+        would overtake frames already stamped, and receivers drop stamps that go backwards."""
+        v = self.world.vehicles[i]
+        if v.codec.signer is None:
+            self._send(i, v.telemetry.heartbeat(v), addr, now)
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until `stop()` (or SIGINT/SIGTERM when installed) or `duration_s` of wall time."""
@@ -131,15 +184,23 @@ class SitlServer:
 
     def _service(self, now: float) -> float:
         self.signing.tick(now)
+        radio_wake = self._radio_service(now) if self.radio is not None else None
+        ticks = self.world.ticks
         out, wake = self.world.service(now)
         for i, data, addr in out:
             self._send(i, data, addr, now)
+        if self.prof and self.world.ticks != ticks:  # a step: each vehicle's last datagram was its telemetry
+            for i, t in self._sent_at.items():
+                self.prof.mark(f"tel_sent:{self._sysids[i]}", self.world.tick_ms, t)
         for i, log in self.truth_logs:
             log.write_all(self.world.vehicles[i].take_truth())
-        return wake
+        return wake if radio_wake is None else min(wake, radio_wake)
 
     def close(self) -> None:
         self.loop.close()
+        if self.prof:
+            self.prof.dump()
+            self.prof = None
         self.signing.save()
         if self.logs:
             for lg in self.logs:
@@ -150,6 +211,19 @@ class SitlServer:
         self.truth_logs = []
         for s in self.socks:
             s.close()
+        if self.radio_sock is not None:
+            self.radio_sock.close()
+            self.radio_sock = None
+            if self.log_dir and self.radio is not None:
+                (self.log_dir / RADIO_STATS).write_text(json.dumps(radio_stats(self.radio)))
+
+
+def radio_stats(radio: Radio) -> dict:
+    """The radio's counters, and what its impairment did (summed over the pairs), for the launcher's metrics."""
+    links = list((radio.links or {}).values())
+    return {"counts": dict(radio.counts),
+            "impairment": {k: sum(getattr(lk, k, 0) for lk in links) for k in ("submitted", "dropped", "duplicated")}
+            if links else None}
 
 
 def _log_frames(log: TlogWriter, data: bytes) -> None:

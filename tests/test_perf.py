@@ -122,3 +122,58 @@ def test_fast_telemetry_framing_matches_pymavlink():
             v.codec.mav.seq, v._last_landed_reported = seq, reported
             assert v.telemetry_frames() == ref
             assert (v.codec.mav.seq, v._last_landed_reported, v._next_telemetry_s) == after_ref
+
+
+@pytest.fixture(scope="module")
+def radio_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("radio")
+    argv = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--uavs", "4", "--seed", "1", "--time-limit",
+            "3", "--out", str(out)]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=180)
+    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert_clean_lockstep(m)
+    return out, m
+
+
+def test_peer_radio_sends_one_datagram_per_companion_per_tick(radio_run):
+    """From 3 UAVs on the default peer link is the simulator's radio: every distance frame in is forwarded to
+    each other member (frames out = frames in x (N - 1), but for the last tick's, which may still wait when the
+    run is stopped), and each release hands every member at most one datagram, so peer datagrams per tick grow
+    as N, not N(N-1). The counts are the radio's own (radio.json)."""
+    for d, m in (radio_run,):
+        n = len(m["uavs"])
+        assert n == 4
+        c = json.loads((d / "radio.json").read_text())["counts"]
+        assert 0 <= c["frames_in"] * (n - 1) - c["frames_out"] <= n * (n - 1)
+        # one datagram per companion poll: two distances share one when two samples came in before it ran
+        assert c["datagrams_in"] <= c["frames_in"]
+        assert c["datagrams_out"] <= n * c["releases"]
+        # the moving ticks (t > 0) are released once each: a lockstep run of >= 2.5 s has >= 125 of them
+        assert c["releases"] >= 125 and not c.get("unknown_address") and not c.get("wait_expired")
+
+
+def test_companion_asks_for_what_it_uses_at_the_control_rate_and_the_rest_at_ground_station_rates(two_runs):
+    """What the vehicle streamed once the companion's SET_MESSAGE_INTERVAL requests (sent with the setpoint of the
+    mission start, 2 s) took effect: ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET in every 50 Hz sample, and
+    ATTITUDE_QUATERNION at 10 Hz (every 5th sample), GLOBAL_POSITION_INT at 5 Hz (every 10th): over n samples a
+    grid of every k-th sample holds n/k of them, +-1 at either end."""
+    from companion.autopilot import CONTROL_RATE_MESSAGES, GROUND_STATION_HZ, CompanionConfig
+
+    assert CompanionConfig(1).message_intervals_us() == {30: 20_000, 32: 20_000, 83: 20_000, 31: 100_000,
+                                                         33: 200_000}
+    assert set(CONTROL_RATE_MESSAGES) | set(GROUND_STATION_HZ) == {30, 31, 32, 33, 83}
+    for d, _ in two_runs:
+        for vid in (1, 2):
+            counts: dict[int, int] = {}
+            for msgid, payload in _streamed_payloads(d / f"sitl_v{vid}.tlog"):
+                t_ms = struct.unpack_from("<I", payload)[0]
+                if t_ms > 2000:  # sent after the requests were honoured
+                    counts[msgid] = counts.get(msgid, 0) + 1
+                elif t_ms > 0:  # before: the vehicle's defaults, every message in every sample
+                    assert msgid in (30, 31, 32, 33, 83, 82)
+            n = counts[32]
+            assert n > 140 and counts[30] == n and counts[83] == n
+            assert abs(counts[31] - n / 5) <= 1 and abs(counts[33] - n / 10) <= 1
+        log = (d / "companion_v1.log").read_text()
+        assert "message intervals ACCEPTED x5" in log

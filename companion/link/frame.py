@@ -130,6 +130,26 @@ def iter_v2(data: bytes) -> Iterator[bytes]:
         i += length
 
 
+MAX_DATAGRAM = 65507  # the largest UDP payload over IPv4
+
+
+def bundle(frames: list[bytes], max_len: int = MAX_DATAGRAM) -> list[bytes]:
+    """Complete frames packed, intact and in order, into as few datagrams as fit `max_len` each (a receiver
+    reads them back with `split` / `strict_v2`; a frame longer than `max_len` goes alone)."""
+    out: list[bytes] = []
+    run: list[bytes] = []
+    size = 0
+    for f in frames:
+        if run and size + len(f) > max_len:
+            out.append(b"".join(run))
+            run, size = [], 0
+        run.append(f)
+        size += len(f)
+    if run:
+        out.append(b"".join(run))
+    return out
+
+
 def strict_v2(data: bytes) -> list[tuple[int, bytes, tuple[int, ...]]] | None:
     """Every frame of a datagram as (msg_id, frame, raw header fields) when the datagram is exactly a run of
     complete MAVLink 2 frames with no unknown incompatibility flag; None for anything unusual (the caller then

@@ -1,0 +1,99 @@
+"""The run's plots off the critical path: a child process, started the moment the flight is over, loads
+matplotlib (most of the plots' cost) while the launcher stops the processes and reads the logs, and renders once
+the launcher hands it the traces. `rendezvous run` prints its table first and waits for the plots only before it
+exits, so they exist when the command returns, as before. (Started with the run instead, its import took CPU from
+the flight itself on this 2-core machine: measured 8.6x -> 6.4x flight real-time factor.)
+"""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+
+class PlotWorker:
+    """One child per run: `start()` at the run's start, `submit(...)` after the flight, `wait()` at the end."""
+
+    def __init__(self) -> None:
+        self.proc: subprocess.Popen | None = None
+        self._writer: threading.Thread | None = None
+
+    def start(self) -> None:
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "mission.plotworker"], stdin=subprocess.PIPE,
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        except OSError:
+            self.proc = None  # submit() then renders in this process
+
+    def submit(self, traces: dict, start_s: float, goal_xy_m: tuple[float, float], out: Path,
+               title: str) -> list[Path]:
+        """Hand the job over (or render here if the child is gone); returns the paths the plots will have."""
+        from .rundir import RunDir
+
+        d = RunDir(out)
+        job = (traces, start_s, goal_xy_m, out, title)
+        if self.proc is not None and self.proc.poll() is None and self.proc.stdin is not None:
+            # written by a thread: the child reads only once matplotlib is loaded, and the job is larger than a
+            # pipe holds, so writing here would wait for that import
+            self._writer = threading.Thread(target=self._write, args=(self.proc.stdin, pickle.dumps(job)),
+                                            daemon=True)
+            self._writer.start()
+            return [d.trajectories_png, d.distance_png, d.separation_png]  # (separation: when it has pairs)
+        self.stop()
+        return render(*job)
+
+    @staticmethod
+    def _write(pipe, data: bytes) -> None:
+        try:
+            pipe.write(data)
+            pipe.close()
+        except OSError:
+            pass  # the child died: wait() reports it
+
+    def wait(self, timeout_s: float = 60.0) -> str | None:
+        """Wait for the plots; None when they were written, else what went wrong (one line)."""
+        if self.proc is None:
+            return None
+        try:
+            self.proc.wait(timeout=timeout_s)
+            if self._writer is not None:
+                self._writer.join(timeout=5)  # (a traceback on stderr is far below the pipe's buffer)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            return "plots: the plot process did not finish"
+        err = self.proc.stderr.read() if self.proc.stderr else b""
+        if self.proc.returncode:
+            return "plots: " + ((err or b"").decode(errors="replace").strip().splitlines() or ["failed"])[-1]
+        return None
+
+    def stop(self) -> None:
+        """End the child without a job (an interrupted or failed run)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+        self.proc = None
+
+
+def render(traces: dict, start_s: float, goal_xy_m: tuple[float, float], out: Path, title: str) -> list[Path]:
+    from .plots import plot_run
+    from .rundir import RunDir
+
+    return plot_run(traces, start_s, goal_xy_m, RunDir(out), title)
+
+
+def main() -> int:
+    """The child: load matplotlib now, render the one job the launcher sends on stdin (none: exit quietly)."""
+    from . import plots  # noqa: F401  (the expensive part, while the launcher reads the logs)
+
+    data = sys.stdin.buffer.read()
+    if not data:
+        return 0
+    render(*pickle.loads(data))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
