@@ -91,6 +91,7 @@ class SitlServer:
         self.refused: str | None = None  # a duplicate system id before any vehicle armed: the error line
         self.prof = tickprof.from_env("sitl")  # per-tick stamps for bench/run.py; None unless asked
         self._sysids = [v.cfg.system_id for v in world.vehicles]
+        self._to_greet: set[tuple[int, Any]] = set()  # (vehicle, new address) owed a HEARTBEAT (see _greet)
         self._sent_at: dict[int, float] = {}  # profiling: when each vehicle's newest datagram went out
 
     def describe(self) -> dict:
@@ -143,7 +144,7 @@ class SitlServer:
             if addr not in peers:
                 if len(peers) >= 16:
                     del peers[min(peers, key=peers.__getitem__)]
-                self._greet(i, addr, now)
+                self._to_greet.add((i, addr))
             peers[addr] = now  # a valid frame: this address gets the vehicle's telemetry from now on
             if self.logs:
                 for m in msgs:
@@ -167,13 +168,16 @@ class SitlServer:
                 self.send_errors += 1
         return self.radio.next_wake()
 
-    def _greet(self, i: int, addr: Any, now: float) -> None:
-        """A new address: one HEARTBEAT to it at once, so a client that waits for one (our companion, MAVSDK)
-        need not wait up to a second for the 1 Hz one. Unsigned links only: on a signed one a frame packed now
-        would overtake frames already stamped, and receivers drop stamps that go backwards."""
-        v = self.world.vehicles[i]
-        if v.codec.signer is None:
-            self._send(i, v.telemetry.heartbeat(v), addr, now)
+    def _greet(self, sent: set[int], now: float) -> None:
+        """A new address gets one HEARTBEAT right after its vehicle's next telemetry (so the client knows the
+        vehicle's time when it connects), instead of waiting up to a second for the 1 Hz one (our companion and
+        MAVSDK wait for a HEARTBEAT). Unsigned links only: on a signed one a frame packed now could overtake
+        frames already stamped, and receivers drop stamps that go backwards."""
+        for i, addr in [g for g in self._to_greet if g[0] in sent]:
+            self._to_greet.discard((i, addr))
+            v = self.world.vehicles[i]
+            if v.codec.signer is None:
+                self._send(i, v.telemetry.heartbeat(v), addr, now)
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until `stop()` (or SIGINT/SIGTERM when installed) or `duration_s` of wall time."""
@@ -189,6 +193,8 @@ class SitlServer:
         out, wake = self.world.service(now)
         for i, data, addr in out:
             self._send(i, data, addr, now)
+        if self._to_greet:
+            self._greet({i for i, _, addr in out if addr is None}, now)
         if self.prof and self.world.ticks != ticks:  # a step: each vehicle's last datagram was its telemetry
             for i, t in self._sent_at.items():
                 self.prof.mark(f"tel_sent:{self._sysids[i]}", self.world.tick_ms, t)

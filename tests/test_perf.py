@@ -149,8 +149,10 @@ def test_peer_radio_sends_one_datagram_per_companion_per_tick(radio_run):
         # one datagram per companion poll: two distances share one when two samples came in before it ran
         assert c["datagrams_in"] <= c["frames_in"]
         assert c["datagrams_out"] <= n * c["releases"]
-        # the moving ticks (t > 0) are released once each: a lockstep run of >= 2.5 s has >= 125 of them
-        assert c["releases"] >= 125 and not c.get("unknown_address") and not c.get("wait_expired")
+        # the moving ticks (t > 0) are released once each: a lockstep run of >= 2.5 s has >= 125 of them. (An
+        # expired radio wait can only be a companion that started late, at t = 0: assert_clean_lockstep already
+        # refused any run in which a companion's own wait fired.)
+        assert c["releases"] >= 125 and not c.get("unknown_address")
 
 
 def test_companion_asks_for_what_it_uses_at_the_control_rate_and_the_rest_at_ground_station_rates(two_runs):
