@@ -149,7 +149,8 @@ class Launcher:
         self.plots = PlotWorker()  # started when the flight is over; renders after the metrics
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
-        self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget_s)
+        # (x N/2 from 7 UAVs: the wall time of a tick grows at least as N on this machine; N = 100 flew 0.04x)
+        self.wall_limit_s = wall_limit_s or (60.0 + max(3.0, 0.5 * len(mission.vehicles)) * budget_s)
 
     def _interrupt(self) -> None:
         """Ctrl-C / SIGTERM during the run: stop supervising; the children are stopped and metrics written."""
