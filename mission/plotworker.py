@@ -2,7 +2,7 @@
 matplotlib (most of the plots' cost) while the launcher stops the processes and reads the logs, and renders once
 the launcher hands it the traces. `rendezvous run` prints its table first and waits for the plots only before it
 exits, so they exist when the command returns, as before. (Started with the run instead, its import took CPU from
-the flight itself on this 2-core machine: measured 8.6x -> 6.4x flight real-time factor.)
+the flight on this 2-core machine: the paper flight then ran at 6.4x against the old tree's 8.6x, alternating.)
 """
 
 from __future__ import annotations
