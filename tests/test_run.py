@@ -281,7 +281,13 @@ def test_ctrl_c_stops_everything_keeps_logs(tmp_path: Path) -> None:
                           "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         _wait_for_pids(out / "pids.json", 3, 30.0)  # simulator + two companions
-        time.sleep(3.0)
+        # mid-flight, not merely launched: the launcher lists its children at once, before they are up
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and p.poll() is None:
+            tlog = out / "sitl_v1.tlog"
+            if tlog.exists() and len(read_tlog(tlog)[0]) > 200:
+                break
+            time.sleep(0.2)
         p.send_signal(signal.SIGINT)
         text, _ = p.communicate(timeout=30)
     finally:
