@@ -2,9 +2,11 @@
 
 Fed datagrams (`on_vehicle_datagram`, `on_peer_datagram`) and the wall time; `poll(now_wall)` returns what to
 send as `(destination, frame)` with destination "vehicle", "peers" or "monitor", and `next_wake(now_wall)` says
-when to call again. Behaviour runs on the vehicle's clock (telemetry time stamps); only link-level retries
-(command re-sends, our heartbeat, the bounded lockstep peer wait) use the wall clock. The phases are in
-`phase.py`; the flight's control tick is the pure function `flight.tick`.
+when to call again. Behaviour runs on the vehicle's clock (telemetry time stamps), mapped to UTC for what
+peers share (their stamps, aging, the mission start: `clock.py`'s TimeKeeper, fed SYSTEM_TIME and TIMESYNC by
+the hooks marked "clock issue"); only link-level retries (command re-sends, our heartbeat, the bounded lockstep
+peer wait) use the wall clock. The phases are in `phase.py`; the flight's control tick is the pure function
+`flight.tick`.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Literal
 from . import dialect, flight
 from . import rendezvous as rv
 from .arrival import within
+from .clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, unwrap_ms, wire_ms
 from .filters import RhoFilter, filter_rho
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.claims import SystemClaims, addr_text
@@ -44,7 +47,10 @@ class CompanionConfig:
     goal_xy_m: tuple[float, float] = (0.0, 0.0)
     altitude_m: float = 1.0
     heading_rad: float | None = None  # None: initial unicycle heading points at the goal
-    start_s: float = 2.0  # mission start, vehicle time
+    start_s: float = 2.0  # mission start, mission time (UTC - epoch_utc_ms)
+    epoch_utc_ms: int = SIM_EPOCH_UTC_MS  # UTC of mission time 0 (companion/clock.py: the time base)
+    start_after_ready_s: float | None = None  # start rule "every peer ready, plus this" instead of start_s
+    boot_time_stamps: bool = False  # the old time base (vehicle boot time as is): only tests use it
     control_rate_hz: float = 50.0
     unicycle: rv.UnicycleGains = field(default_factory=rv.UnicycleGains)
     translation: TranslationGains = field(default_factory=TranslationGains)
@@ -67,6 +73,10 @@ class CompanionConfig:
     signing_key: bytes | None = None  # MAVLink 2 signing on the vehicle and peer links
     signing_stamp_file: str | None = None  # where the shell persists the signing clock (the core opens no file)
     command_retry_s: float = 0.5
+
+    def time_base(self) -> TimeBase:
+        """The part of the configuration the time keeper uses."""
+        return TimeBase(self.epoch_utc_ms, self.start_s, self.start_after_ready_s, boot_stamps=self.boot_time_stamps)
 
     def flight_law(self) -> flight.FlightLaw:
         """The part of the configuration the pure flight tick uses."""
@@ -150,6 +160,10 @@ class Companion:
         self._conflicts_logged = 0
         self._ever_started = False  # the flight started once (duplicate ids no longer refuse the start)
         self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
+        # the clock issue: the vehicle's boot clock mapped to UTC (peer stamps, aging, the start); companion/clock.py
+        self.time = TimeKeeper(cfg.time_base(), cfg.vehicle_id, COMPANION_COMPONENT, cfg.peer_ids)
+        self._clock_utc = clock_utc
+        self._ready_seen = False  # READY once: in the "ready + S" rule our distances go to the peers from then on
 
     @property
     def gain(self) -> float:
@@ -223,12 +237,33 @@ class Companion:
                     self._to(Phase.READY)
             elif mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
                 self._on_ack(m)
+            elif mid in (MAV.MAVLINK_MSG_ID_SYSTEM_TIME, MAV.MAVLINK_MSG_ID_TIMESYNC):  # clock issue
+                self._on_clock(m, now_wall)
         return used
 
+    # ------------------------------------------------------------- time base (companion/clock.py)
+    def _local_ns(self, now_wall: float) -> int:
+        """Our clock for TIMESYNC [ns]: the injected UTC clock (the shell's wall UTC), else the shell's time."""
+        return round((self._clock_utc() if self._clock_utc is not None else now_wall) * 1e9)
+
+    def _on_clock(self, m: MAVLinkMessage, now_wall: float) -> None:
+        reply = self.time.on_vehicle_message(m, self._local_ns(now_wall))
+        if reply is not None:
+            self._vehicle_out.append(reply)
+        if m.get_msgId() == MAV.MAVLINK_MSG_ID_SYSTEM_TIME:  # the estimates, to the logs (monitor link)
+            self._out += [("monitor", self.codec.pack(f)) for f in self.time.log_frames(int(m.time_boot_ms))]
+
+    @property
+    def utc_ms(self) -> int | None:
+        """UTC [ms] of our newest telemetry stamp (our clock for peers and the start), None while unknown."""
+        return self.time.utc_ms(self.tel.stamp_ms)
+
     def on_peer_datagram(self, data: bytes, addr: object = None, now_wall: float = 0.0) -> int:
-        """Distances (and heartbeats, counted and otherwise ignored) from peers at `addr` (if the shell knows it:
-        duplicate ids are conflicts, `peer_link.claims`); returns how many were accepted as newest values."""
+        """Distances (stamped in UTC, 32-bit on the wire; and heartbeats, counted and otherwise ignored) from peers
+        at `addr` (if the shell knows it: duplicate ids are conflicts, `peer_link.claims`); returns how many were
+        accepted as newest values."""
         n = 0
+        now = self.utc_ms
         for m in self.codec.parse(data):
             if not self.peer_link.admit(m, addr, now_wall):
                 continue
@@ -236,7 +271,11 @@ class Companion:
             if d is None:
                 self.peers.dropped["not_a_distance"] += 1
                 continue
-            n += self.peers.update(*d, now_ms=self.tel.stamp_ms)
+            sid, stamp, rho = d
+            if self.time.ready is not None:
+                self.time.ready.note_peer(sid, stamp)
+            n += self.peers.update(sid, stamp if now is None else unwrap_ms(stamp, now), rho,
+                                   now_ms=-1 if now is None else now)
         return n
 
     def _on_position(self, now_wall: float) -> None:
@@ -246,11 +285,19 @@ class Companion:
         if self.cfg.rho_filter_pole_radps > 0.0:  # what K_r uses and the peers get: the filtered distance
             self.rho_filter = filter_rho(self.rho_filter, self.rho_m, t.stamp_ms, self.cfg.rho_filter_pole_radps)
             self.rho_m = self.rho_filter.rho_m
-        frame = encode_distance(self.codec, t.stamp_ms, self.rho_m)
-        self._out.append(("peers", frame))
+        utc = self.utc_ms
+        frame = None
+        if utc is not None:  # stamped in UTC (companion/clock.py); nothing to say before we know it
+            frame = encode_distance(self.codec, wire_ms(utc), self.rho_m)
+            self._ready_seen = self._ready_seen or self.phase == Phase.READY
+            if self.time.ready is None or self._ready_seen:
+                self._out.append(("peers", frame))
+                if self.time.ready is not None:
+                    self.time.ready.note_own(utc)
         if self.peer_link.heartbeat_due(t.stamp_ms, now_wall):  # after the distance: a datagram's first frame
             self._out.append(("peers", self._peer_heartbeat()))  # stays its stamp (mission.impair's hub clock)
-        self._out.append(("monitor", frame))
+        if frame is not None:
+            self._out.append(("monitor", frame))
         if not self._pending_tick:  # the bounded peer wait runs from the first tick still unserved
             self._tick_wait_since = now_wall
         self._pending_tick = True
@@ -321,6 +368,7 @@ class Companion:
         self._seq_newest = None
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
             self.arrived_ms = None
+            self.time.reset()
             self.rho_filter = RhoFilter()
             self._radii_left = self._all_radii()
             self.tel.stamp_ms = -1
@@ -345,6 +393,10 @@ class Companion:
             self._to(Phase.LINK_LOST)  # no telemetry, no setpoints: the vehicle's own failsafe takes over
             self._pending_tick = False
             self._cmd = None
+        if self.phase != Phase.CONNECTING:  # the time base's requests (companion/clock.py)
+            for req in (self.time.system_time_request(now_wall), self.time.request(now_wall, self._local_ns(now_wall))):
+                if req is not None:
+                    self._vehicle_out.append(req)
         if now_wall >= self._next_heartbeat_wall:
             self._next_heartbeat_wall = now_wall + 1.0
             self._vehicle_out.append(self._heartbeat_msg())
@@ -400,20 +452,23 @@ class Companion:
                 self.peer_link.next_wall_heartbeat(now_wall))
         if self.phase == Phase.STREAMING:
             t = min(t, self.dialect.next_wake())
+        if self.phase != Phase.CONNECTING:
+            t = min(t, self.time.next_request_s())
         if self._pending_tick and self._tick_wait_since is not None:
             t = min(t, self._tick_wait_since + self.cfg.peer_wait_s)
         return t
 
     def _tick_ready(self, now_wall: float) -> bool:
-        starting = self.phase == Phase.READY and self.tel.stamp_ms >= round(self.cfg.start_s * 1000)
+        starting = self.phase == Phase.READY and self.time.due(self.tel.stamp_ms)
         if not (self.cfg.lockstep and self.cfg.protocol and (starting or self.phase.flying)):
             return True
         slack = int(round(3000.0 / self.cfg.control_rate_hz))
-        if self.peers.synced(self.tel.stamp_ms, slack):
+        tick = self.utc_ms  # known: the start is due, or the flight runs
+        if tick is None or self.peers.synced(tick, slack):
             return True
         if self._tick_wait_since is not None and now_wall - self._tick_wait_since >= self.cfg.peer_wait_s:
-            late = self.peers.behind(self.tel.stamp_ms, slack)
-            self.peers.give_up(self.tel.stamp_ms, slack)
+            late = self.peers.behind(tick, slack)
+            self.peers.give_up(tick, slack)
             self.peer_wait_timeouts += 1
             # DEBUG severity: not a phase change; mission.metrics counts these (a run whose wait fired is not
             # the deterministic lockstep run)
@@ -435,7 +490,7 @@ class Companion:
                                                                          self.cfg.setpoints_before_offboard):
             self._to(Phase.OFFBOARD)
             self._command(MAV.MAV_CMD_DO_SET_MODE, self.dialect.mode_params(t.armed))
-        if self.phase == Phase.READY and now_ms >= round(self.cfg.start_s * 1000):
+        if self.phase == Phase.READY and self.time.due(now_ms):
             self._start(now_ms)
         left_offboard = not in_offboard and t.heartbeat_wall > -math.inf
         if (self.phase.flying or self.phase == Phase.INTERRUPTED) and left_offboard:
@@ -460,21 +515,24 @@ class Companion:
 
     def _note_peers(self, now_ms: int) -> None:
         """Events when a peer's distance goes stale (lost: it leaves the gain) or becomes fresh again."""
-        heard = set(self.peers.fresh(now_ms))
+        utc = self.utc_ms
+        if utc is None:
+            return
+        heard = set(self.peers.fresh(utc))
         timeout_s = self.peers.timeout_ms / 1000.0
         for i in sorted(self._peers_heard - heard):
             self.events.append((now_ms / 1000.0, f"peer {i} lost (no distance for {timeout_s:g} s)"))
-            self._peer_event(PEER_LOST_NAME, i, now_ms)
+            self._peer_event(PEER_LOST_NAME, i, utc)
         for i in sorted(heard - self._peers_heard):
             self.events.append((now_ms / 1000.0, f"peer {i} heard" if self.start_ms is None else f"peer {i} back"))
             if self.start_ms is not None:
-                self._peer_event(PEER_BACK_NAME, i, now_ms)
+                self._peer_event(PEER_BACK_NAME, i, utc)
         self._peers_heard = heard
 
-    def _peer_event(self, name: bytes, peer_id: int, now_ms: int) -> None:
-        """A peer lost/back to the monitor link (NAMED_VALUE_FLOAT, value = the peer's id, stamped in vehicle
-        time): the launcher's progress line and the metrics (mission/metrics.py) read it from there."""
-        msg = self.codec.mav.named_value_float_encode(now_ms & 0xFFFFFFFF, name, float(peer_id))
+    def _peer_event(self, name: bytes, peer_id: int, utc_ms: int) -> None:
+        """A peer lost/back to the monitor link (NAMED_VALUE_FLOAT, value = the peer's id, stamped in UTC as every
+        frame the peers and the launcher read): the progress line and the metrics (mission/metrics.py) read it."""
+        msg = self.codec.mav.named_value_float_encode(wire_ms(utc_ms), name, float(peer_id))
         self._out.append(("monitor", self.codec.pack(msg)))
 
     def _start(self, now_ms: int) -> None:
@@ -490,9 +548,10 @@ class Companion:
         cfg = self.cfg
         assert self.flight is not None
         filtered = cfg.rho_filter_pole_radps > 0.0
+        utc = self.utc_ms  # peers are held, and aged, in UTC
+        fresh = {} if utc is None else self.peers.fresh_with_age(utc)
         self.flight, att = flight.tick(self.flight, self._law, self.tel.vehicle_state(), self.rho_m,
-                                       self.peers.fresh_with_age(now_ms), now_ms,
-                                       peer_previous=self.peers.previous(now_ms),
+                                       fresh, now_ms, peer_previous={} if utc is None else self.peers.previous(utc),
                                        rho_log_rate=self.rho_filter.log_rate if filtered else None,
                                        actuated=self.tel.actuated)
         while self._radii_left and within(self.rho_m, self._radii_left[0]):
@@ -506,7 +565,7 @@ class Companion:
                 and now_ms - self.arrived_ms >= cfg.land_after_s * 1000):
             self._to(Phase.LANDING)
             self._command(MAV.MAV_CMD_NAV_LAND, ())
-        kr = self.codec.mav.named_value_float_encode(now_ms & 0xFFFFFFFF, b"kr", self.flight.gain)
+        kr = self.codec.mav.named_value_float_encode(wire_ms(self.utc_ms or now_ms), b"kr", self.flight.gain)
         self._out.append(("monitor", self.codec.pack(kr)))
         return att
 

@@ -1,16 +1,18 @@
 """Sans-IO distance exchange between companions. Pure.
 
 On the wire each companion publishes one thing: its horizontal distance to the goal, as a standard MAVLink
-NAMED_VALUE_FLOAT named "rho" whose time_boot_ms is the vehicle time of the measurement; the MAVLink header's
-system id says who sent it. Receivers keep, per peer, the value with the newest time stamp (never simply the
-last to arrive), so reordered or duplicated datagrams change nothing.
+NAMED_VALUE_FLOAT named "rho" whose time_boot_ms is the UTC of the measurement in milliseconds modulo 2^32
+(companion/clock.py: every UAV's boot clock differs, UTC is common; the receiver unwraps it against its own UTC);
+the MAVLink header's system id says who sent it. The table below holds full UTC milliseconds. Receivers keep,
+per peer, the value with the newest time stamp (never simply the last to arrive), so reordered or duplicated
+datagrams change nothing.
 
-Stale-peer policy: a peer whose newest value is older than `timeout_s` (in vehicle time, against the
-receiver's own current stamp) is absent: it leaves the gain's mean and max. With every peer absent the gain
+Stale-peer policy: a peer whose newest value is older than `timeout_s` (in UTC, against the receiver's own
+current stamp) is absent: it leaves the gain's mean and max. With every peer absent the gain
 falls back to K = 1, i.e. the agent flies plain regulation and still arrives.
 
-Admission window (hostile or buggy peers): a value is judged against the receiver's own clock `now_ms` (its
-newest telemetry stamp). Stamps more than `future_s` (0.5 s) ahead of it are rejected, so one forged frame
+Admission window (hostile or buggy peers): a value is judged against the receiver's own clock `now_ms` (the UTC
+of its newest telemetry stamp). Stamps more than `future_s` (0.5 s) ahead of it are rejected, so one forged frame
 with a far-future stamp cannot make every genuine value "not newer" afterwards; stamps already older than
 `timeout_s` are rejected as stale (they could never be used). A held value that has ended up beyond the window
 (our own clock went back: the vehicle restarted) no longer blocks newer ones, so no lockout outlives the

@@ -13,6 +13,7 @@ from dataclasses import replace
 
 from companion.arrival import ArrivalWatch
 from companion.autopilot import Companion
+from companion.clock import unwrap_ms
 from companion.link import frame as wire
 from companion.link.codec import named_value_float
 from simlink import dynamics as dyn
@@ -104,13 +105,15 @@ class Batch:
         if nvf is None:
             return
         tr = self.traces[self.m.vehicles[i].id]
+        epoch = self.m.epoch_utc_ms  # stamped in UTC: as mission time, as metrics.add_gains reads the stack's
+        t_ms = unwrap_ms(nvf[1], epoch + self.world.tick_ms) - epoch
         if nvf[0] == "kr":
-            tr.kr_t_s.append(nvf[1] / 1000.0)
+            tr.kr_t_s.append(t_ms / 1000.0)
             tr.kr.append(nvf[2])
         elif nvf[0] == "rho":
-            mx.add_estimate(tr, nvf[1], nvf[2])
+            mx.add_estimate(tr, t_ms, nvf[2])
         else:
-            mx.note_peer_event(tr, nvf[0], nvf[1], nvf[2])
+            mx.note_peer_event(tr, nvf[0], t_ms, nvf[2])
 
     def _route(self, i: int, out: list[tuple[str, bytes]]) -> bool:
         """Send what companion i's core returned over the in-memory links; True if there was anything."""

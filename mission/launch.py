@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.arrival import ArrivalWatch
+from companion.clock import SIM_EPOCH_UTC_MS, unwrap_ms
 from companion.link.codec import MAV, Codec
 from companion.link.udp import bind_udp
 
@@ -62,12 +63,17 @@ def mission_as_flown(m: Mission, impair: dict[str, Impairment]) -> Mission:
 
 @dataclass
 class Progress:
-    """What the monitor socket has told us so far (vehicle time)."""
+    """What the monitor socket has told us so far, in mission time (the companions stamp in UTC)."""
 
     rho: dict[int, tuple[int, float]] = field(default_factory=dict)  # id -> (stamp ms, distance m)
     kr: dict[int, float] = field(default_factory=dict)
     sim_ms: int = 0
     peer_events: dict[int, mx.Trace] = field(default_factory=dict)  # observer -> its peer lost/back events
+    epoch_utc_ms: int = SIM_EPOCH_UTC_MS  # mission time 0
+
+    def mission_ms(self, stamp_ms: int) -> int:
+        """A 32-bit UTC stamp of a companion's frame as mission time [ms]."""
+        return unwrap_ms(stamp_ms, self.epoch_utc_ms + self.sim_ms) - self.epoch_utc_ms
 
     def line(self, start_s: float) -> str:
         """One progress line: mission time, each distance and gain."""
@@ -90,14 +96,16 @@ class Progress:
         sid = msg.get_srcSystem()
         name = mx._name(msg)
         if name == "rho":
+            t_ms = self.mission_ms(msg.time_boot_ms)
             held = self.rho.get(sid)
-            if held is None or msg.time_boot_ms >= held[0]:
-                self.rho[sid] = (msg.time_boot_ms, float(msg.value))
-            self.sim_ms = max(self.sim_ms, msg.time_boot_ms)
+            if held is None or t_ms >= held[0]:
+                self.rho[sid] = (t_ms, float(msg.value))
+            self.sim_ms = max(self.sim_ms, t_ms)
         elif name == "kr":
             self.kr[sid] = float(msg.value)
         else:
-            mx.note_peer_event(self.peer_events.setdefault(sid, mx.Trace()), name, msg.time_boot_ms, msg.value)
+            mx.note_peer_event(self.peer_events.setdefault(sid, mx.Trace()), name, self.mission_ms(msg.time_boot_ms),
+                               msg.value)
 
 
 class RunError(RuntimeError):
@@ -120,13 +128,14 @@ class Launcher:
         self.protocol = protocol
         self.quiet = quiet
         self.procs: dict[str, subprocess.Popen] = {}
-        self.progress = Progress()
+        self.progress = Progress(epoch_utc_ms=self.m.epoch_utc_ms)
         self.failures: list[str] = []
         self.interrupted = False
         self.hub: PeerHub | None = None
         self.relay: VehicleLinkRelay | None = None
         self._peer_socks: list[socket.socket] = []  # kept open only to restart a companion
         self.truth: dict[int, PositionTail] = {}  # the stop rule's source when distances are estimates
+        self._utc_epoch_us: int | None = None  # the simulator's UTC of simulation time 0 (its ports file)
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
         self.wall_limit_s = wall_limit_s or (60.0 + 3.0 * budget_s)
@@ -200,6 +209,7 @@ class Launcher:
     def _start(self, monitor: socket.socket) -> None:
         """Start the simulator, the relays and one companion per UAV."""
         ports = self._start_simulator()
+        self._fix_realtime_start()
         if "vehicle" in self.impair:
             ids = self.m.ids
             self.relay = VehicleLinkRelay(self.impair["vehicle"], [(LOOPBACK, ports[i]) for i in ids])
@@ -221,6 +231,15 @@ class Launcher:
         self._spawn(SITL_PROCESS, ["sitl", "--mission", str(d.mission_toml), "--ports-file", str(d.ports_json),
                                    "--log-dir", str(d.path), "--expect", str(len(self.m.vehicles))])
         return self._wait_ports()
+
+    def _fix_realtime_start(self) -> None:
+        """Real time without a start_utc: the start is the simulator's wall-clock epoch (reported with its ports)
+        + start_s, written into the mission as flown before any companion reads it."""
+        if self.m.clock != "realtime" or self.m.start_utc_ms is not None or self._utc_epoch_us is None:
+            return
+        self.m = replace(self.m, start_utc_ms=self._utc_epoch_us // 1000 + round(self.m.start_s * 1000))
+        self.run_dir.mission_toml.write_text(to_toml(self.m))
+        self.progress.epoch_utc_ms = self.m.epoch_utc_ms
 
     def _bind_peer_sockets(self) -> list[int]:
         """One peer socket per companion (the mission's peer_base + i, or ephemeral); returns their ports."""
@@ -271,6 +290,7 @@ class Launcher:
         while time.monotonic() < deadline_s and not self.interrupted:
             if ports_file.exists():
                 info = json.loads(ports_file.read_text())
+                self._utc_epoch_us = info.get("utc_epoch_us")
                 return {v["system_id"]: v["port"] for v in info["vehicles"]}
             if sitl.poll() is not None:
                 log = self.run_dir.process_log(SITL_PROCESS)

@@ -25,18 +25,19 @@ _STAMP_LEN = 8
 class PositionTail:
     """Horizontal distance to the goal of one vehicle's LOCAL_POSITION_NED samples, read as the log grows."""
 
-    def __init__(self, path: Path, system_id: int, goal_xy_m: tuple[float, float]) -> None:
+    def __init__(self, path: Path, system_id: int, goal_xy_m: tuple[float, float], boot_offset_ms: int = 0) -> None:
         self.path = path
         self.system_id = system_id
         self.goal_xy_m = goal_xy_m
-        self.last_ms = -1  # newest sample read so far (vehicle time)
+        self.boot_offset_ms = boot_offset_ms  # the vehicle's boot clock minus simulation (= mission) time
+        self.last_ms = -1  # newest sample read so far (mission time)
         self._offset = 0
         self._buf = b""
         self._codec = Codec(255, 0)
 
     def new_samples(self) -> list[tuple[int, float]]:
-        """(time_boot_ms, rho m) of the samples written since the last call, oldest first (none if the log does
-        not exist yet)."""
+        """(mission ms, rho m) of the samples written since the last call, oldest first (none if the log does not
+        exist yet); mission time = the vehicle's time_boot_ms - its boot offset (the clock issue)."""
         try:
             with open(self.path, "rb") as f:
                 f.seek(self._offset)
@@ -65,10 +66,11 @@ class PositionTail:
     def _take(self, frame: bytes) -> list[tuple[int, float]]:
         out = []
         for m in self._codec.parse(frame):  # CRC checked: a damaged frame gives nothing
-            if m.get_srcSystem() == self.system_id and m.time_boot_ms > self.last_ms:
-                self.last_ms = m.time_boot_ms
+            t_ms = m.time_boot_ms - self.boot_offset_ms
+            if m.get_srcSystem() == self.system_id and t_ms > self.last_ms:
+                self.last_ms = t_ms
                 x, y, _ = ned_to_nwu(m.x, m.y, m.z)
-                out.append((m.time_boot_ms, math.hypot(x - self.goal_xy_m[0], y - self.goal_xy_m[1])))
+                out.append((t_ms, math.hypot(x - self.goal_xy_m[0], y - self.goal_xy_m[1])))
         return out
 
 
@@ -90,5 +92,5 @@ def truth_tails(m: Mission, run: RunDir) -> dict[int, PositionTail]:
     from .simbuild import drag_model, sensor_model
 
     weather = m.environment.windy or drag_model(m).active or not sensor_model(m).perfect  # VehicleConfig.weather
-    return {v.id: PositionTail(run.truth_tlog(v.id) if weather else run.sitl_tlog(v.id), v.id, m.goal_xy_m)
-            for v in m.vehicles}
+    return {v.id: PositionTail(run.truth_tlog(v.id) if weather else run.sitl_tlog(v.id), v.id, m.goal_xy_m,
+                               round(v.boot_offset_s * 1000)) for v in m.vehicles}

@@ -6,6 +6,10 @@ mission/report.py reads instead) or, for a flight without our simulator, the com
 companions' monitor tlogs for K_r.
 Arrival at radius R: `companion.arrival` (the first crossing below R after the start, interpolated), measured
 from the mission start.
+Time base: every trace is in mission time (UTC - the mission epoch, `Mission.epoch_utc_ms`), never a vehicle's
+boot time: each vehicle's boot clock is mapped to UTC by the SYSTEM_TIME messages of its own log (the estimator
+the companion uses, companion/clock.py), the companions' K_r frames are stamped in UTC already. A log without
+SYSTEM_TIME (an autopilot without UTC, an old log) is read in its boot time, as before.
 
 metrics.json (a documented interface, see README):
   protocol, law, clock, mission, uavs, start_s, radii_m, arrival_s {radius: {id: s | null}},
@@ -27,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.arrival import first_crossing
+from companion.clock import SIM_EPOCH_UTC_MS, ClockEstimator, unwrap_ms
 from companion.frames import euler_from_quat, ned_to_nwu
 from companion.link.codec import MAV, Codec
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT, PEER_WAIT_TIMEOUT_TEXT
@@ -55,6 +60,7 @@ class Trace:
     limit_t_s: list[float] = field(default_factory=list)
     at_limit: list[bool] = field(default_factory=list)  # commanded roll or pitch at the tilt clip
     simulator_timeouts: int = 0  # lockstep barrier stepped without this vehicle's setpoint
+    utc_minus_boot_us: int | None = None  # the vehicle's boot clock against UTC (its log's SYSTEM_TIME)
     peer_wait_timeouts: int = 0  # this companion's bounded wait for its peers' distances expired
     peer_events: list[tuple[float, str, int]] = field(default_factory=list)  # (vehicle s, "lost"|"back", peer id)
     est_t_s: list[float] = field(default_factory=list)  # the companion's own distance to the goal (its estimate)
@@ -104,18 +110,24 @@ def radius_key(r: float) -> str:
 Records = list[tuple[int, bytes]]  # (tlog stamp us, raw frame)
 
 
-def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], trace: Trace) -> int:
-    """Append the LOCAL_POSITION_NED samples of `system_id` from a tlog (one per distinct stamp); returns the
-    unreadable bytes skipped."""
+def read_positions(path: Path, system_id: int, goal_xy_m: tuple[float, float], trace: Trace,
+                   epoch_utc_ms: int = SIM_EPOCH_UTC_MS) -> int:
+    """Append the LOCAL_POSITION_NED samples of `system_id` from a tlog (one per distinct stamp, mission time);
+    returns the unreadable bytes skipped."""
     records, skipped = read_tlog(path)
-    add_positions(records, system_id, goal_xy_m, trace)
+    add_positions(records, system_id, goal_xy_m, trace, epoch_utc_ms)
     return skipped
 
 
-def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, float], trace: Trace) -> None:
+def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, float], trace: Trace,
+                  epoch_utc_ms: int = SIM_EPOCH_UTC_MS, utc_minus_boot_us: int | None = None) -> None:
     """Append `system_id`'s positions, measured tilt, tilt-limit flags, simulator lockstep timeouts and (a truth
-    log) the wind from tlog records (one sample per distinct stamp)."""
+    log) the wind from tlog records (one sample per distinct stamp), in mission time: the boot clock mapped by the
+    log's own SYSTEM_TIME, else by `utc_minus_boot_us` (a truth log: its link log's), else boot time as it is (the
+    wind's DEBUG_VECT carries simulation time, mission time already)."""
     codec = Codec(255, 0)
+    clock = ClockEstimator(window=1 << 30)  # one mapping for the whole log (steps restart it: the newest wins)
+    marks = (len(trace.t_s), len(trace.tilt_t_s), len(trace.limit_t_s))
     last_ms = None
     last_att_ms = last_tgt_ms = -1
     for _, frame in records:
@@ -125,6 +137,9 @@ def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, floa
                 continue
             if mid == MAV.MAVLINK_MSG_ID_STATUSTEXT:
                 trace.simulator_timeouts += _text(m).startswith(LOCKSTEP_TIMEOUT_TEXT)
+                continue
+            if mid == MAV.MAVLINK_MSG_ID_SYSTEM_TIME and m.get_srcComponent() == 1:
+                clock.on_system_time(int(m.time_unix_usec), int(m.time_boot_ms))
                 continue
             if mid == MAV.MAVLINK_MSG_ID_ATTITUDE and m.time_boot_ms > last_att_ms:
                 last_att_ms = m.time_boot_ms
@@ -152,19 +167,27 @@ def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, floa
             trace.t_s.append(m.time_boot_ms / 1000.0)
             trace.pos_m.append(p)
             trace.rho_m.append(math.hypot(p[0] - goal_xy_m[0], p[1] - goal_xy_m[1]))
+    if clock.utc_minus_boot_us is not None:
+        trace.utc_minus_boot_us = clock.utc_minus_boot_us
+    off_us = trace.utc_minus_boot_us if trace.utc_minus_boot_us is not None else utc_minus_boot_us
+    if off_us is not None:
+        shift_ms = (off_us + 500) // 1000 - epoch_utc_ms  # boot ms -> mission ms, in integers (exact)
+        for times, start in zip((trace.t_s, trace.tilt_t_s, trace.limit_t_s), marks, strict=True):
+            times[start:] = [(round(t * 1000) + shift_ms) / 1000.0 for t in times[start:]]
 
 
-def read_gains(path: Path, system_id: int, trace: Trace) -> int:
+def read_gains(path: Path, system_id: int, trace: Trace, epoch_utc_ms: int = SIM_EPOCH_UTC_MS) -> int:
     """Append the K_r samples that companion `system_id` recorded in a monitor tlog; returns the unreadable bytes
     skipped."""
     records, skipped = read_tlog(path)
-    add_gains(records, system_id, trace)
+    add_gains(records, system_id, trace, epoch_utc_ms)
     return skipped
 
 
-def add_gains(records: Records, system_id: int, trace: Trace) -> None:
+def add_gains(records: Records, system_id: int, trace: Trace, epoch_utc_ms: int = SIM_EPOCH_UTC_MS) -> None:
     """Append the K_r samples ('kr' NAMED_VALUE_FLOAT) and the companion's own distances ('rho', one per distinct
-    stamp) of companion `system_id` from tlog records, and count its expired peer waits."""
+    stamp) of companion `system_id` from tlog records, in mission time (the companion stamps them in UTC), and
+    count its expired peer waits."""
     codec = Codec(255, 0)
     for _, frame in records:
         for m in codec.parse(frame):
@@ -174,13 +197,14 @@ def add_gains(records: Records, system_id: int, trace: Trace) -> None:
             if m.get_msgId() != MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT or m.get_srcSystem() != system_id:
                 continue
             name = _name(m)
+            t_ms = unwrap_ms(m.time_boot_ms, epoch_utc_ms) - epoch_utc_ms  # stamped in UTC: mission time
             if name == "kr":
-                trace.kr_t_s.append(m.time_boot_ms / 1000.0)
+                trace.kr_t_s.append(t_ms / 1000.0)
                 trace.kr.append(float(m.value))
             elif name == "rho":
-                add_estimate(trace, m.time_boot_ms, float(m.value))
+                add_estimate(trace, t_ms, float(m.value))
             else:
-                note_peer_event(trace, name, m.time_boot_ms, m.value)
+                note_peer_event(trace, name, t_ms, m.value)
 
 
 def add_estimate(trace: Trace, t_ms: int, rho_m: float) -> None:

@@ -129,7 +129,7 @@ def read_logs(m: Mission, src: LogSources) -> RunLogs:
             scan = scan_log(path, logs.warnings)
             if scan.records:
                 stamps_us += [scan.records[0][0], scan.records[-1][0]]
-            mx.add_positions(scan.records, v.id, m.goal_xy_m, tr)
+            mx.add_positions(scan.records, v.id, m.goal_xy_m, tr, m.epoch_utc_ms)
             logs.skipped_bytes += scan.skipped
         tpath = src.truth.get(v.id)
         if tpath is not None:
@@ -140,7 +140,7 @@ def read_logs(m: Mission, src: LogSources) -> RunLogs:
         gpath = src.gains.get(v.id)
         if gpath is not None:
             scan = scan_log(gpath, logs.warnings)
-            mx.add_gains(scan.records, v.id, tr)
+            mx.add_gains(scan.records, v.id, tr, m.epoch_utc_ms)
             logs.skipped_bytes += scan.skipped
         logs.traces[v.id] = tr
     logs.wall_span_s = (max(stamps_us) - min(stamps_us)) / 1e6 if stamps_us else None
@@ -153,11 +153,20 @@ def _use_truth(tr: mx.Trace, path: Path, vehicle_id: int, m: Mission, logs: RunL
     scan = scan_log(path, logs.warnings)
     logs.skipped_bytes += scan.skipped
     truth = mx.Trace()
-    mx.add_positions(scan.records, vehicle_id, m.goal_xy_m, truth)
+    mx.add_positions(scan.records, vehicle_id, m.goal_xy_m, truth, m.epoch_utc_ms, tr.utc_minus_boot_us)
     if truth.t_s:
         tr.t_s, tr.pos_m, tr.rho_m = truth.t_s, truth.pos_m, truth.rho_m
         tr.tilt_t_s, tr.tilt_deg = truth.tilt_t_s, truth.tilt_deg
         tr.wind_t_s, tr.wind_ned_mps = truth.wind_t_s, truth.wind_ned_mps
+
+
+def mission_start_s(m: Mission, traces: dict[int, mx.Trace]) -> float:
+    """The start in mission time: `start_s`, or with the "ready + S" rule the instant the companions agreed on,
+    the first K_r sample of the logs (each companion's flight sends K_r from its first tick on)."""
+    if m.start_after_ready_s is None:
+        return m.start_s
+    firsts = [tr.kr_t_s[0] for tr in traces.values() if tr.kr_t_s]
+    return min(firsts) if firsts else m.start_s
 
 
 def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool, wall_time_s: float | None,
@@ -165,7 +174,8 @@ def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool
                       note: str = "") -> dict:
     """The metrics of a run from its logs, written to `dest`/metrics.json, and its plots (their paths under the
     result's "plots"); `extra`: keys only a live run knows (the impairment relays' counters)."""
-    result = mx.compute(logs.traces, start_s=m.start_s, radii_m=m.radii_m, protocol=protocol, law=m.law,
+    start_s = mission_start_s(m, logs.traces)
+    result = mx.compute(logs.traces, start_s=start_s, radii_m=m.radii_m, protocol=protocol, law=m.law,
                         clock=m.clock, mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
                         wall_time_s=wall_time_s, failures=failures, skipped_bytes=logs.skipped_bytes,
                         estimates=distances_estimated(m))
@@ -176,7 +186,7 @@ def metrics_from_logs(dest: RunDir, m: Mission, logs: RunLogs, *, protocol: bool
         from .plots import plot_run
 
         title = f"{m.name}: {f'law {m.law}' if protocol else 'no protocol'} ({m.clock}{note})"
-        result["plots"] = [str(p) for p in plot_run(logs.traces, m.start_s, m.goal_xy_m, dest, title)]
+        result["plots"] = [str(p) for p in plot_run(logs.traces, start_s, m.goal_xy_m, dest, title)]
     return result
 
 

@@ -59,7 +59,8 @@ def vehicle_configs(m: Mission) -> list[VehicleConfig]:
                       physics_rate_hz=m.rates.physics_hz, attitude_rate_hz=m.rates.attitude_hz,
                       telemetry_rate_hz=m.rates.control_hz, signing_key=key,
                       signing_stamp_file=stamp_file(m, f"sitl-v{v.id}"), wind=wind, drag=drag, sensors=sensors,
-                      weather_seed=m.environment.seed, weather_from_s=m.start_s, autopilot=v.autopilot)
+                      weather_seed=m.environment.seed, weather_from_s=m.start_s, autopilot=v.autopilot,
+                      boot_offset_s=v.boot_offset_s, utc_epoch_us=m.epoch_utc_ms * 1000)
         for v in m.vehicles
     ]
 

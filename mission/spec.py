@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.airframe import Airframe  # one airframe type for the mission, the companion and the simulator
+from companion.clock import SIM_EPOCH_UTC_MS
 
 from .tomlkeys import (
     Axes,
@@ -26,12 +27,14 @@ from .tomlkeys import (
     Int,
     MissionError,
     Num,
+    Optional,
     Radii,
     Rule,
     SecondsOrNever,
     Str,
     TableList,
     Unset,
+    UtcInstant,
     Vec,
     _quoted,
     toml_key,
@@ -45,13 +48,15 @@ AUTOPILOTS = ("px4", "ardupilot")
 # ------------------------------------------------------------------------------------ the mission
 @dataclass(frozen=True)
 class VehicleSpec:
-    """One [[vehicles]] table: a UAV, its start, assigned altitude and initial heading."""
+    """One [[vehicles]] table: a UAV, its start, assigned altitude, initial heading and, simulated, how long
+    before the mission epoch its autopilot booted (its time_boot_ms = simulation time + boot_offset_s)."""
 
     id: int
     start_m: tuple[float, float, float]
     altitude_m: float
     heading_deg: float | None  # None: pointing at the goal
     autopilot: str = "px4"  # the simulated vehicle's personality: "px4" or "ardupilot" (ArduCopter)
+    boot_offset_s: float = 0.0
 
 
 _AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
@@ -159,6 +164,10 @@ class Mission:
     vehicles: tuple[VehicleSpec, ...] = ()
     goal_xy_m: tuple[float, float] = toml_key("mission", Vec(2), default=(0.0, 0.0))
     start_s: float = toml_key("mission", Num(0.0, 3600.0), default=2.0)
+    # the time base (companion/clock.py): mission time = UTC - the epoch; start_utc (UTC ms) fixes the start's
+    # instant (the epoch is then start_utc - start_s), start_after_ready_s replaces it by "every peer ready + S"
+    start_utc_ms: int | None = toml_key("mission", UtcInstant(), "start_utc", default=None)
+    start_after_ready_s: float | None = toml_key("mission", Optional(Num(0.0, 3600.0)), default=None)
     time_limit_s: float = toml_key("mission", Num(0.0, 86400.0, strict_lo=True), default=90.0)
     radii_m: tuple[float, ...] = toml_key("mission", Radii(), default=(1.0, 0.5, 0.1))
     land_after_s: float | None = toml_key("mission", SecondsOrNever(), default=None)
@@ -194,6 +203,11 @@ class Mission:
     def ids(self) -> list[int]:
         """The vehicles' ids (MAVLink system ids), in mission order."""
         return [v.id for v in self.vehicles]
+
+    @property
+    def epoch_utc_ms(self) -> int:
+        """UTC of mission time 0: start_utc - start_s, else the simulator's lockstep epoch (2026-01-01Z)."""
+        return SIM_EPOCH_UTC_MS if self.start_utc_ms is None else self.start_utc_ms - round(self.start_s * 1000)
 
 
 TABLES = ("mission", "clock", "rates", "airframe", "gains", "environment", "sensors", "rendezvous", "ports",
@@ -304,7 +318,10 @@ def _vehicle(v: Any, path: str) -> VehicleSpec:
         raise MissionError(f"{path}.altitude_m: missing (the assigned altitude, m)")
     heading = None if v.get("heading_deg", "goal") == "goal" else Num(-360.0, 360.0).read(v, "heading_deg", path, 0.0)
     autopilot = Str(choices=AUTOPILOTS).read(v, "autopilot", path, "px4")
-    return VehicleSpec(vid, start, alt, heading, autopilot)
+    boot = Num(0.0, 1e6).read(v, "boot_offset_s", path, 0.0)
+    if abs(boot * 1000 - round(boot * 1000)) > 1e-6:
+        raise MissionError(f"{path}.boot_offset_s: must be a whole number of milliseconds, got {boot!r}")
+    return VehicleSpec(vid, start, alt, heading, autopilot, boot)
 
 
 def _vehicles(raw: Any) -> tuple[VehicleSpec, ...]:
@@ -354,7 +371,8 @@ def to_toml(m: Mission) -> str:
         sections.append("\n".join(["[[vehicles]]", f"id = {v.id}", f"start_m = {toml_value(v.start_m)}",
                                    f"altitude_m = {toml_value(v.altitude_m)}",
                                    f"heading_deg = {toml_value(heading)}"]
-                                  + ([f"autopilot = {toml_value(v.autopilot)}"] if v.autopilot != "px4" else [])))
+                                  + ([f"autopilot = {toml_value(v.autopilot)}"] if v.autopilot != "px4" else [])
+                                  + ([f"boot_offset_s = {toml_value(v.boot_offset_s)}"] if v.boot_offset_s else [])))
     return "\n\n".join(sections) + "\n"
 
 

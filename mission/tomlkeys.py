@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import Any
 
 
@@ -230,6 +231,46 @@ class TableList(Rule):
     def write(self, value: Any) -> str | None:
         return "[" + ", ".join("{" + ", ".join(f"{n} = {rule.write(getattr(item, n))}" for n, rule in self.rules)
                                + "}" for item in value) + "]"
+
+
+@dataclass(frozen=True)
+class UtcInstant(Rule):
+    """An absolute UTC instant, kept as integer milliseconds since the Unix epoch (None when absent): a TOML
+    offset date-time (`2026-01-01T00:00:02Z`) or the same as an RFC 3339 string; a local time without an offset is
+    refused (it names no instant). Written back as a TOML date-time in UTC, to the millisecond."""
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        if key not in d:
+            return default
+        v = d[key]
+        if isinstance(v, str):
+            try:
+                v = datetime.fromisoformat(v)
+            except ValueError:
+                raise MissionError(f"{path}.{key}: must be a UTC date-time like 2026-01-01T00:00:02Z, "
+                                   f"got {d[key]!r}") from None
+        if not isinstance(v, datetime) or v.tzinfo is None:
+            raise MissionError(f"{path}.{key}: must be a date-time with a UTC offset (e.g. 2026-01-01T00:00:02Z), "
+                               f"got {d[key]!r}")
+        return round(v.timestamp() * 1000)
+
+    def write(self, value: Any) -> str | None:
+        if value is None:
+            return None
+        return datetime.fromtimestamp(value / 1000, UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+@dataclass(frozen=True)
+class Optional(Rule):
+    """`inner`'s value, or None when the key is absent (then nothing is written)."""
+
+    inner: Rule
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        return self.inner.read(d, key, path, None) if key in d else None
+
+    def write(self, value: Any) -> str | None:
+        return None if value is None else self.inner.write(value)
 
 
 def toml_key(table: str | None, rule: Rule | None = None, name: str | None = None, **kw: Any) -> Any:

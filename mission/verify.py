@@ -155,7 +155,10 @@ class SetpointCheck:
             self.res.notes.append(f"recorded setpoint at {self.where(stamp_us)} does not decode; skipped")
             return True
         t_s = rec.time_boot_ms / 1000.0
-        when = f"vehicle time {t_s:.3f} s (t={t_s - self.m.start_s:.3f} s after the start, {self.where(stamp_us)})"
+        utc_ms = self.core.time.utc_ms(rec.time_boot_ms)  # the common time base: mission time = UTC - the epoch
+        after = "" if utc_ms is None else \
+            f"t={(utc_ms - self.m.epoch_utc_ms) / 1000.0 - self.m.start_s:.3f} s after the start, "
+        when = f"vehicle time {t_s:.3f} s ({after}{self.where(stamp_us)})"
         if not self.generated:
             self.res.divergence = (f"at {when}: recorded SET_ATTITUDE_TARGET {_describe_setpoint(rec)} but the core "
                                    f"produced no setpoint (phase {self.core.phase})")

@@ -13,6 +13,10 @@ from .identity import Identity
 from .sensors import SensorSpec
 from .weather import WindSpec
 
+# UTC of simulation time 0 in lockstep (2026-01-01T00:00:00Z): SYSTEM_TIME's time_unix_usec is this plus simulation
+# time; the companion's companion.clock.SIM_EPOCH_UTC_MS says the same (tests/test_clock.py keeps them equal)
+LOCKSTEP_EPOCH_UTC_US = 1_767_225_600_000_000
+
 
 @dataclass(frozen=True)
 class VehicleConfig:
@@ -44,6 +48,14 @@ class VehicleConfig:
     autopilot: str = "px4"  # the personality: "px4" (simlink/commander.py) or "ardupilot" (simlink/ardupilot.py)
     ardupilot: ArduParams = field(default_factory=ArduParams)  # its parameters (the ArduCopter personality only)
     identity: Identity | None = None  # what AUTOPILOT_VERSION / PROTOCOL_VERSION say; None: the personality's
+    # time (the clock issue): this vehicle's boot clock runs `boot_offset_s` ahead of simulation time (its
+    # time_boot_ms = simulation time + offset, whole ms), its UTC is `utc_epoch_us` + simulation time
+    boot_offset_s: float = 0.0
+    utc_epoch_us: int = LOCKSTEP_EPOCH_UTC_US
+
+    @property
+    def boot_offset_ms(self) -> int:
+        return int(round(self.boot_offset_s * 1000.0))
 
     @property
     def weather(self) -> bool:

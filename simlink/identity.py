@@ -128,7 +128,7 @@ def home_position_fields(v: VehicleCore) -> tuple:
     lat = round((c.home_lat_deg + math.degrees(h.n_m / 6378137.0)) * 1e7)
     lon = round((c.home_lon_deg + math.degrees(h.e_m / v.telemetry.east_radius_m)) * 1e7)
     return (lat, lon, round((c.home_alt_m - h.d_m) * 1000), h.n_m, h.e_m, h.d_m, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, int(v.time_s * 1e6))
+            0.0, int(v.time_s * 1e6) + v.telemetry.boot_offset_ms * 1000)  # the boot clock (the clock issue)
 
 
 def set_home_here(v: VehicleCore) -> bytes:

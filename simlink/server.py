@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -71,10 +72,15 @@ class SitlServer:
                                       if v.codec.signer and v.cfg.signing_stamp_file])
         self.send_errors = 0
         self.refused: str | None = None  # a duplicate system id before any vehicle armed: the error line
+        if world.clock.mode == "realtime":  # the vehicles' UTC: the wall clock's now (whole ms) + simulation time
+            epoch_us = round(time.time() * 1000) * 1000
+            for v in world.vehicles:
+                v.telemetry.utc_epoch_us = epoch_us
 
     def describe(self) -> dict:
         """Bound ports and targets, e.g. for a launcher that used ephemeral ports."""
         return {
+            "utc_epoch_us": self.world.vehicles[0].telemetry.utc_epoch_us if self.world.vehicles else None,
             "vehicles": [
                 {
                     "system_id": v.cfg.system_id,

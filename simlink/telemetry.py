@@ -7,11 +7,18 @@ links rebuild the pymavlink message from the same fields and let the codec sign 
   (the companion's tick); EXTENDED_SYS_STATE joins a sample, before LOCAL_POSITION_NED, when the landed state
   changed;
 - HEARTBEAT: with HEARTBEAT, paced by the shell's wall clock at 1 Hz (SYS_STATUS, EXTENDED_SYS_STATE);
-- REQUEST: only when asked (HOME_POSITION, AUTOPILOT_VERSION).
+- REQUEST: only when asked (HOME_POSITION, AUTOPILOT_VERSION);
+- SYSTEM_TIME: in the samples at 1 Hz of simulation time by default (PX4's rate), before LOCAL_POSITION_NED.
 MAV_CMD_SET_MESSAGE_INTERVAL (interval in us; -1 disables, 0 restores the default) gives a message its own
 interval, kept on the simulation clock at the samples (at most one per sample; its own grid, so 200 ms at 50 Hz
 is exactly every 10th sample; at most the sample period: every sample); MAV_CMD_REQUEST_MESSAGE sends one now,
 whatever its schedule. HEARTBEAT itself stays the shell's: it is the link's liveness.
+
+Time, as PX4 keeps it (the clock issue): every stamp is the vehicle's boot time, simulation time + the vehicle's
+`boot_offset_ms` (VehicleConfig.boot_offset_s); SYSTEM_TIME carries time_unix_usec = `utc_epoch_us` + simulation
+time (lockstep: a fixed epoch; realtime: the shell sets the wall UTC at its start) and time_boot_ms sampled at the
+same instant; TIMESYNC v2 requests (tc1 = 0) are answered with tc1 = the boot clock in ns at reception, ts1
+echoed and the requester's ids as target (`timesync_reply`); answers (tc1 != 0) are not ours to take.
 
 What the messages carry: the exact state by default (`sensors` None: today's bytes, bit for bit); with a sensor
 model (`simlink.sensors`, the mission's [sensors]), ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and
@@ -35,9 +42,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from companion.frames import quat_from_euler
-from companion.link.codec import MAV, Codec, MAVLinkMessage
+from companion.link.codec import MAV, Codec, MAVLinkMessage, TimesyncV2
 
 from . import identity, wire
+from .config import LOCKSTEP_EPOCH_UTC_US
 from .dynamics import State, euler_rad, euler_rates_radps, position_m, velocity_mps
 from .sensors import Sensors
 
@@ -72,15 +80,15 @@ class Ned(NamedTuple):
     vd: float
 
 
-def ned_of(s: State, time_s: float) -> Ned:
-    """The state at `time_s` in MAVLink's frames; the model's Euler rates are reported as body rates (small
-    angles). NWU -> NED (and FLU -> FRD) is a half turn about x: y and z flip (`companion.frames`, inlined here:
-    the per-sample hot path; tests check it against those functions)."""
+def ned_of(s: State, time_s: float, boot_ms: int = 0) -> Ned:
+    """The state at `time_s` in MAVLink's frames, stamped with the boot clock (`boot_ms` ahead); the model's Euler
+    rates are reported as body rates (small angles). NWU -> NED (and FLU -> FRD) is a half turn about x: y and z
+    flip (`companion.frames`, inlined here: the per-sample hot path; tests check it against those functions)."""
     phi, theta, psi = euler_rad(s)
     p, q, r = euler_rates_radps(s)
     x, y, z = position_m(s)
     vx, vy, vz = velocity_mps(s)
-    return _tuple_new(Ned, (round(time_s * 1000.0), phi, -theta, -psi, p, -q, -r, x, -y, -z, vx, -vy, -vz))
+    return _tuple_new(Ned, (round(time_s * 1000.0) + boot_ms, phi, -theta, -psi, p, -q, -r, x, -y, -z, vx, -vy, -vz))
 
 
 _tuple_new = tuple.__new__  # builds the NamedTuple without its Python-level __new__ (a third of the cost)
@@ -95,6 +103,7 @@ class Message:
     cls: Any  # the pymavlink message class
     encode: Encoder
     default: str  # SAMPLE, HEARTBEAT or REQUEST
+    default_interval_us: int = 0  # SAMPLE: 0 = in every sample, else its default interval (SYSTEM_TIME: 1 s)
 
     @property
     def msg_id(self) -> int:
@@ -177,6 +186,11 @@ def _autopilot_version(v: VehicleCore, k: Ned) -> Fields:
     return identity.autopilot_version_fields(v)
 
 
+def _system_time(v: VehicleCore, k: Ned) -> Fields:
+    """SYSTEM_TIME: time_unix_usec (the vehicle's UTC: its epoch + simulation time), time_boot_ms (same instant)."""
+    return v.telemetry.utc_epoch_us + round(v.time_s * 1e6), k.t_ms
+
+
 ATTITUDE = Message(MAV.MAVLink_attitude_message, _attitude, SAMPLE)
 ATTITUDE_QUATERNION = Message(MAV.MAVLink_attitude_quaternion_message, _attitude_quaternion, SAMPLE)
 GLOBAL_POSITION_INT = Message(MAV.MAVLink_global_position_int_message, _global_position_int, SAMPLE)
@@ -187,10 +201,11 @@ HEARTBEAT_MSG = Message(MAV.MAVLink_heartbeat_message, _heartbeat, HEARTBEAT)
 SYS_STATUS = Message(MAV.MAVLink_sys_status_message, _sys_status, HEARTBEAT)
 HOME_POSITION = Message(MAV.MAVLink_home_position_message, _home_position, REQUEST)
 AUTOPILOT_VERSION = Message(MAV.MAVLink_autopilot_version_message, _autopilot_version, REQUEST)
+SYSTEM_TIME = Message(MAV.MAVLink_system_time_message, _system_time, SAMPLE, 1_000_000)
 
 # the order of a sample's messages; LOCAL_POSITION_NED closes it (the companion's control tick)
 SAMPLE_ORDER = (ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, ATTITUDE_TARGET, SYS_STATUS, HOME_POSITION,
-                AUTOPILOT_VERSION, EXTENDED_SYS_STATE, LOCAL_POSITION_NED)
+                AUTOPILOT_VERSION, SYSTEM_TIME, EXTENDED_SYS_STATE, LOCAL_POSITION_NED)
 HEARTBEAT_ORDER = (HEARTBEAT_MSG, SYS_STATUS, EXTENDED_SYS_STATE)
 MESSAGES = {m.msg_id: m for m in (*SAMPLE_ORDER, HEARTBEAT_MSG)}
 PACKERS = {m.msg_id: wire.Packer(m.cls) for m in MESSAGES.values()}
@@ -222,10 +237,14 @@ class Telemetry:
     """The schedule of one vehicle's messages and their framing on its codec."""
 
     def __init__(self, codec: Codec, sample_period_us: int, home_lat_deg: float,
-                 sensors: Sensors | None = None, sensors_from_s: float = 0.0) -> None:
+                 sensors: Sensors | None = None, sensors_from_s: float = 0.0, *, boot_offset_ms: int = 0,
+                 utc_epoch_us: int = LOCKSTEP_EPOCH_UTC_US) -> None:
         self.codec = codec
         self.sensors = sensors  # None: the messages carry the exact state
-        self.sensors_from_ms = round(sensors_from_s * 1000.0)  # before it (the mission start): the exact state
+        self.boot_offset_ms = boot_offset_ms  # the boot clock is simulation time + this
+        self.utc_epoch_us = utc_epoch_us  # UTC of simulation time 0 (a realtime shell sets the wall clock's)
+        # before it (the mission start, on the boot clock): the exact state
+        self.sensors_from_ms = round(sensors_from_s * 1000.0) + boot_offset_ms
         self._estimate: Ned | None = None  # the newest sample's estimate (drawn once per simulation instant)
         self.record_truth = False  # the shell keeps a truth log: `take_truth`
         self._truth_seq = _TruthSequence(codec.mav.srcSystem, codec.mav.srcComponent)
@@ -249,7 +268,7 @@ class Telemetry:
             iv = self.intervals_us.get(m.msg_id)
             on_change = m is EXTENDED_SYS_STATE and iv != DISABLED
             if iv is None:
-                plan_iv = 0 if m.default == SAMPLE else CHANGE_ONLY
+                plan_iv = m.default_interval_us if m.default == SAMPLE else CHANGE_ONLY
             else:  # an interval of at most the sample period: every sample (also the repeated ones of a frozen
                 # lockstep clock, which the companion's tick needs); else every that many us
                 plan_iv = (0 if iv <= self.sample_period_us else iv) if iv > 0 else CHANGE_ONLY
@@ -282,6 +301,8 @@ class Telemetry:
         iv = self.intervals_us.get(msg_id)
         if iv is not None:
             return iv
+        if m.default_interval_us:
+            return m.default_interval_us
         return {SAMPLE: self.sample_period_us, HEARTBEAT: HEARTBEAT_INTERVAL_US}.get(m.default, DISABLED)
 
     def _due(self, msg_id: int, interval_us: int, now_us: int) -> bool:
@@ -307,7 +328,7 @@ class Telemetry:
         """The messages due at this sample (simulation time), in SAMPLE_ORDER, framed by `simlink.wire` (or by
         pymavlink: signed links, and the reference for simlink.wire in tests)."""
         self.last_sample_s = t = v.time_s
-        k = ned_of(v.state, t)
+        k = ned_of(v.state, t, self.boot_offset_ms)
         if self.record_truth and k.t_ms > self._truth_t_ms:
             self._record_truth(v, k)
         if self.sensors is not None and k.t_ms >= self.sensors_from_ms:
@@ -345,7 +366,7 @@ class Telemetry:
     def _now(self, v: VehicleCore) -> Ned:
         """The state a message sent now carries: the exact one, or the newest estimate re-stamped (a request
         draws no noise of its own, so it cannot shift the lockstep run's noise)."""
-        k = ned_of(v.state, v.time_s)
+        k = ned_of(v.state, v.time_s, self.boot_offset_ms)
         if self.sensors is None or k.t_ms < self.sensors_from_ms:
             return k
         if self._estimate is None:
@@ -368,13 +389,13 @@ class Telemetry:
 
     def heartbeat_group(self, v: VehicleCore) -> list[bytes]:
         """HEARTBEAT and the messages paced with it (by default SYS_STATUS, EXTENDED_SYS_STATE)."""
-        k = ned_of(v.state, v.time_s)
+        k = ned_of(v.state, v.time_s, self.boot_offset_ms)
         return [self._frame(m, m.encode(v, k)) for m in HEARTBEAT_ORDER  # type: ignore[arg-type]
                 if m is HEARTBEAT_MSG or (m.default == HEARTBEAT and m.msg_id not in self.intervals_us)]
 
     def heartbeat(self, v: VehicleCore) -> bytes:
         """One HEARTBEAT now (state changes are announced with it)."""
-        return self._frame(HEARTBEAT_MSG, _heartbeat(v, ned_of(v.state, v.time_s)))
+        return self._frame(HEARTBEAT_MSG, _heartbeat(v, ned_of(v.state, v.time_s, self.boot_offset_ms)))
 
     def request(self, msg_id: float, v: VehicleCore) -> bytes | int:
         """MAV_CMD_REQUEST_MESSAGE: the message framed now, or the MAV_RESULT refusing it."""
@@ -394,3 +415,11 @@ class Telemetry:
         if iv is None:
             return None
         return self.codec.pack(self.codec.mav.message_interval_encode(msg_id, iv))
+
+    def timesync_reply(self, msg: MAVLinkMessage, clock_s: float) -> bytes | None:
+        """The answer to a TIMESYNC request received at simulation time `clock_s`, as PX4 gives it (tc1 = our
+        boot clock in ns, ts1 echoed, target = the requester); None for an answer (tc1 != 0: not a request)."""
+        if msg.tc1 != 0:
+            return None
+        now_ns = round(clock_s * 1e9) + self.boot_offset_ms * 1_000_000
+        return self.codec.pack(TimesyncV2(now_ns, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()))

@@ -64,7 +64,8 @@ class VehicleCore:
         sensors = None if cfg.sensors.perfect else Sensors(
             cfg.sensors, vehicle_rng(cfg.weather_seed, cfg.instance, STREAM_SENSORS))
         self.telemetry = Telemetry(self.codec, round(1e6 / cfg.telemetry_rate_hz), cfg.home_lat_deg, sensors,
-                                   cfg.weather_from_s)
+                                   cfg.weather_from_s, boot_offset_ms=cfg.boot_offset_ms,
+                                   utc_epoch_us=cfg.utc_epoch_us)
         self.setpoint = Setpoint(psi_rad=cfg.spawn_yaw_rad)
         self.home = identity.Home.at_spawn(cfg.spawn_pos_nwu_m)
         self.identity = cfg.identity or identity.default_for(self.commander)  # AUTOPILOT_VERSION's values
@@ -75,10 +76,13 @@ class VehicleCore:
         self.dropped: Counter[str] = Counter()
         self.events: list[tuple[float, str]] = []
         self._outbox: list[tuple[bytes, Any]] = []
+        self._rx_clock_s = 0.0  # the simulation clock at the datagram being handled (receive's clock_s)
 
     # ------------------------------------------------------------------ inputs
-    def receive(self, data: bytes, addr: Any, now_s: float) -> list[MAVLinkMessage]:
-        """Handle one datagram from `addr`; returns the messages that were valid and addressed to us."""
+    def receive(self, data: bytes, addr: Any, now_s: float, *, clock_s: float | None = None) -> list[MAVLinkMessage]:
+        """Handle one datagram from `addr`; returns the messages that were valid and addressed to us. `clock_s`:
+        the simulation clock at reception when it runs between steps (realtime; TIMESYNC answers read it)."""
+        self._rx_clock_s = now_s if clock_s is None else clock_s
         handled = []
         codec_drops = self.codec.dropped.total()
         msgs = self.codec.parse(data)
@@ -133,6 +137,11 @@ class VehicleCore:
         if mid == MAV.MAVLINK_MSG_ID_PARAM_SET:
             self._on_param_set(params.param_id(msg.param_id), msg.param_value, addr)
             return True
+        if mid == MAV.MAVLINK_MSG_ID_TIMESYNC:  # clock issue: answered as PX4 does (telemetry.timesync_reply)
+            reply = self.telemetry.timesync_reply(msg, self._rx_clock_s)
+            if reply is not None:
+                self._outbox.append((reply, addr))
+            return reply is not None
         if mid == MAV.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
             self._send(params.ftp_nak(self.codec.mav, msg), addr)
             return True
@@ -271,7 +280,7 @@ class VehicleCore:
 
     @property
     def time_boot_ms(self) -> int:
-        return int(round(self.plant.time_s * 1000.0))
+        return int(round(self.plant.time_s * 1000.0)) + self.cfg.boot_offset_ms
 
     @property
     def armed(self) -> bool:
@@ -386,4 +395,4 @@ class VehicleCore:
         if not self.setpoint_since_step:
             return False
         st = self.setpoint.stamp_ms
-        return st == 0 or st >= tick_ms
+        return st == 0 or st >= tick_ms + self.cfg.boot_offset_ms  # the companion stamps our boot clock

@@ -83,11 +83,19 @@ class World:
     def on_datagram(self, index: int, data: bytes, addr: Any, now_wall: float) -> list:
         """Feed a datagram to vehicle `index`; returns the messages it accepted."""
         v = self.vehicles[index]
-        msgs = v.receive(data, addr, v.time_s)
+        msgs = v.receive(data, addr, v.time_s, clock_s=self.clock_s(now_wall))
         if any(m.get_msgId() == MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET for m in msgs):
             self._last_setpoint_wall[index] = now_wall
             self._timed_out[index] = False
         return msgs
+
+    def clock_s(self, now_wall: float) -> float:
+        """Simulation time at wall time `now_wall`: the current tick in lockstep; in real time the paced clock
+        between two steps (what a TIMESYNC answer reads: a 20 ms step would be a 20 ms error)."""
+        if self.clock.mode != "realtime" or self._wall0 is None:
+            return self.time_s
+        paced = self._sim_at_wall0 + (now_wall - self._wall0) * self.clock.speedup
+        return min(max(paced, self.time_s), self.time_s + self.clock.period_s)
 
     def gating(self, now_wall: float) -> list[int]:
         """Vehicles whose setpoint the lockstep barrier waits for."""

@@ -176,3 +176,17 @@ def assert_clean_lockstep(metrics: dict) -> None:
     fired = {k: n for k, n in counts.items() if n}
     assert not fired, (f"bounded lockstep waits fired {fired} (simulator: stepped without a setpoint; peer_wait: "
                        "a companion stopped waiting for a peer): not the reproducible run, numbers not compared")
+
+
+def utc_ms(v: Any) -> int:
+    """UTC [ms] of simulated vehicle `v`'s now (its epoch + simulation time): the stamp a peer flying on the same
+    clock puts on its distance (companions stamp peers in UTC, companion/clock.py)."""
+    return v.telemetry.utc_epoch_us // 1000 + round(v.time_s * 1000)
+
+
+def mission_ms(stamp_ms: int, epoch_utc_ms: int = 1_767_225_600_000) -> int:
+    """A companion frame's 32-bit UTC stamp as mission time [ms] (UTC - the epoch, by default the lockstep one:
+    companion.clock.SIM_EPOCH_UTC_MS), i.e. simulation time in a lockstep run."""
+    from companion.clock import unwrap_ms
+
+    return unwrap_ms(stamp_ms, epoch_utc_ms) - epoch_utc_ms

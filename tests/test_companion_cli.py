@@ -11,6 +11,7 @@ from pathlib import Path
 
 from conftest import wait_json
 
+from companion.clock import SIM_EPOCH_UTC_MS, unwrap_ms
 from companion.link.codec import Codec
 from companion.peers import encode_distance
 
@@ -56,7 +57,8 @@ def _fly(tmp_path: Path, *extra: str) -> list[str]:
                 continue
             for m in codec.parse(data):
                 if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "rho":
-                    t_s = m.time_boot_ms / 1000.0
+                    # stamped in UTC (32-bit): mission time = UTC - the lockstep epoch = vehicle time here
+                    t_s = (unwrap_ms(m.time_boot_ms, SIM_EPOCH_UTC_MS) - SIM_EPOCH_UTC_MS) / 1000.0
                     if not 3.0 <= t_s < 5.0:  # peer 2 silent between 3 s and 5 s of vehicle time
                         peer.sendto(encode_distance(me, m.time_boot_ms, m.value), ("127.0.0.1", peer_port))
                 elif m.get_type() == "STATUSTEXT" and m.text == "v1 LANDING":

@@ -6,6 +6,7 @@ import math
 import random
 
 import pytest
+from conftest import utc_ms
 
 from companion import flight as fl
 from companion import rendezvous as rv
@@ -261,12 +262,12 @@ def test_forged_frames_leave_k_r_untouched_on_the_companion():
     _exchange(v, c, wall, ticks=80, peer_rho=4.0)
     assert c.phase == "FLYING"
     held = dict(c.peers.values)
-    for stamp, rho in [(v.time_boot_ms + 1_000_000, 1e30), (v.time_boot_ms + 1_000_000, 0.5),
-                       (v.time_boot_ms, 1e30), (v.time_boot_ms, float("inf"))]:
+    for stamp, rho in [(utc_ms(v) + 1_000_000, 1e30), (utc_ms(v) + 1_000_000, 0.5),
+                       (utc_ms(v), 1e30), (utc_ms(v), float("inf"))]:
         assert c.on_peer_datagram(encode_distance(forger, stamp, rho)) == 0
     assert c.peers.values == held
     _exchange(v, c, wall, ticks=1, peer_rho=4.0)
-    assert c.peers.values[2].stamp_ms == v.time_boot_ms - 20 and c.peers.values[2].rho_m == pytest.approx(4.0)
+    assert c.peers.values[2].stamp_ms == utc_ms(v) - 20 and c.peers.values[2].rho_m == pytest.approx(4.0)
     assert c.gain == pytest.approx(1 + (c.rho_m - 4.0) / max(c.rho_m, 4.0), abs=1e-3)
 
 
@@ -311,7 +312,7 @@ def _exchange(v, c, wall, ticks=1, peer_rho=None):
             data = b"".join(v.heartbeat_frames()) + data
         net.send("vehicle", "companion", data, v.time_s)
         if peer_rho is not None:
-            net.send("peer 2", "peers", encode_distance(peer, v.time_boot_ms, peer_rho), v.time_s)
+            net.send("peer 2", "peers", encode_distance(peer, utc_ms(v), peer_rho), v.time_s)
         for dest, frame in c.poll(wall[0]):
             sent.append((dest, frame))
             if dest == "vehicle":

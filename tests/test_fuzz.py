@@ -14,6 +14,7 @@ import time
 from conftest import wait_json
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.clock import wire_ms
 from companion.link.codec import Codec
 
 PY = [sys.executable, "-m", "mission.cli"]
@@ -25,8 +26,10 @@ def _hostile(rng: random.Random) -> bytes:
     peer = mavlink2.MAVLink(None, srcSystem=2, srcComponent=191)
     stranger = mavlink2.MAVLink(None, srcSystem=9, srcComponent=191)
     kind = rng.randrange(7)
-    if kind == 6:  # the companion flies at t < 30 s: 1000 s + is always beyond its 0.5 s admission window
-        return bytes(peer.named_value_float_encode(1_000_000 + rng.randrange(10**6), b"rho", 0.5).pack(peer))
+    if kind == 6:  # stamps are UTC (the realtime simulator's is the wall's): 1000 s + ahead is always beyond the
+        # companion's 0.5 s admission window
+        ahead_ms = round(time.time() * 1000) + 1_000_000 + rng.randrange(10**6)
+        return bytes(peer.named_value_float_encode(wire_ms(ahead_ms), b"rho", 0.5).pack(peer))
     if kind == 0:
         return rng.randbytes(rng.randrange(1, 280))
     good = bytes(peer.named_value_float_encode(rng.randrange(10**6), b"rho",

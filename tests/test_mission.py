@@ -184,7 +184,7 @@ def test_parse_defaults_are_the_dataclass_defaults():
 
 def test_every_declared_key_is_read_and_written():
     """Each table's keys are what parse accepts and what to_toml writes, in that order."""
-    m = replace(load(), key_file="/k")
+    m = replace(load(), key_file="/k", start_utc_ms=1_767_225_602_500, start_after_ready_s=3.0)  # optional keys set
     doc = tomllib.loads(to_toml(m))
     for t in TABLES:
         assert list(doc[t]) == [k.name for k in table_keys(t)], t

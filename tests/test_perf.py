@@ -117,8 +117,10 @@ def test_fast_telemetry_framing_matches_pymavlink():
             if k % 50 == 0:
                 v.landed = not v.landed  # EXTENDED_SYS_STATE appears when the landed state changes
             seq, reported = v.codec.mav.seq, v._last_landed_reported
+            sent = dict(v.telemetry._last_sent_us)  # the interval schedule (SYSTEM_TIME at 1 Hz) moves too
             ref = v.telemetry_frames_pymavlink()
             after_ref = (v.codec.mav.seq, v._last_landed_reported, v._next_telemetry_s)
             v.codec.mav.seq, v._last_landed_reported = seq, reported
+            v.telemetry._last_sent_us = sent
             assert v.telemetry_frames() == ref
             assert (v.codec.mav.seq, v._last_landed_reported, v._next_telemetry_s) == after_ref

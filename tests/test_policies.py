@@ -12,17 +12,20 @@ import math
 from dataclasses import replace
 
 import pytest
-from conftest import Gcs
+from conftest import Gcs, utc_ms
 from pymavlink.dialects.v20 import common as mavlink2
 from test_control import _exchange, _pair
 
 from companion.autopilot import PX4_MAIN_OFFBOARD, Companion
+from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
 from companion.peers import PeerTable, encode_distance
 from mission.batch import Batch
 from mission.spec import load
 from simlink.vehicle import MODE_HOLD, VehicleConfig, VehicleCore
 from simlink.world import ClockConfig, World
+
+SET_ATTITUDE_TARGET = MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 
 TICK_S = 0.02  # control period of every core here (50 Hz)
 PX4_HOLD_CUSTOM_MODE = (MODE_HOLD[0] << 16) | (MODE_HOLD[1] << 24)  # AUTO.LOITER as the HEARTBEAT carries it
@@ -238,13 +241,13 @@ def _lockstep_tick(v: VehicleCore, c: Companion, wall: list[float], peer: Codec 
     after waiting `wait_s` of wall time)."""
     c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])
     if peer is not None:
-        c.on_peer_datagram(encode_distance(peer, v.time_boot_ms, 4.0))
+        c.on_peer_datagram(encode_distance(peer, utc_ms(v), 4.0))
     out = c.poll(wall[0])
-    at_once = any(d == "vehicle" for d, _ in out)
+    at_once = any(d == "vehicle" and wire.msg_id(f) == SET_ATTITUDE_TARGET for d, f in out)  # not a TIMESYNC
     late = False
     if not at_once:
         out = c.poll(wall[0] + wait_s)
-        late = any(d == "vehicle" for d, _ in out)
+        late = any(d == "vehicle" and wire.msg_id(f) == SET_ATTITUDE_TARGET for d, f in out)
     for d, frame in out:
         if d == "vehicle":
             v.receive(frame, ("c", 1), v.time_s)

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import assert_clean_lockstep
+from conftest import assert_clean_lockstep, mission_ms
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import Codec
@@ -380,7 +380,7 @@ def _peer_receptions(run: Path, vid: int) -> tuple[list[tuple[int, int, bytes]],
                 continue
             while k + 1 < len(clock) and clock[k + 1][0] <= us:
                 k += 1
-            got.append((msg.time_boot_ms, clock[k][1], f))
+            got.append((mission_ms(msg.time_boot_ms), clock[k][1], f))  # UTC stamp -> simulation time
     return got, sent
 
 

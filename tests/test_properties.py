@@ -235,8 +235,10 @@ def test_companion_peer_table_holds_exactly_the_newest_valid_distances(scenario)
     clock_ms, batch = scenario
     c = Companion(CompanionConfig(vehicle_id=OWN_ID, peer_ids=PEER_IDS))
     own = mavlink2.MAVLink(None, srcSystem=OWN_ID, srcComponent=1)
-    c.on_vehicle_datagram(_frame(own.local_position_ned_encode(clock_ms, 5.0, 0, -1, 0, 0, 0), own), 0.0)
-    assert c.tel.stamp_ms == clock_ms
+    # its UTC (SYSTEM_TIME) equals its boot clock here, so the peers' UTC stamps read as boot-clock stamps
+    c.on_vehicle_datagram(_frame(own.system_time_encode(clock_ms * 1000, clock_ms), own)
+                          + _frame(own.local_position_ned_encode(clock_ms, 5.0, 0, -1, 0, 0, 0), own), 0.0)
+    assert c.tel.stamp_ms == clock_ms and c.utc_ms == clock_ms
     expect: dict[int, tuple[int, float]] = {}
     offered = taken = 0
     for data in batch:

@@ -20,6 +20,7 @@ from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import TlogWriter, read_tlog, scan_bytes, scan_tlog
 from mission.replay import InputError, choose_pace, frame_header, sim_schedule, time_boot_ms, wall_schedule
@@ -207,7 +208,9 @@ def _alter_peer_distance(path: Path, sender: int, stamp_ms: int, delta_m: float)
 
 def test_verify_names_the_time_of_an_altered_peer_distance(run_dir: Path, tmp_path: Path) -> None:
     d = copy_run(run_dir, tmp_path / "run")
-    _alter_peer_distance(d / "companion_v1_peers.tlog", sender=2, stamp_ms=12000, delta_m=0.5)
+    # distances are stamped in UTC (32-bit): vehicle time 12 s of a lockstep run is the epoch + 12 s
+    _alter_peer_distance(d / "companion_v1_peers.tlog", sender=2, stamp_ms=wire_ms(SIM_EPOCH_UTC_MS + 12000),
+                         delta_m=0.5)
     proc = cli("verify", str(d))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     line1 = next(ln for ln in proc.stdout.splitlines() if ln.startswith("v1:"))

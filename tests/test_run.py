@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_clean_lockstep
+from conftest import assert_clean_lockstep, mission_ms
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
@@ -243,10 +243,11 @@ def test_peer_link_carries_only_distances(paper_runs: tuple[Path, str]) -> None:
             assert mx._name(msg) == "rho"
             sender = msg.get_srcSystem()
             assert sender in (1, 2)
-            expected = truth[sender].get(msg.time_boot_ms)
-            assert expected is not None, (sender, msg.time_boot_ms)
-            assert msg.value == float(np.float32(expected)), (sender, msg.time_boot_ms, msg.value, expected)
-            stamps[sender].add(msg.time_boot_ms)
+            t_ms = mission_ms(msg.time_boot_ms)  # stamped in UTC: simulation time + the lockstep epoch
+            expected = truth[sender].get(t_ms)
+            assert expected is not None, (sender, t_ms)
+            assert msg.value == float(np.float32(expected)), (sender, t_ms, msg.value, expected)
+            stamps[sender].add(t_ms)
         # what it sent and what it received: a distance for every tick of the flight, both ways (but the last
         # 0.1 s: the run is stopping; measured: only the last tick's distance from the peer is missing)
         end_ms = max(truth[vid]) - 100

@@ -12,6 +12,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
 from companion.link.codec import Codec, split_frames
 from companion.link.keys import KeyFileError, SigningClocks, keygen, load_key
 from companion.link.signing import Signer, Verifier, wall_stamp
@@ -111,13 +112,15 @@ def test_companion_accepts_only_signed_distances_from_mission_ids():
     from companion.autopilot import Companion, CompanionConfig
 
     c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), signing_key=KEY), clock_utc=time.time)
-    c.tel.stamp_ms = 100  # its own clock: peer stamps are judged against it (admission window)
-    nvf = lambda m: m.named_value_float_encode(100, b"rho", 7.0)  # noqa: E731
+    c.tel.stamp_ms = 100  # its own clock: peer stamps are judged against it (admission window), in UTC
+    c.time.estimator.on_system_time(SIM_EPOCH_UTC_MS * 1000 + 100_000, 100)  # its vehicle's: epoch + 0.1 s
+    utc = SIM_EPOCH_UTC_MS + 100
+    nvf = lambda m: m.named_value_float_encode(wire_ms(utc), b"rho", 7.0)  # noqa: E731
     u = mavlink2.MAVLink(None, 2, 191)
     assert c.on_peer_datagram(bytes(nvf(u).pack(u))) == 0
     assert c.on_peer_datagram(_signed(KEY, 9, nvf)) == 0  # signed, but not a vehicle of the mission
     assert c.on_peer_datagram(_signed(KEY, 2, nvf)) == 1
-    assert c.peers.fresh(100) == {2: 7.0}
+    assert c.peers.fresh(utc) == {2: 7.0}
     assert c.codec.dropped["unsigned"] == 1 and c.peers.dropped["unknown_sender"] == 1
 
 

@@ -511,9 +511,11 @@ def ticks_with(v: VehicleCore, gcs: Gcs, kind: str, ticks: int) -> list[int]:
 def test_default_telemetry_sample_is_unchanged(gcs: Gcs) -> None:
     """Without any interval set: the five streamed messages in every sample, in this order, LOCAL_POSITION_NED
     last; ATTITUDE_TARGET only once a setpoint arrived; EXTENDED_SYS_STATE joins when the landed state changes
-    (and in the first sample, which reports it for the first time)."""
+    (and in the first sample, which reports it for the first time), as SYSTEM_TIME does (1 Hz of simulation
+    time from the first sample on: tests/test_clock_sim.py)."""
     v = VehicleCore(VehicleConfig())
-    first = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED"]
+    first = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "EXTENDED_SYS_STATE",
+             "LOCAL_POSITION_NED"]
     assert sample_kinds(v, gcs) == first
     assert sample_kinds(v, gcs) == [k for k in DEFAULT_SAMPLE if k != "ATTITUDE_TARGET"]
     send(v, gcs.setpoint(thrust=0.6))
@@ -598,7 +600,8 @@ def test_interval_streams_a_requested_message_and_moves_a_heartbeat_one(gcs: Gcs
     assert ticks_with(v, gcs, "HOME_POSITION", 120) == [0, 50, 100]  # t = 0.02, 1.02, 2.02 s; now 2.40 s
     v.advance(0.62)
     kinds = sample_kinds(v, gcs)
-    assert kinds[-2:] == ["HOME_POSITION", "LOCAL_POSITION_NED"], kinds
+    # SYSTEM_TIME (1 Hz by default, on the same 1 s grid here) sits between them
+    assert kinds[-3:] == ["HOME_POSITION", "SYSTEM_TIME", "LOCAL_POSITION_NED"], kinds
 
     def group() -> list[str]:
         return [m.get_type() for f in v.heartbeat_frames() for m in gcs.parse(f)]

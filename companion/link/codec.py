@@ -194,6 +194,38 @@ class Codec:
 
 
 
+class TimesyncV2(mavlink2.MAVLink_timesync_message):
+    """TIMESYNC (#111) as MAVLink's common.xml defines it today: tc1, ts1 [ns] and the extension fields
+    target_system, target_component (v2: an answer names the requester). pymavlink 2.4.50's generated dialect
+    predates the extensions; extension fields are outside CRC_EXTRA (34 still), so this class reads and writes
+    both: a v1 frame decodes with targets 0, and MAVLink 2 trims the trailing zeros of a v2 frame as usual."""
+
+    fieldnames = ["tc1", "ts1", "target_system", "target_component"]
+    ordered_fieldnames = ["tc1", "ts1", "target_system", "target_component"]
+    fieldtypes = ["int64_t", "int64_t", "uint8_t", "uint8_t"]
+    native_format = bytearray(b"<qqBB")
+    orders = [0, 1, 2, 3]
+    lengths = [1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0]
+    unpacker = struct.Struct("<qqBB")
+
+    def __init__(self, tc1: int, ts1: int, target_system: int = 0, target_component: int = 0) -> None:
+        mavlink2.MAVLink_message.__init__(self, TimesyncV2.id, TimesyncV2.msgname)
+        self._fieldnames = TimesyncV2.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.tc1, self.ts1 = tc1, ts1
+        self.target_system, self.target_component = target_system, target_component
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.tc1, self.ts1, self.target_system,
+                                                                  self.target_component),
+                          force_mavlink1=force_mavlink1)
+
+
+mavlink2.mavlink_map[mavlink2.MAVLINK_MSG_ID_TIMESYNC] = TimesyncV2  # parse every TIMESYNC with its targets
+
+
 _NVF = struct.Struct("<If10s")  # NAMED_VALUE_FLOAT payload: time_boot_ms, value, name
 
 
