@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from conftest import mission_ms, utc_ms
 
 from companion.autopilot import COMPANION_COMPONENT, Companion, CompanionConfig
 from companion.link import frame as wire
@@ -51,7 +52,7 @@ class Flight:
                 data = b"".join(v.heartbeat_frames()) + data
             c.on_vehicle_datagram(data, self.wall, VEHICLE)
             if not silent:
-                c.on_peer_datagram(encode_distance(self.peer, v.time_boot_ms, 4.0), peer, self.wall)
+                c.on_peer_datagram(encode_distance(self.peer, utc_ms(v), 4.0), peer, self.wall)
             for dest, frame in c.poll(self.wall):
                 self.sent.append((v.time_boot_ms, dest, frame))
                 if dest == "vehicle":
@@ -67,7 +68,8 @@ class Flight:
 
     def monitor(self, name: str) -> list[tuple[int, float]]:
         codec = Codec(255, 0)
-        return [(m.time_boot_ms, m.value) for _, dest, f in self.sent if dest == "monitor" for m in codec.parse(f)
+        return [(mission_ms(m.time_boot_ms), m.value) for _, dest, f in self.sent if dest == "monitor"  # UTC stamps
+                for m in codec.parse(f)
                 if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == name]
 
 
@@ -123,7 +125,7 @@ def test_received_peer_heartbeats_are_counted_and_change_nothing() -> None:
                                                    0, 7, MAV.MAV_STATE_ACTIVE, 3))
         assert f.c.on_peer_datagram(hb, PEER_A, f.wall) == 0
     assert f.c.peer_link.heartbeats[2] == 2
-    assert f.c.on_peer_datagram(encode_distance(unsigned, f.v.time_boot_ms, 1.0), PEER_A, f.wall) == 0
+    assert f.c.on_peer_datagram(encode_distance(unsigned, utc_ms(f.v), 1.0), PEER_A, f.wall) == 0
     assert (f.c.peers.values, f.c.gain, dict(f.c.peers.dropped)) == (values, gain, dropped)
 
 
@@ -212,10 +214,10 @@ def test_after_the_start_a_duplicate_peer_is_logged_counted_and_the_owner_flown(
     f.ticks(80)
     assert f.c.phase == "FLYING"
     forger = Codec(2, COMPANION_COMPONENT)
-    f.c.on_peer_datagram(encode_distance(forger, f.v.time_boot_ms, 0.01), PEER_B, f.wall)  # provisional
+    f.c.on_peer_datagram(encode_distance(forger, utc_ms(f.v), 0.01), PEER_B, f.wall)  # provisional
     f.ticks(1)  # the owner speaks: conflict
     for _ in range(5):
-        assert f.c.on_peer_datagram(encode_distance(forger, f.v.time_boot_ms, 0.01), PEER_B, f.wall) == 0
+        assert f.c.on_peer_datagram(encode_distance(forger, utc_ms(f.v), 0.01), PEER_B, f.wall) == 0
         f.ticks(1)
     assert f.c.refusal is None
     assert f.c.peer_link.claims.dropped[2] == 1 + 5
@@ -259,7 +261,7 @@ def test_replayed_input_without_addresses_never_conflicts() -> None:
     f = Flight()
     f.ticks(3)
     forger = Codec(2, COMPANION_COMPONENT)
-    assert f.c.on_peer_datagram(encode_distance(forger, f.v.time_boot_ms, 3.0)) == 1
+    assert f.c.on_peer_datagram(encode_distance(forger, utc_ms(f.v), 3.0)) == 1
     assert f.c.refusal is None
 
 
