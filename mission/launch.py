@@ -121,7 +121,7 @@ class Launcher:
         self.impair = {k: v for k, v in (impair or {}).items() if v.active}
         self.m = mission_as_flown(mission, self.impair)
         self.restart_companions = restart_companions  # how many times a dead companion is started again
-        self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, vehicle time s)
+        self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, mission time s)
         self._argv: dict[str, tuple[list[str], tuple[int, ...]]] = {}
         self.restarts: dict[str, int] = {}
         self.run_dir = RunDir(out_dir)
@@ -336,7 +336,7 @@ class Launcher:
             print(file=sys.stderr)
 
     def _inject_faults(self) -> None:
-        """SIGKILL each `--kill` target whose vehicle time has come."""
+        """SIGKILL each `--kill` target whose mission time has come."""
         pr = self.progress
         while self.kills and pr.sim_ms >= self.kills[0][1] * 1000:
             name, at_s = self.kills.pop(0)

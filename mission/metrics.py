@@ -48,7 +48,7 @@ def tilt_deg(roll_rad: float, pitch_rad: float) -> float:
 
 @dataclass
 class Trace:
-    """One UAV's samples: times (vehicle s), positions (paper frame), distance to goal, and its gain."""
+    """One UAV's samples: times (mission s), positions (paper frame), distance to goal, and its gain."""
 
     t_s: list[float] = field(default_factory=list)
     pos_m: list[tuple[float, float, float]] = field(default_factory=list)
@@ -62,7 +62,7 @@ class Trace:
     simulator_timeouts: int = 0  # lockstep barrier stepped without this vehicle's setpoint
     utc_minus_boot_us: int | None = None  # the vehicle's boot clock against UTC (its log's SYSTEM_TIME)
     peer_wait_timeouts: int = 0  # this companion's bounded wait for its peers' distances expired
-    peer_events: list[tuple[float, str, int]] = field(default_factory=list)  # (vehicle s, "lost"|"back", peer id)
+    peer_events: list[tuple[float, str, int]] = field(default_factory=list)  # (mission s, "lost"|"back", peer id)
     est_t_s: list[float] = field(default_factory=list)  # the companion's own distance to the goal (its estimate)
     est_rho_m: list[float] = field(default_factory=list)
     wind_t_s: list[float] = field(default_factory=list)  # the wind at the vehicle (the truth log's DEBUG_VECT)
