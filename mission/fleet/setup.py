@@ -49,6 +49,8 @@ def check(m: Mission) -> None:
     if bad:
         raise MissionError(f"vehicles: the fleet engine flies PX4 vehicles only (UAV {bad[0]}: "
                            f"{m.vehicles[[v.id for v in m.vehicles].index(bad[0])].autopilot}; use --engine batch)")
+    if m.start_after_ready_s is not None:  # the clock issue's start rule: batch flies the agreement
+        raise MissionError("mission.start_after_ready_s: the fleet engine starts at start_s (use --engine batch)")
     if m.start_s < MIN_START_S:
         raise MissionError(f"mission.start_s: the fleet engine needs >= {MIN_START_S} s (arming), got {m.start_s}")
 
