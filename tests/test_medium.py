@@ -11,6 +11,7 @@ from dataclasses import replace
 import pytest
 
 from companion.autopilot import Companion, CompanionConfig
+from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
 from companion.link import frame as wire
 from companion.link.codec import Codec
 from companion.peers import encode_distance
@@ -31,15 +32,24 @@ def _addr(i: int) -> tuple[str, int]:
     return ("127.0.0.1", 40000 + i)
 
 
-def _tick(radio: Radio, codecs: dict[int, Codec], tick_ms: int, wall: float,
-          silent: frozenset[int] = frozenset()) -> tuple[list[list[tuple]], dict[int, bytes]]:
-    """Every member but `silent` sends its distance of `tick_ms`; returns what each service call released (one
-    list per arrival) and the frames sent."""
+def _receiver() -> Companion:
+    """A signing companion 1 whose vehicle's clock is known (boot 1000 ms = the lockstep epoch + 1 s, as its
+    autopilot's SYSTEM_TIME says): the peer admission window (companion/peers.py) is around that UTC instant."""
+    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2, 3, 4), signing_key=KEY), clock_utc=lambda: UTC_S)
+    c.tel.stamp_ms = 1000
+    assert c.time.estimator.on_system_time((SIM_EPOCH_UTC_MS + 1000) * 1000, 1000)
+    return c
+
+
+def _tick(radio: Radio, codecs: dict[int, Codec], tick_ms: int, wall: float, silent: frozenset[int] = frozenset(),
+          stamp_ms: int | None = None) -> tuple[list[list[tuple]], dict[int, bytes]]:
+    """Every member but `silent` sends its distance of `tick_ms` (stamped `stamp_ms` on the wire, by default the
+    tick itself); returns what each service call released (one list per arrival) and the frames sent."""
     sent, released = {}, []
     for i, c in codecs.items():
         if i in silent:
             continue
-        sent[i] = encode_distance(c, tick_ms, 10.0 + i + tick_ms / 1e4)
+        sent[i] = encode_distance(c, tick_ms if stamp_ms is None else stamp_ms, 10.0 + i + tick_ms / 1e4)
         radio.on_datagram(sent[i], _addr(i), tick_ms, tick_ms / 1000.0, wall)
         released.append(radio.service(tick_ms, tick_ms / 1000.0, wall))
     return released, sent
@@ -71,9 +81,8 @@ def test_signed_frames_cross_the_radio_and_verify_at_the_receiver():
     ids = [1, 2, 3, 4]
     codecs = _codecs(ids, KEY)
     radio = Radio({i: _addr(i) for i in ids})
-    receiver = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2, 3, 4), signing_key=KEY), clock_utc=lambda: UTC_S)
-    receiver.tel.stamp_ms = 1000  # its own clock: the admission window (companion/peers.py) is around it
-    released, sent = _tick(radio, codecs, 1000, wall=0.0)
+    receiver = _receiver()
+    released, sent = _tick(radio, codecs, 1000, wall=0.0, stamp_ms=wire_ms(SIM_EPOCH_UTC_MS + 1000))
     (data,) = [d for a, d in released[-1] if a == _addr(1)]
     assert all(wire.header(f).signed for f in wire.split(data))
     assert receiver.on_peer_datagram(data) == 3
@@ -83,8 +92,7 @@ def test_signed_frames_cross_the_radio_and_verify_at_the_receiver():
     # one forged byte in the middle frame: that frame alone is dropped, the other two still count
     frames = wire.split(data)
     bad = frames[1][:-1] + bytes([frames[1][-1] ^ 1])
-    receiver2 = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2, 3, 4), signing_key=KEY), clock_utc=lambda: UTC_S)
-    receiver2.tel.stamp_ms = 1000
+    receiver2 = _receiver()
     assert receiver2.on_peer_datagram(frames[0] + bad + frames[2]) == 2
     assert sum(receiver2.codec.dropped.values()) == 1
 
@@ -193,7 +201,8 @@ def test_fast_distance_decoding_equals_the_codec_path_and_defers_anything_unusua
     down the codec's robust path (None), where it is counted."""
     from companion.peers import decode_distance, decode_distances
 
-    frames = [encode_distance(Codec(i, 191), 1000 + i, 0.1 * i + 1e-3) for i in range(2, 40)]
+    frames = [encode_distance(Codec(i, 191), wire_ms(SIM_EPOCH_UTC_MS + 1000 + i), 0.1 * i + 1e-3)
+              for i in range(2, 40)]
     data = b"".join(frames)
     assert decode_distances(data) == [decode_distance(m) for m in Codec(1, 191).parse(data)]
     c = Codec(5, 191)
@@ -202,6 +211,7 @@ def test_fast_distance_decoding_equals_the_codec_path_and_defers_anything_unusua
     for mixed in (other + data, data[:-1] + bytes([data[-1] ^ 1]), bad + data, data + b"\x00"):
         assert decode_distances(mixed) is None
     receiver = Companion(CompanionConfig(vehicle_id=1, peer_ids=tuple(range(2, 40))))
-    receiver.tel.stamp_ms = 1100
+    receiver.tel.stamp_ms = 1100  # boot 1100 ms = the epoch + 1.1 s (its autopilot's SYSTEM_TIME): UTC-stamped peers
+    assert receiver.time.estimator.on_system_time((SIM_EPOCH_UTC_MS + 1100) * 1000, 1100)
     assert receiver.on_peer_datagram(bad + b"".join(frames[1:])) == len(frames) - 1
     assert receiver.codec.dropped["bad_crc"] == 1
