@@ -25,6 +25,10 @@ from typing import Any, Protocol
 from companion.link import frame as wire
 from companion.link.codec import MAV
 
+from .config import LOCKSTEP_EPOCH_UTC_US
+
+WIRE_MS = 1 << 32  # distance stamps are UTC ms modulo 2^32 (companion/clock.py)
+
 Address = Any  # whatever the shell's sockets use, e.g. ("127.0.0.1", 14601)
 
 
@@ -40,8 +44,10 @@ class Radio:
     """Members (system id -> address), per-receiver outboxes, the per-tick release rule."""
 
     def __init__(self, members: dict[int, Address], wait_s: float = 0.5,
-                 impairer: Callable[[int, int], PairImpairer] | None = None) -> None:
+                 impairer: Callable[[int, int], PairImpairer] | None = None,
+                 epoch_utc_ms: int = LOCKSTEP_EPOCH_UTC_US // 1000) -> None:
         self.members = dict(members)
+        self.epoch_utc_ms = epoch_utc_ms  # UTC of simulation time 0: maps the frames' UTC stamps onto ticks
         self.by_addr = {a: i for i, a in members.items()}
         self.wait_s = wait_s
         self.links = ({(a, b): impairer(a, b) for a in members for b in members if a != b}
@@ -65,7 +71,7 @@ class Radio:
         for f in frames:
             self.counts["frames_in"] += 1
             if wire.msg_id(f) == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-                stamp = min(wire.first_u32(f), tick_ms)
+                stamp = min(self.tick_of(wire.first_u32(f), tick_ms), tick_ms)
                 if stamp > self.newest[sender]:
                     self.newest[sender] = stamp
             if self.links is None:
@@ -80,6 +86,12 @@ class Radio:
             del self.lagging[sender]
         if self._since_wall is None:
             self._since_wall = now_wall
+
+    def tick_of(self, stamp_wire_ms: int, tick_ms: int) -> int:
+        """A distance's 32-bit UTC stamp as simulation time [ms]: the instant nearest the current tick with
+        those low 32 bits (the receivers' own unwrap, against UTC now)."""
+        d = (stamp_wire_ms - self.epoch_utc_ms - tick_ms) % WIRE_MS
+        return tick_ms + (d - WIRE_MS if d >= WIRE_MS // 2 else d)
 
     def waiting_for(self, tick_ms: int) -> list[int]:
         """Members that keep up but have not sent tick `tick_ms`'s distance yet."""

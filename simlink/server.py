@@ -98,6 +98,8 @@ class SitlServer:
             epoch_us = round(time.time() * 1000) * 1000
             for v in world.vehicles:
                 v.telemetry.utc_epoch_us = epoch_us
+        if self.radio is not None and world.vehicles:  # the radio reads the distances' UTC stamps as ticks
+            self.radio.epoch_utc_ms = world.vehicles[0].telemetry.utc_epoch_us // 1000
 
     def describe(self) -> dict:
         """Bound ports and targets, e.g. for a launcher that used ephemeral ports."""

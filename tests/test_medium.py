@@ -44,12 +44,13 @@ def _receiver() -> Companion:
 def _tick(radio: Radio, codecs: dict[int, Codec], tick_ms: int, wall: float, silent: frozenset[int] = frozenset(),
           stamp_ms: int | None = None) -> tuple[list[list[tuple]], dict[int, bytes]]:
     """Every member but `silent` sends its distance of `tick_ms` (stamped `stamp_ms` on the wire, by default the
-    tick itself); returns what each service call released (one list per arrival) and the frames sent."""
+    tick in UTC, 32 bits); returns what each service call released (one list per arrival) and the frames sent."""
     sent, released = {}, []
     for i, c in codecs.items():
         if i in silent:
             continue
-        sent[i] = encode_distance(c, tick_ms if stamp_ms is None else stamp_ms, 10.0 + i + tick_ms / 1e4)
+        stamp = wire_ms(SIM_EPOCH_UTC_MS + tick_ms) if stamp_ms is None else stamp_ms  # as companions stamp
+        sent[i] = encode_distance(c, stamp, 10.0 + i + tick_ms / 1e4)
         radio.on_datagram(sent[i], _addr(i), tick_ms, tick_ms / 1000.0, wall)
         released.append(radio.service(tick_ms, tick_ms / 1000.0, wall))
     return released, sent
@@ -82,7 +83,7 @@ def test_signed_frames_cross_the_radio_and_verify_at_the_receiver():
     codecs = _codecs(ids, KEY)
     radio = Radio({i: _addr(i) for i in ids})
     receiver = _receiver()
-    released, sent = _tick(radio, codecs, 1000, wall=0.0, stamp_ms=wire_ms(SIM_EPOCH_UTC_MS + 1000))
+    released, sent = _tick(radio, codecs, 1000, wall=0.0)
     (data,) = [d for a, d in released[-1] if a == _addr(1)]
     assert all(wire.header(f).signed for f in wire.split(data))
     assert receiver.on_peer_datagram(data) == 3
@@ -123,8 +124,9 @@ def test_a_far_future_stamp_moves_nothing():
     ids = [1, 2]
     codecs = _codecs(ids)
     radio = Radio({i: _addr(i) for i in ids}, wait_s=0.5)
-    radio.on_datagram(encode_distance(codecs[1], 10_000_000, 1.0), _addr(1), 20, 0.02, 0.0)
-    radio.on_datagram(encode_distance(codecs[2], 20, 2.0), _addr(2), 20, 0.02, 0.0)
+    far = wire_ms(SIM_EPOCH_UTC_MS + 10_000_000)  # 10 000 s ahead (inside the 2^31 ms an unwrap can tell apart)
+    radio.on_datagram(encode_distance(codecs[1], far, 1.0), _addr(1), 20, 0.02, 0.0)
+    radio.on_datagram(encode_distance(codecs[2], wire_ms(SIM_EPOCH_UTC_MS + 20), 2.0), _addr(2), 20, 0.02, 0.0)
     assert len(radio.service(20, 0.02, 0.0)) == 2
     assert radio.counts["wait_expired"] == 0
 
@@ -150,7 +152,7 @@ def test_impairment_per_pair_in_simulation_time_is_seeded():
             for out in released:
                 for addr, data in out:
                     for f in wire.split(data):
-                        stamp = wire.first_u32(f)
+                        stamp = radio.tick_of(wire.first_u32(f), k)
                         assert k - stamp == pytest.approx(100, abs=20)  # due at stamp + 100 ms, next release
                         got.append((k, addr, f))
         return got
@@ -215,3 +217,14 @@ def test_fast_distance_decoding_equals_the_codec_path_and_defers_anything_unusua
     assert receiver.time.estimator.on_system_time((SIM_EPOCH_UTC_MS + 1100) * 1000, 1100)
     assert receiver.on_peer_datagram(bad + b"".join(frames[1:])) == len(frames) - 1
     assert receiver.codec.dropped["bad_crc"] == 1
+
+
+def test_the_radio_reads_utc_stamps_as_ticks_across_the_32_bit_wrap():
+    """Distances carry UTC ms modulo 2^32: the radio maps them back onto simulation time with its epoch (a
+    realtime simulator's wall clock at start), including a tick whose UTC crosses a multiple of 2^32 ms."""
+    wrap = 1 << 32
+    epoch = 411 * wrap - 30_000  # 30 s before a wrap of the low 32 bits
+    radio = Radio({1: _addr(1), 2: _addr(2)}, epoch_utc_ms=epoch)
+    for tick in (0, 20, 29_980, 30_000, 30_020, 90_000):
+        for stamp in (tick - 20, tick):
+            assert radio.tick_of(wire_ms(epoch + stamp), tick) == stamp
