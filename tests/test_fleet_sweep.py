@@ -1,14 +1,12 @@
 """`rendezvous sweep --engine fleet`: the fleet as a sweep engine on the local Dask cluster. Its rows equal the
 batch engine's (arrivals within the 1 ms of tests/test_fleet.py: a spread or a mean of two arrivals is within
-2 ms), and the issue's sweep (`--uavs 2 --seeds 1-1000`: 2000 missions, paper and logn) completes with every
-mission arrived; its wall time is printed, not asserted (this machine is shared)."""
+2 ms). The issue's sweep of 1000 seeds is `python bench/fleet_sweep.py` (70-100 s: a benchmark)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 
@@ -34,13 +32,3 @@ def test_fleet_engine_rows_equal_the_batch_engines(tmp_path: Path) -> None:
         assert (f["job"], f["name"], f["arrived_all"], f["failures"], f["sim_time_s"], f["error"]) == \
             (b["job"], b["name"], b["arrived_all"], b["failures"], b["sim_time_s"], b["error"])
         assert abs(f["spread_s"] - b["spread_s"]) <= 2e-3 and abs(f["mean_arrival_s"] - b["mean_arrival_s"]) <= 2e-3
-
-
-def test_the_issues_sweep_of_1000_seeds(tmp_path: Path) -> None:
-    t0 = time.perf_counter()
-    p = sweep("--engine", "fleet", "--uavs", "2", "--seeds", "1-1000", "--out", str(tmp_path), timeout_s=900.0)
-    wall_s = time.perf_counter() - t0
-    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    rows = rows_of(tmp_path)
-    assert len(rows) == 2000 and all(r["arrived_all"] and not r["error"] for r in rows)
-    print(f"\nrendezvous sweep --engine fleet --uavs 2 --seeds 1-1000: {len(rows)} missions in {wall_s:.1f} s wall")

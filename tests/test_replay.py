@@ -657,10 +657,12 @@ def test_mavproxy_sees_the_replayed_vehicle_and_its_mode_changes(run_dir: Path, 
             break
     try:
         assert mp.poll() is None, out_path.read_text(errors="replace")
-        # recorded wall pace: MAVProxy announces a mode change at most once per 2 s of its wall clock; only what
-        # the vehicle sent (the companion's heartbeats in the same log would hide ARMED from MAVProxy)
-        rp = cli("replay", str(run_dir / "sitl_v1.tlog"), "--to", f"udpout://127.0.0.1:{port}", "--speed", "0.5",
-                 "--pace", "wall", "--from", "1:1", timeout=30)
+        # recorded wall pace: MAVProxy announces a mode change at most once per 2 s of its wall clock
+        # (mavproxy_link.py), so OFFBOARD heartbeats must go on > 2 s after the first one: x 0.2 of a lockstep
+        # flight recorded in >= 1.5 s (~15x real time) replays in >= 7.5 s (x 0.5 was borderline once the start
+        # got faster). Only what the vehicle sent (the companion's heartbeats in the same log would hide ARMED)
+        rp = cli("replay", str(run_dir / "sitl_v1.tlog"), "--to", f"udpout://127.0.0.1:{port}", "--speed", "0.2",
+                 "--pace", "wall", "--from", "1:1", timeout=90)
         assert rp.returncode == 0, rp.stderr
         deadline = time.monotonic() + 10
         while b"Mode OFFBOARD" not in out_path.read_bytes() and time.monotonic() < deadline:

@@ -35,7 +35,10 @@ def _vehicle_msgs(out: list[tuple[str, bytes]]) -> list:
 
 
 def _kinds(out: list[tuple[str, bytes]]) -> list[str]:
-    return [f"CMD{m.command}" if m.get_type() == "COMMAND_LONG" else m.get_type() for m in _vehicle_msgs(out)]
+    """What went to the vehicle, TIMESYNC aside: the clock's link-level exchange (companion/clock.py) runs on its
+    own schedule and commands nothing."""
+    return [f"CMD{m.command}" if m.get_type() == "COMMAND_LONG" else m.get_type() for m in _vehicle_msgs(out)
+            if m.get_type() != "TIMESYNC"]
 
 
 def _deliver(v: VehicleCore, out: list[tuple[str, bytes]]) -> None:
