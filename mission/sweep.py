@@ -24,6 +24,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 import time
 from contextlib import ExitStack
@@ -206,6 +207,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep: {len(plan.jobs)} runs of {plan.sweep.base.name} (engine {plan.engine}) on {where}",
           file=sys.stderr, flush=True)
     t0_s = time.perf_counter()
+    # Ctrl-C / kill -INT stop the sweep (rows kept, exit 130) even when it was started with SIGINT ignored, as a
+    # shell starts a background job and as Python then leaves it: `rendezvous run` handles it the same way
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with ExitStack() as stack:
             client = open_client(stack, plan)

@@ -148,15 +148,16 @@ def test_a_sweep_runs_on_an_existing_dask_cluster(sweep_file, reference, tmp_pat
 
 def test_ctrl_c_keeps_the_rows_and_resume_flies_only_the_rest(tmp_path):
     """Ctrl-C after the first row: exit 130 with the rows so far on disk; --resume flies only the rest. Ten jobs
-    on one worker leave the interrupt seconds of margin even on a loaded machine (with four, the last jobs could
-    finish before a starved test process sent the signal, and the sweep then exited 0)."""
+    on one worker leave the interrupt seconds of margin even on a loaded machine. The sweep is started here with
+    SIGINT ignored, as a shell starts a background job (`cmd &`): it must still stop on SIGINT."""
     study = tmp_path / "study10.toml"
     study.write_text(SWEEP.replace("count = 2", "count = 5"))
     n_jobs = 10
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "mission.cli", "sweep", str(study), "--workers", "1",
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+                            stdin=subprocess.DEVNULL, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         table = out / "sweep.jsonl"
         deadline = time.monotonic() + 90.0
@@ -164,16 +165,7 @@ def test_ctrl_c_keeps_the_rows_and_resume_flies_only_the_rest(tmp_path):
             if table.exists() and table.read_text().count("\n") >= 1:
                 break
             time.sleep(0.05)
-        # Ctrl-C, repeated every 0.5 s until the sweep exits (bounded): once in CI (quiet machine, 10 jobs in 7 s)
-        # a single SIGINT sent after the first row went unheeded and the sweep finished every job; cause not
-        # found (see the closing note). A user presses again; the test does the same and still requires 130.
-        give_up = time.monotonic() + 30.0
-        while proc.poll() is None and time.monotonic() < give_up:
-            os.kill(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(timeout=0.5)
-            except subprocess.TimeoutExpired:
-                pass
+        os.kill(proc.pid, signal.SIGINT)
         out_text, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -232,10 +224,12 @@ def test_a_failing_job_is_a_row_with_its_error_and_resume_flies_it_again(tmp_pat
 
 
 def fly_or_die(jobs):
-    """A test engine: the worker process running seed 2 dies (as on an out-of-memory kill)."""
+    """A test engine: the worker process running seed 3 dies (as on an out-of-memory kill). The last seed: on one
+    worker thread the others have finished by then, so none of them was processing on the worker that died (an
+    earlier seed let the scheduler's next task share its death now and then: a KilledWorker row too)."""
     from mission.sweepengine import fly_batch
 
-    if any(j.params["seed"] == 2 for j in jobs):
+    if any(j.params["seed"] == 3 for j in jobs):
         os._exit(1)
     return fly_batch(jobs)
 
@@ -261,8 +255,8 @@ def test_a_job_whose_worker_dies_is_a_row_too(tmp_path, monkeypatch):
                          dashboard_address="127.0.0.1:0", silence_logs=50) as lc, Client(lc) as client:
         rows, _ = run_sweep(plan_sweep(args), client, bar_stream=open(os.devnull, "w"))
     assert [r["seed"] for r in rows] == [1, 2, 3] and rows_of(tmp_path) == rows
-    assert rows[1]["error"].startswith("KilledWorker") and rows[1]["sim_time_s"] is None
-    assert not rows[0]["error"] and not rows[2]["error"] and rows[0]["sim_time_s"] == pytest.approx(1.0, abs=0.05)
+    assert rows[2]["error"].startswith("KilledWorker") and rows[2]["sim_time_s"] is None
+    assert not rows[0]["error"] and not rows[1]["error"] and rows[0]["sim_time_s"] == pytest.approx(1.0, abs=0.05)
 
 
 def test_without_dask_the_sweep_names_the_extra(tmp_path):
