@@ -147,7 +147,9 @@ def test_peer_radio_sends_one_datagram_per_companion_per_tick(radio_run):
         n = len(m["uavs"])
         assert n == 4
         c = json.loads((d / "radio.json").read_text())["counts"]
-        assert 0 <= c["frames_in"] * (n - 1) - c["frames_out"] <= n * (n - 1)
+        # still held at the stop: the last tick's n distances, plus the 1 Hz peer HEARTBEATs that rode behind some
+        # of them in the same datagrams (at most n): at most 2n frames, each owed to n - 1 receivers
+        assert 0 <= c["frames_in"] * (n - 1) - c["frames_out"] <= 2 * n * (n - 1)
         # one datagram per companion poll: two distances share one when two samples came in before it ran
         assert c["datagrams_in"] <= c["frames_in"]
         assert c["datagrams_out"] <= n * c["releases"]
