@@ -2,7 +2,7 @@
 
     rendezvous sweep --uavs 5 --seeds 1-20 --law paper,logn --engine batch     # local cluster, a worker per core
     rendezvous sweep study.toml --workers 8                                    # a sweep file (mission/sweepfile.py)
-    rendezvous sweep study.toml --scheduler tcp://10.0.0.5:8786                # an existing Dask cluster
+    rendezvous sweep study.toml --scheduler tcp://SCHEDULER:8786               # an existing Dask cluster
 
 Why Dask (dask.distributed): the same code runs the sweep on this machine (a LocalCluster of worker processes,
 started and stopped by the sweep) and on any number of hosts (`dask scheduler`, `dask worker` per host), with
