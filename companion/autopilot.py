@@ -152,6 +152,7 @@ class Companion:
         self.events: list[tuple[float, str]] = []
         self._pending_tick = False
         self._tick_wait_since: float | None = None
+        self._answered_ms = -1  # the telemetry stamp our newest setpoint answered (lockstep: one answer per tick)
         self._out: list[tuple[Destination, bytes]] = []  # peer and monitor frames, packed
         self._vehicle_out: list[MAVLinkMessage] = []  # vehicle-bound messages, packed by poll in sending order
         self._next_heartbeat_wall = -math.inf
@@ -323,6 +324,10 @@ class Companion:
             self._out.append(("peers", self._peer_heartbeat()))  # stays its stamp (mission.impair's hub clock)
         if frame is not None:
             self._out.append(("monitor", frame))
+        if self.cfg.lockstep and t.stamp_ms == self._answered_ms:
+            # a repeat of a tick already answered (the world frozen at t = 0 repeats its telemetry by the wall
+            # clock): a second answer could reach the simulator after it stepped and pass for the next tick's
+            return
         if not self._pending_tick:  # the bounded peer wait runs from the first tick still unserved
             self._tick_wait_since = now_wall
         self._pending_tick = True
@@ -395,6 +400,7 @@ class Companion:
         self._mode_seq = None  # after a silence the 8-bit sequence may have wrapped any number of times
         self._intervals_asked = not self.cfg.request_intervals  # the vehicle may have restarted: ask again
         self._seq_newest = None
+        self._answered_ms = -1
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
             self.arrived_ms = None
             self.time.reset()
@@ -617,6 +623,7 @@ class Companion:
             now_ms & 0xFFFFFFFF, self.cfg.vehicle_id, 1, SETPOINT_TYPE_MASK, q, 0.0, 0.0, 0.0, att.thrust_norm
         )
         self._vehicle_out.append(msg)
+        self._answered_ms = now_ms
         if now_ms != self._acq.last_setpoint_ms:  # one per tick: not the wall-paced repeats of a frozen t = 0
             self._acq.setpoints_sent += 1
             self._acq.last_setpoint_ms = now_ms

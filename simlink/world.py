@@ -23,8 +23,10 @@ class ClockConfig:
 
     lockstep: one period per round once every gating vehicle has sent its setpoint for the current tick, or
     after `lockstep_timeout_s` of wall time (counted and announced: that vehicle stops gating until its next
-    setpoint). Before the start a vehicle gates while its setpoints stream (one within `gate_silence_s`); the
-    world starts once `expect` vehicles do (time stays at 0 until then). From the start on, every vehicle that
+    setpoint). Before the start a vehicle gates once it has sent a setpoint and while its link is alive
+    (anything heard within `gate_silence_s`: a companion answers each tick once, so it does not answer the
+    frozen t = 0 telemetry's repeats, but its HEARTBEAT and TIMESYNC keep coming); the world starts once `expect`
+    vehicles do (time stays at 0 until then). From the start on, every vehicle that
     has streamed gates until the barrier times out on it: time never moves past a missing setpoint unnoticed.
     While no vehicle gates, time follows the wall clock x `speedup`.
     realtime: simulation time = wall time x `speedup`.
@@ -36,7 +38,7 @@ class ClockConfig:
     expect: int = 0
     lockstep_timeout_s: float = 2.0  # wall clock
     heartbeat_period_s: float = 1.0
-    gate_silence_s: float = 1.0
+    gate_silence_s: float = 3.0  # three 1 Hz HEARTBEAT periods (a link alive by its heartbeat alone)
     # the companions' bounded lockstep wait for their peers (wall clock), when known: it must end before this
     # barrier's timeout, or a companion still waiting for a peer would be dropped from the barrier
     peer_wait_s: float | None = None
@@ -63,6 +65,7 @@ class World:
         self.ticks = 0
         self.started = clock.expect <= 0
         self._last_setpoint_wall = [-math.inf] * n
+        self._last_heard_wall = [-math.inf] * n
         self._timed_out = [False] * n
         self._wall0: float | None = None
         self._sim_at_wall0 = 0.0
@@ -84,6 +87,8 @@ class World:
         """Feed a datagram to vehicle `index`; returns the messages it accepted."""
         v = self.vehicles[index]
         msgs = v.receive(data, addr, v.time_s, clock_s=self.clock_s(now_wall))
+        if msgs:
+            self._last_heard_wall[index] = now_wall
         if any(m.get_msgId() == MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET for m in msgs):
             self._last_setpoint_wall[index] = now_wall
             self._timed_out[index] = False
@@ -101,8 +106,8 @@ class World:
         """Vehicles whose setpoint the lockstep barrier waits for."""
         if not self.started:
             silence = self.clock.gate_silence_s
-            return [i for i in range(len(self.vehicles))
-                    if not self._timed_out[i] and now_wall - self._last_setpoint_wall[i] < silence]
+            return [i for i in range(len(self.vehicles)) if not self._timed_out[i]
+                    and self._last_setpoint_wall[i] > -math.inf and now_wall - self._last_heard_wall[i] < silence]
         return [i for i in range(len(self.vehicles))
                 if not self._timed_out[i] and self._last_setpoint_wall[i] > -math.inf]
 

@@ -361,6 +361,8 @@ def test_silent_peer_in_lockstep_costs_one_bounded_wait_then_k_is_one():
     texts = [(m.severity, m.text) for d, f in out if d == "monitor" for m in Codec(255, 0).parse(f)
              if m.get_type() == "STATUSTEXT"]
     assert texts == [(7, "v1 peer wait timeout 2")]
+    v.advance(0.02)  # that setpoint released the tick (a repeat of this telemetry would get no second answer)
+    wall[0] += 0.32
     # later ticks do not wait again, and after peer_timeout_s the stale peer leaves the gain (K = 1)
     for _ in range(60):
         c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])

@@ -403,6 +403,35 @@ def test_lockstep_waits_for_every_gating_vehicle(gcs: Gcs) -> None:
     assert w.ticks == 2
 
 
+def test_before_the_start_a_vehicle_gates_while_its_link_is_alive_not_while_it_repeats_setpoints(gcs: Gcs) -> None:
+    """A companion answers tick 0 once (tests/test_weather_arming.py); the world frozen at t = 0 keeps it in
+    the barrier while anything of it is heard within gate_silence_s (its 1 Hz HEARTBEAT suffices), so a second
+    companion arriving seconds later still starts the world with both; a companion gone silent drops out."""
+    w = World([VehicleCore(VehicleConfig(instance=i)) for i in range(2)],
+              ClockConfig(mode="lockstep", expect=2, gate_silence_s=3.0))
+    g2 = type(gcs)(system_id=246)
+    hb = gcs.frame(gcs.mav.heartbeat_encode(18, 8, 0, 0, 4, 3))
+    w.service(0.0)
+    w.on_datagram(0, gcs.setpoint(time_ms=0, target=1), "a", 0.01)  # once
+    assert w.gating(0.01) == [0]
+    for t in (1.0, 2.0, 3.0, 4.0, 5.0):  # its heartbeat alone, for seconds
+        w.on_datagram(0, hb, "a", t)
+        w.service(t)
+        assert w.gating(t + 0.5) == [0] and w.ticks == 0
+    w.on_datagram(1, g2.setpoint(time_ms=0, target=2), "b", 5.2)
+    w.service(5.2)
+    assert w.started and w.ticks == 1  # both answered tick 0: the world starts
+    # a companion that answered once and then fell silent stops gating after gate_silence_s
+    w = World([VehicleCore(VehicleConfig(instance=i)) for i in range(2)],
+              ClockConfig(mode="lockstep", expect=2, gate_silence_s=3.0))
+    w.service(0.0)
+    w.on_datagram(0, gcs.setpoint(time_ms=0, target=1), "a", 0.01)
+    assert w.gating(2.9) == [0] and w.gating(3.02) == []
+    w.on_datagram(1, g2.setpoint(time_ms=0, target=2), "b", 3.1)
+    w.service(3.1)
+    assert not w.started and w.ticks == 0
+
+
 def run_scripted_world(gcs_cls: type) -> tuple[list[tuple[float, ...]], list[bytes]]:
     """A fixed input script through a lockstep world: arm, offboard, varying setpoints, a gap."""
     gcs = gcs_cls()

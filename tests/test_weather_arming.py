@@ -9,6 +9,12 @@ tick's setpoint, and the stream before OFFBOARD counts ticks, not the wall-paced
 Expected ticks (control period 20 ms): setpoints of ticks 0, 20, 40, 60, 80 ms are the 5-setpoint stream, so
 DO_SET_MODE goes with tick 100's setpoint; its ACK comes back before the telemetry of tick 120, so ARM goes with
 tick 120's setpoint: the vehicle is armed during tick 120 (before the step to 140).
+
+A second wobble (found in CI): the companion answered every wall-paced repeat of the frozen t = 0 telemetry, and
+an answer in flight when the world started reached the simulator after the step and released tick 20 in place
+of the companion's own tick-20 setpoint (stamp 0 passes as "unstamped"): one setpoint tick lost, armed at 140.
+Now a lockstep companion answers each tick once; before the start the simulator keeps it in the barrier by any
+frame it hears (HEARTBEAT, TIMESYNC), not by repeated setpoints.
 """
 
 from __future__ import annotations
@@ -57,13 +63,16 @@ def test_lockstep_companion_sends_commands_only_with_a_ticks_setpoint() -> None:
     v, c = _pair(lockstep=True)
     wall = 0.0
     c.on_vehicle_datagram(b"".join(v.heartbeat_frames()), wall)
-    # the world is frozen at t = 0 until every companion streams: its telemetry repeats by the wall clock
-    for _ in range(10):
+    # the world is frozen at t = 0 until every companion streams: its telemetry repeats by the wall clock, and
+    # tick 0 is answered once (an answer to a repeat could reach the simulator after it stepped, and pass for
+    # the setpoint of tick 20: the wobble CI caught, a stale t = 0 setpoint releasing tick 20)
+    for k in range(10):
         c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall)
         out = c.poll(wall)
-        assert _kinds(out) == ["SET_ATTITUDE_TARGET"]  # repeats of one tick: not a 5-tick stream yet
+        assert _kinds(out) == (["SET_ATTITUDE_TARGET"] if k == 0 else []), k
+        if k == 0:
+            _deliver(v, out)
         wall += 0.02
-    _deliver(v, out)
     for tick_ms in (20, 40, 60, 80, 100, 120):
         v.advance(0.02)
         assert v.time_boot_ms == tick_ms
