@@ -1,21 +1,24 @@
 """Weather sweep: how simultaneous the rendezvous stays in wind, turbulence and sensor noise, per law.
 
 For every cell wind {0, 3, 6 m/s} x turbulence {none, light, moderate} x sensors {perfect, rtk, gps}, each law
-(paper, logn, and no protocol) flies `--seeds` seeded missions in batch mode (the same cores as the stack, in
-lockstep): the paper scenario (N = 2; the seed only changes the weather and the noise) and `--uavs` random
-missions. It reports the spread at 1 m and 0.1 m, the mean arrival, the minimum pairwise separation, and the
-noise floor of the spread next to it:
+(paper, logn, and no protocol) flies `--seeds` seeded missions in lockstep, in batch mode (the same cores as the
+stack) or as one fleet (`--engine fleet`, mission/fleet: the same missions as arrays, pinned to batch by
+tests/test_fleet.py within 1 ms / 1 cm, weather and noise included; ~50x cheaper for N = 10): the paper scenario
+(N = 2; the seed only changes the weather and the noise) and `--uavs` random missions. It reports the spread at
+1 m and 0.1 m, the mean arrival, the minimum pairwise separation, and the noise floor of the spread next to it:
 
-    floor(R) = sqrt(2) * sqrt(sigma_sensor^2 + sigma_track^2) / (k1 * R)
+    floor(R) = d_N * sqrt(sigma_sensor^2 + sigma_track^2) / (k1 * R)
 
 sigma_sensor is the measured error of the distance each companion computes (its telemetry, noise and latency
 included, against the ground truth), sigma_track the measured tracking error (true distance minus the distance
 of the companion's own unicycle reference: what turbulence does to the flight), both over the final approach
-rho < 2R; k1 R is the approach speed at R (K ~ 1 there). Two UAVs whose distances are off by independent errors
-of that size cannot cross R closer in time than that, whatever the law: a spread within ~2x of the floor is at
-the floor.
+rho < 2R; k1 R is the approach speed at R (K ~ 1 there). N UAVs whose distances are off by independent errors
+of that size cross R at times off by independent errors sigma / (k1 R), and the spread is their range, whose
+mean is d_N sigma for N normal errors (d_2 = 2/sqrt(pi) = 1.128, d_10 = 3.078: the range constant of quality
+control), whatever the law: a spread within ~2x of the floor is at the floor. (Before 2026-12-15 the floor was
+sqrt(2) sigma / (k1 R) for every N: the rms of one difference, 1.25x too high for N = 2, 2.2x too low for N = 10.)
 
-Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--scenario both|paper|uavs]
+Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--scenario both|paper|uavs] [--engine batch|fleet]
          [--cells "6,light,rtk;0,none,gps"] [--append] [--quick] [--json bench/weather.json]
 (`--cells`: only those wind,turbulence,sensors cells; `--set KEY=VALUE`: a [gains] or mission field changed in
 every mission, e.g. `--set observer_pole=12 --set logn_c=15`; `--append`: merge the rows into the JSON file, replacing
@@ -36,8 +39,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
+
 from mission import metrics as mx  # noqa: E402
 from mission.batch import Batch  # noqa: E402
+from mission.fleet import CHUNK_VEHICLES  # noqa: E402
+from mission.fleet.engine import Fleet  # noqa: E402
+from mission.fleet.plant import X, Y  # noqa: E402
+from mission.fleet.setup import FleetSetup, build  # noqa: E402
 from mission.spec import Environment, Mission, Sensors, load, random_mission  # noqa: E402
 
 WINDS = (0.0, 3.0, 6.0)
@@ -68,22 +77,75 @@ def mission_for(base: Mission, law: str, wind: float, turb: str, sensors: str, s
                    sensors=Sensors(preset=sensors), radii_m=(1.0, 0.5, 0.1))
 
 
-def fly(m: Mission) -> tuple[dict, list[tuple[float, float, float]]]:
-    b = MeasuredBatch(m, protocol=m.protocol)
-    return b.run(), b.rho_pairs
+class MeasuredFleet(Fleet):
+    """A fleet that also records, per tick, every companion's own distance against the ground truth, where the
+    truth is inside 2 m (the final approach the floor is measured on; batch's pairs are filtered the same way)."""
+
+    def __init__(self, fs: FleetSetup) -> None:
+        super().__init__(fs)
+        self.rho_pairs: list[list[tuple[float, float, float]]] = [[] for _ in fs.missions]
+
+    def _control_tick(self, first: bool) -> tuple[np.ndarray, ...]:
+        out = super()._control_tick(first)
+        s = self.plant.s
+        true = np.hypot(s[X] - self.goal[0], s[Y] - self.goal[1])
+        near = np.flatnonzero(true < 2.0 * max(RADII))
+        assert self.polar is not None
+        for i, t, meas, ref in zip(self.mission_of[near].tolist(), true[near].tolist(),
+                                   self.rho_prev[near].tolist(), self.polar[0][near].tolist()):
+            self.rho_pairs[i].append((t, meas, ref))
+        return out
 
 
-def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) -> dict:
-    """One cell: means over the seeds (spreads over the missions where every UAV arrived, and how many did)."""
+Flight = tuple[dict, list[tuple[float, float, float]]]  # metrics, (true rho, the companion's rho, its reference's)
+
+
+def fly_all(missions: list[Mission], engine: str) -> list[Flight]:
+    """Every mission's metrics and distance samples: one batch run each, or fleets of up to CHUNK_VEHICLES."""
+    if engine == "batch":
+        out = []
+        for m in missions:
+            b = MeasuredBatch(m, protocol=m.protocol)
+            out.append((b.run(), b.rho_pairs))
+        return out
+    flights: list[Flight] = []
+    start = 0
+    while start < len(missions):
+        end, size = start, 0
+        while end < len(missions) and (end == start or size + len(missions[end].vehicles) <= CHUNK_VEHICLES):
+            size += len(missions[end].vehicles)
+            end += 1
+        chunk = missions[start:end]
+        f = MeasuredFleet(build(chunk, [m.protocol for m in chunk]))
+        flights += list(zip(f.run(), f.rho_pairs))
+        start = end
+    return flights
+
+
+def range_constant(n: int) -> float:
+    """d_N: the mean range (max - min) of n independent standard normal samples (1.128 for 2, 3.078 for 10)."""
+    from scipy import integrate, stats
+
+    return integrate.quad(lambda x: 1.0 - stats.norm.cdf(x) ** n - stats.norm.sf(x) ** n, -math.inf, math.inf)[0]
+
+
+def floor_s(row: dict, r: float) -> float:
+    """The spread floor at radius r of a row (its measured sigmas, its mission's N and k1)."""
+    key = mx.radius_key(r)
+    sigma = math.hypot(row[f"sigma_sensor_{key}_m"], row[f"sigma_track_{key}_m"])
+    return range_constant(row["uavs"]) * sigma / (row["k1"] * r)
+
+
+def cell(law: str, wind: float, turb: str, sensors: str, flights: list[Flight], uavs: int, k1: float) -> dict:
+    """One cell from its seeds' flights: means over the seeds (spreads over the missions where every UAV arrived,
+    and how many did)."""
     spreads: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
     means: list[float] = []
     seps: list[float] = []
     errors: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
     tracking: dict[str, list[float]] = {mx.radius_key(r): [] for r in RADII}
     arrived = 0
-    for seed in range(1, seeds + 1):
-        m = mission_for(base_of(seed), law, wind, turb, sensors, seed)
-        res, pairs = fly(m)
+    for res, pairs in flights:
         for r in RADII:
             key = mx.radius_key(r)
             if res["spread_s"][key] is not None:
@@ -95,9 +157,9 @@ def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) ->
             means.append(res["mean_arrival_s"]["0.1"])
         if res["min_separation"]:
             seps.append(res["min_separation"]["m"])
-    k1 = base_of(1).gains.k1
-    out = {"law": law, "wind_mps": wind, "turbulence": turb, "sensors": sensors, "missions": seeds,
-           "arrived_all": arrived, "mean_arrival_s": statistics.fmean(means) if means else None,
+    out = {"law": law, "wind_mps": wind, "turbulence": turb, "sensors": sensors, "missions": len(flights),
+           "uavs": uavs, "k1": k1, "arrived_all": arrived,
+           "mean_arrival_s": statistics.fmean(means) if means else None,
            "min_separation_m": min(seps) if seps else None}
     for r in RADII:
         key = mx.radius_key(r)
@@ -106,7 +168,7 @@ def cell(base_of, law: str, wind: float, turb: str, sensors: str, seeds: int) ->
         out[f"spread_{key}_s"] = statistics.fmean(s) if s else None
         out[f"arrived_{key}"] = len(s)
         out[f"sigma_sensor_{key}_m"], out[f"sigma_track_{key}_m"] = sd
-        out[f"floor_{key}_s"] = math.sqrt(2) * math.hypot(*sd) / (k1 * r)
+        out[f"floor_{key}_s"] = floor_s(out, r)
     return out
 
 
@@ -145,6 +207,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a [gains] key or Mission field (float) changed in every mission")
     ap.add_argument("--append", action="store_true", help="merge into the JSON file instead of replacing it")
+    ap.add_argument("--engine", choices=("batch", "fleet"), default="batch",
+                    help="batch: one in-memory stack per mission; fleet: all missions as arrays (mission/fleet)")
     ap.add_argument("--quick", action="store_true", help="paper scenario only, 2 seeds")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "weather.json")
     a = ap.parse_args()
@@ -157,22 +221,35 @@ def main() -> None:
     if a.cells:
         grid = [(float(w), t, s) for w, t, s in (c.split(",") for c in a.cells.split(";"))]
     kept = json.loads(a.json.read_text())["rows"] if a.append and a.json.exists() else []
+    for r in kept:  # rows of an earlier run: the floor as defined today, from their measured sigmas
+        r.setdefault("uavs", 2 if r["scenario"] == "paper" else int(r["scenario"].split("=")[1]))
+        r.setdefault("k1", paper.gains.k1)
+        r.update({f"floor_{mx.radius_key(x)}_s": floor_s(r, x) for x in RADII})
     rows = []
     t0 = time.perf_counter()
     print(f"{'scenario':9} {'law':6} {'wind':>4} {'turb':9} {'sensors':8} {'arr':>5} "
           f"{'spread@1m':>10} {'floor@1m':>9} {'spread@0.1':>10} {'floor@0.1':>9} {'mean s':>7} {'min sep':>7}")
     for name, base_of in scenarios:
-        for wind, turb, sensors in grid:
-            for law in LAWS:
-                r = cell(base_of, law, wind, turb, sensors, seeds) | {"scenario": name, "seeds": seeds}
-                rows.append(r)
-                mean = "-" if r["mean_arrival_s"] is None else f"{r['mean_arrival_s']:.2f}"
-                sep = "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.2f}"
-                print(f"{name:9} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
-                      f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
-                      f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
-                      f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
-                _write(a.json, kept, rows, time.perf_counter() - t0, partial=True)  # a cut run keeps its rows
+        base = base_of(1)
+        cells = [(w, t, sn, law) for w, t, sn in grid for law in LAWS]
+        jobs = {c: [mission_for(base_of(seed), c[3], *c[:3], seed) for seed in range(1, seeds + 1)] for c in cells}
+        flown: dict[tuple, list[Flight]] = {}
+        if a.engine == "fleet":  # every cell of the scenario in one set of fleets
+            everything = fly_all([m for c in cells for m in jobs[c]], "fleet")
+            flown = {c: everything[i * seeds:(i + 1) * seeds] for i, c in enumerate(cells)}
+        for c in cells:
+            wind, turb, sensors, law = c
+            flights = flown[c] if c in flown else fly_all(jobs[c], "batch")
+            r = cell(law, wind, turb, sensors, flights, len(base.vehicles), base.gains.k1)
+            r |= {"scenario": name, "seeds": seeds, "engine": a.engine}
+            rows.append(r)
+            mean = "-" if r["mean_arrival_s"] is None else f"{r['mean_arrival_s']:.2f}"
+            sep = "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.2f}"
+            print(f"{name:9} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
+                  f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
+                  f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
+                  f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
+            _write(a.json, kept, rows, time.perf_counter() - t0, partial=True)  # a cut run keeps its rows
     _write(a.json, kept, rows, time.perf_counter() - t0, partial=False)
     print(f"spreads and floors in ms (means over the missions where every UAV crossed the radius); "
           f"wrote {a.json} in {time.perf_counter() - t0:.0f} s")

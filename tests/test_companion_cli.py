@@ -108,8 +108,12 @@ def test_companion_by_hand_logs_each_event_with_vehicle_time(tmp_path: Path) -> 
     assert started == 1.0  # start_s, exactly on the tick
     lost = next(t for t, e in events if e.startswith("peer 2 lost"))
     back = next(t for t, e in events if e.startswith("peer 2 back"))
-    # silent from 3.0 s: stale once its newest value (2.98 s) is more than peer_timeout_s = 1 s old
-    assert 3.98 <= lost <= 4.02 and 5.0 <= back <= 5.04, (lost, back)
+    # silent from 3.0 s: stale once its newest value (2.98 s) is more than peer_timeout_s = 1 s old (while the
+    # peer is heard the lockstep companion waits for it every tick, so this instant is exact). Back: not before
+    # its first value after the gap (5.0 s); how much later is the test's own echo latency, because a companion
+    # does not wait for a lost peer and the flight runs free meanwhile (5.16 s in a CI run under load), so the
+    # bound is the peer timeout: later than that the echo would not have been a recovery at all
+    assert 3.98 <= lost <= 4.02 and 5.0 <= back < 6.0, (lost, back)
     assert "no distance for 1 s" in texts[positions[5]]
 
 
