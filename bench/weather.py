@@ -20,6 +20,7 @@ sqrt(2) sigma / (k1 R) for every N: the rms of one difference, 1.25x too high fo
 
 Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--scenario both|paper|uavs] [--engine batch|fleet]
          [--cells "6,light,rtk;0,none,gps"] [--append] [--quick] [--json bench/weather.json]
+     .venv/bin/python bench/weather.py --markdown bench/weather.md   (the tables of every cell of the JSON file)
 (`--cells`: only those wind,turbulence,sensors cells; `--set KEY=VALUE`: a [gains] or mission field changed in
 every mission, e.g. `--set observer_pole=12 --set logn_c=15`; `--append`: merge the rows into the JSON file, replacing
 rows of the same scenario, law and cell, so a grid too long for one sitting is run in parts.)
@@ -198,6 +199,32 @@ def _write(path: Path, kept: list[dict], rows: list[dict], wall_s: float, partia
     path.write_text(json.dumps(doc | ({"partial": True} if partial else {}), indent=1))
 
 
+def markdown(rows: list[dict]) -> str:
+    """Per scenario, one table of every cell in the rows: spread at 1 m per law, logn's floor and its ratio to
+    it, logn against no protocol, and how many missions got every UAV inside 0.1 m (logn)."""
+    by = {_key(r): r for r in rows}
+    out = []
+    for scen in dict.fromkeys(r["scenario"] for r in rows):
+        out += [f"| {scen}: spread at 1 m, ms | paper | logn | no protocol | floor | logn / floor | "
+                "logn / no protocol | logn arrived at 0.1 m |", "|---" * 8 + "|"]
+        cells = dict.fromkeys((r["wind_mps"], r["turbulence"], r["sensors"]) for r in rows if r["scenario"] == scen)
+        for w, t, sn in cells:
+            p, lg, no = (by.get((scen, law, w, t, sn)) for law in LAWS)
+            if lg is None:
+                continue
+
+            def ms(r: dict | None) -> str:
+                return "-" if r is None or r["spread_1_s"] is None else f"{r['spread_1_s'] * 1000:.1f}"
+
+            ratio = "-" if lg["spread_1_s"] is None else f"{lg['spread_1_s'] / lg['floor_1_s']:.2f}"
+            vs = ("-" if lg["spread_1_s"] is None or no is None or not no["spread_1_s"]
+                  else f"{lg['spread_1_s'] / no['spread_1_s']:.2f}")
+            out.append(f"| {w:g}, {t}, {sn} | {ms(p)} | {ms(lg)} | {ms(no)} | {lg['floor_1_s'] * 1000:.1f} | "
+                       f"{ratio} | {vs} | {lg['arrived_0.1']}/{lg['missions']} |")
+        out.append("")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -211,7 +238,13 @@ def main() -> None:
                     help="batch: one in-memory stack per mission; fleet: all missions as arrays (mission/fleet)")
     ap.add_argument("--quick", action="store_true", help="paper scenario only, 2 seeds")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "weather.json")
+    ap.add_argument("--markdown", type=Path, metavar="FILE",
+                    help="only write the JSON file's tables (every cell, per scenario) to FILE as markdown")
     a = ap.parse_args()
+    if a.markdown:
+        a.markdown.write_text(f"# `bench/weather.py` results ({a.json.name})\n\n" + markdown(
+            json.loads(a.json.read_text())["rows"]))
+        return
     paper = with_settings(load(None), a.set)
     scenarios = [("paper", lambda seed: paper)] if a.scenario != "uavs" else []
     seeds = 2 if a.quick else a.seeds
