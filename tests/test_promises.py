@@ -29,6 +29,7 @@ from companion.link.codec import Codec
 from companion.link.keys import load_key
 from companion.link.tlog import read_tlog, scan_tlog
 from mission import metrics as mx
+from mission.launch import MONITOR_PERIOD_S
 from mission.replay import frame_header
 from mission.spec import load, random_mission
 
@@ -184,11 +185,14 @@ def test_run_without_quiet_prints_live_progress_t_rho_and_k(no_protocol_run):
             flying += 1
         for vid, rho, k in cells:
             assert k in ("", "1.000")
-            stamp = round((t + 2.0) * 1000)
-            x, y, _ = truth[int(vid)][stamp]
-            # the printed rho is the newest the launcher heard from that UAV: at most one tick (20 ms) behind the
-            # printed time; 0.1 m covers a tick at the top approach speed (~4 m/s) plus the 2-decimal rounding
-            assert float(rho) == pytest.approx(math.hypot(x, y), abs=0.1), ln
+            # the printed rho is the newest the launcher heard from that UAV, which reports its distance at most
+            # every MONITOR_PERIOD_S of vehicle time (and the printed t is the newest of any UAV): it is the truth
+            # (perfect sensors) of one tick in the window [t - period - one tick, t], to the 2-decimal rounding
+            # (0.005) plus float32 (~1e-6 m at 20 m)
+            now_ms = round((t + 2.0) * 1000)
+            window = range(now_ms - round(MONITOR_PERIOD_S * 1000) - 20, now_ms + 1, 20)
+            near = [math.hypot(*truth[int(vid)][ms][:2]) for ms in window if ms in truth[int(vid)]]
+            assert near and min(abs(float(rho) - r) for r in near) <= 0.0051, (ln, near)
     assert times == sorted(times) and times[0] >= -2.0 and times[-1] <= metrics(out)["sim_time_s"]
     assert flying >= 1  # a line with every UAV's rho and K_r while they fly (printed every 0.5 s of wall time)
 
