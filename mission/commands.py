@@ -44,7 +44,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--law", choices=["paper", "logn"], help="rendezvous law (default: the mission's)")
     r.add_argument("--compare", action="store_true", help="also fly the no-protocol baseline and compare")
     r.add_argument("--uavs", type=int, help="random mission with N UAVs (with --seed)")
-    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--seed", type=int, help="places the --uavs random UAVs (default 1) and seeds the weather, as a "
+                   "sweep job's seed does (default: the mission's [environment] seed)")
     r.add_argument("--clock", choices=["lockstep", "realtime"])
     r.add_argument("--speedup", type=float)
     r.add_argument("--time-limit", type=float, help="simulated seconds after the start")
@@ -155,7 +156,9 @@ def _run_mission(args: argparse.Namespace) -> Mission:
     if args.uavs is not None:
         if not 2 <= args.uavs <= 250:
             raise MissionError(f"--uavs: must be in [2, 250], got {args.uavs}")
-        m = random_mission(m, args.uavs, args.seed)
+        m = random_mission(m, args.uavs, 1 if args.seed is None else args.seed)
+    if args.seed is not None:  # as a sweep job's seed (mission.sweepfile.job_mission): the same mission
+        m = replace(m, environment=replace(m.environment, seed=args.seed))
     if args.clock:
         m = replace(m, clock=args.clock)
     if args.law:

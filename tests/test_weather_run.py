@@ -267,6 +267,20 @@ def test_cli_shortcuts_set_the_environment_and_sensors() -> None:
     assert parse(__import__("tomllib").loads(to_toml(m))) == m  # what the run's mission.toml carries
 
 
+def test_run_seed_is_a_sweep_jobs_seed() -> None:
+    """`run --uavs N --seed S` plus weather flies the mission a sweep job of the same parameters flies (the seed
+    places the UAVs and seeds the weather), so a sweep's row can be re-flown, with its logs, by `run`; without
+    --seed the mission's own [environment] seed stays (every result printed before is unchanged)."""
+    from mission.sweepfile import PARAMS, job_mission
+
+    params = dict.fromkeys(PARAMS) | {"uavs": 3, "seed": 7, "wind_mps": 6.0, "wind_dir_deg": 250.0,
+                                      "turbulence": "light", "sensors": "rtk"}
+    m = _run_args("--uavs", "3", "--seed", "7", "--wind", "6@250", "--turbulence", "light", "--sensors", "rtk")
+    assert m.environment.seed == 7 and m == job_mission(to_toml(load()), params)
+    assert _run_args("--uavs", "3").environment.seed == load().environment.seed
+    assert _run_args("--uavs", "3").vehicles == _run_args("--uavs", "3", "--seed", "1").vehicles  # placement: 1
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--wind", "6"], "error: --wind '6': expected SPEED@DIR"),
     (["--wind", "fast@270"], "error: --wind 'fast@270': expected SPEED@DIR"),
