@@ -7,6 +7,7 @@ Blocking sockets + `selectors`; every datagram for one destination in one poll g
 
 from __future__ import annotations
 
+import gc
 import signal
 import socket
 from collections.abc import Callable
@@ -119,9 +120,8 @@ class CompanionApp:
             self.prof.mark("tel_rx", self.core.tel.stamp_ms, now_s)
         if used and self.vehicle_addr != addr:
             self.vehicle_addr = addr  # udpin: answer whoever the vehicle is
-        if self.vlog:
-            for m in used:
-                self.vlog.write(bytes(m.get_msgbuf()))
+        if self.vlog and used:
+            self.vlog.write_all([bytes(m.get_msgbuf()) for m in used])
 
     def _on_peer_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
         self.core.on_peer_datagram(data, addr, now_s)
@@ -129,11 +129,17 @@ class CompanionApp:
             self.plog.write_all(split_frames(data))
 
     def _send(self, out: list[tuple[str, bytes]]) -> None:
+        """Every frame for one destination in one datagram (one sendto per destination and poll), then logged."""
+        if not out:
+            return
         by_dest: dict[str, list[bytes]] = {}
         for dest, frame in out:
-            by_dest.setdefault(dest, []).append(frame)
+            frames = by_dest.get(dest)
+            if frames is None:
+                by_dest[dest] = [frame]
+            else:
+                frames.append(frame)
         for dest, frames in by_dest.items():
-            data = b"".join(frames)
             if dest == "vehicle":
                 if self.vehicle_addr is None:
                     continue
@@ -146,12 +152,12 @@ class CompanionApp:
                 frames = self._monitor_due(frames)
                 if not frames or not self.monitor:
                     continue
-                data = b"".join(frames)
                 targets, sock, log = [self.monitor], self.psock or self.vsock, None
             else:
                 targets = self.peer_addrs
                 sock = self.psock or self.vsock
                 log = self.plog
+            data = frames[0] if len(frames) == 1 else b"".join(frames)
             if self.prof:  # handed to the kernel now (after sendto the receiver may run on our core)
                 self._stamp_sent(dest, frames)
             for a in targets:
@@ -194,6 +200,9 @@ class CompanionApp:
 
     def run(self) -> None:
         """Serve until `stop()` is called (SIGINT/SIGTERM when installed)."""
+        # what start-up built (modules, the dialect's classes, the mission) lives as long as the process: out of
+        # the cyclic collector's way, so its full passes walk only what the flight allocates
+        gc.freeze()
         try:
             self.loop.run(self._service)
         finally:

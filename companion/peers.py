@@ -201,7 +201,8 @@ def decode_distance(msg: MAVLinkMessage) -> tuple[int, int, float] | None:
 _STAMP_VALUE = struct.Struct("<If")  # NAMED_VALUE_FLOAT's payload begins time_boot_ms (uint32), value (float)
 _RHO = RHO_NAME.encode()
 _NVF_ID = MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
-_NVF_EXTRA = MAV.MAVLink_named_value_float_message.crc_extra
+_NVF_EXTRA = bytes([MAV.MAVLink_named_value_float_message.crc_extra])
+_NAME_AT = wire.HEADER_LEN_V2 + _STAMP_VALUE.size  # where the name starts in the frame
 
 
 def decode_distances(datagram: bytes) -> list[tuple[int, int, float]] | None:
@@ -213,13 +214,12 @@ def decode_distances(datagram: bytes) -> list[tuple[int, int, float]] | None:
     if not frames:
         return None
     out = []
-    start = wire.HEADER_LEN_V2
+    crc16, unpack, name_at = wire.crc16, _STAMP_VALUE.unpack_from, _NAME_AT
     for mid, f, raw in frames:
-        if mid != _NVF_ID or not wire.crc_ok(f, _NVF_EXTRA):
+        end = wire.HEADER_LEN_V2 + raw[wire.RAW_LEN]  # payload: time_boot_ms, value, name (the name last)
+        if (mid != _NVF_ID or end < name_at or crc16(f[1:end] + _NVF_EXTRA) != f[end] | f[end + 1] << 8
+                or f[name_at:end].split(b"\x00", 1)[0] != _RHO):
             return None
-        p = f[start:start + raw[wire.RAW_LEN]]  # time_boot_ms, value, name (the name last: never cut short)
-        if len(p) < _STAMP_VALUE.size or p[_STAMP_VALUE.size:].split(b"\x00", 1)[0] != _RHO:
-            return None
-        stamp_ms, rho_m = _STAMP_VALUE.unpack_from(p)
+        stamp_ms, rho_m = unpack(f, wire.HEADER_LEN_V2)
         out.append((raw[wire.RAW_SYSID], stamp_ms, rho_m))
     return out

@@ -23,7 +23,7 @@ class _FastDecoder:
     """Decodes one fixed per-tick message type without pymavlink's byte-wise parser (~5x cheaper), into the very
     same message object pymavlink would build (same class, fields, header, buffers); tests check equality."""
 
-    __slots__ = ("cls", "extra", "size", "reorder", "arrays", "template", "names", "chars")
+    __slots__ = ("cls", "extra", "size", "reorder", "template", "names", "chars", "plain")
 
     def __init__(self, cls: Any) -> None:
         self.cls = cls
@@ -36,7 +36,8 @@ class _FastDecoder:
         self.extra = bytes([cls.crc_extra])
         self.size = cls.unpacker.size
         lengths, orders = cls.lengths, cls.orders
-        self.arrays = any(n > 1 for n in lengths)
+        # no arrays, no strings: the unpacked tuple is the fields in wire order (ordered_fieldnames), as they are
+        self.plain = tuple(cls.ordered_fieldnames) if not any(self.chars) and all(n == 1 for n in lengths) else None
         # (start, length) in the unpacked tuple of each field in declaration order
         self.reorder = [(sum(lengths[:o]), lengths[o]) for o in orders]
 
@@ -55,22 +56,36 @@ class _FastDecoder:
         m = object.__new__(self.cls)
         d = m.__dict__
         d.update(self.template)
-        for name, (start, n), ch in zip(self.names, self.reorder, self.chars):
-            v = t[start]
-            if ch:  # as the generated __init__: raw bytes (NULs stripped) kept, the str decoded
-                v = v.rstrip(b"\x00")
-                d["_" + name + "_raw"] = v
-                v = v.split(b"\x00", 1)[0].decode("ascii", errors="replace")
-            elif n > 1:
-                v = list(t[start:start + n])
-            d[name] = v
+        if self.plain is not None:
+            d.update(zip(self.plain, t))
+        else:
+            for name, (start, n), ch in zip(self.names, self.reorder, self.chars):
+                v = t[start]
+                if ch:  # as the generated __init__: raw bytes (NULs stripped) kept, the str decoded
+                    v = v.rstrip(b"\x00")
+                    d["_" + name + "_raw"] = v
+                    v = v.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+                elif n > 1:
+                    v = list(t[start:start + n])
+                d[name] = v
         d["_signed"] = False
         d["_msgbuf"] = bytearray(frame)
         d["_payload"] = bytearray(frame[6:end])  # pymavlink keeps the header tail with it
         d["_crc"] = crc
-        d["_header"] = mavlink2.MAVLink_header(mid, raw[wire.RAW_INCOMPAT], raw[wire.RAW_COMPAT], mlen,
-                                               raw[wire.RAW_SEQ], raw[wire.RAW_SYSID], raw[wire.RAW_COMPID])
+        h = object.__new__(_Header)  # what MAVLink_header.__init__ sets, without running it
+        h.__dict__.update(mlen=mlen, seq=raw[wire.RAW_SEQ], srcSystem=raw[wire.RAW_SYSID],
+                          srcComponent=raw[wire.RAW_COMPID], msgId=mid, incompat_flags=raw[wire.RAW_INCOMPAT],
+                          compat_flags=raw[wire.RAW_COMPAT])
+        d["_header"] = h
         return m
+
+
+_Header = mavlink2.MAVLink_header
+
+
+def _payload_only(_mav: Any, _crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+    """Stands in for a message's `_pack` so that its generated `pack` returns the payload it would frame."""
+    return payload
 
 
 # the messages of every control tick: telemetry, setpoint, distance
@@ -115,11 +130,21 @@ class Codec:
 
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise one message as a MAVLink 2 frame (signed when a key is set), advance the sequence number."""
-        if self.signer is not None:
-            self._mav.signing.timestamp = self.signer.next_stamp()
-        frame = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256
-        return bytes(frame)
+        mav = self._mav
+        if self.signer is not None or type(msg) not in _PACK_FAST:
+            if self.signer is not None:
+                mav.signing.timestamp = self.signer.next_stamp()
+            frame = bytes(msg.pack(mav))
+        else:  # unsigned: the message's own payload bytes, framed by frame.build_v2 (pymavlink's bytes, cheaper)
+            msg._pack = _payload_only  # type: ignore[method-assign]
+            try:
+                payload = msg.pack(mav)
+            finally:
+                del msg._pack
+            frame = wire.build_v2(mav.seq, mav.srcSystem, mav.srcComponent, msg.get_msgId(), payload,
+                                  type(msg).crc_extra)  # (STATUSTEXT has a field named `id`)
+        mav.seq = (mav.seq + 1) % 256
+        return frame
 
     def _reset_rx(self) -> None:
         rx = self._rx
@@ -224,6 +249,10 @@ class TimesyncV2(mavlink2.MAVLink_timesync_message):
 
 
 mavlink2.mavlink_map[mavlink2.MAVLINK_MSG_ID_TIMESYNC] = TimesyncV2  # parse every TIMESYNC with its targets
+
+# the dialect's generated message classes (and TimesyncV2), whose `pack` hands `_pack` the payload: unsigned, they
+# are framed by Codec.pack itself; any other class (a hand-written message) goes through its own `pack`
+_PACK_FAST = frozenset(mavlink2.mavlink_map.values())
 
 
 _NVF = struct.Struct("<If10s")  # NAMED_VALUE_FLOAT payload: time_boot_ms, value, name

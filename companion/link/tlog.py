@@ -82,16 +82,34 @@ class TlogWriter:
                 us = self._last_us + 1
             self._last_us = us
             self._f.write(_STAMP.pack(us) + frame)
-            self._dirty = True
-            self.records += 1
-            now = time.monotonic()
-            if now - self._last_flush >= self.flush_interval_s:
-                self._flush_locked(now)
+            self._recorded(1)
 
     def write_all(self, frames: list[bytes]) -> None:
-        """Record several frames."""
-        for fr in frames:
-            self.write(fr)
+        """Record several frames that crossed the link together (one datagram, one send): one clock reading,
+        one lock, one buffered write; the stamps stay strictly increasing (+1 us per frame after the first)."""
+        if not frames:
+            return
+        with self._lock:
+            if self._f.closed:
+                return
+            us = max(int(time.time() * 1e6), self._last_us + 1)
+            pack = _STAMP.pack
+            parts = []
+            for fr in frames:
+                parts.append(pack(us))
+                parts.append(fr)
+                us += 1
+            self._last_us = us - 1
+            self._f.write(b"".join(parts))
+            self._recorded(len(frames))
+
+    def _recorded(self, n: int) -> None:
+        """Bookkeeping after `n` records went into the buffer (lock held): flush once a period has passed."""
+        self._dirty = True
+        self.records += n
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval_s:
+            self._flush_locked(now)
 
     def _flush_locked(self, now: float | None = None) -> None:
         if not self._f.closed:

@@ -4,6 +4,8 @@ event loop. I/O."""
 from __future__ import annotations
 
 import errno
+import math
+import select
 import selectors
 import socket
 import time
@@ -52,41 +54,66 @@ class UdpLoop:
         self.max_sleep_s = max_sleep_s
         self.burst = burst
         self.running = True
-        self._sel = selectors.DefaultSelector()
+        # epoll straight (Linux), else selectors: one syscall and no key objects per pass (the per-tick hot path)
+        self._ep = select.epoll() if hasattr(select, "epoll") else None
+        self._sel = selectors.DefaultSelector() if self._ep is None else None
+        self._by_fd: dict[int, tuple[int, socket.socket, Handler]] = {}  # fd -> (priority, socket, handler)
 
     def add(self, sock: socket.socket, handler: Handler, priority: int = 0) -> None:
         """Deliver `sock`'s datagrams to `handler`; sockets with a lower `priority` are drained first."""
-        self._sel.register(sock, selectors.EVENT_READ, (priority, handler))
+        self._by_fd[sock.fileno()] = (priority, sock, handler)
+        if self._ep is not None:
+            self._ep.register(sock.fileno(), select.EPOLLIN)
+        else:
+            assert self._sel is not None
+            self._sel.register(sock, selectors.EVENT_READ)
 
     def stop(self, *_: Any) -> None:
         """End `run` at its next pass (safe from a signal handler or another thread)."""
         self.running = False
 
+    def _ready(self, timeout_s: float) -> list[int]:
+        """The readable sockets' fds after waiting at most `timeout_s`, lowest priority first."""
+        if self._ep is not None:
+            # rounded up to the millisecond epoll counts in, as selectors does (no busy loop just before a wake)
+            events = self._ep.poll(math.ceil(timeout_s * 1e3) * 1e-3)
+            fds = [fd for fd, _ in events]
+        else:
+            assert self._sel is not None
+            fds = [key.fd for key, _ in self._sel.select(timeout_s)]
+        if len(fds) > 1:
+            fds.sort(key=lambda fd: self._by_fd[fd][0])
+        return fds
+
     def run(self, service: Callable[[float], float], duration_s: float | None = None) -> None:
         """Serve until `stop()` (or for `duration_s` of loop time)."""
-        t_end = self.clock() + duration_s if duration_s else None
+        clock, by_fd = self.clock, self._by_fd
+        t_end = clock() + duration_s if duration_s else None
         while self.running:
-            now = self.clock()
+            now = clock()
             if t_end is not None and now >= t_end:
                 break
             wake = service(now)
-            timeout = max(0.0, min(wake - self.clock(), self.max_sleep_s))
-            ready = self._sel.select(timeout)
-            for key, _ in sorted(ready, key=lambda kv: kv[0].data[0]):
-                self._drain(key.fileobj, key.data[1])  # type: ignore[arg-type]
+            for fd in self._ready(max(0.0, min(wake - clock(), self.max_sleep_s))):
+                entry = by_fd.get(fd)
+                if entry is not None:
+                    self._drain(entry[1], entry[2])
 
     def _drain(self, sock: socket.socket, handler: Handler) -> None:
+        recv, clock = sock.recvfrom, self.clock
         for _ in range(self.burst):
             try:
-                data, addr = sock.recvfrom(65535)
+                data, addr = recv(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 continue  # ICMP errors (a closed peer port) surface here on Linux: never fatal
-            handler(data, addr, self.clock())
+            handler(data, addr, clock())
 
     def close(self) -> None:
         """Forget the sockets (their owner closes them)."""
-        for key in list(self._sel.get_map().values()):
-            self._sel.unregister(key.fileobj)
-        self._sel.close()
+        self._by_fd.clear()
+        if self._ep is not None:
+            self._ep.close()
+        if self._sel is not None:
+            self._sel.close()
