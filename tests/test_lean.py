@@ -1,0 +1,206 @@
+"""The companion's cheaper per-tick paths (issue 14, "a leaner full stack") against the paths they stand in for.
+
+Each fast path must give the very bytes or values of the general one (pymavlink's packer and parser), and leave
+everything unusual to the general path with its counters.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.link import frame as wire
+from companion.link.codec import _PACK_FAST, Codec, TimesyncV2
+from companion.link.tlog import TlogWriter, scan_tlog
+from companion.link.udp import UdpLoop, bind_udp
+from companion.peers import decode_distance, decode_distances, encode_distance
+
+SETTINGS = settings(max_examples=300, deadline=None)
+CLASSES = sorted(_PACK_FAST, key=lambda c: c.id)
+
+_INT_RANGE = {"int8_t": (-2**7, 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-2**15, 2**15 - 1),
+              "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+              "int64_t": (-2**63, 2**63 - 1), "uint64_t": (0, 2**64 - 1)}
+
+
+def _field(ftype: str, n: int) -> st.SearchStrategy[Any]:
+    """Values a generated message accepts for one field of type `ftype` with array length `n` (0: scalar)."""
+    if ftype == "char":
+        return st.binary(max_size=max(n, 1)).map(lambda b: b.replace(b"\x00", b"a"))
+    if ftype in ("float", "double"):
+        one: st.SearchStrategy[Any] = st.floats(width=32 if ftype == "float" else 64, allow_nan=False)
+    else:
+        lo, hi = _INT_RANGE[ftype]
+        # zeros often: MAVLink 2 strips a payload's trailing zero bytes, the case most worth checking
+        one = st.one_of(st.just(0), st.integers(lo, hi))
+    return st.lists(one, min_size=n, max_size=n) if n else one
+
+
+@st.composite
+def _messages(draw: st.DrawFn) -> Any:
+    """Any message of the dialect (TIMESYNC as TimesyncV2, with its extension fields), random fields."""
+    cls = draw(st.sampled_from(CLASSES))
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    return cls(*[draw(_field(types[name], lengths[name])) for name in cls.fieldnames])
+
+
+@SETTINGS
+@given(_messages(), st.integers(1, 255), st.integers(0, 255), st.integers(0, 255))
+def test_unsigned_pack_gives_pymavlink_bytes_for_every_message_of_the_dialect(msg, sysid, compid, seq):
+    """Codec.pack frames an unsigned message itself (frame.build_v2 around the message's own payload): byte for
+    byte what pymavlink's `pack` builds, for every generated class (STATUSTEXT's field named `id` included), with
+    the same sequence number, advanced the same way."""
+    ref = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    ref.seq = seq
+    expected = bytes(msg.pack(ref))
+    codec = Codec(sysid, compid)
+    codec.mav.seq = seq
+    assert codec.pack(msg) == expected
+    assert codec.mav.seq == (seq + 1) % 256
+    assert "_pack" not in msg.__dict__  # the stand-in is gone: the message packs as before afterwards
+    assert bytes(msg.pack(ref)) == expected
+
+
+def _filled(cls: Any, k: int) -> Any:
+    """A message of `cls` with every field k (chars: k letters, arrays: k in each element; 0 = all zeros)."""
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    vals = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        n = lengths[name]
+        one = b"x" * min(k, max(n, 1)) if ftype == "char" else (float(k) if ftype in ("float", "double") else k)
+        vals.append(one if ftype == "char" or not n else [one] * n)
+    return cls(*vals)
+
+
+def test_unsigned_pack_gives_pymavlink_bytes_for_each_class_all_zeros_and_all_set():
+    """Every class of the table, deterministically (hypothesis samples them): all zeros (the payload stripped to
+    one byte) and every field 1."""
+    assert mavlink2.MAVLink_statustext_message in _PACK_FAST  # has a field named `id`: the frame's id is not it
+    for cls in CLASSES:
+        for k in (0, 1):
+            msg = _filled(cls, k)
+            ref = mavlink2.MAVLink(None, srcSystem=7, srcComponent=191)
+            assert Codec(7, 191).pack(msg) == bytes(msg.pack(ref)), cls.__name__
+
+
+def test_a_hand_written_message_class_packs_through_its_own_pack():
+    """A class outside the dialect's table (a subclass someone wrote) is never framed by the fast path."""
+
+    class Odd(mavlink2.MAVLink_heartbeat_message):
+        def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+            return b"odd"
+
+    assert Odd not in _PACK_FAST and Codec(1, 1).pack(Odd(1, 2, 3, 4, 5, 6)) == b"odd"
+    assert TimesyncV2 in _PACK_FAST  # the one replacement in the table packs its extension fields itself
+
+
+def test_signed_pack_is_pymavlink_signing():
+    """With a key the fast path is off: the frame is pymavlink's signed frame (checked by our verifier)."""
+    key = bytes(range(32))
+    codec = Codec(3, 191, key, clock=lambda: 1_800_000_000.0)
+    frame = codec.pack(codec.mav.named_value_float_encode(5, b"rho", 1.5))
+    assert wire.header(frame).signed and len(frame) == wire.MIN_LEN_V2 + frame[1] + wire.SIGNATURE_LEN
+    rx = Codec(9, 9, key, clock=lambda: 1_800_000_000.0)
+    [m] = rx.parse(frame)
+    assert (m.time_boot_ms, m.value) == (5, 1.5) and not rx.dropped
+
+
+_f32 = st.floats(width=32, allow_nan=False, allow_infinity=False, min_value=0.0, max_value=10_000.0)
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.integers(1, 255), st.integers(0, 2**32 - 1), _f32), min_size=1, max_size=12),
+       st.integers(0, 11), st.integers(0, 7), st.sampled_from(["crc", "name", "cut", "tail", "other", "none"]))
+def test_fast_distances_equal_the_codec_or_defer_to_it(peers, which, bit, damage):
+    """A datagram of "rho" frames: decode_distances reads exactly what the codec's messages say. One damaged
+    frame (a flipped CRC bit, another name, a cut frame, trailing bytes, another message) makes it defer the whole
+    datagram (None) to the codec, which drops and counts what is wrong and keeps the rest."""
+    frames = [encode_distance(Codec(sid, 191), stamp, rho) for sid, stamp, rho in peers]
+    which %= len(frames)
+    if damage == "crc":
+        f = frames[which]
+        frames[which] = f[:-2] + bytes([f[-2] ^ (1 << bit)]) + f[-1:]
+    elif damage == "name":
+        c = Codec(peers[which][0], 191)
+        frames[which] = c.pack(c.mav.named_value_float_encode(peers[which][1], b"rhp", peers[which][2]))
+    elif damage == "other":
+        c = Codec(peers[which][0], 191)
+        frames[which] = c.pack(c.mav.heartbeat_encode(18, 8, 0, 0, 4, 3))
+    data = b"".join(frames)
+    if damage == "cut":
+        data = data[:-1]
+    elif damage == "tail":
+        data += b"\x00"
+    fast = decode_distances(data)
+    codec = Codec(100, 191)
+    slow = [decode_distance(m) for m in codec.parse(data)]
+    if damage == "none":
+        assert fast == slow and len(fast) == len(peers) and not codec.dropped
+    else:
+        assert fast is None
+        if damage in ("crc", "cut", "tail"):
+            assert sum(codec.dropped.values()) >= 1  # counted by the robust path, as before
+
+
+def test_write_all_records_every_frame_with_strictly_increasing_stamps(tmp_path: Path):
+    """One clock reading per batch: stamps still strictly increase (+1 us within a batch, and past a write with a
+    stamp from the future), every frame is recorded in order, and close() leaves all of it on disk."""
+    path = tmp_path / "w.tlog"
+    w = TlogWriter(path)
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = []
+    for i in range(6):
+        frames.append(bytes(enc.heartbeat_encode(2, 12, 0, i, 4, 3).pack(enc)))
+        enc.seq += 1
+    future_us = int(time.time() * 1e6) + 10_000_000  # 10 s ahead: the batch must continue after it
+    w.write(frames[0], stamp_us=future_us)
+    w.write_all(frames[1:4])
+    w.write_all([])
+    w.write_all(frames[4:])
+    assert w.records == 6
+    w.close()
+    w.write_all(frames)  # after close: ignored, no exception
+    records = scan_tlog(path).records
+    assert [f for _, f in records] == frames
+    stamps = [s for s, _ in records]
+    assert stamps == list(range(future_us, future_us + 6))
+
+
+def test_udp_loop_drains_lower_priority_first_and_every_queued_datagram():
+    """The epoll loop: datagrams already queued on two sockets are handed over socket by socket, the lower
+    priority first, all of them in one pass, then `service` runs; loopback only, bounded by the loop time."""
+    lo, hi = bind_udp(), bind_udp()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    got: list[tuple[str, bytes]] = []
+    loop = UdpLoop()
+    loop.add(hi, lambda d, _a, _t: got.append(("hi", d)), priority=1)
+    loop.add(lo, lambda d, _a, _t: got.append(("lo", d)), priority=0)
+    passes: list[int] = []
+
+    def service(now: float) -> float:
+        passes.append(len(got))
+        if len(got) == 6:
+            loop.stop()
+        return now + 0.01
+
+    try:
+        for i in range(3):
+            tx.sendto(struct.pack("B", i), hi.getsockname())
+            tx.sendto(struct.pack("B", i), lo.getsockname())
+        time.sleep(0.05)  # all six queued before the loop's first pass (loopback delivers at once)
+        loop.run(service, duration_s=2.0)
+    finally:
+        loop.close()
+        for s in (lo, hi, tx):
+            s.close()
+    assert got == [("lo", b"\x00"), ("lo", b"\x01"), ("lo", b"\x02"), ("hi", b"\x00"), ("hi", b"\x01"),
+                   ("hi", b"\x02")]
+    assert passes[:2] == [0, 6]  # one pass handed over every queued datagram
