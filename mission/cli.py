@@ -222,18 +222,21 @@ def _radio(args: argparse.Namespace, clock: Any) -> Any:
     return Radio(members, wait_s=wait_s, impairer=impairer)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The command line; for `rendezvous companion ...` (one process per UAV in every run) that command alone."""
     parser = argparse.ArgumentParser(prog="rendezvous", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    add_sitl_parser(sub)
+    companion_only = (sys.argv[1:] if argv is None else argv)[:1] == ["companion"]
+    if not companion_only:
+        add_sitl_parser(sub)
     from mission import commands  # a broken import is a bug to see, not a reason to hide every other command
 
-    commands.add_parsers(sub)
+    commands.add_parsers(sub, companion_only=companion_only)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -15,8 +15,9 @@ from .impair import Impairment, parse_impairment
 from .spec import SENSOR_PRESETS, TURBULENCE_LEVELS, Mission, MissionError, load, random_mission
 
 
-def add_parsers(sub: argparse._SubParsersAction) -> None:
-    """Register `companion`, `run`, `report`, `replay`, `verify`, `sweep` and `keygen`."""
+def add_parsers(sub: argparse._SubParsersAction, companion_only: bool = False) -> None:
+    """Register `companion`, `run`, `report`, `replay`, `verify`, `sweep` and `keygen` (`companion_only`: the
+    first alone, for a companion process: the other commands' modules stay unloaded, start-up CPU per UAV)."""
     c = sub.add_parser("companion", help="fly one vehicle (any MAVLink autopilot) in the rendezvous")
     c.add_argument("--vehicle", required=True, help="udpin://HOST:PORT (bind) or udpout://HOST:PORT (send to)")
     c.add_argument("--id", type=int, required=True, help="the vehicle's id (MAVLink system id) in the mission")
@@ -37,6 +38,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--quiet", action="store_true",
                    help="no event log on stdout (connected, OFFBOARD, armed, started, radii, peers, link, landing)")
     c.set_defaults(func=cmd_companion)
+    if companion_only:
+        return
 
     r = sub.add_parser("run", help="simulator + one companion per UAV; prints results, writes logs and plots")
     r.add_argument("mission", nargs="?", type=Path, help="mission TOML (default: the paper scenario)")
