@@ -47,6 +47,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from companion.link.tickprof import PROFILE_ENV  # noqa: E402
+from mission.spec import MissionError, load  # noqa: E402
 
 RENDEZVOUS = [sys.executable, "-m", "mission.cli"]
 SET_ATTITUDE_TARGET = 82
@@ -130,7 +131,20 @@ def run_process(argv: list[str], out: Path, timeout_s: float, cwd: Path = ROOT) 
         "cpu_s": {"sitl": cpu.get("sitl"), "companions": sum(v for k, v in cpu.items() if k.startswith("companion")),
                   "launcher": cpu.get("launcher")},
         "tail": text.strip().splitlines()[-3:],
+        "out": out,
     }
+
+
+def companion_cpu_per_tick_ms(r: dict) -> float | None:
+    """CPU ms one companion process spent per control tick of the flight (whole process, start-up included):
+    the companions' CPU seconds over (UAVs x simulated s x control rate)."""
+    m, cpu = r["metrics"], r["cpu_s"].get("companions")
+    try:
+        rate_hz = load(r["out"] / "mission.toml").rates.control_hz
+    except (OSError, MissionError):
+        rate_hz = 50.0
+    n, sim = len(m.get("uavs") or []), m.get("sim_time_s")
+    return 1e3 * cpu / (n * sim * rate_hz) if cpu and n and sim else None
 
 
 def mission_args(n: int | None, seed: int) -> list[str]:
@@ -307,9 +321,15 @@ def bench_baseline(ns: list[int | None], old: Path, seed: int, repeats: int, tmp
         row = {"mission": label(n), "repeats": repeats}
         for name, rs in runs.items():
             row[name] = {"rtf": med([r["rtf"] for r in rs]), "rtf_flight": med([r["rtf_flight"] for r in rs]),
-                         "wall_s": med([r["wall_s"] for r in rs])}
+                         "wall_s": med([r["wall_s"] for r in rs]),
+                         "companion_cpu_s": med([r["cpu_s"]["companions"] for r in rs]),
+                         "companion_cpu_per_tick_ms": med([companion_cpu_per_tick_ms(r) for r in rs])}
         rows.append(row)
     return rows
+
+
+def _pair(a: float | None, b: float | None, spec: str) -> str:
+    return f"{fmt(a, spec)}/{fmt(b, spec)}"
 
 
 def baseline_table(rows: list[dict], old: str) -> list[str]:
@@ -317,7 +337,8 @@ def baseline_table(rows: list[dict], old: str) -> list[str]:
         return []
     lines = ["", f"whole `rendezvous run`, lockstep: old tree ({old}) against this one, alternating runs, medians",
              f"{'mission':12s} {'old whole':>10s} {'new whole':>10s} {'ratio':>6s} {'old flight':>11s} "
-             f"{'new flight':>11s} {'ratio':>6s} {'old wall s':>10s} {'new wall s':>10s}"]
+             f"{'new flight':>11s} {'ratio':>6s} {'old wall s':>10s} {'new wall s':>10s} "
+             f"{'comp CPU s old/new':>18s} {'ms/tick old/new':>15s}"]
     for r in rows:
         o, n = r["old"], r["new"]
         ratio = n["rtf"] / o["rtf"] if o["rtf"] and n["rtf"] else None
@@ -325,7 +346,11 @@ def baseline_table(rows: list[dict], old: str) -> list[str]:
         lines.append(f"{r['mission']:12s} {fmt(o['rtf'], '.1f', 'x'):>10s} {fmt(n['rtf'], '.1f', 'x'):>10s} "
                      f"{fmt(ratio, '.2f', 'x'):>6s} {fmt(o['rtf_flight'], '.1f', 'x'):>11s} "
                      f"{fmt(n['rtf_flight'], '.1f', 'x'):>11s} {fmt(fratio, '.2f', 'x'):>6s} "
-                     f"{fmt(o['wall_s'], '.2f'):>10s} {fmt(n['wall_s'], '.2f'):>10s}")
+                     f"{fmt(o['wall_s'], '.2f'):>10s} {fmt(n['wall_s'], '.2f'):>10s} "
+                     f"{_pair(o['companion_cpu_s'], n['companion_cpu_s'], '.2f'):>18s} "
+                     f"{_pair(o['companion_cpu_per_tick_ms'], n['companion_cpu_per_tick_ms'], '.3f'):>15s}")
+    lines.append("  comp CPU s: all companion processes together, start-up included; ms/tick: per companion per "
+                 "control tick")
     return lines
 
 
@@ -395,6 +420,7 @@ def bench_ticks(ns: list[int | None], configs: list[tuple[str, list[str]]], seed
             out.append({"mission": label(n), "config": name, "ticks": len(rows), "parts": parts,
                         "rtf_flight": rtf, "rtf": m["sim_time_s"] / r["wall_s"] if m.get("sim_time_s") else None,
                         "clean": not any((m.get("lockstep_timeouts") or {}).values()), "cpu_s": r["cpu_s"],
+                        "companion_cpu_per_tick_ms": companion_cpu_per_tick_ms(r),
                         "wall_s": r["wall_s"]})
             log(f" {len(rows)} ticks, flight {rtf or 0:.1f}x\n")
     return out
@@ -547,14 +573,15 @@ def tick_table(rows: list[dict]) -> list[str]:
     lines = ["", "where one lockstep tick's wall time goes (critical path: the companion whose setpoint came in "
              "last), ms p50 / p99"]
     head = f"{'mission':12s} {'config':8s} {'ticks':>5s} " + " ".join(f"{p:>13s}" for p in (*TICK_PARTS, "tick"))
-    lines.append(head + f" {'flight rtf':>10s} {'CPU s sim/comp/launcher':>24s}")
+    lines.append(head + f" {'flight rtf':>10s} {'CPU s sim/comp/launcher':>24s} {'comp ms/tick':>12s}")
     for r in rows:
         cells = " ".join(f"{fmt(r['parts'][p]['p50_ms'], '.3f')}/{fmt(r['parts'][p]['p99_ms'], '.2f')}".rjust(13)
                          for p in (*TICK_PARTS, "tick"))
         c = r["cpu_s"]
         cpu = "/".join(fmt(c.get(k), ".2f") for k in ("sitl", "companions", "launcher"))
         lines.append(f"{r['mission']:12s} {r['config']:8s} {r['ticks']:5d} {cells} "
-                     f"{fmt(r['rtf_flight'], '.1f', 'x'):>10s} {cpu:>24s}"
+                     f"{fmt(r['rtf_flight'], '.1f', 'x'):>10s} {cpu:>24s} "
+                     f"{fmt(r.get('companion_cpu_per_tick_ms'), '.3f'):>12s}"
                      + ("" if r["clean"] else " (lockstep timeouts)"))
     base = {r["mission"]: r for r in rows if r["config"] == rows[0]["config"]}
     for r in rows:
@@ -609,7 +636,11 @@ def main(argv: list[str] | None = None) -> int:
         log("old tree against this one ...\n")
         res["baseline"] = bench_baseline([None, 10], args.baseline, args.seed, repeats, tmp, log)
     if args.ticks:
-        print("\n".join(tick_table(res["ticks"]) + baseline_table(res.get("baseline", []), str(args.baseline))))
+        res["load_avg_end"] = os.getloadavg()
+        load = "load average (1/5/15 min) at the start {}, at the end {}".format(
+            *("/".join(f"{x:.1f}" for x in res[k]) for k in ("load_avg_start", "load_avg_end")))
+        print("\n".join(tick_table(res["ticks"]) + baseline_table(res.get("baseline", []), str(args.baseline))
+                        + ["", load]))
         shutil.rmtree(tmp, ignore_errors=True) if not args.keep else None
         return 0
     log("physics ...\n")
