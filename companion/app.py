@@ -121,7 +121,7 @@ class CompanionApp:
         if used and self.vehicle_addr != addr:
             self.vehicle_addr = addr  # udpin: answer whoever the vehicle is
         if self.vlog and used:
-            self.vlog.write_all([bytes(m.get_msgbuf()) for m in used])
+            self.vlog.write_all(used)
 
     def _on_peer_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
         self.core.on_peer_datagram(data, addr, now_s)

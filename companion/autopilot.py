@@ -22,7 +22,7 @@ from .clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, unwrap_ms, wire_ms
 from .filters import RhoFilter, filter_rho
 from .frames import euler_ned_to_nwu, euler_nwu_to_ned, ned_to_nwu, quat_from_euler
 from .link.claims import SystemClaims, addr_text
-from .link.codec import MAV, Codec, MAVLinkMessage
+from .link.codec import MAV, Codec, MAVLinkMessage, telemetry_frames
 from .link.signing import UtcClock
 from .link.texts import PEER_WAIT_TIMEOUT_TEXT
 from .peers import PeerLink, PeerTable, decode_distance, decode_distances, encode_distance
@@ -196,11 +196,14 @@ class Companion:
         return self.flight.start_ms if self.flight else None
 
     # ----------------------------------------------------------------- input
-    def on_vehicle_datagram(self, data: bytes, now_wall: float, addr: object = None) -> list[MAVLinkMessage]:
+    def on_vehicle_datagram(self, data: bytes, now_wall: float, addr: object = None) -> list[bytes]:
         """Telemetry, heartbeats and ACKs from the vehicle (at `addr`, if the shell knows it: a second system
-        using the vehicle's id is a conflict, `vehicle_claims`); returns the messages used."""
-        used = []
+        using the vehicle's id is a conflict, `vehicle_claims`); returns the frames used (the shell logs them)."""
         vid = self.cfg.vehicle_id
+        fast = None if self.codec.verifier is not None else telemetry_frames(data, vid)
+        if fast is not None:
+            return self._on_telemetry(fast, now_wall, addr)
+        used = []
         for m in self.codec.parse(data):
             if m.get_srcSystem() != vid:
                 continue
@@ -213,7 +216,7 @@ class Companion:
                 continue
             if not self.vehicle_claims.observe(vid, addr, now_wall):
                 continue
-            used.append(m)
+            used.append(bytes(m.get_msgbuf()))
             mid = m.get_msgId()
             t = self.tel
             t.rx_wall = now_wall
@@ -223,12 +226,7 @@ class Companion:
             if self.dialect.on_message(m):
                 self._law = replace(self._law, model=self.dialect.model(self.cfg.model))  # MOT_THST_HOVER
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                if t.stamp_ms >= 0 and m.time_boot_ms + 1000 < t.stamp_ms:
-                    self._reacquire("vehicle time went back: the vehicle restarted", reset=True)
-                t.pos_m = ned_to_nwu(m.x, m.y, m.z)
-                t.vel_mps = ned_to_nwu(m.vx, m.vy, m.vz)
-                t.stamp_ms = int(m.time_boot_ms)
-                self._on_position(now_wall)
+                self._on_local_position(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz, now_wall)
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
                 t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(m.roll, m.pitch, m.yaw)
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
@@ -257,6 +255,39 @@ class Companion:
             elif mid in (MAV.MAVLINK_MSG_ID_SYSTEM_TIME, MAV.MAVLINK_MSG_ID_TIMESYNC):  # clock issue
                 self._on_clock(m, now_wall)
         return used
+
+    def _on_telemetry(self, frames: list[tuple[int, int, bytes, tuple]], now_wall: float, addr: object) -> list[bytes]:
+        """The vehicle's per-tick datagram, read from its bytes (codec.telemetry_frames: only telemetry messages from
+        the autopilot of our system id, CRCs good): what the loop of `on_vehicle_datagram` does with these messages,
+        none of which is a HEARTBEAT, an ACK or a clock message, nor read by a dialect (`dialect.py`: ACKs and
+        PARAM_VALUE only), without building them."""
+        used = []
+        t = self.tel
+        vid = self.cfg.vehicle_id
+        for mid, seq, frame, fields in frames:
+            if not self.vehicle_claims.observe(vid, addr, now_wall):
+                continue
+            used.append(frame)
+            t.rx_wall = now_wall
+            if self.phase == Phase.LINK_LOST:
+                self._reacquire("vehicle link back")
+            self._unwrap(seq)
+            if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                self._on_local_position(*fields, now_wall)
+            elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
+                t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(fields[1], fields[2], fields[3])
+        return used
+
+    def _on_local_position(self, time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
+                           now_wall: float) -> None:
+        """LOCAL_POSITION_NED: a vehicle that went back in time restarted; else the new position and a tick."""
+        t = self.tel
+        if t.stamp_ms >= 0 and time_boot_ms + 1000 < t.stamp_ms:
+            self._reacquire("vehicle time went back: the vehicle restarted", reset=True)
+        t.pos_m = ned_to_nwu(x, y, z)
+        t.vel_mps = ned_to_nwu(vx, vy, vz)
+        t.stamp_ms = int(time_boot_ms)
+        self._on_position(now_wall)
 
     # ------------------------------------------------------------- time base (companion/clock.py)
     def _local_ns(self, now_wall: float) -> int:

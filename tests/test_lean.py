@@ -6,6 +6,8 @@ everything unusual to the general path with its counters.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import socket
 import struct
 import time
@@ -17,7 +19,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link import frame as wire
-from companion.link.codec import _PACK_FAST, Codec, TimesyncV2
+from companion.link.codec import _PACK_FAST, Codec, TimesyncV2, telemetry_frames
 from companion.link.tlog import TlogWriter, scan_tlog
 from companion.link.udp import UdpLoop, bind_udp
 from companion.peers import decode_distance, decode_distances, encode_distance
@@ -204,3 +206,182 @@ def test_udp_loop_drains_lower_priority_first_and_every_queued_datagram():
     assert got == [("lo", b"\x00"), ("lo", b"\x01"), ("lo", b"\x02"), ("hi", b"\x00"), ("hi", b"\x01"),
                    ("hi", b"\x02")]
     assert passes[:2] == [0, 6]  # one pass handed over every queued datagram
+
+
+# ----------------------------------------------------------------- the vehicle's telemetry datagram from its bytes
+_TELEMETRY_CLASSES = (mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_local_position_ned_message,
+                      mavlink2.MAVLink_attitude_quaternion_message, mavlink2.MAVLink_global_position_int_message,
+                      mavlink2.MAVLink_attitude_target_message)
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.sampled_from(_TELEMETRY_CLASSES), st.integers(0, 1)), min_size=1, max_size=6),
+       st.integers(1, 255), st.integers(0, 255), st.data())
+def test_telemetry_frames_read_what_pymavlink_reads(kinds, sysid, seq, data):
+    """Any run of telemetry messages from the vehicle: every frame, its sequence number and (ATTITUDE,
+    LOCAL_POSITION_NED) its fields in wire order are what pymavlink's parser makes of them."""
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    mav.seq = seq
+    msgs = [cls(*[data.draw(_field(t, dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))[n]))
+                  for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)]) if k else _filled(cls, 0)
+            for cls, k in kinds]
+    frames = []
+    for m in msgs:
+        frames.append(bytes(m.pack(mav)))
+        mav.seq = (mav.seq + 1) % 256
+    got = telemetry_frames(b"".join(frames), sysid)
+    ref = Codec(9, 9).parse(b"".join(frames))
+    assert got is not None and len(got) == len(ref) == len(msgs)
+    for (mid, fseq, frame, fields), m, f in zip(got, ref, frames, strict=True):
+        assert (mid, fseq, frame) == (m.get_msgId(), m.get_seq(), f)
+        if mid in (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+            assert fields == tuple(getattr(m, n) for n in m.ordered_fieldnames)
+        else:
+            assert fields == ()
+
+
+def _telemetry_datagram(sysid: int = 1, compid: int = 1) -> list[bytes]:
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    out = []
+    for m in (mav.attitude_encode(20, 0.1, 0.2, 0.3, 0, 0, 0), mav.local_position_ned_encode(20, 1, 2, 3, 0, 0, 0)):
+        out.append(bytes(m.pack(mav)))
+        mav.seq += 1
+    return out
+
+
+def test_telemetry_frames_defer_anything_unusual_to_the_codec():
+    """Another system or component, another message, a bad CRC, a signed or cut frame, trailing bytes: None (the
+    codec's path, with its counters and conflict reports, takes the datagram)."""
+    att, lpn = _telemetry_datagram()
+    assert telemetry_frames(att + lpn, 1) is not None
+    hb = Codec(1, 1).pack(mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+    signed = lpn[:2] + bytes([lpn[2] | wire.INCOMPAT_SIGNED]) + lpn[3:] + bytes(wire.SIGNATURE_LEN)
+    bad_crc = lpn[:-1] + bytes([lpn[-1] ^ 1])
+    for unusual in (att + lpn + b"\x00", att + lpn[:-1], att + bad_crc, hb + att, att + signed,
+                    b"".join(_telemetry_datagram(sysid=2)), b"".join(_telemetry_datagram(compid=191)), b""):
+        assert telemetry_frames(unusual, 1) is None
+    codec = Codec(9, 9)
+    assert len(codec.parse(att + bad_crc)) == 1 and codec.dropped == {"bad_crc": 1}  # counted, as ever
+
+
+def test_the_dialects_read_none_of_the_telemetry_messages():
+    """The fast path skips `dialect.on_message` for telemetry: both dialects ignore these messages (they read
+    COMMAND_ACK and PARAM_VALUE), changing nothing."""
+    from companion.dialect import ArduCopter, Px4
+
+    for d in (Px4(), ArduCopter(50.0)):
+        before = copy.deepcopy(vars(d))
+        for cls in _TELEMETRY_CLASSES:
+            assert d.on_message(_filled(cls, 1)) is False
+        assert vars(d) == before
+
+
+def _flight_inputs(ticks: int) -> list[tuple[str, bytes, float]]:
+    """What one companion is fed in a short lockstep flight against the simulator's vehicle core with a peer
+    publishing a distance every tick: ("vehicle" | "peer" | "poll", datagram, wall time), in order."""
+    from companion.autopilot import Companion, CompanionConfig
+    from simlink.vehicle import VehicleConfig, VehicleCore
+
+    v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(5.0, 0.0, 2.0)))
+    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0, lockstep=True))
+    peer = Codec(2, 191)
+    inputs: list[tuple[str, bytes, float]] = []
+    wall = 0.0
+
+    def feed(kind: str, data: bytes) -> None:
+        inputs.append((kind, data, wall))
+        if kind == "vehicle":
+            c.on_vehicle_datagram(data, wall)
+        else:
+            c.on_peer_datagram(data)
+
+    for k in range(ticks):
+        data = b"".join(v.telemetry_frames())
+        feed("vehicle", b"".join(v.heartbeat_frames()) + data if k % 50 == 0 else data)
+        utc = c.utc_ms
+        if utc is not None:
+            feed("peer", encode_distance(peer, utc, 4.0))
+        inputs.append(("poll", b"", wall))
+        for dest, frame in c.poll(wall):
+            if dest == "vehicle":
+                v.receive(frame, ("c", 1), v.time_s)
+        for frame, _ in v.take_outbox():
+            feed("vehicle", frame)
+        v.advance(0.02)
+        wall += 0.02
+    return inputs
+
+
+_FLIGHT = _flight_inputs(200)  # streaming, OFFBOARD, armed, started and flying (start_s 1 s): ~200 datagrams
+
+
+def _replay(inputs: list[tuple[str, bytes, float]], fast: bool) -> tuple[list[Any], dict[str, Any]]:
+    """Every output of a fresh core fed `inputs` (with the telemetry fast path or without it), and its state."""
+    from unittest import mock
+
+    from companion.autopilot import Companion, CompanionConfig
+
+    c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0, lockstep=True))
+    outs: list[Any] = []
+    off = mock.patch("companion.autopilot.telemetry_frames", lambda *_a: None)  # the codec's path only
+    with contextlib.nullcontext() if fast else off:
+        for kind, data, wall in inputs:
+            if kind == "vehicle":
+                outs.append(c.on_vehicle_datagram(data, wall, ("127.0.0.1", 14581)))
+            elif kind == "peer":
+                outs.append(c.on_peer_datagram(data))
+            else:
+                outs.append(c.poll(wall))
+    state = {"tel": vars(c.tel), "phase": c.phase, "seq": (c._seq_newest, c._mode_seq), "events": c.events,
+             "dropped": dict(c.codec.dropped), "claims": (dict(c.vehicle_claims.dropped), c.vehicle_claims.conflicts),
+             "rho": c.rho_m, "gain": c.gain, "peers": dict(c.peers.dropped)}
+    return outs, state
+
+
+def _mutate(data: bytes, how: str, at: int, older: bytes) -> bytes:
+    """One kind of damage or oddity on a vehicle datagram."""
+    if how == "flip":
+        i = at % len(data)
+        return data[:i] + bytes([data[i] ^ 0x55]) + data[i + 1:]
+    if how == "cut":
+        return data[: at % len(data)]
+    if how == "older":  # a stale datagram replayed (time and sequence go back)
+        return older
+    if how in ("foreign", "component"):  # the first frame as another system / component, CRC fixed
+        f = wire.split(data)[0]
+        h = wire.header(f)
+        sysid, compid = (7, h.component_id) if how == "foreign" else (h.system_id, 5)
+        extra = wire.crc_extra(h.msg_id)
+        assert extra is not None
+        return wire.build_v2(h.seq, sysid, compid, h.msg_id, wire.payload(f), extra) + data[len(f):]
+    return data
+
+
+def test_the_telemetry_fast_path_changes_nothing_in_a_flight():
+    """A lockstep flight's inputs into a core with the fast path and one without it: every output (setpoints,
+    distances, commands, the frames to log) and the final state are equal, and the fast path did run."""
+    fast, fast_state = _replay(_FLIGHT, fast=True)
+    slow, slow_state = _replay(_FLIGHT, fast=False)
+    assert fast_state["phase"] == "FLYING" and fast_state == slow_state
+    assert fast == slow
+    assert sum(1 for kind, data, _ in _FLIGHT if kind == "vehicle" and telemetry_frames(data, 1)) > 150
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, len(_FLIGHT) - 1),
+                          st.sampled_from(["flip", "cut", "older", "foreign", "component"]),
+                          st.integers(0, 10_000), st.integers(1, 40)), max_size=8))
+def test_the_telemetry_fast_path_changes_nothing_with_damaged_or_odd_datagrams(mutations):
+    """The same with some vehicle datagrams damaged, cut, from another system or component, or replayed late:
+    both cores still agree on every output, every counter and the final state."""
+    inputs = list(_FLIGHT)
+    for index, how, at, back in mutations:
+        kind, data, wall = inputs[index]
+        if kind != "vehicle":
+            continue
+        older = next((d for k, d, _ in reversed(inputs[: max(0, index - back)]) if k == "vehicle"), data)
+        inputs[index] = (kind, _mutate(data, how, at, older), wall)
+    fast, fast_state = _replay(inputs, fast=True)
+    slow, slow_state = _replay(inputs, fast=False)
+    assert fast_state == slow_state
+    assert fast == slow

@@ -98,6 +98,50 @@ _FAST = {cls.id: _FastDecoder(cls) for cls in (
 )}
 
 
+# the vehicle's per-tick telemetry: what `telemetry_frames` reads straight from the bytes (None: CRC check only)
+_TELEMETRY: dict[int, tuple[bytes, struct.Struct | None]] = {
+    cls.id: (bytes([cls.crc_extra]), cls.unpacker if read else None) for cls, read in (
+        (mavlink2.MAVLink_attitude_message, True),
+        (mavlink2.MAVLink_local_position_ned_message, True),
+        (mavlink2.MAVLink_attitude_quaternion_message, False),
+        (mavlink2.MAVLink_global_position_int_message, False),
+        (mavlink2.MAVLink_attitude_target_message, False),
+    )}
+TELEMETRY_IDS = frozenset(_TELEMETRY)
+
+
+def telemetry_frames(datagram: bytes, system_id: int, component_id: int = 1
+                     ) -> list[tuple[int, int, bytes, tuple[Any, ...]]] | None:
+    """(msg id, sequence number, frame, fields in wire order) of every frame of an unsigned telemetry datagram
+    when each is a telemetry message (`TELEMETRY_IDS`) from `system_id`:`component_id` with a good CRC: the
+    vehicle's datagram of every tick, read from the bytes without building messages (fields only for ATTITUDE
+    and LOCAL_POSITION_NED, the ones the companion reads; () for the others). None for anything else, which then
+    takes `Codec.parse` and its counters: the values are those pymavlink's messages hold (tests check it)."""
+    frames = wire.strict_v2(datagram)
+    if not frames:
+        return None
+    out = []
+    crc16, header_len = wire.crc16, wire.HEADER_LEN_V2
+    for mid, f, raw in frames:
+        known = _TELEMETRY.get(mid)
+        if known is None or raw[wire.RAW_INCOMPAT] or raw[wire.RAW_SYSID] != system_id \
+                or raw[wire.RAW_COMPID] != component_id:
+            return None
+        extra, unpacker = known
+        mlen = raw[wire.RAW_LEN]
+        end = header_len + mlen
+        if crc16(f[1:end] + extra) != f[end] | f[end + 1] << 8:
+            return None
+        fields: tuple[Any, ...] = ()
+        if unpacker is not None:
+            payload = f[header_len:end]
+            if mlen < unpacker.size:  # MAVLink 2 strips trailing zeros: restore them
+                payload += bytes(unpacker.size - mlen)
+            fields = unpacker.unpack_from(payload)
+        out.append((mid, raw[wire.RAW_SEQ], f, fields))
+    return out
+
+
 class Codec:
     """Packs outgoing messages with a rolling sequence number and parses incoming datagrams robustly.
 

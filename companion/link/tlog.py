@@ -22,6 +22,7 @@ from pathlib import Path
 from . import frame as wire
 
 _STAMP = struct.Struct(">Q")
+_PACK_STAMP = _STAMP.pack
 _EPOCH_2001_US = 978_307_200_000_000
 _EPOCH_2100_US = 4_102_444_800_000_000
 _DAY_US = 86_400_000_000
@@ -87,21 +88,21 @@ class TlogWriter:
     def write_all(self, frames: list[bytes]) -> None:
         """Record several frames that crossed the link together (one datagram, one send): one clock reading,
         one lock, one buffered write; the stamps stay strictly increasing (+1 us per frame after the first)."""
-        if not frames:
+        n = len(frames)
+        if not n:
             return
         with self._lock:
             if self._f.closed:
                 return
-            us = max(int(time.time() * 1e6), self._last_us + 1)
-            pack = _STAMP.pack
-            parts = []
-            for fr in frames:
-                parts.append(pack(us))
-                parts.append(fr)
-                us += 1
-            self._last_us = us - 1
-            self._f.write(b"".join(parts))
-            self._recorded(len(frames))
+            us = int(time.time() * 1e6)
+            if us <= self._last_us:
+                us = self._last_us + 1
+            if n == 1:
+                self._f.write(_PACK_STAMP(us) + frames[0])
+            else:
+                self._f.write(b"".join([_PACK_STAMP(us + i) + fr for i, fr in enumerate(frames)]))
+            self._last_us = us + n - 1
+            self._recorded(n)
 
     def _recorded(self, n: int) -> None:
         """Bookkeeping after `n` records went into the buffer (lock held): flush once a period has passed."""
