@@ -132,14 +132,14 @@ class CompanionApp:
         """Every frame for one destination in one datagram (one sendto per destination and poll), then logged."""
         if not out:
             return
-        by_dest: dict[str, list[bytes]] = {}
+        # the distance first (a peer computes its setpoint from it), then the setpoint (the simulator steps on it),
+        # the monitor last (it is logged and thinned first, and nobody waits for it)
+        by_dest: dict[str, list[bytes]] = {"peers": [], "vehicle": [], "monitor": []}
         for dest, frame in out:
-            frames = by_dest.get(dest)
-            if frames is None:
-                by_dest[dest] = [frame]
-            else:
-                frames.append(frame)
+            by_dest[dest].append(frame)
         for dest, frames in by_dest.items():
+            if not frames:
+                continue
             if dest == "vehicle":
                 if self.vehicle_addr is None:
                     continue
