@@ -385,3 +385,25 @@ def test_the_telemetry_fast_path_changes_nothing_with_damaged_or_odd_datagrams(m
     slow, slow_state = _replay(inputs, fast=False)
     assert fast_state == slow_state
     assert fast == slow
+
+
+def test_a_companion_process_loads_only_its_own_command():
+    """`rendezvous companion ...` builds that command's parser alone (start-up CPU per UAV): the other commands'
+    modules stay unloaded, its options parse as before, and every other command line still sees all commands."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom mission import cli\n"
+            "a = cli.build_parser(['companion', '--vehicle', 'udpout://127.0.0.1:9', '--id', '3']).parse_args("
+            "['companion', '--vehicle', 'udpout://127.0.0.1:9', '--id', '3'])\n"
+            "print(a.id, a.func.__name__, ' '.join(sorted(m for m in sys.modules if m.startswith('mission.'))))\n"
+            "full = cli.build_parser(['run'])\n"
+            "print(sorted(full._subparsers._group_actions[0].choices))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert out.returncode == 0, out.stderr
+    first, second = out.stdout.splitlines()
+    vid, func, modules = first.split(" ", 2)
+    assert (vid, func) == ("3", "cmd_companion")
+    assert not {"mission.report", "mission.sweep", "mission.replay", "mission.verify"} & set(modules.split())
+    assert second == str(sorted(["sitl", "companion", "run", "report", "replay", "verify", "sweep", "keygen"]))
