@@ -2,7 +2,8 @@
 
 Vehicle URLs follow MAVSDK: `udpin://HOST:PORT` binds and replies to whoever sends (PX4 SITL sends to 14540+i),
 `udpout://HOST:PORT` sends to a vehicle listening there (our simulator's bound port) and learns nothing else.
-Blocking sockets + `selectors`; every datagram for one destination in one poll goes out as one datagram.
+The one event loop of every shell (`link/udp.UdpLoop`); every frame for one destination in one poll goes out
+as one datagram.
 """
 
 from __future__ import annotations

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import select
 import socket
 import struct
 import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
@@ -176,13 +178,18 @@ def test_write_all_records_every_frame_with_strictly_increasing_stamps(tmp_path:
     assert stamps == list(range(future_us, future_us + 6))
 
 
-def test_udp_loop_drains_lower_priority_first_and_every_queued_datagram():
-    """The epoll loop: datagrams already queued on two sockets are handed over socket by socket, the lower
-    priority first, all of them in one pass, then `service` runs; loopback only, bounded by the loop time."""
+@pytest.mark.parametrize("epoll", [True, False])
+def test_udp_loop_drains_lower_priority_first_and_every_queued_datagram(epoll: bool, monkeypatch):
+    """The epoll loop (and its selectors fallback): datagrams already queued on two sockets are handed over
+    socket by socket, the lower priority first, all of them in one pass, then `service` runs; loopback only,
+    bounded by the loop time."""
+    if not epoll:
+        monkeypatch.delattr(select, "epoll")
     lo, hi = bind_udp(), bind_udp()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     got: list[tuple[str, bytes]] = []
     loop = UdpLoop()
+    assert (loop._ep is not None) == epoll
     loop.add(hi, lambda d, _a, _t: got.append(("hi", d)), priority=1)
     loop.add(lo, lambda d, _a, _t: got.append(("lo", d)), priority=0)
     passes: list[int] = []

@@ -39,11 +39,12 @@ Handler = Callable[[bytes, Any, float], None]  # (datagram, sender address, now_
 
 
 class UdpLoop:
-    """The one event loop of every shell (companion, simulator, peer hub, vehicle-link relay): blocking sockets
-    + selectors, no asyncio (a loopback round trip costs ~30 us this way against 75-150 us, design.md).
+    """The one event loop of every shell (companion, simulator, peer hub, vehicle-link relay): non-blocking
+    sockets + epoll (selectors where there is no epoll), no asyncio (a loopback round trip costs ~30 us this
+    way against 75-150 us, design.md).
 
     `run(service)` repeats: `service(now_s)` does the shell's due work (feed its sans-IO core, send what it
-    returns) and returns the time it next wants to run; the loop then sleeps in `select` until then (at most
+    returns) and returns the time it next wants to run; the loop then sleeps in epoll until then (at most
     `max_sleep_s`, so `stop()` from a signal handler or another thread is seen promptly) and hands every
     datagram of every readable socket (at most `burst` per socket per pass, lower `priority` first) to that
     socket's handler. Time is `clock()` (monotonic by default)."""
