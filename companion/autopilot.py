@@ -45,6 +45,9 @@ CONTROL_RATE_MESSAGES = (MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_P
 GROUND_STATION_HZ = {MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0, MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0}
 
 
+REPEATS_BEFORE_REANSWER = 3  # lockstep: repeats without ATTITUDE_TARGET before a tick is answered again
+
+
 @dataclass(frozen=True)
 class CompanionConfig:
     """Everything one companion needs: its vehicle, peers, goal, gains and timing."""
@@ -153,6 +156,8 @@ class Companion:
         self._pending_tick = False
         self._tick_wait_since: float | None = None
         self._answered_ms = -1  # the telemetry stamp our newest setpoint answered (lockstep: one answer per tick)
+        self._echo_seen = False  # this datagram carried ATTITUDE_TARGET: the vehicle holds a setpoint
+        self._repeats_unechoed = 0  # repeats of the answered stamp in a row without it (see _on_position)
         self._out: list[tuple[Destination, bytes]] = []  # peer and monitor frames, packed
         self._vehicle_out: list[MAVLinkMessage] = []  # vehicle-bound messages, packed by poll in sending order
         self._next_heartbeat_wall = -math.inf
@@ -200,6 +205,7 @@ class Companion:
         """Telemetry, heartbeats and ACKs from the vehicle (at `addr`, if the shell knows it: a second system
         using the vehicle's id is a conflict, `vehicle_claims`); returns the frames used (the shell logs them)."""
         vid = self.cfg.vehicle_id
+        self._echo_seen = False
         fast = None if self.codec.verifier is not None else telemetry_frames(data, vid)
         if fast is not None:
             return self._on_telemetry(fast, now_wall, addr)
@@ -229,6 +235,8 @@ class Companion:
                 self._on_local_position(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz, now_wall)
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
                 t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(m.roll, m.pitch, m.yaw)
+            elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+                self._echo_seen = True
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
                 if not self._newer(seq):
                     continue  # reordered on the way: older than what we know of the mode already
@@ -276,6 +284,8 @@ class Companion:
                 self._on_local_position(*fields, now_wall)
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
                 t.phi_rad, t.theta_rad, t.psi_rad = euler_ned_to_nwu(fields[1], fields[2], fields[3])
+            elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+                self._echo_seen = True
         return used
 
     def _on_local_position(self, time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
@@ -357,8 +367,15 @@ class Companion:
             self._out.append(("monitor", frame))
         if self.cfg.lockstep and t.stamp_ms == self._answered_ms:
             # a repeat of a tick already answered (the world frozen at t = 0 repeats its telemetry by the wall
-            # clock): a second answer could reach the simulator after it stepped and pass for the next tick's
-            return
+            # clock): a second answer could reach the simulator after it stepped and pass for the next tick's.
+            # Answered again only when the vehicle shows, repeat after repeat, that it holds no setpoint at all
+            # (no ATTITUDE_TARGET, which comes before LOCAL_POSITION_NED in its sample): ours was lost (a lossy
+            # vehicle link), and without one the world never starts. Three in a row, because the simulator sends
+            # a repeat before it reads what came in meanwhile: only the third is sure to postdate a read.
+            self._repeats_unechoed = 0 if self._echo_seen else self._repeats_unechoed + 1
+            if self._repeats_unechoed < REPEATS_BEFORE_REANSWER:
+                return
+        self._repeats_unechoed = 0
         if not self._pending_tick:  # the bounded peer wait runs from the first tick still unserved
             self._tick_wait_since = now_wall
         self._pending_tick = True

@@ -96,6 +96,29 @@ def test_lockstep_companion_sends_commands_only_with_a_ticks_setpoint() -> None:
         wall += 0.02
 
 
+def test_lockstep_companion_answers_tick_0_again_only_when_the_vehicle_shows_no_setpoint() -> None:
+    """Its one answer to tick 0 lost (a lossy vehicle link): the world would wait for it forever. The vehicle's
+    telemetry shows it holds no setpoint (no ATTITUDE_TARGET): after REPEATS_BEFORE_REANSWER repeats like that the
+    companion answers tick 0 again, once; a vehicle that shows a setpoint is never answered twice."""
+    from companion.autopilot import REPEATS_BEFORE_REANSWER
+
+    v, c = _pair(lockstep=True)
+    c.on_vehicle_datagram(b"".join(v.heartbeat_frames()), 0.0)
+    answers = []
+    for k in range(12):
+        c.on_vehicle_datagram(b"".join(v.telemetry_frames()), 0.02 * k)
+        answers.append(_kinds(c.poll(0.02 * k)) == ["SET_ATTITUDE_TARGET"])  # never delivered: lost
+    n = REPEATS_BEFORE_REANSWER
+    assert answers == ([True] + ([False] * (n - 1) + [True]) * 3 + [False] * (11 - 3 * n))[:12], answers
+    c.on_vehicle_datagram(b"".join(v.telemetry_frames()), 0.3)
+    out = c.poll(0.3)
+    assert _kinds(out) == ["SET_ATTITUDE_TARGET"]  # the re-answer due at this repeat
+    _deliver(v, out)  # this one arrives: the vehicle now echoes it
+    for k in range(10):
+        c.on_vehicle_datagram(b"".join(v.telemetry_frames()), 0.32 + 0.02 * k)
+        assert _kinds(c.poll(0.32 + 0.02 * k)) == [], k
+
+
 def test_realtime_companion_still_answers_an_ack_at_once() -> None:
     """Without lockstep there is no tick to wait for: ARM follows the OFFBOARD ACK in the next poll, as before."""
     v, c = _pair(lockstep=False)
