@@ -58,7 +58,10 @@ class CompanionApp:
         log_dir: Path | None = None,
         echo: Callable[[str], None] | None = None,
         monitor_period_ms: int = 0,
+        loop: UdpLoop | None = None,
     ) -> None:
+        """`loop`: a loop shared with other apps in one process (companion/host.py), which then serves this app
+        (`run` is the host's; `close` takes only this app's sockets off it); None: its own."""
         self.core = core
         signer, stamp_file = core.codec.signer, core.cfg.signing_stamp_file
         self.signing = SigningClocks([(signer, Path(stamp_file))] if signer and stamp_file else [])
@@ -78,7 +81,9 @@ class CompanionApp:
             self.psock = None
         self.peer_addrs = peers
         self.monitor = monitor
-        self.loop = UdpLoop()
+        self.shared_loop = loop is not None
+        self.loop = loop if loop is not None else UdpLoop()
+        self.pending = True  # a datagram came in since the last service pass (the host serves only what is due)
         if self.psock:  # peers first: their distances for this tick are usually already queued
             self.loop.add(self.psock, self._on_peer_datagram, priority=0)
         self.loop.add(self.vsock, self._on_vehicle_datagram, priority=1)
@@ -97,7 +102,8 @@ class CompanionApp:
         self._monitor_sent_ms = -monitor_period_ms
 
     def stop(self, *_: Any) -> None:
-        self.loop.stop()
+        if not self.shared_loop:
+            self.loop.stop()
 
     def ports(self) -> dict:
         """The bound local ports (vehicle link, peer link), e.g. for a caller that asked for port 0."""
@@ -116,6 +122,7 @@ class CompanionApp:
                 f"peer values rejected {dict(c.peers.dropped) or 'none'}; peers held {held}")
 
     def _on_vehicle_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
+        self.pending = True
         used = self.core.on_vehicle_datagram(data, now_s, addr)
         if self.prof:
             self.prof.mark("tel_rx", self.core.tel.stamp_ms, now_s)
@@ -125,6 +132,7 @@ class CompanionApp:
             self.vlog.write_all(used)
 
     def _on_peer_datagram(self, data: bytes, addr: Any, now_s: float) -> None:
+        self.pending = True
         self.core.on_peer_datagram(data, addr, now_s)
         if self.plog:
             self.plog.write_all(split_frames(data))
@@ -211,13 +219,14 @@ class CompanionApp:
 
     def _service(self, now_s: float) -> float:
         """Run what the core has due, send it, log events; the wall time the core next wants to run."""
+        self.pending = False
         if self.prof:
             self._poll_t = tickprof.now()
         self._send(self.core.poll(now_s))
         refusal = self.core.refusal
         if refusal is not None:  # two systems with one id before the flight: refuse to start
             self.refused = refusal
-            self.loop.stop()
+            self.stop()  # a hosted app: its host sees `refused` and takes it off the loop
         if self.echo and len(self.core.events) > self._echoed:
             self._echo_events()
         self.signing.tick(now_s)
@@ -234,7 +243,12 @@ class CompanionApp:
         self._echoed = len(self.core.events)
 
     def close(self) -> None:
-        self.loop.close()
+        if self.shared_loop:
+            for s in (self.vsock, self.psock):
+                if s:
+                    self.loop.remove(s)
+        else:
+            self.loop.close()
         if self.prof:
             self.prof.dump()
             self.prof = None

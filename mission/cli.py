@@ -223,10 +223,11 @@ def _radio(args: argparse.Namespace, clock: Any) -> Any:
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
-    """The command line; for `rendezvous companion ...` (one process per UAV in every run) that command alone."""
+    """The command line; for `rendezvous companion ...` (one process per UAV in every run) and `companion-host`
+    those commands alone."""
     parser = argparse.ArgumentParser(prog="rendezvous", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    companion_only = (sys.argv[1:] if argv is None else argv)[:1] == ["companion"]
+    companion_only = (sys.argv[1:] if argv is None else argv)[:1] in (["companion"], ["companion-host"])
     if not companion_only:
         add_sitl_parser(sub)
     from mission import commands  # a broken import is a bug to see, not a reason to hide every other command

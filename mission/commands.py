@@ -19,25 +19,15 @@ def add_parsers(sub: argparse._SubParsersAction, companion_only: bool = False) -
     """Register `companion`, `run`, `report`, `replay`, `verify`, `sweep` and `keygen` (`companion_only`: the
     first alone, for a companion process: the other commands' modules stay unloaded, start-up CPU per UAV)."""
     c = sub.add_parser("companion", help="fly one vehicle (any MAVLink autopilot) in the rendezvous")
-    c.add_argument("--vehicle", required=True, help="udpin://HOST:PORT (bind) or udpout://HOST:PORT (send to)")
-    c.add_argument("--id", type=int, required=True, help="the vehicle's id (MAVLink system id) in the mission")
-    c.add_argument("--peers", default="", help="comma-separated HOST:PORT of the other companions' peer sockets")
-    c.add_argument("--listen", help="HOST:PORT to bind this companion's peer socket")
-    c.add_argument("--peer-fd", type=int, help=argparse.SUPPRESS)
-    c.add_argument("--monitor", help="HOST:PORT that receives progress (distance, K_r, phase)")
-    c.add_argument("--monitor-period", type=float, default=0.0, metavar="S",
-                   help="send the monitor distance and K_r at most every S s of vehicle time, the newest only "
-                        "(events at once); default 0: every frame")
-    c.add_argument("--mission", type=Path, help="mission TOML (default: the embedded paper scenario)")
-    c.add_argument("--no-protocol", action="store_true", help="fly with K_r = 1 (baseline)")
-    c.add_argument("--no-peer-wait", action="store_true",
-                   help="lockstep: do not wait for the peers' same-tick distances (impaired peer links)")
-    c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
-    c.add_argument("--key", type=Path, help="MAVLink 2 signing key file (overrides the mission's)")
-    c.add_argument("--ports-file", type=Path, help="write the bound local ports here as JSON")
-    c.add_argument("--quiet", action="store_true",
-                   help="no event log on stdout (connected, OFFBOARD, armed, started, radii, peers, link, landing)")
+    add_companion_args(c)
     c.set_defaults(func=cmd_companion)
+    h = sub.add_parser("companion-host", help="several companions in one process, each as `companion` would fly it",
+                       description="Each --companion takes the options of `rendezvous companion` for one UAV; all "
+                                   "are served by one event loop (companion/host.py).")
+    h.add_argument("--companion", action="append", required=True, metavar="ARGS",
+                   help="one hosted companion's `rendezvous companion` options, e.g. '--id 2 --vehicle udpout://"
+                        "127.0.0.1:14581' (repeat per companion)")
+    h.set_defaults(func=cmd_companion_host)
     if companion_only:
         return
 
@@ -69,6 +59,9 @@ def add_parsers(sub: argparse._SubParsersAction, companion_only: bool = False) -
                    help="radio: distances through the simulator's peer radio, one datagram per companion per "
                         "tick; unicast: every companion sends to every other one; auto (default): unicast for "
                         "2 UAVs (the same 2 datagrams, one hop less), radio from 3")
+    r.add_argument("--companions-per-process", type=int, default=1, metavar="K",
+                   help="host K companions in one process (one event loop; companion-host): fewer processes to "
+                        "wake per tick at large N; default 1, one process per companion")
     r.add_argument("--batch", action="store_true",
                    help="in-process batch mode: same cores wired in memory, no sockets (no tlogs)")
     r.set_defaults(func=cmd_run)
@@ -84,6 +77,28 @@ def add_parsers(sub: argparse._SubParsersAction, companion_only: bool = False) -
     k = sub.add_parser("keygen", help="write a new 32-byte MAVLink signing key (mode 600)")
     k.add_argument("path", type=Path)
     k.set_defaults(func=cmd_keygen)
+
+
+def add_companion_args(c: argparse.ArgumentParser) -> None:
+    """The options of `rendezvous companion` (also one `companion-host --companion` each)."""
+    c.add_argument("--vehicle", required=True, help="udpin://HOST:PORT (bind) or udpout://HOST:PORT (send to)")
+    c.add_argument("--id", type=int, required=True, help="the vehicle's id (MAVLink system id) in the mission")
+    c.add_argument("--peers", default="", help="comma-separated HOST:PORT of the other companions' peer sockets")
+    c.add_argument("--listen", help="HOST:PORT to bind this companion's peer socket")
+    c.add_argument("--peer-fd", type=int, help=argparse.SUPPRESS)
+    c.add_argument("--monitor", help="HOST:PORT that receives progress (distance, K_r, phase)")
+    c.add_argument("--monitor-period", type=float, default=0.0, metavar="S",
+                   help="send the monitor distance and K_r at most every S s of vehicle time, the newest only "
+                        "(events at once); default 0: every frame")
+    c.add_argument("--mission", type=Path, help="mission TOML (default: the embedded paper scenario)")
+    c.add_argument("--no-protocol", action="store_true", help="fly with K_r = 1 (baseline)")
+    c.add_argument("--no-peer-wait", action="store_true",
+                   help="lockstep: do not wait for the peers' same-tick distances (impaired peer links)")
+    c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
+    c.add_argument("--key", type=Path, help="MAVLink 2 signing key file (overrides the mission's)")
+    c.add_argument("--ports-file", type=Path, help="write the bound local ports here as JSON")
+    c.add_argument("--quiet", action="store_true",
+                   help="no event log on stdout (connected, OFFBOARD, armed, started, radii, peers, link, landing)")
 
 
 def cmd_keygen(args: argparse.Namespace) -> int:
@@ -117,39 +132,83 @@ def _mission(args: argparse.Namespace) -> Mission:
     return m
 
 
-def cmd_companion(args: argparse.Namespace) -> int:
-    """`rendezvous companion`: one UAV's flight software against any MAVLink vehicle."""
-    from companion.app import CompanionApp, install_signals, parse_addr, parse_url
+def _companion_app(args: argparse.Namespace, loop=None):  # -> CompanionApp; loop: companion.link.udp.UdpLoop
+    """The `CompanionApp` of one `rendezvous companion` command line (its ports file written). Raises
+    MissionError / ValueError with one line."""
+    from companion.app import CompanionApp, parse_addr, parse_url
     from companion.autopilot import Companion
 
     from .build import companion_config
 
-    try:
-        m = _mission(args)
-        cfg = companion_config(m, args.id, protocol=False if args.no_protocol else None,
-                               lockstep=False if args.no_peer_wait else None)
-        parse_url(args.vehicle)
-        peers = [parse_addr(p) for p in args.peers.split(",") if p.strip()]
-        listen = parse_addr(args.listen) if args.listen else None
-        monitor = parse_addr(args.monitor) if args.monitor else None
-    except (MissionError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    m = _mission(args)
+    cfg = companion_config(m, args.id, protocol=False if args.no_protocol else None,
+                           lockstep=False if args.no_peer_wait else None)
+    parse_url(args.vehicle)
+    peers = [parse_addr(p) for p in args.peers.split(",") if p.strip()]
+    listen = parse_addr(args.listen) if args.listen else None
+    monitor = parse_addr(args.monitor) if args.monitor else None
     echo = None if args.quiet else (lambda line: print(line, flush=True))
     core = Companion(cfg, clock_utc=time.time, session_id=secrets.randbits(32))
     app = CompanionApp(core, args.vehicle, peers, listen=listen, peer_fd=args.peer_fd, monitor=monitor,
-                       log_dir=args.log_dir, echo=echo, monitor_period_ms=max(0, round(args.monitor_period * 1000)))
-    install_signals(app)
+                       log_dir=args.log_dir, echo=echo, monitor_period_ms=max(0, round(args.monitor_period * 1000)),
+                       loop=loop)
     if args.ports_file:
         tmp = args.ports_file.with_suffix(".tmp")
         tmp.write_text(json.dumps(app.ports()))
         tmp.replace(args.ports_file)
+    return app
+
+
+def cmd_companion(args: argparse.Namespace) -> int:
+    """`rendezvous companion`: one UAV's flight software against any MAVLink vehicle."""
+    from companion.app import install_signals
+
+    try:
+        app = _companion_app(args)
+    except (MissionError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    install_signals(app)
     app.run()
     if app.refused:
         print(f"error: {app.refused}", file=sys.stderr, flush=True)
         return 2
     print(app.summary(), file=sys.stderr, flush=True)
     return 0
+
+
+class _RaisingParser(argparse.ArgumentParser):
+    """A parser whose errors are a ValueError (one hosted companion's bad options), not an exit."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise ValueError(message)
+
+
+def cmd_companion_host(args: argparse.Namespace) -> int:
+    """`rendezvous companion-host`: every --companion's app on one loop in this process; a refusal (duplicate
+    system id) is that companion's one line at once, exit 2 at the end, and the others fly on."""
+    import shlex
+
+    from companion.host import CompanionHost, install_signals
+    from companion.link.udp import UdpLoop
+
+    parser = _RaisingParser(prog="rendezvous companion-host --companion")
+    add_companion_args(parser)
+    host = CompanionHost(UdpLoop(), on_refused=lambda a: print(f"error: {a.refused}", file=sys.stderr, flush=True))
+    try:
+        for text in args.companion:
+            host.add(_companion_app(parser.parse_args(shlex.split(text)), loop=host.loop))
+    except (MissionError, ValueError) as exc:
+        print(f"error: --companion {text!r}: {exc}", file=sys.stderr)
+        for app in host.apps:
+            app.close()
+        return 2
+    install_signals(host)
+    host.run()
+    for app in host.apps:
+        if not app.refused:
+            print(app.summary(), file=sys.stderr, flush=True)
+    return 2 if host.refused else 0
 
 
 def _run_mission(args: argparse.Namespace) -> Mission:
@@ -208,8 +267,9 @@ def _weather(args: argparse.Namespace, m: Mission) -> Mission:
     return replace(m, environment=env, sensors=sensors)
 
 
-def _kills(texts: list[str], m: Mission) -> list[tuple[str, float]]:
-    """`--kill NAME@T` as (process name, vehicle time s); T is mission time, after the start."""
+def _kills(texts: list[str], m: Mission, per_process: int = 1) -> list[tuple[str, float]]:
+    """`--kill NAME@T` as (process name, vehicle time s); T is mission time, after the start. With several
+    companions per process a companion cannot be killed alone: an error, not a kill of its co-hosted ones."""
     from .rundir import SITL_PROCESS, companion_process
 
     kills = []
@@ -221,6 +281,9 @@ def _kills(texts: list[str], m: Mission) -> list[tuple[str, float]]:
             raise MissionError(f"--kill {text!r}: expected NAME@SECONDS, e.g. companion_v2@8") from None
         if name != SITL_PROCESS and name not in {companion_process(i) for i in m.ids}:
             raise MissionError(f"--kill {text!r}: no process named {name!r} (sitl, companion_v<id>)")
+        if name != SITL_PROCESS and per_process > 1:
+            raise MissionError(f"--kill {text!r}: with --companions-per-process {per_process} {name} shares its "
+                               "process with other companions; kill it with --companions-per-process 1")
     return kills
 
 
@@ -264,7 +327,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         m = _run_mission(args)
-        kills = _kills(args.kill, m)
+        if args.companions_per_process < 1:
+            raise MissionError(f"--companions-per-process: must be >= 1, got {args.companions_per_process}")
+        kills = _kills(args.kill, m, args.companions_per_process)
         impair = _impairments(args.impair)
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -286,7 +351,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 code = 1
             continue
         launcher = Launcher(m, d, protocol=protocol, quiet=args.quiet, impair=impair,
-                            restart_companions=args.restart_companions, kills=kills, peer_link=args.peer_link)
+                            restart_companions=args.restart_companions, kills=kills, peer_link=args.peer_link,
+                            companions_per_process=args.companions_per_process)
         try:
             res = launcher.run()
         except RunError as exc:

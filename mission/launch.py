@@ -1,4 +1,5 @@
-"""`rendezvous run`: the simulator + one companion process per UAV over UDP on loopback, supervised.
+"""`rendezvous run`: the simulator + one companion process per UAV over UDP on loopback, supervised (or K
+companions per process, `--companions-per-process K`: `rendezvous companion-host`, companion/host.py).
 
 Every port is ephemeral: the launcher binds every socket of the run (port 0: the simulator's, one per vehicle and
 the peer radio's; each companion's peer socket) and hands each over as an inherited file descriptor, so all real
@@ -13,6 +14,7 @@ import ctypes
 import json
 import os
 import selectors
+import shlex
 import signal
 import socket
 import subprocess
@@ -128,7 +130,7 @@ class Launcher:
     def __init__(self, mission: Mission, out_dir: Path, *, protocol: bool, quiet: bool = False,
                  wall_limit_s: float | None = None, impair: dict[str, Impairment] | None = None,
                  restart_companions: int = 0, kills: list[tuple[str, float]] | None = None,
-                 peer_link: str = "auto") -> None:
+                 peer_link: str = "auto", companions_per_process: int = 1) -> None:
         self.impair = {k: v for k, v in (impair or {}).items() if v.active}
         self.m = mission_as_flown(mission, self.impair)
         if peer_link not in PEER_LINKS:
@@ -137,6 +139,12 @@ class Launcher:
             peer_link = "unicast" if len(mission.vehicles) <= 2 else "radio"
         self.peer_link = peer_link  # radio: through the simulator's radio (O(N) datagrams per tick); unicast
         self.radio_port: int | None = None
+        if companions_per_process < 1:
+            raise ValueError(f"companions per process must be >= 1, got {companions_per_process}")
+        self.per_process = companions_per_process  # 1: one `companion` process per UAV; K: `companion-host`s
+        # vehicle id -> the name of the process that runs its companion (companion_v<id>, or companion_host<j>)
+        self.process_of: dict[int, str] = {v.id: companion_process(v.id) for v in mission.vehicles}
+        self.hosted: dict[str, list[int]] = {}  # companion_host<j> -> the vehicle ids it runs
         self.restart_companions = restart_companions  # how many times a dead companion is started again
         self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, mission time s)
         self._argv: dict[str, tuple[list[str], tuple[int, ...]]] = {}
@@ -177,7 +185,11 @@ class Launcher:
         self.procs[name] = p
         pids = self.run_dir.pids_json
         tmp = pids.with_name(pids.name + ".tmp")  # written whole, then renamed: a reader never sees half a file
-        tmp.write_text(json.dumps({n: q.pid for n, q in self.procs.items()}))
+        listed = {n: q.pid for n, q in self.procs.items()}
+        for host, ids in self.hosted.items():  # each hosted companion by its own name too (its host's pid)
+            if host in listed:
+                listed.update({companion_process(i): listed[host] for i in ids})
+        tmp.write_text(json.dumps(listed))
         tmp.replace(pids)
         return p
 
@@ -301,8 +313,10 @@ class Launcher:
         return [s.getsockname()[1] for s in self._peer_socks]
 
     def _start_companions(self, ports: dict[int, int], peer_ports: list[int], monitor: str) -> None:
-        """One companion per UAV on its vehicle port, its inherited peer socket, the peers (or the hub)."""
+        """One companion per UAV on its vehicle port, its inherited peer socket, the peers (or the hub); with K
+        per process, each `companion-host` takes K of these command lines (the same options, one each)."""
         d = self.run_dir
+        lines: list[tuple[int, list[str], int]] = []  # (vehicle id, `companion` argv, its inherited fd)
         for i, v in enumerate(self.m.vehicles):
             if self.radio_port is not None:
                 peers = f"{LOOPBACK}:{self.radio_port}"
@@ -319,7 +333,22 @@ class Launcher:
                 argv.append("--no-protocol")
             if "peers" in self.impair:
                 argv.append("--no-peer-wait")  # delayed or lost distances never arrive on the same tick
-            self._spawn(companion_process(v.id), argv, pass_fds=(fd,))
+            lines.append((v.id, argv, fd))
+        if self.per_process == 1:
+            for vid, argv, fd in lines:
+                self._spawn(companion_process(vid), argv, pass_fds=(fd,))
+            return
+        k = self.per_process
+        for j in range(0, len(lines), k):
+            group = lines[j:j + k]
+            name = f"companion_host{j // k + 1}"
+            self.hosted[name] = [vid for vid, _, _ in group]
+            for vid, _, _ in group:
+                self.process_of[vid] = name
+            argv = ["companion-host"]
+            for _, line, _ in group:
+                argv += ["--companion", shlex.join(line[1:])]  # the options of `companion`
+            self._spawn(name, argv, pass_fds=tuple(fd for _, _, fd in group))
 
     def _close_peer_sockets(self) -> None:
         """Close the launcher's copies of the peer sockets."""
@@ -406,14 +435,19 @@ class Launcher:
         for name, p in list(self.procs.items()):
             if name in dead or p.poll() is None:
                 continue
-            self.failures.append(f"{name} exited early with code {p.returncode}")
+            self.failures.append(f"{self._named(name)} exited early with code {p.returncode}")
             if name != SITL_PROCESS and self.restarts.get(name, 0) < self.restart_companions:
                 self.restarts[name] = self.restarts.get(name, 0) + 1
                 argv, fds = self._argv[name]
                 self._spawn(name, argv, fds)
-                self.failures.append(f"{name} restarted ({self.restarts[name]})")
+                self.failures.append(f"{self._named(name)} restarted ({self.restarts[name]})")
             else:
                 dead.add(name)
+
+    def _named(self, process: str) -> str:
+        """A process as the failures name it: a host with the companions it runs."""
+        ids = self.hosted.get(process)
+        return f"{process} ({', '.join(companion_process(i) for i in ids)})" if ids else process
 
     def _drain_monitor(self, sel: selectors.BaseSelector, monitor: socket.socket, codec: Codec) -> None:
         """Wait up to 0.1 s for monitor datagrams and take every one that is queued."""
@@ -430,7 +464,7 @@ class Launcher:
         """Every UAV whose companion is alive has arrived (companion.arrival's rule, on the simulator's truth),
         or the time limit is up."""
         pr = self.progress
-        live = {v.id for v in self.m.vehicles if companion_process(v.id) not in dead}
+        live = {v.id for v in self.m.vehicles if self.process_of[v.id] not in dead}
         if self.truth:
             for vid, tail in self.truth.items():
                 for stamp_ms, rho_m in tail.new_samples():

@@ -69,6 +69,16 @@ class UdpLoop:
             assert self._sel is not None
             self._sel.register(sock, selectors.EVENT_READ)
 
+    def remove(self, sock: socket.socket) -> None:
+        """Stop delivering `sock`'s datagrams (before its owner closes it; the loop serves the others on)."""
+        if self._by_fd.pop(sock.fileno(), None) is None:
+            return
+        if self._ep is not None:
+            self._ep.unregister(sock.fileno())
+        else:
+            assert self._sel is not None
+            self._sel.unregister(sock)
+
     def stop(self, *_: Any) -> None:
         """End `run` at its next pass (safe from a signal handler or another thread)."""
         self.running = False
