@@ -3,6 +3,7 @@
     .venv/bin/python bench/run.py            # full: repeats 3, N = 2 (paper), 5, 10, 20, 50; ~15-25 min
     .venv/bin/python bench/run.py --quick    # short: repeat 1, paper + N = 5, 10; realtime N = 2; ~2 min
     .venv/bin/python bench/run.py --ticks --baseline DIR   # tick breakdown + an older checkout vs this tree
+    .venv/bin/python bench/run.py --hosts 10:1,5 --hosts 50:1,25   # K companions per process vs 1 (bench/hosts.py)
     options: --repeats R  --uavs 5,10,20,50  --seed S  --timeout S (per run)  --json bench/results.json
 
 Everything is measured in this one run, side by side, as medians over the repeats:
@@ -106,7 +107,11 @@ def run_process(argv: list[str], out: Path, timeout_s: float, cwd: Path = ROOT) 
             roles.update(json.loads(pids_file.read_text()))
         except (OSError, ValueError):
             pass
+        seen: set[int] = set()  # a companion host is listed once per hosted companion too: count its pid once
         for name, pid in roles.items():
+            if pid in seen:
+                continue
+            seen.add(pid)
             kib = _vmhwm_kib(pid)
             role = "companion" if name.startswith("companion") else name
             if kib is not None:
@@ -614,7 +619,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="only the lockstep tick breakdown (N = 2 and 10, every configuration back to back)")
     ap.add_argument("--baseline", type=Path, metavar="DIR",
                     help="also run an older checkout's `rendezvous run` alternating with this tree's (paper, N = 10)")
+    ap.add_argument("--hosts", action="append", default=[], metavar="N:K,K,...",
+                    help="only: N UAVs with K companions per process, each K alternating run by run (bench/hosts.py)")
     args = ap.parse_args(argv)
+    if args.hosts:
+        return _main_hosts(args)
     repeats = args.repeats or (1 if args.quick else 3)
     ns = [int(x) for x in (args.uavs or ("5,10" if args.quick else "5,10,20,50")).split(",") if x]
 
@@ -657,6 +666,24 @@ def main(argv: list[str] | None = None) -> int:
     print(table(res))
     __import__("fleet").report_for_run(res, args)  # the fleet engine beside batch and stack (bench/fleet.py)
     print(f"\nwrote {args.json}" + (f"; runs in {tmp}" if args.keep else ""))
+    if not args.keep:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+def _main_hosts(args: argparse.Namespace) -> int:
+    """`--hosts`: companions per process, side by side (bench/hosts.py); writes its rows to --json."""
+    import hosts
+
+    specs = [hosts.parse_spec(t) for t in args.hosts]
+    tmp = Path(tempfile.mkdtemp(prefix="rendezvous-bench-"))
+    load0 = os.getloadavg()
+    rows = hosts.bench_hosts(specs, args.seed, args.repeats or 2, args.timeout,
+                             tmp, lambda text: print(text, end="", file=sys.stderr, flush=True))
+    load1 = os.getloadavg()
+    args.json.write_text(json.dumps({"date": time.strftime("%Y-%m-%d %H:%M"), "hosts": rows,
+                                     "load_avg_start": load0, "load_avg_end": load1}, indent=2, default=str))
+    print("\n".join(hosts.hosts_table(rows, load0, load1)))
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
