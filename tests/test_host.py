@@ -178,3 +178,46 @@ def test_a_hosted_refusal_is_its_line_the_others_fly_on_and_the_host_exits_2(tmp
     assert not any(ln.startswith("companion v1: phase") for ln in lines)  # refused: no summary, as alone
     records, skipped = read_tlog(tmp_path / "companion_v2_peers.tlog")
     assert records and skipped == 0  # its heartbeats on the peer link, closed uncut
+
+
+def test_a_bad_hosted_companion_line_is_one_error_and_nothing_flies(tmp_path):
+    proc = subprocess.run(PY + ["companion-host", "--companion", "--id 1 --vehicle udpout://127.0.0.1:9",
+                                "--companion", "--vehicle udpout://127.0.0.1:9"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: --companion '--vehicle udpout://127.0.0.1:9': the following arguments are required: --id"]
+    bad = subprocess.run(PY + ["run", "--companions-per-process", "0", "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip() == "error: --companions-per-process: must be >= 1, got 0"
+
+
+def test_a_dead_host_is_reported_with_the_companions_it_ran(tmp_path):
+    """SIGKILL of the host of companion 3 (K = 2, N = 3: hosts of v1+v2 and of v3) mid-flight: the failure names
+    the host and its companion; the others fly on to the time limit (exit 1)."""
+    out = tmp_path / "dead"
+    p = subprocess.Popen(PY + ["run", "--quiet", "--uavs", "3", "--companions-per-process", "2", "--time-limit", "5",
+                               "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        pids: dict = {}
+        while time.monotonic() < deadline and p.poll() is None and "companion_host2" not in pids:
+            try:
+                pids = json.loads((out / "pids.json").read_text())
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.1)
+        while time.monotonic() < deadline and p.poll() is None:  # flying: setpoints reach the simulator
+            tlog = out / "sitl_v3.tlog"
+            if tlog.exists() and len(read_tlog(tlog)[0]) > 600:
+                break
+            time.sleep(0.1)
+        os.kill(pids["companion_host2"], signal.SIGKILL)
+        text, _ = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    assert p.returncode == 1, text
+    m = json.loads((out / "metrics.json").read_text())
+    assert "companion_host2 (companion_v3) exited early with code -9" in m["failures"], m["failures"]

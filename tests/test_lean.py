@@ -413,4 +413,5 @@ def test_a_companion_process_loads_only_its_own_command():
     vid, func, modules = first.split(" ", 2)
     assert (vid, func) == ("3", "cmd_companion")
     assert not {"mission.report", "mission.sweep", "mission.replay", "mission.verify"} & set(modules.split())
-    assert second == str(sorted(["sitl", "companion", "run", "report", "replay", "verify", "sweep", "keygen"]))
+    assert second == str(sorted(["sitl", "companion", "companion-host", "run", "report", "replay", "verify", "sweep",
+                                 "keygen"]))
