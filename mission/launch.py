@@ -147,6 +147,8 @@ class Launcher:
         self.hosted: dict[str, list[int]] = {}  # companion_host<j> -> the vehicle ids it runs
         self.restart_companions = restart_companions  # how many times a dead companion is started again
         self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, mission time s)
+        if companions_per_process > 1 and any(name != SITL_PROCESS for name, _ in self.kills):
+            raise ValueError("a hosted companion cannot be killed alone (its host runs others): use 1 per process")
         self._argv: dict[str, tuple[list[str], tuple[int, ...]]] = {}
         self.restarts: dict[str, int] = {}
         self.run_dir = RunDir(out_dir)
