@@ -155,7 +155,9 @@ class Batch:
                 failures = []
                 break
             if not busy and not out:
-                wakes = [wake] + [c.next_wake(self.wall) for c in self.companions]
+                # a dropped companion is never polled again: its overdue wake would creep the clock by 1e-6 s
+                # per pass through the simulator's whole lockstep timeout (2 M passes, 40 s of CPU)
+                wakes = [wake] + [c.next_wake(self.wall) for i, c in enumerate(self.companions) if self._alive(i)]
                 self.wall = max(self.wall + 1e-6, min(wakes))
         return mx.compute(self.traces, start_s=m.start_s, radii_m=m.radii_m, protocol=self.protocol, law=m.law,
                           clock="batch", mission=m.name, altitudes_m={v.id: v.altitude_m for v in m.vehicles},
