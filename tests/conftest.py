@@ -94,6 +94,19 @@ def wait_json(path: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> di
     raise AssertionError(f"{path} not written")
 
 
+def wait_for_frames(proc: subprocess.Popen, tlog: Path, frames: int, timeout_s: float = 60.0,
+                    poll_s: float = 0.2) -> None:
+    """Until `tlog` holds more than `frames` records (a run's flight is under way, not merely launched), `proc`
+    ends, or `timeout_s` passes: bounded, and the caller's next step tells which happened."""
+    from companion.link.tlog import read_tlog
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if tlog.exists() and len(read_tlog(tlog)[0]) > frames:
+            return
+        time.sleep(poll_s)
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago (bind 0, read it, close)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TAIL_DEPENDENT, assert_clean_lockstep, free_udp_port, wait_json
+from conftest import TAIL_DEPENDENT, assert_clean_lockstep, free_udp_port, wait_for_frames, wait_json
 from test_perf import _streamed_payloads
 
 from companion.link.codec import MAV, Codec
@@ -101,12 +101,7 @@ def test_ctrl_c_of_a_hosted_run_leaves_every_companion_log_complete(tmp_path):
                                "realtime", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)
     try:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and p.poll() is None:  # mid-flight: setpoints streaming
-            tlog = out / "sitl_v3.tlog"
-            if tlog.exists() and len(read_tlog(tlog)[0]) > 1500:
-                break
-            time.sleep(0.2)
+        wait_for_frames(p, out / "sitl_v3.tlog", 1500)  # mid-flight: setpoints streaming
         p.send_signal(signal.SIGINT)
         text, _ = p.communicate(timeout=30)
     finally:
@@ -207,11 +202,7 @@ def test_a_dead_host_is_reported_with_the_companions_it_ran(tmp_path):
             except (OSError, ValueError):
                 pass
             time.sleep(0.1)
-        while time.monotonic() < deadline and p.poll() is None:  # flying: setpoints reach the simulator
-            tlog = out / "sitl_v3.tlog"
-            if tlog.exists() and len(read_tlog(tlog)[0]) > 600:
-                break
-            time.sleep(0.1)
+        wait_for_frames(p, out / "sitl_v3.tlog", 600, max(0.0, deadline - time.monotonic()), 0.1)  # flying
         os.kill(pids["companion_host2"], signal.SIGKILL)
         text, _ = p.communicate(timeout=120)
     finally:

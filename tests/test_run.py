@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_clean_lockstep, mission_ms
+from conftest import assert_clean_lockstep, mission_ms, wait_for_frames
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
@@ -283,12 +283,7 @@ def test_ctrl_c_stops_everything_keeps_logs(tmp_path: Path) -> None:
     try:
         _wait_for_pids(out / "pids.json", 3, 30.0)  # simulator + two companions
         # mid-flight, not merely launched: the launcher lists its children at once, before they are up
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and p.poll() is None:
-            tlog = out / "sitl_v1.tlog"
-            if tlog.exists() and len(read_tlog(tlog)[0]) > 200:
-                break
-            time.sleep(0.2)
+        wait_for_frames(p, out / "sitl_v1.tlog", 200)
         p.send_signal(signal.SIGINT)
         text, _ = p.communicate(timeout=30)
     finally:
