@@ -10,9 +10,7 @@ metrics from what was recorded.
 
 from __future__ import annotations
 
-import ctypes
 import json
-import os
 import selectors
 import shlex
 import signal
@@ -36,9 +34,9 @@ from .plotworker import PlotWorker
 from .report import metrics_from_logs, plot_title, read_logs, sources_in
 from .rundir import SITL_PROCESS, RunDir, companion_process
 from .signals import StopOnSignal
+from .spawn import ForkedChild, preload, spawn
 from .spec import Mission, to_toml
 
-_PR_SET_PDEATHSIG = 1
 LOOPBACK = "127.0.0.1"
 PORTS_WAIT_S = 20.0  # the simulator must report its ports within this (wall clock)
 PROGRESS_PERIOD_S = 0.5  # live progress line, wall clock
@@ -48,14 +46,6 @@ IMPAIRED_LOCKSTEP_TIMEOUT_S = 0.05
 IMPAIRED_PEER_WAIT_S = 0.025
 MONITOR_PERIOD_S = 0.1  # progress from each companion at most this often (vehicle time): the launcher stays idle
 PEER_LINKS = ("auto", "radio", "unicast")  # how the companions reach each other (`run --peer-link`)
-
-
-def _die_with_parent() -> None:
-    """In the child between fork and exec: SIGTERM it when the launcher dies."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 def mission_as_flown(m: Mission, impair: dict[str, Impairment]) -> Mission:
@@ -154,7 +144,7 @@ class Launcher:
         self.run_dir = RunDir(out_dir)
         self.protocol = protocol
         self.quiet = quiet
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen | ForkedChild] = {}
         self.progress = Progress(epoch_utc_ms=self.m.epoch_utc_ms)
         self.failures: list[str] = []
         self.interrupted = False
@@ -176,14 +166,10 @@ class Launcher:
         self.interrupted = True
 
     # ------------------------------------------------------------ processes
-    def _spawn(self, name: str, argv: list[str], pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
+    def _spawn(self, name: str, argv: list[str], pass_fds: tuple[int, ...] = ()) -> subprocess.Popen | ForkedChild:
         """Start `rendezvous ARGV` as child `name` (output to its log) and record its pid in pids.json."""
         self._argv[name] = (argv, pass_fds)
-        log = open(self.run_dir.process_log(name), "ab")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        p = subprocess.Popen([sys.executable, "-m", "mission.cli", *argv], stdout=log, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, pass_fds=pass_fds, env=env, preexec_fn=_die_with_parent)
-        log.close()
+        p = spawn(argv, self.run_dir.process_log(name), pass_fds)
         self.procs[name] = p
         pids = self.run_dir.pids_json
         tmp = pids.with_name(pids.name + ".tmp")  # written whole, then renamed: a reader never sees half a file
@@ -244,6 +230,7 @@ class Launcher:
 
     def _start(self, monitor: socket.socket) -> None:
         """Start the simulator, the relays and one companion per UAV."""
+        preload()  # once here rather than in every child (mission/spawn.py)
         peer_ports = self._bind_peer_sockets()
         ports = self._bind_simulator_sockets()  # every port known before anything starts: start all at once
         self._start_simulator(peer_ports)

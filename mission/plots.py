@@ -19,8 +19,14 @@ from .rundir import RunDir  # noqa: E402
 def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,
              title: str) -> list[Path]:
     """Write the run's trajectories.png (Fig 6), distance.png (Fig 7) and separation.png; returns their paths."""
+    paths = [fig(traces, start_s, goal_xy_m, out, title) for fig in FIGURES]
+    return [p for p in paths if p is not None]
+
+
+def plot_trajectories(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,
+                      title: str) -> Path:
+    """trajectories.png (the paper's Fig 6): x-y map view and z(t)."""
     out.path.mkdir(parents=True, exist_ok=True)
-    paths = []
     fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": [1.2, 1]})
     for vid, tr in sorted(traces.items()):
         xs = [p[0] for p in tr.pos_m]
@@ -46,8 +52,13 @@ def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, f
     p = out.trajectories_png
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    paths.append(p)
+    return p
 
+
+def plot_distance(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,
+                  title: str) -> Path:
+    """distance.png (the paper's Fig 7): rho(t) linear and log, K_r(t)."""
+    out.path.mkdir(parents=True, exist_ok=True)
     fig, (ax_lin, ax_log, ax_k) = plt.subplots(3, 1, figsize=(9, 10), sharex=True)
     for vid, tr in sorted(traces.items()):
         t = [x - start_s for x in tr.t_s]
@@ -68,9 +79,7 @@ def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, f
     p = out.distance_png
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    paths.append(p)
-    sep = plot_separation(traces, start_s, out, title)
-    return paths + ([sep] if sep else [])
+    return p
 
 
 def plot_separation(traces: dict[int, Trace], start_s: float, out: RunDir, title: str) -> Path | None:
@@ -105,3 +114,13 @@ def plot_separation(traces: dict[int, Trace], start_s: float, out: RunDir, title
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+def _separation_figure(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,
+                       title: str) -> Path | None:
+    return plot_separation(traces, start_s, out, title)
+
+
+# every figure of a run, each a function of the same arguments writing one file (None: nothing to plot), so the
+# plot worker can render them side by side
+FIGURES = (plot_trajectories, plot_distance, _separation_figure)

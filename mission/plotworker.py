@@ -7,10 +7,12 @@ the flight on this 2-core machine: the paper flight then ran at 6.4x against the
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
 import threading
+import traceback
 from pathlib import Path
 
 
@@ -78,10 +80,46 @@ class PlotWorker:
 
 
 def render(traces: dict, start_s: float, goal_xy_m: tuple[float, float], out: Path, title: str) -> list[Path]:
+    """Every figure, one after the other (in the caller's process)."""
     from .plots import plot_run
     from .rundir import RunDir
 
     return plot_run(traces, start_s, goal_xy_m, RunDir(out), title)
+
+
+def render_side_by_side(traces: dict, start_s: float, goal_xy_m: tuple[float, float], out: Path,
+                        title: str) -> None:
+    """Every figure at once: each but the first in a child forked after matplotlib is loaded (the launcher is idle
+    by now, so the figures share the cores: 0.33 s -> ~0.2 s for the paper scenario on 2 cores). Raises if one
+    failed."""
+    from .plots import FIGURES
+    from .rundir import RunDir
+
+    d = RunDir(out)
+    d.path.mkdir(parents=True, exist_ok=True)
+    args = (traces, start_s, goal_xy_m, d, title)
+    if not hasattr(os, "fork"):
+        for figure in FIGURES:
+            figure(*args)
+        return
+    children = []
+    for figure in FIGURES[1:]:
+        pid = os.fork()
+        if pid == 0:  # the child renders one figure and leaves
+            code = 1
+            try:
+                figure(*args)
+                code = 0
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        children.append((pid, figure.__name__))
+    FIGURES[0](*args)
+    failed = [name for pid, name in children if os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) != 0]
+    if failed:
+        raise RuntimeError(f"plots: {', '.join(failed)} failed")
 
 
 def main() -> int:
@@ -91,7 +129,7 @@ def main() -> int:
     data = sys.stdin.buffer.read()
     if not data:
         return 0
-    render(*pickle.loads(data))
+    render_side_by_side(*pickle.loads(data))
     return 0
 
 

@@ -658,11 +658,18 @@ def test_mavproxy_sees_the_replayed_vehicle_and_its_mode_changes(run_dir: Path, 
     try:
         assert mp.poll() is None, out_path.read_text(errors="replace")
         # recorded wall pace: MAVProxy announces a mode change at most once per 2 s of its wall clock
-        # (mavproxy_link.py), so OFFBOARD heartbeats must go on > 2 s after the first one: x 0.2 of a lockstep
-        # flight recorded in >= 1.5 s (~15x real time) replays in >= 7.5 s (x 0.5 was borderline once the start
-        # got faster). Only what the vehicle sent (the companion's heartbeats in the same log would hide ARMED)
-        rp = cli("replay", str(run_dir / "sitl_v1.tlog"), "--to", f"udpout://127.0.0.1:{port}", "--speed", "0.2",
-                 "--pace", "wall", "--from", "1:1", timeout=90)
+        # (mavproxy_link.py), so the vehicle's first armed OFFBOARD HEARTBEAT must reach it > 2 s after its
+        # first HEARTBEAT. In a lockstep flight (~40x real time) they are a few tens of ms of wall time apart and
+        # the 1 Hz heartbeat (wall clock) may not come again before the end: the replay is slowed so that this
+        # gap takes 3 s, and stopped 1.5 s later (what follows is not needed). Only what the vehicle sent (the
+        # companion's heartbeats in the same log would hide ARMED)
+        codec = Codec(255, 0)
+        beats = [(us, m) for us, f in scan_tlog(run_dir / "sitl_v1.tlog").records
+                 for m in codec.parse(f) if m.get_type() == "HEARTBEAT"]
+        armed_us = next(us for us, m in beats if m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+        speed = max((armed_us - beats[0][0]) * 1e-6 / 3.0, 1e-3)
+        rp = cli("replay", str(run_dir / "sitl_v1.tlog"), "--to", f"udpout://127.0.0.1:{port}", "--speed",
+                 f"{speed:.6f}", "--pace", "wall", "--from", "1:1", "--max-duration", "4.5", timeout=90)
         assert rp.returncode == 0, rp.stderr
         deadline = time.monotonic() + 10
         while b"Mode OFFBOARD" not in out_path.read_bytes() and time.monotonic() < deadline:
