@@ -154,7 +154,7 @@ class Launcher:
         self.truth: dict[int, PositionTail] = {}  # the stop rule's source when distances are estimates
         self._sim_socks: list[socket.socket] = []  # the simulator's, until it has inherited them
         self._radio_sock: socket.socket | None = None
-        self.plots = PlotWorker()  # started when the flight is over; renders after the metrics
+        self.plots = PlotWorker()  # started with the flight (low priority); renders after the metrics
         self._utc_epoch_us: int | None = None  # the simulator's UTC of simulation time 0 (its ports file)
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
@@ -210,8 +210,8 @@ class Launcher:
         with StopOnSignal(on_stop=self._interrupt):
             try:
                 self._start(monitor)
+                self.plots.start()  # loads matplotlib at a low priority while the flight runs (mission/plotworker)
                 self._watch(monitor, wall0_s)
-                self.plots.start()  # loads matplotlib while the processes stop and the logs are read
             finally:
                 self._shutdown(monitor)
         wall_s = time.monotonic() - wall0_s

@@ -4,6 +4,7 @@ wind, the wind speed at each UAV (from the simulator's truth log)."""
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -14,6 +15,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from .metrics import Trace, separation_series  # noqa: E402
 from .rundir import RunDir  # noqa: E402
+
+
+def warm_up() -> None:
+    """Draw and encode a small figure with text, a legend and a log axis once: the fonts, the text layout and
+    the PNG encoder load here (in the plot worker while the flight runs), not in the first real figure."""
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.semilogy([1.0, 2.0], [1.0, 10.0], label="warm")
+    ax.set_xlabel("t [s]")
+    ax.legend()
+    fig.suptitle("warm-up")
+    fig.tight_layout()
+    fig.savefig(io.BytesIO(), format="png", dpi=50)
+    plt.close(fig)
 
 
 def plot_run(traces: dict[int, Trace], start_s: float, goal_xy_m: tuple[float, float], out: RunDir,

@@ -1,8 +1,11 @@
-"""The run's plots off the critical path: a child process, started the moment the flight is over, loads
-matplotlib (most of the plots' cost) while the launcher stops the processes and reads the logs, and renders once
-the launcher hands it the traces. `rendezvous run` prints its table first and waits for the plots only before it
-exits, so they exist when the command returns, as before. (Started with the run instead, its import took CPU from
-the flight on this 2-core machine: the paper flight then ran at 6.4x against the old tree's 8.6x, alternating.)
+"""The run's plots off the critical path: a child process, started once the simulator and the companions are up,
+loads matplotlib (most of the plots' cost) and warms up its fonts and PNG encoder while the flight runs, at a lower
+priority (nice NICE), so that it takes the cores only where the flight leaves them idle; it renders once the
+launcher hands it the traces, every figure at once (one forked child per figure). `rendezvous run` prints its
+table first and waits for the plots only before it exits, so they exist when the command returns. (Started at
+normal priority with the run, its import once took CPU from the flight on this 2-core machine: 6.4x against
+8.6x; nice 10 gives it ~1/10 of a contended core, and after the flight the machine is idle again. SCHED_IDLE
+would be gentler still but cannot be left without privileges: the render would then starve on a busy machine.)
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import threading
 import traceback
 from pathlib import Path
 
+NICE = 10  # the worker's niceness: its CPU share against a normal process is ~110/1024
+
 
 class PlotWorker:
     """One child per run: `start()` at the run's start, `submit(...)` after the flight, `wait()` at the end."""
@@ -26,7 +31,8 @@ class PlotWorker:
     def start(self) -> None:
         try:
             self.proc = subprocess.Popen([sys.executable, "-m", "mission.plotworker"], stdin=subprocess.PIPE,
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                         preexec_fn=lambda: os.nice(NICE))
         except OSError:
             self.proc = None  # submit() then renders in this process
 
@@ -124,8 +130,9 @@ def render_side_by_side(traces: dict, start_s: float, goal_xy_m: tuple[float, fl
 
 def main() -> int:
     """The child: load matplotlib now, render the one job the launcher sends on stdin (none: exit quietly)."""
-    from . import plots  # noqa: F401  (the expensive part, while the launcher reads the logs)
+    from . import plots  # the expensive part, while the flight runs
 
+    plots.warm_up()
     data = sys.stdin.buffer.read()
     if not data:
         return 0

@@ -18,9 +18,10 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is loaded by the first generator made (a still-air run never needs it)
+    import numpy as np
 
 from companion.frames import wrap_pi
 

@@ -16,8 +16,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is loaded by the first generator made (a still-air run never needs it)
+    import numpy as np
 
 Vec3 = tuple[float, float, float]
 FT_M = 0.3048
@@ -35,6 +37,8 @@ REUSE_REL = 1e-3
 
 def vehicle_rng(seed: int, instance: int, stream: int = STREAM_WIND) -> np.random.Generator:
     """The random generator of one vehicle's model: independent streams per (seed, vehicle, purpose)."""
+    import numpy as np
+
     return np.random.default_rng([seed, instance, stream])
 
 
