@@ -11,6 +11,7 @@ metrics from what was recorded.
 from __future__ import annotations
 
 import json
+import os
 import selectors
 import shlex
 import signal
@@ -154,7 +155,7 @@ class Launcher:
         self.truth: dict[int, PositionTail] = {}  # the stop rule's source when distances are estimates
         self._sim_socks: list[socket.socket] = []  # the simulator's, until it has inherited them
         self._radio_sock: socket.socket | None = None
-        self.plots = PlotWorker()  # started with the flight (low priority); renders after the metrics
+        self.plots = PlotWorker()  # renders after the metrics; started as run() says
         self._utc_epoch_us: int | None = None  # the simulator's UTC of simulation time 0 (its ports file)
         # generous wall bound: lockstep runs far faster than real time, realtime runs at `speedup`
         budget_s = (mission.start_s + mission.time_limit_s) / (mission.speedup if mission.clock == "realtime" else 1.0)
@@ -169,7 +170,7 @@ class Launcher:
     def _spawn(self, name: str, argv: list[str], pass_fds: tuple[int, ...] = ()) -> subprocess.Popen | ForkedChild:
         """Start `rendezvous ARGV` as child `name` (output to its log) and record its pid in pids.json."""
         self._argv[name] = (argv, pass_fds)
-        p = spawn(argv, self.run_dir.process_log(name), pass_fds)
+        p = spawn(argv, self.run_dir.process_log(name), pass_fds, sched_batch=self.m.clock == "lockstep")
         self.procs[name] = p
         pids = self.run_dir.pids_json
         tmp = pids.with_name(pids.name + ".tmp")  # written whole, then renamed: a reader never sees half a file
@@ -210,8 +211,12 @@ class Launcher:
         with StopOnSignal(on_stop=self._interrupt):
             try:
                 self._start(monitor)
-                self.plots.start()  # loads matplotlib at a low priority while the flight runs (mission/plotworker)
+                early = len(self.m.vehicles) <= (os.cpu_count() or 1)
+                if early:  # loads matplotlib at a low priority while the flight runs (mission/plotworker)
+                    self.plots.start()
                 self._watch(monitor, wall0_s)
+                if not early:  # loads it while the processes stop and the logs are read
+                    self.plots.start()
             finally:
                 self._shutdown(monitor)
         wall_s = time.monotonic() - wall0_s

@@ -1,11 +1,13 @@
-"""The run's plots off the critical path: a child process, started once the simulator and the companions are up,
-loads matplotlib (most of the plots' cost) and warms up its fonts and PNG encoder while the flight runs, at a lower
-priority (nice NICE), so that it takes the cores only where the flight leaves them idle; it renders once the
-launcher hands it the traces, every figure at once (one forked child per figure). `rendezvous run` prints its
-table first and waits for the plots only before it exits, so they exist when the command returns. (Started at
-normal priority with the run, its import once took CPU from the flight on this 2-core machine: 6.4x against
-8.6x; nice 10 gives it ~1/10 of a contended core, and after the flight the machine is idle again. SCHED_IDLE
-would be gentler still but cannot be left without privileges: the render would then starve on a busy machine.)
+"""The run's plots off the critical path: a child process loads matplotlib (most of the plots' cost) and warms up
+its fonts and PNG encoder before the launcher hands it the traces, then renders every figure at once (one forked
+child per figure). `rendezvous run` prints its table first and waits for the plots only before it exits, so they
+exist when the command returns.
+
+When it starts is the launcher's choice (Launcher.run), measured on this 2-core machine, alternating runs: with
+the flight, at a lower priority (nice NICE: ~1/10 of a contended core), when the flight leaves cores idle (the
+paper scenario: whole run 17.8x -> 22x); when the flight is over, while the processes stop and the logs are read,
+when the flight keeps every core busy (N = 10: flight 9.5x with the worker beside it, 10.0x without). SCHED_IDLE
+would be gentler still but cannot be left without privileges: a render would starve on a busy machine.
 """
 
 from __future__ import annotations

@@ -95,15 +95,28 @@ class ForkedChild:
         self.send_signal(signal.SIGKILL)
 
 
-def spawn(argv: list[str], log_path: Path, pass_fds: tuple[int, ...] = ()) -> subprocess.Popen | ForkedChild:
-    """Start `rendezvous ARGV` with stdout and stderr appended to `log_path` and stdin from /dev/null."""
+def batch_policy() -> None:
+    """SCHED_BATCH for this process: a child it wakes with a datagram does not preempt it (it runs on the other
+    core or once this one waits). A lockstep flight is a chain of such wake-ups; measured side by side on this
+    2-core machine (3 runs each): N = 10 with 5 companions per process flight 9.7-9.9x -> 10.2-11.2x, the paper
+    scenario and N = 10 one per process unchanged within their spread. Not for real time: it would add latency."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass  # not Linux, or refused: the default policy flies the same mission, a little slower
+
+
+def spawn(argv: list[str], log_path: Path, pass_fds: tuple[int, ...] = (),
+          sched_batch: bool = False) -> subprocess.Popen | ForkedChild:
+    """Start `rendezvous ARGV` with stdout and stderr appended to `log_path` and stdin from /dev/null
+    (`sched_batch`: under SCHED_BATCH, `batch_policy`)."""
     if not hasattr(os, "fork") or threading.active_count() > 1:
         log = open(log_path, "ab")
         try:
             env = dict(os.environ, PYTHONUNBUFFERED="1")
             return subprocess.Popen([sys.executable, "-m", "mission.cli", *argv], stdout=log,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, pass_fds=pass_fds,
-                                    env=env, preexec_fn=die_with_parent)
+                                    env=env, preexec_fn=_preexec(sched_batch))
         finally:
             log.close()
     log_fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
@@ -118,15 +131,25 @@ def spawn(argv: list[str], log_path: Path, pass_fds: tuple[int, ...] = ()) -> su
         os.close(log_fd)
         os.close(null_fd)
         return ForkedChild(pid, argv)
-    _run_child(argv, log_fd, null_fd, pass_fds)  # never returns
+    _run_child(argv, log_fd, null_fd, pass_fds, sched_batch)  # never returns
 
 
-def _run_child(argv: list[str], log_fd: int, null_fd: int, pass_fds: tuple[int, ...]) -> None:
+def _preexec(sched_batch: bool):
+    def setup() -> None:
+        die_with_parent()
+        if sched_batch:
+            batch_policy()
+    return setup
+
+
+def _run_child(argv: list[str], log_fd: int, null_fd: int, pass_fds: tuple[int, ...], sched_batch: bool) -> None:
     """In the forked child: a clean process as exec would give it, then `main(argv)`, then exit (never back into
     the launcher's frames: their cleanup is the launcher's)."""
     rc = 1
     try:
         die_with_parent()
+        if sched_batch:
+            batch_policy()
         atexit._clear()  # the launcher's exit handlers are not this process's
         # what a fresh interpreter's signal dispositions would be (main installs its own)
         signal.signal(signal.SIGINT, signal.default_int_handler)

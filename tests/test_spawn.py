@@ -47,6 +47,24 @@ def case_a_forked_child_runs_the_command_and_writes_to_its_log(tmp_path: Path) -
     assert "usage: rendezvous sitl" in log.read_text()
 
 
+def test_a_lockstep_child_runs_under_sched_batch(tmp_path: Path) -> None:
+    _fresh("case_a_lockstep_child_runs_under_sched_batch", tmp_path)
+
+
+def case_a_lockstep_child_runs_under_sched_batch(tmp_path: Path) -> None:
+    for sched_batch, policy in ((True, os.SCHED_BATCH), (False, os.SCHED_OTHER)):
+        ports = tmp_path / f"ports_{sched_batch}.json"
+        p = spawn(["sitl", "--local-port", "0", "--ports-file", str(ports), "--base-port", "0", "--gcs-port", "0"],
+                  tmp_path / "sitl.log", sched_batch=sched_batch)
+        try:
+            _wait_for(ports.exists)
+            assert os.sched_getscheduler(p.pid) == policy
+            assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the launcher's own is unchanged
+        finally:
+            p.kill()
+            p.wait(timeout=10)
+
+
 def test_a_forked_childs_bad_arguments_exit_2_with_the_reason_in_its_log(tmp_path: Path) -> None:
     _fresh("case_a_forked_childs_bad_arguments_exit_2_with_the_reason_in_its_log", tmp_path)
 
