@@ -415,3 +415,18 @@ def test_a_companion_process_loads_only_its_own_command():
     assert not {"mission.report", "mission.sweep", "mission.replay", "mission.verify"} & set(modules.split())
     assert second == str(sorted(["sitl", "companion", "companion-host", "run", "report", "replay", "verify", "sweep",
                                  "keygen"]))
+
+
+def test_a_still_air_simulator_and_companion_load_no_numpy() -> None:
+    """numpy (~40-60 ms to import) is loaded only by a run with noise or wind (simlink.weather.vehicle_rng): the
+    launcher preloads the simulator's and the companions' modules before it forks them (mission/spawn.py)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from mission.spawn import preload; preload(); import mission.launch; "
+            "from simlink.vehicle import VehicleCore; from mission.simbuild import vehicle_configs; "
+            "from mission.spec import load; m = load(None); "
+            "[VehicleCore(c) for c in vehicle_configs(m)]; print('numpy' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"

@@ -284,6 +284,9 @@ def test_ctrl_c_stops_everything_keeps_logs(tmp_path: Path) -> None:
         _wait_for_pids(out / "pids.json", 3, 30.0)  # simulator + two companions
         # mid-flight, not merely launched: the launcher lists its children at once, before they are up
         wait_for_frames(p, out / "sitl_v1.tlog", 200)
+        # real time keeps the default policy (SCHED_BATCH would add latency; mission/spawn.batch_policy)
+        pids = json.loads((out / "pids.json").read_text())
+        assert {n: os.sched_getscheduler(pid) for n, pid in pids.items()} == dict.fromkeys(pids, os.SCHED_OTHER)
         p.send_signal(signal.SIGINT)
         text, _ = p.communicate(timeout=30)
     finally:
@@ -304,6 +307,25 @@ def test_ctrl_c_stops_everything_keeps_logs(tmp_path: Path) -> None:
     assert any("interrupted" in f for f in m["failures"])
     records, skipped = read_tlog(out / "sitl_v1.tlog")
     assert len(records) > 100 and skipped == 0
+
+
+@pytest.mark.parametrize("clock, sched_batch", [("lockstep", True), ("realtime", False)])
+def test_the_launcher_asks_for_sched_batch_in_lockstep_only(tmp_path: Path, monkeypatch, clock: str,
+                                                             sched_batch: bool) -> None:
+    import dataclasses
+
+    from mission import launch
+
+    asked = []
+    monkeypatch.setattr(launch, "spawn", lambda argv, log, fds, **kw: asked.append(kw) or _Exited())
+    m = dataclasses.replace(load(None), clock=clock)
+    (tmp_path / "o").mkdir()
+    launch.Launcher(m, tmp_path / "o", protocol=True, quiet=True)._spawn(SITL_PROCESS, ["sitl", "--help"])
+    assert asked == [{"sched_batch": sched_batch}]
+
+
+class _Exited:
+    pid = 0
 
 
 def test_bad_mission_file_exits_2_naming_the_field(tmp_path: Path) -> None:

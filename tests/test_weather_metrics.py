@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from mission import metrics as mx
 
 
@@ -59,3 +61,20 @@ def test_separation_series_and_the_safety_plot_with_and_without_wind(tmp_path) -
     assert still is not None and windy is not None
     assert _png_size(still)[1] == 4 * 110 and _png_size(windy)[1] == 7 * 110
     assert plot_separation({1: a}, 2.0, RunDir(tmp_path / "one"), "t") is None
+
+
+def test_a_figure_that_fails_in_the_plot_worker_is_named(tmp_path, monkeypatch):
+    """The worker renders each figure but the first in a forked child: a child's failure is not lost, the
+    worker raises naming the figure (the launcher then reports "plots: ..." and the others are written)."""
+    from mission import plots, plotworker
+
+    def broken(*_args):
+        raise ValueError("no axes today")
+
+    monkeypatch.setattr(plots, "FIGURES", (plots.plot_trajectories, broken, plots._separation_figure))
+    a = _trace([(2.0, (3.0, 0.0, 1.0)), (2.02, (2.0, 0.0, 1.0)), (2.04, (1.0, 0.0, 1.0))])
+    b = _trace([(2.0, (0.0, 3.0, 1.0)), (2.02, (0.0, 2.0, 1.0)), (2.04, (0.0, 1.0, 1.0))])
+    with pytest.raises(RuntimeError, match="broken failed"):
+        plotworker.render_side_by_side({1: a, 2: b}, 2.0, (0.0, 0.0), tmp_path, "t")
+    assert (tmp_path / "trajectories.png").stat().st_size > 0
+    assert (tmp_path / "separation.png").stat().st_size > 0
