@@ -17,6 +17,7 @@ from typing import Literal
 
 from . import dialect, flight
 from . import rendezvous as rv
+from .acquire import PendingCommand, StreamOrder
 from .arrival import within
 from .clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, unwrap_ms, wire_ms
 from .filters import RhoFilter, filter_rho
@@ -162,15 +163,13 @@ class Companion:
         self._vehicle_out: list[MAVLinkMessage] = []  # vehicle-bound messages, packed by poll in sending order
         self._next_heartbeat_wall = -math.inf
         self._acq = Acquisition()
-        self._cmd: tuple[int, tuple[float, ...]] | None = None
-        self._cmd_next_wall = -math.inf
+        self._command = PendingCommand(cfg.command_retry_s)  # the one COMMAND_LONG in flight, retried
         self._law = cfg.flight_law()
         self.flight: flight.Flight | None = None  # the rendezvous flight, from the mission start on
         self.arrived_ms: int | None = None
         self.rho_m = math.nan  # our distance to the goal: as measured, or filtered ([gains] rho_filter_pole)
         self.rho_filter = RhoFilter()
-        self._mode_seq: int | None = None  # stream position of the frame our mode information came from
-        self._seq_newest: int | None = None  # stream position of the newest vehicle frame
+        self._order = StreamOrder()  # the vehicle's frames placed in its stream by their 8-bit sequence
         self.peer_wait_timeouts = 0
         self._radii_left = self._all_radii()
         self._peers_heard: set[int] = set()  # peers with a fresh distance at the last control tick
@@ -228,7 +227,7 @@ class Companion:
             t.rx_wall = now_wall
             if self.phase == Phase.LINK_LOST:
                 self._reacquire("vehicle link back")
-            seq = self._unwrap(m.get_seq())
+            seq = self._order.position(m.get_seq())
             if self.dialect.on_message(m):
                 self._law = replace(self._law, model=self.dialect.model(self.cfg.model))  # MOT_THST_HOVER
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -238,7 +237,7 @@ class Companion:
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET:
                 self._echo_seen = True
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
-                if not self._newer(seq):
+                if not self._order.newer_mode(seq):
                     continue  # reordered on the way: older than what we know of the mode already
                 t.armed = bool(m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
                 t.main_mode = (m.custom_mode >> 16) & 0xFF
@@ -252,11 +251,11 @@ class Companion:
                 if self.phase == Phase.CONNECTING:
                     self._to(Phase.STREAMING)
                 elif self.phase == Phase.OFFBOARD and t.in_control:
-                    self._cmd = None  # the ACK was lost but the heartbeat shows the mode
+                    self._command.done()  # the ACK was lost but the heartbeat shows the mode
                     self._to(Phase.ARMING)
-                    self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+                    self._command.ask(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
                 elif self.phase == Phase.ARMING and t.armed:
-                    self._cmd = None
+                    self._command.done()
                     self._to(Phase.READY)
             elif mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
                 self._on_ack(m)
@@ -279,7 +278,7 @@ class Companion:
             t.rx_wall = now_wall
             if self.phase == Phase.LINK_LOST:
                 self._reacquire("vehicle link back")
-            self._unwrap(seq)
+            self._order.position(seq)
             if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 self._on_local_position(*fields, now_wall)
             elif mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
@@ -384,11 +383,11 @@ class Companion:
         if m.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:  # asked once per acquisition, never retried
             self.interval_acks[m.result] = self.interval_acks.get(m.result, 0) + 1
             return
-        if m.target_system not in (0, self.cfg.vehicle_id) or self._cmd is None or m.command != self._cmd[0]:
+        if m.target_system not in (0, self.cfg.vehicle_id) or m.command != self._command.command:
             return
         if m.result == MAV.MAV_RESULT_ACCEPTED:
-            self._cmd = None
-            self._newer(self._unwrap(m.get_seq()))
+            self._command.done()
+            self._order.newer_mode(self._order.position(m.get_seq()))
             # the vehicle's next heartbeat will say so; heartbeats sent before the ACK arrived before it
             if m.command == MAV.MAV_CMD_DO_SET_MODE:
                 self.tel.main_mode, self.tel.sub_mode = PX4_MAIN_OFFBOARD, 0
@@ -397,44 +396,17 @@ class Companion:
                 self.tel.armed = True
             if self.phase == Phase.OFFBOARD:
                 self._to(Phase.ARMING)
-                self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+                self._command.ask(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
             elif self.phase == Phase.ARMING:
                 self._to(Phase.READY)
         # any other result: poll re-sends the command at its retry time
 
     # ------------------------------------------------------------ commands
-    def _command(self, command: int, params: tuple[float, ...]) -> None:
-        self._cmd = (command, params)
-        self._cmd_next_wall = -math.inf
-
     def _send_command(self, now_wall: float) -> None:
-        if self._cmd is None or now_wall < self._cmd_next_wall:
-            return
-        command, p = self._cmd
-        p7 = tuple(p) + (0.0,) * (7 - len(p))
-        msg = self.codec.mav.command_long_encode(self.cfg.vehicle_id, 1, command, 0, *p7)
-        self._vehicle_out.append(msg)
-        self._cmd_next_wall = now_wall + self.cfg.command_retry_s
-
-    def _unwrap(self, seq: int) -> int:
-        """A vehicle frame's 8-bit sequence number as a position in the vehicle's whole stream (every frame it
-        sends shares one counter: ~250 telemetry frames lie between two 1 Hz heartbeats, so heartbeats alone
-        cannot be ordered modulo 256). Relative to the newest frame seen: up to 127 ahead, else behind."""
-        if self._seq_newest is None:
-            self._seq_newest = seq
-            return seq
-        delta = (seq - self._seq_newest) % 256
-        pos = self._seq_newest + delta if delta < 128 else self._seq_newest + delta - 256
-        self._seq_newest = max(self._seq_newest, pos)
-        return pos
-
-    def _newer(self, pos: int) -> bool:
-        """True (and remembered) if a frame at stream position `pos` is newer than what the mode information we
-        hold came from."""
-        if self._mode_seq is None or pos > self._mode_seq:
-            self._mode_seq = pos
-            return True
-        return False
+        due = self._command.due(now_wall)
+        if due is not None:
+            command, p7 = due
+            self._vehicle_out.append(self.codec.mav.command_long_encode(self.cfg.vehicle_id, 1, command, 0, *p7))
 
     def _new_dialect(self, autopilot: int) -> dialect.Dialect:
         return dialect.for_autopilot(autopilot, self.cfg.control_rate_hz, self.cfg.command_retry_s)
@@ -443,11 +415,10 @@ class Companion:
         """Start the acquisition again (stream, OFFBOARD, arm); the flight resumes from where the UAV is."""
         self.events.append((self.tel.stamp_ms / 1000.0, why))
         self._acq = Acquisition()
-        self._cmd = None
+        self._command.done()
         self.flight = None  # the flight resumes from where the UAV is when it is back in OFFBOARD
-        self._mode_seq = None  # after a silence the 8-bit sequence may have wrapped any number of times
+        self._order = StreamOrder()  # after a silence the 8-bit sequence may have wrapped any number of times
         self._intervals_asked = not self.cfg.request_intervals  # the vehicle may have restarted: ask again
-        self._seq_newest = None
         self._answered_ms = -1
         if reset:  # a restarted vehicle: its clock, and so the mission, start over
             self.arrived_ms = None
@@ -475,7 +446,7 @@ class Companion:
                 and now_wall - self.tel.rx_wall > self.cfg.link_timeout_s):
             self._to(Phase.LINK_LOST)  # no telemetry, no setpoints: the vehicle's own failsafe takes over
             self._pending_tick = False
-            self._cmd = None
+            self._command.done()
         if self.phase != Phase.CONNECTING:  # the time base's requests (companion/clock.py)
             for req in (self.time.system_time_request(now_wall), self.time.request(now_wall, self._local_ns(now_wall))):
                 if req is not None:
@@ -531,7 +502,7 @@ class Companion:
 
     def next_wake(self, now_wall: float) -> float:
         """Wall time of the next thing `poll` wants to do (for the shell's select timeout)."""
-        t = min(self._next_heartbeat_wall, self._cmd_next_wall if self._cmd else math.inf,
+        t = min(self._next_heartbeat_wall, self._command.next_wall,
                 self.peer_link.next_wall_heartbeat(now_wall))
         if self.phase == Phase.STREAMING:
             t = min(t, self.dialect.next_wake())
@@ -572,7 +543,7 @@ class Companion:
         if self.phase == Phase.STREAMING and self.dialect.ready_for_mode(self._acq.setpoints_sent,
                                                                          self.cfg.setpoints_before_offboard):
             self._to(Phase.OFFBOARD)
-            self._command(MAV.MAV_CMD_DO_SET_MODE, self.dialect.mode_params(t.armed))
+            self._command.ask(MAV.MAV_CMD_DO_SET_MODE, self.dialect.mode_params(t.armed))
         if self.phase == Phase.READY and self.time.due(now_ms):
             self._start(now_ms)
         left_offboard = not in_offboard and t.heartbeat_wall > -math.inf
@@ -656,7 +627,7 @@ class Companion:
         if (self.phase == Phase.ARRIVED and cfg.land_after_s is not None and self.arrived_ms is not None
                 and now_ms - self.arrived_ms >= cfg.land_after_s * 1000):
             self._to(Phase.LANDING)
-            self._command(MAV.MAV_CMD_NAV_LAND, ())
+            self._command.ask(MAV.MAV_CMD_NAV_LAND, ())
         kr = self.codec.mav.named_value_float_encode(wire_ms(self.utc_ms or now_ms), b"kr", self.flight.gain)
         self._out.append(("monitor", self.codec.pack(kr)))
         return att

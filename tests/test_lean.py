@@ -339,7 +339,7 @@ def _replay(inputs: list[tuple[str, bytes, float]], fast: bool) -> tuple[list[An
                 outs.append(c.on_peer_datagram(data))
             else:
                 outs.append(c.poll(wall))
-    state = {"tel": vars(c.tel), "phase": c.phase, "seq": (c._seq_newest, c._mode_seq), "events": c.events,
+    state = {"tel": vars(c.tel), "phase": c.phase, "seq": (c._order.newest, c._order.mode_from), "events": c.events,
              "dropped": dict(c.codec.dropped), "claims": (dict(c.vehicle_claims.dropped), c.vehicle_claims.conflicts),
              "rho": c.rho_m, "gain": c.gain, "peers": dict(c.peers.dropped)}
     return outs, state
