@@ -98,18 +98,17 @@ def render(traces: dict, start_s: float, goal_xy_m: tuple[float, float], out: Pa
 def render_side_by_side(traces: dict, start_s: float, goal_xy_m: tuple[float, float], out: Path,
                         title: str) -> None:
     """Every figure at once: each but the first in a child forked after matplotlib is loaded (the launcher is idle
-    by now, so the figures share the cores: 0.33 s -> ~0.2 s for the paper scenario on 2 cores). Raises if one
-    failed."""
+    by now, so the figures share the cores; the paper run's wait for its plots went from 0.57-0.72 s to ~0.47 s
+    with this alone). Raises if one failed."""
+    if not hasattr(os, "fork"):
+        render(traces, start_s, goal_xy_m, out, title)
+        return
     from .plots import FIGURES
     from .rundir import RunDir
 
     d = RunDir(out)
     d.path.mkdir(parents=True, exist_ok=True)
     args = (traces, start_s, goal_xy_m, d, title)
-    if not hasattr(os, "fork"):
-        for figure in FIGURES:
-            figure(*args)
-        return
     children = []
     for figure in FIGURES[1:]:
         pid = os.fork()
