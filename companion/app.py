@@ -89,6 +89,10 @@ class CompanionApp:
         self.loop.add(self.vsock, self._on_vehicle_datagram, priority=1)
         if self.psock:
             core.peer_link.claims.own_addr = self.psock.getsockname()
+        # the addresses we were given speak for their ids before any other (a forged frame that came first)
+        core.peer_link.claims.expected = {_resolved(a) for a in peers}
+        if self.vehicle_addr is not None:
+            core.vehicle_claims.expected = {_resolved(self.vehicle_addr)}
         self.refused: str | None = None  # a duplicate system id before the flight: the one-line error (exit 2)
         vid = core.cfg.vehicle_id
         self.vlog = TlogWriter(log_dir / f"companion_v{vid}_vehicle.tlog") if log_dir else None
@@ -259,6 +263,14 @@ class CompanionApp:
         for s in (self.vsock, self.psock):
             if s:
                 s.close()
+
+
+def _resolved(addr: tuple[str, int]) -> tuple[str, int]:
+    """(host, port) with the host as the address recvfrom reports (e.g. localhost -> 127.0.0.1)."""
+    try:
+        return socket.gethostbyname(addr[0]), addr[1]
+    except OSError:
+        return addr
 
 
 def _results(acks: dict[int, int]) -> str:

@@ -83,6 +83,7 @@ class CompanionConfig:
     link_timeout_s: float = 3.0  # wall time without anything from the vehicle -> LINK_LOST
     signing_key: bytes | None = None  # MAVLink 2 signing on the vehicle and peer links
     signing_stamp_file: str | None = None  # where the shell persists the signing clock (the core opens no file)
+    signing_first_stamp: int = 0  # a fleet stream signed before this stamp is a replay (the launcher's run start)
     command_retry_s: float = 0.5
     request_intervals: bool = True  # ask the vehicle for CONTROL_RATE_MESSAGES / GROUND_STATION_HZ
 
@@ -149,7 +150,8 @@ class Companion:
 
     def __init__(self, cfg: CompanionConfig, *, clock_utc: UtcClock | None = None, session_id: int = 0) -> None:
         self.cfg = cfg
-        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key, clock=clock_utc)
+        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key, clock=clock_utc,
+                           first_stamp=cfg.signing_first_stamp, fleet_ids=frozenset({cfg.vehicle_id, *cfg.peer_ids}))
         self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
         self.tel = Telemetry()
         self.phase: Phase = Phase.CONNECTING
@@ -176,7 +178,7 @@ class Companion:
         self.session_id = session_id
         self.dialect: dialect.Dialect = dialect.Px4()  # how to speak to the vehicle: from its HEARTBEAT
         self.peer_link = PeerLink(cfg.vehicle_id)  # peer heartbeats (vehicle time), who speaks for which id
-        self._conflicts_logged = 0
+        self._claims_logged = [(0, 0), (0, 0)]  # (conflicts, transients) logged, of the vehicle and peer claims
         self._ever_started = False  # the flight started once (duplicate ids no longer refuse the start)
         self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
         self._intervals_asked = not cfg.request_intervals
@@ -214,10 +216,9 @@ class Companion:
                 continue
             if m.get_srcComponent() != 1:  # our id, not the autopilot: from elsewhere, someone else uses it
                 owner = self.vehicle_claims.owner(vid)
-                if owner is not None and addr is not None and addr != owner:
-                    self.vehicle_claims.report(vid, f"a system at {addr_text(addr)} (component "
-                                               f"{m.get_srcComponent()}) uses system id {vid}, this companion's "
-                                               f"(the vehicle is at {addr_text(owner)})", addr)
+                self.vehicle_claims.intruder(vid, addr, now_wall, f"a system at {addr_text(addr)} (component "
+                                             f"{m.get_srcComponent()}) uses system id {vid}, this companion's "
+                                             f"(the vehicle is at {addr_text(owner)})")
                 continue
             if not self.vehicle_claims.observe(vid, addr, now_wall):
                 continue
@@ -476,11 +477,15 @@ class Companion:
         return out
 
     def _log_conflicts(self) -> None:
-        """One event per new duplicate-id conflict (after the start they are logged and counted, not fatal)."""
-        lines = self.vehicle_claims.conflicts + self.peer_link.claims.conflicts
-        for line in lines[self._conflicts_logged:]:
-            self.events.append((self.tel.stamp_ms / 1000.0, f"duplicate system id: {line}"))
-        self._conflicts_logged = len(lines)
+        """One event per new duplicate-id conflict (after the start they are logged and counted, not fatal) and
+        per transient sender of a held id (a forged burst: logged and counted, nothing else)."""
+        for i, claims in enumerate((self.vehicle_claims, self.peer_link.claims)):
+            conflicts, transients = self._claims_logged[i]
+            for line in claims.conflicts[conflicts:]:
+                self.events.append((self.tel.stamp_ms / 1000.0, f"duplicate system id: {line}"))
+            for line in claims.transients[transients:]:
+                self.events.append((self.tel.stamp_ms / 1000.0, f"transient sender: {line}"))
+            self._claims_logged[i] = (len(claims.conflicts), len(claims.transients))
 
     def _heartbeat_msg(self) -> MAVLinkMessage:
         """Our HEARTBEAT: an onboard controller, no autopilot; custom_mode = the session nonce."""

@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +71,10 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--key", type=Path,
                    help="MAVLink 2 signing key file (see `rendezvous keygen`): every link signed (overrides the "
                         "mission's)")
+    p.add_argument("--first-stamp", type=int, default=0, metavar="STAMP",
+                   help="signed links: a stream of one of the vehicles' system ids whose first signing stamp "
+                        "(10 us since 2015) is older than STAMP is a replay of an earlier run and dropped "
+                        "(`run` passes the run's first stamp)")
     p.add_argument("--autopilot", choices=["px4", "ardupilot"],
                    help="every vehicle's personality: PX4 or ArduCopter (default px4; or the mission's per vehicle)")
     p.add_argument("--mission", type=Path,
@@ -183,6 +187,10 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     n, lp, base = len(setup.cfgs), setup.local_port, setup.base_port
+    if args.first_stamp:
+        fleet = frozenset(c.system_id for c in setup.cfgs)
+        setup = replace(setup, cfgs=[replace(c, signing_first_stamp=args.first_stamp, signing_fleet_ids=fleet)
+                                     for c in setup.cfgs])
     world = World([VehicleCore(c, clock_utc=time.time) for c in setup.cfgs], setup.clock)
     try:
         radio = _radio(args, setup.clock)

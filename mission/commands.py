@@ -96,6 +96,10 @@ def add_companion_args(c: argparse.ArgumentParser) -> None:
                    help="lockstep: do not wait for the peers' same-tick distances (impaired peer links)")
     c.add_argument("--log-dir", type=Path, help="write the vehicle-link and peer-link tlogs here")
     c.add_argument("--key", type=Path, help="MAVLink 2 signing key file (overrides the mission's)")
+    c.add_argument("--first-stamp", type=int, default=0, metavar="STAMP",
+                   help="signed links: a stream of a fleet member's system id whose first signing stamp (10 us "
+                        "since 2015) is older than STAMP is a replay of an earlier run and dropped (`run` passes "
+                        "the run's first stamp)")
     c.add_argument("--ports-file", type=Path, help="write the bound local ports here as JSON")
     c.add_argument("--quiet", action="store_true",
                    help="no event log on stdout (connected, OFFBOARD, armed, started, radii, peers, link, landing)")
@@ -143,6 +147,8 @@ def _companion_app(args: argparse.Namespace, loop=None):  # -> CompanionApp; loo
     m = _mission(args)
     cfg = companion_config(m, args.id, protocol=False if args.no_protocol else None,
                            lockstep=False if args.no_peer_wait else None)
+    if args.first_stamp:
+        cfg = replace(cfg, signing_first_stamp=args.first_stamp)
     parse_url(args.vehicle)
     peers = [parse_addr(p) for p in args.peers.split(",") if p.strip()]
     listen = parse_addr(args.listen) if args.listen else None

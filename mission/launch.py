@@ -11,6 +11,7 @@ metrics from what was recorded.
 from __future__ import annotations
 
 import json
+from collections import Counter
 import os
 import selectors
 import shlex
@@ -26,9 +27,11 @@ from typing import Any
 from companion.arrival import ArrivalWatch
 from companion.clock import SIM_EPOCH_UTC_MS, unwrap_ms
 from companion.link.codec import MAV, Codec
+from companion.link.keys import align_stamps
 from companion.link.udp import bind_udp
 
 from . import metrics as mx
+from .build import signing_key, stamp_file
 from .impair import Impairment, PeerHub, VehicleLinkRelay, link_counts
 from .logtail import PositionTail, truth_tails
 from .plotworker import PlotWorker
@@ -136,6 +139,10 @@ class Launcher:
         # vehicle id -> the name of the process that runs its companion (companion_v<id>, or companion_host<j>)
         self.process_of: dict[int, str] = {v.id: companion_process(v.id) for v in mission.vehicles}
         self.hosted: dict[str, list[int]] = {}  # companion_host<j> -> the vehicle ids it runs
+        self._first_stamp = 0  # signed runs: the first signing stamp of this run (_align_signing_clocks)
+        self._monitor_from: set[tuple[str, int]] = set()  # the companions' peer sockets, which send the monitor
+        self.monitor_dropped: Counter[str] = Counter()  # monitor datagrams from any other address
+        self.monitor_codec: Codec | None = None
         self.restart_companions = restart_companions  # how many times a dead companion is started again
         self.kills = sorted(kills or [], key=lambda k: k[1])  # fault injection: (process name, mission time s)
         if companions_per_process > 1 and any(name != SITL_PROCESS for name, _ in self.kills):
@@ -220,6 +227,9 @@ class Launcher:
             finally:
                 self._shutdown(monitor)
         wall_s = time.monotonic() - wall0_s
+        rejected = self.monitor_dropped + (self.monitor_codec.dropped if self.monitor_codec else Counter())
+        if rejected:  # forged or stray frames at the monitor port: said, whatever --quiet says
+            print(f"launcher: monitor frames dropped {dict(sorted(rejected.items()))}", file=sys.stderr, flush=True)
         if self.interrupted:
             self.failures.append("interrupted (Ctrl-C / SIGTERM): results cover what was recorded")
         return self.finish(wall_s)
@@ -236,9 +246,12 @@ class Launcher:
     def _start(self, monitor: socket.socket) -> None:
         """Start the simulator, the relays and one companion per UAV."""
         preload()  # once here rather than in every child (mission/spawn.py)
+        self._align_signing_clocks()
         peer_ports = self._bind_peer_sockets()
+        self._monitor_from = {(LOOPBACK, p) for p in peer_ports}
         ports = self._bind_simulator_sockets()  # every port known before anything starts: start all at once
         self._start_simulator(peer_ports)
+        self._close_sim_sockets()  # the simulator owns them now (a companion started after it never holds them)
         if self.m.clock == "realtime":  # except in real time: the companions' start needs the simulator's epoch
             self._wait_ports()
             self._fix_realtime_start()
@@ -253,10 +266,21 @@ class Launcher:
                                lockstep=self.m.clock == "lockstep")
             self.hub.start()
         self._start_companions(ports, peer_ports, f"{LOOPBACK}:{monitor.getsockname()[1]}")
-        self._close_sim_sockets()  # the simulator owns them now
         if not self.restart_companions:
             self._close_peer_sockets()  # the companions own them now
         self._wait_ports()  # the simulator is up (or the run fails here with its reason)
+
+    def _align_signing_clocks(self) -> None:
+        """Signed: every signer of this run starts at one stamp, which every process is told (--first-stamp):
+        a fleet stream that begins before it was recorded in an earlier run and is dropped as a replay."""
+        if not self.m.key_file:
+            return
+        roles = [f"{r}-v{v.id}" for v in self.m.vehicles for r in ("sitl", "companion")]
+        paths = [Path(stamp_file(self.m, r)) for r in roles]  # type: ignore[arg-type]
+        self._first_stamp = align_stamps(paths, time.time())
+
+    def _signing_args(self) -> list[str]:
+        return ["--first-stamp", str(self._first_stamp)] if self._first_stamp else []
 
     def _bind_simulator_sockets(self) -> dict[int, int]:
         """The simulator's sockets, bound here and inherited by it: one per vehicle (the mission's vehicle_base +
@@ -281,7 +305,7 @@ class Launcher:
         fds = [s.fileno() for s in self._sim_socks]
         argv = ["sitl", "--mission", str(d.mission_toml), "--ports-file", str(d.ports_json),
                 "--log-dir", str(d.path), "--expect", str(len(self.m.vehicles)),
-                "--vehicle-fds", ",".join(map(str, fds))]
+                "--vehicle-fds", ",".join(map(str, fds)), *self._signing_args()]
         if self._radio_sock is not None:
             fds.append(self._radio_sock.fileno())
             argv += ["--radio-fd", str(fds[-1])]
@@ -322,7 +346,7 @@ class Launcher:
             argv = ["companion", "--mission", str(d.mission_toml), "--id", str(v.id),
                     "--vehicle", f"udpout://{LOOPBACK}:{ports[v.id]}", "--peer-fd", str(fd),
                     "--peers", peers, "--monitor", monitor, "--monitor-period", str(MONITOR_PERIOD_S),
-                    "--log-dir", str(d.path)]
+                    "--log-dir", str(d.path), *self._signing_args()]
             if not self.protocol:
                 argv.append("--no-protocol")
             if "peers" in self.impair:
@@ -383,7 +407,9 @@ class Launcher:
     # ---------------------------------------------------------------- watch
     def _watch(self, monitor: socket.socket, wall0_s: float) -> None:
         """Supervise until every UAV with a live companion has arrived, a limit is reached or a child dies."""
-        codec = Codec(255, 0)
+        key = signing_key(self.m)  # signed: the monitor stream is verified like every other link
+        codec = Codec(255, 0, key, clock=time.time, first_stamp=self._first_stamp, fleet_ids=frozenset(self.m.ids))
+        self.monitor_codec = codec
         sel = selectors.DefaultSelector()
         sel.register(monitor, selectors.EVENT_READ)
         m = self.m
@@ -448,9 +474,12 @@ class Launcher:
         for _ in sel.select(0.1):
             for _ in range(1000):
                 try:
-                    data = monitor.recv(65535)
+                    data, addr = monitor.recvfrom(65535)
                 except BlockingIOError:
                     break
+                if addr not in self._monitor_from:  # only the companions' peer sockets send their monitor frames
+                    self.monitor_dropped["unknown_address"] += 1
+                    continue
                 for msg in codec.parse(data):
                     self.progress.on_monitor(msg)
 

@@ -34,8 +34,10 @@ class VehicleConfig:
     attitude_rate_hz: float = 500.0
     telemetry_rate_hz: float = 50.0
     offboard_loss_timeout_s: float = 1.0
-    signing_key: bytes | None = None  # MAVLink 2 signing: sign everything, accept unsigned HEARTBEAT only
+    signing_key: bytes | None = None  # MAVLink 2 signing: sign everything, accept nothing unsigned
     signing_stamp_file: str | None = None
+    signing_first_stamp: int = 0  # a fleet stream signed before this stamp is a replay (the launcher's run start)
+    signing_fleet_ids: frozenset[int] = frozenset()  # the run's own system ids (vehicles and companions)
     failsafe_hold_s: float = 2.0
     land_speed_mps: float = 0.7
     max_tilt_internal_rad: float = math.radians(20.0)

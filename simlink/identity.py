@@ -163,12 +163,13 @@ def link_claims(system_id: int) -> SystemClaims:
 
 
 def claim(v: VehicleCore, msg: MAVLinkMessage, addr: Any, now_s: float) -> bool:
-    """False for a frame to drop: its system id is held by another address that is still alive. A new conflict
-    is announced to everyone (STATUSTEXT WARNING); the shell refuses to start on one before the first arming."""
+    """False for a frame to drop: its system id is held by another address (companion.link.claims). A new live
+    duplicate is announced to everyone (STATUSTEXT WARNING); the shell refuses to start on one before the first
+    arming. A transient sender (a forged burst) is an event only: nothing is sent, so nothing changes."""
     known = len(v.claims.conflicts)
     ok = v.claims.observe(msg.get_srcSystem(), addr, now_s)
     for line in v.claims.conflicts[known:]:
-        v.events.append((now_s, line))
+        v.events.append((v.time_s, line))
         text = f"duplicate id {msg.get_srcSystem()}: refused"
         v._outbox.append((v.codec.pack(v.codec.mav.statustext_encode(MAV.MAV_SEVERITY_WARNING, text.encode())),
                           None))

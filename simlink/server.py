@@ -140,13 +140,15 @@ class SitlServer:
 
     def _receive(self, i: int, data: bytes, addr: Any, now: float) -> None:
         claims = self.world.vehicles[i].claims
-        known = len(claims.conflicts)
+        known, transient = len(claims.conflicts), len(claims.transients)
         msgs = self.world.on_datagram(i, data, addr, now)
-        for line in claims.conflicts[known:]:  # two senders with one system id (simlink.identity)
+        for line in claims.conflicts[known:]:  # two live senders with one system id (companion.link.claims)
             if not any(v.ever_armed for v in self.world.vehicles):
                 self.refused = self.refused or line  # before the flight: refuse to go on (exit 2)
                 self.loop.stop()
             print(f"simulator: {line}", file=sys.stderr, flush=True)
+        for line in claims.transients[transient:]:  # a burst from another address: logged, nothing else
+            print(f"simulator: transient sender: {line}", file=sys.stderr, flush=True)
         if msgs:
             peers = self.peers[i]
             if addr not in peers:
@@ -262,7 +264,8 @@ def serve_forever(server: SitlServer, ports_file: Path | None = None) -> int:
         print(f"error: {server.refused}", file=sys.stderr, flush=True)
         return 2
     for v in server.world.vehicles:
-        dropped = dict(v.dropped) | {f"link:{k}": n for k, n in v.codec.dropped.items() if n}
+        dropped = (dict(v.dropped) | {f"link:{k}": n for k, n in v.codec.dropped.items() if n}
+                   | {f"duplicate_id:{k}": n for k, n in v.claims.dropped.items() if n})
         print(f"vehicle sysid {v.cfg.system_id}: {v.mode_name}, {'armed' if v.armed else 'disarmed'}; "
               f"dropped {dropped or 'nothing'}", file=sys.stderr, flush=True)
     print("simulator stopped", file=sys.stderr, flush=True)

@@ -48,7 +48,8 @@ class VehicleCore:
         """`clock_utc` (injected, UTC seconds) drives the signing clock only; the shell restores and persists
         that clock (`codec.signer.last_stamp`)."""
         self.cfg = cfg
-        self.codec = Codec(cfg.system_id, AUTOPILOT_COMPONENT, cfg.signing_key, clock=clock_utc)
+        self.codec = Codec(cfg.system_id, AUTOPILOT_COMPONENT, cfg.signing_key, clock=clock_utc,
+                           first_stamp=cfg.signing_first_stamp, fleet_ids=cfg.signing_fleet_ids)
         self.commander: Commander | ArduCopter = Commander(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s)
         self.ardupilot: ArduCopter | None = None  # the ArduCopter personality (cfg.autopilot), else PX4's
         if cfg.autopilot == "ardupilot":
@@ -79,17 +80,21 @@ class VehicleCore:
         self._rx_clock_s = 0.0  # the simulation clock at the datagram being handled (receive's clock_s)
 
     # ------------------------------------------------------------------ inputs
-    def receive(self, data: bytes, addr: Any, now_s: float, *, clock_s: float | None = None) -> list[MAVLinkMessage]:
+    def receive(self, data: bytes, addr: Any, now_s: float, *, clock_s: float | None = None,
+                wall_s: float | None = None) -> list[MAVLinkMessage]:
         """Handle one datagram from `addr`; returns the messages that were valid and addressed to us. `clock_s`:
-        the simulation clock at reception when it runs between steps (realtime; TIMESYNC answers read it)."""
+        the simulation clock at reception when it runs between steps (realtime; TIMESYNC answers read it).
+        `wall_s`: the shell's wall clock, which judges who is a live sender of a system id (other systems live in
+        wall time: a lockstep run's 40x would make a 50 ms burst span 2 s); None: `now_s`."""
         self._rx_clock_s = now_s if clock_s is None else clock_s
+        claim_s = now_s if wall_s is None else wall_s
         handled = []
         codec_drops = self.codec.dropped.total()
         msgs = self.codec.parse(data)
         if not msgs and self.codec.dropped.total() == codec_drops:
             self.dropped["no_frame"] += 1  # e.g. an empty datagram: nothing the codec could even count
         for msg in msgs:
-            if not identity.claim(self, msg, addr, now_s):
+            if not identity.claim(self, msg, addr, claim_s):
                 continue  # a second address using an established system id (simlink.identity)
             if self._handle(msg, addr, now_s):
                 handled.append(msg)

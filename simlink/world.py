@@ -86,7 +86,7 @@ class World:
     def on_datagram(self, index: int, data: bytes, addr: Any, now_wall: float) -> list:
         """Feed a datagram to vehicle `index`; returns the messages it accepted."""
         v = self.vehicles[index]
-        msgs = v.receive(data, addr, v.time_s, clock_s=self.clock_s(now_wall))
+        msgs = v.receive(data, addr, v.time_s, clock_s=self.clock_s(now_wall), wall_s=now_wall)
         if msgs:
             self._last_heard_wall[index] = now_wall
         if any(m.get_msgId() == MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET for m in msgs):

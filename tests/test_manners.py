@@ -9,6 +9,8 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from conftest import mission_ms, utc_ms
 
 from companion.autopilot import COMPANION_COMPONENT, Companion, CompanionConfig
@@ -34,10 +36,10 @@ def utc() -> float:
 class Flight:
     """Vehicle 1 + companion 1 in lockstep; peer 2 publishes a distance every tick unless told to be silent."""
 
-    def __init__(self, wall_step_s: float = 0.02, signing_key: bytes | None = None) -> None:
+    def __init__(self, wall_step_s: float = 0.02, signing_key: bytes | None = None, start_s: float = 1.0) -> None:
         self.v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(5.0, 0.0, 2.0), signing_key=signing_key),
                              clock_utc=utc)
-        self.c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0,
+        self.c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=start_s,
                                            signing_key=signing_key), clock_utc=utc)
         self.wall = 0.0
         self.wall_step_s = wall_step_s
@@ -113,8 +115,9 @@ def test_peer_heartbeat_identifies_an_onboard_controller_and_is_signed_with_a_ke
 
 
 def test_received_peer_heartbeats_are_counted_and_change_nothing() -> None:
-    """A peer's HEARTBEAT (signed, or unsigned as MAVLink allows) is accepted and counted, never a distance:
-    the peer table, K_r and the rejection counters stay as they were; an unsigned distance stays rejected."""
+    """A peer's signed HEARTBEAT is accepted and counted, never a distance; on a signed link an unsigned one is
+    dropped by the codec (counted "unsigned") before it can count as a heartbeat or claim the id: the peer table,
+    K_r and the rejection counters stay as they were; an unsigned distance stays rejected."""
     f = Flight(signing_key=KEY)
     f.ticks(80)
     assert f.c.phase == "FLYING"
@@ -124,7 +127,7 @@ def test_received_peer_heartbeats_are_counted_and_change_nothing() -> None:
         hb = codec.pack(codec.mav.heartbeat_encode(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID,
                                                    0, 7, MAV.MAV_STATE_ACTIVE, 3))
         assert f.c.on_peer_datagram(hb, PEER_A, f.wall) == 0
-    assert f.c.peer_link.heartbeats[2] == 2
+    assert f.c.peer_link.heartbeats[2] == 1 and f.c.codec.dropped["unsigned"] == 1
     assert f.c.on_peer_datagram(encode_distance(unsigned, utc_ms(f.v), 1.0), PEER_A, f.wall) == 0
     assert (f.c.peers.values, f.c.gain, dict(f.c.peers.dropped)) == (values, gain, dropped)
 
@@ -168,90 +171,141 @@ def test_a_peer_never_back_is_reported_so() -> None:
 
 
 # ------------------------------------------------------------------------------ duplicate system ids
-def test_claims_keep_the_owner_and_name_both_addresses_when_both_are_alive() -> None:
+def test_claims_keep_the_owner_and_name_a_rival_once_it_is_live() -> None:
+    """A rival's frames are dropped from the first; it is a conflict once they span 1.5 s with the owner alive."""
     cl = SystemClaims("peer link of companion 1", live_s=3.0)
     assert cl.observe(2, PEER_A, 0.0)
-    assert cl.observe(2, PEER_B, 0.1)  # provisional: it may be the owner's successor on a new port
+    for t in (0.1, 0.6, 1.1):
+        assert not cl.observe(2, PEER_B, t)  # dropped: it touches nothing
+        assert cl.observe(2, PEER_A, t + 0.05)
     assert cl.conflicts == []
-    assert cl.observe(2, PEER_A, 0.2)  # the owner is alive too: two systems with one id
+    assert cl.transients == ["peer link of companion 1: 127.0.0.1:40102 sent as system id 2 (held by "
+                             "127.0.0.1:40002): dropped"]
+    assert not cl.observe(2, PEER_B, 1.6)  # its frames span 1.5 s, the owner spoke 0.45 s ago: two live systems
     assert cl.conflicts == ["peer link of companion 1: two systems with system id 2: 127.0.0.1:40002 and "
                             "127.0.0.1:40102"]
-    assert not cl.observe(2, PEER_B, 0.3) and cl.dropped[2] == 2  # refused from now on (the report + this)
+    assert not cl.observe(2, PEER_B, 1.7) and cl.dropped[2] == 5
     assert cl.owner(2) == PEER_A
 
 
+def test_claims_a_burst_of_forged_frames_is_transient() -> None:
+    """Five frames in 50 ms, and again 5 s later (a new span): counted, one line, never a conflict."""
+    cl = SystemClaims("vehicle 1", live_s=3.0)
+    for k in range(600):  # the owner at 50 Hz for 12 s
+        t = k * 0.02
+        assert cl.observe(2, PEER_A, t)
+        if k in (100, 101, 102, 103, 104, 350, 351, 352, 353, 354):
+            assert not cl.observe(2, PEER_B, t + 0.001)
+    assert cl.conflicts == [] and len(cl.transients) == 1 and cl.dropped[2] == 10 and cl.owner(2) == PEER_A
+
+
 def test_claims_hand_an_id_over_when_its_owner_went_silent() -> None:
-    """A restarted process on a new port (the old one dead) takes the id over: no conflict."""
+    """A restarted process on a new port (the old one dead for more than 3 s) takes the id over: no conflict;
+    while the owner was alive the newcomer's frames were dropped."""
     cl = SystemClaims("vehicle 1", live_s=3.0)
     assert cl.observe(1, PEER_A, 0.0)
-    for t in (0.5, 1.0, 3.0, 3.5):  # the old owner never speaks again
-        assert cl.observe(1, PEER_B, t)
+    assert not cl.observe(1, PEER_B, 0.5)  # the owner spoke 0.5 s ago
+    assert cl.observe(1, PEER_B, 3.5)  # silent for 3.5 s: handed over
+    assert cl.observe(1, PEER_B, 4.0)
     assert cl.owner(1) == PEER_B and cl.conflicts == []
 
 
-def test_claims_our_own_id_from_elsewhere_is_a_conflict_at_once() -> None:
+def test_claims_our_own_id_from_elsewhere_is_a_conflict_once_live() -> None:
     cl = SystemClaims("peer link of companion 1", own_id=1, own_addr=PEER_A, own_what="companion 1")
     assert cl.observe(1, PEER_A, 0.0)  # our own frames reflected back
-    assert not cl.observe(1, PEER_B, 0.0, what="a peer")
+    assert not cl.observe(1, PEER_B, 0.0, what="a peer")  # one forged frame: dropped, no conflict
+    assert cl.conflicts == []
+    assert not cl.observe(1, PEER_B, 1.5, what="a peer")
     assert cl.conflicts == ["peer link of companion 1: a peer at 127.0.0.1:40102 uses system id 1, the id of "
                             "companion 1 at 127.0.0.1:40002"]
 
 
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.lists(st.floats(0.0, 1.499), min_size=1, max_size=20), st.floats(0.0, 20.0), st.booleans())
+def test_claims_no_burst_shorter_than_the_live_span_changes_anything(offsets: list[float], at_s: float,
+                                                                     own: bool) -> None:
+    """Any number of forged frames within less than 1.5 s, at any time, from one address, with the owner speaking
+    every 20 ms: every forged frame dropped, every owner frame kept, no conflict, the owner unchanged."""
+    cl = SystemClaims("l", live_s=3.0, own_id=1 if own else None, own_addr=PEER_A)
+    sid = 1 if own else 2
+    forged = sorted(at_s + o for o in offsets)
+    t, i = 0.0, 0
+    while t < at_s + 3.0:
+        assert cl.observe(sid, PEER_A, t)
+        while i < len(forged) and forged[i] <= t + 0.02:
+            assert not cl.observe(sid, PEER_B, forged[i])
+            i += 1
+        t += 0.02
+    assert cl.conflicts == [] and cl.owner(sid) == PEER_A and cl.dropped[sid] == len(forged)
+
+
+def _alternate(f: Flight, seconds: float, send) -> None:
+    """`seconds` of ticks, calling `send()` (a second sender's frame) after each."""
+    for _ in range(round(seconds / f.wall_step_s)):
+        f.ticks(1)
+        send()
+
+
 def test_companion_refuses_two_peers_with_one_id_before_the_flight() -> None:
-    f = Flight()
+    f = Flight(start_s=5.0)  # the flight starts after the duplicate is live
     f.ticks(10)
     assert f.c.refusal is None
-    f.ticks(1, peer=PEER_B)
-    f.ticks(1, peer=PEER_A)
+    _alternate(f, 1.0, lambda: f.c.on_peer_datagram(encode_distance(f.peer, utc_ms(f.v), 4.0), PEER_B, f.wall))
+    assert f.c.refusal is None  # 1 s of a second sender: not yet a live system
+    _alternate(f, 0.6, lambda: f.c.on_peer_datagram(encode_distance(f.peer, utc_ms(f.v), 4.0), PEER_B, f.wall))
     assert f.c.refusal == ("peer link of companion 1: two systems with system id 2: 127.0.0.1:40002 and "
                            "127.0.0.1:40102")
 
 
 def test_after_the_start_a_duplicate_peer_is_logged_counted_and_the_owner_flown() -> None:
-    """Flying: the forged second sender's distances never reach the table, the conflict is an event and a count,
+    """Flying: the second sender's distances never reach the table, the conflict is an event and a count,
     not a refusal; the established peer's values keep coming."""
     f = Flight()
     f.ticks(80)
     assert f.c.phase == "FLYING"
     forger = Codec(2, COMPANION_COMPONENT)
-    f.c.on_peer_datagram(encode_distance(forger, utc_ms(f.v), 0.01), PEER_B, f.wall)  # provisional
-    f.ticks(1)  # the owner speaks: conflict
-    for _ in range(5):
-        assert f.c.on_peer_datagram(encode_distance(forger, utc_ms(f.v), 0.01), PEER_B, f.wall) == 0
-        f.ticks(1)
-    assert f.c.refusal is None
-    assert f.c.peer_link.claims.dropped[2] == 1 + 5
+    n = []
+    _alternate(f, 2.0, lambda: n.append(f.c.on_peer_datagram(encode_distance(forger, utc_ms(f.v), 0.01), PEER_B,
+                                                             f.wall)))
+    assert set(n) == {0} and f.c.refusal is None
+    assert f.c.peer_link.claims.dropped[2] == len(n) == 100
     assert f.c.peers.values[2].rho_m == pytest.approx(4.0)
-    assert any("duplicate system id: peer link of companion 1: two systems with system id 2" in str(text)
-               for _, text in f.c.events)
+    texts = [str(text) for _, text in f.c.events]
+    assert sum("duplicate system id: peer link of companion 1: two systems with system id 2" in t
+               for t in texts) == 1
+    assert sum(t.startswith("transient sender: peer link of companion 1: 127.0.0.1:40102") for t in texts) == 1
 
 
 def test_companion_refuses_a_peer_using_its_own_id() -> None:
-    f = Flight()
+    f = Flight(start_s=5.0)  # the flight starts after the duplicate is live
     f.c.peer_link.claims.own_addr = PEER_A
     f.ticks(3)
     me = Codec(1, COMPANION_COMPONENT)
     f.c.on_peer_datagram(encode_distance(me, 0, 3.0), PEER_B, f.wall)
+    assert f.c.refusal is None  # one frame: a forgery, dropped
+    _alternate(f, 1.6, lambda: f.c.on_peer_datagram(encode_distance(me, 0, 3.0), PEER_B, f.wall))
     assert f.c.refusal == ("peer link of companion 1: a peer at 127.0.0.1:40102 uses system id 1, the id of "
                            "companion 1 at 127.0.0.1:40002")
 
 
 def test_companion_refuses_two_vehicles_with_one_id() -> None:
-    f = Flight()
+    f = Flight(start_s=5.0)  # the flight starts after the duplicate is live
     f.ticks(3)
     other = VehicleCore(VehicleConfig(instance=0))  # a second vehicle with system id 1, elsewhere
-    f.c.on_vehicle_datagram(b"".join(other.heartbeat_frames()), f.wall, ("127.0.0.1", 14582))
-    f.ticks(1)
+    _alternate(f, 1.6, lambda: f.c.on_vehicle_datagram(b"".join(other.heartbeat_frames()), f.wall,
+                                                       ("127.0.0.1", 14582)))
     assert f.c.refusal == ("vehicle link of companion 1: two systems with system id 1: 127.0.0.1:14581 and "
                            "127.0.0.1:14582")
 
 
 def test_companion_refuses_a_ground_station_using_its_id() -> None:
-    f = Flight()
+    f = Flight(start_s=5.0)  # the flight starts after the duplicate is live
     f.ticks(3)
     gcs = Codec(1, 190)  # a ground station set to system id 1
     hb = gcs.pack(gcs.mav.heartbeat_encode(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
     f.c.on_vehicle_datagram(hb, f.wall, ("127.0.0.1", 14550))
+    assert f.c.refusal is None
+    _alternate(f, 1.6, lambda: f.c.on_vehicle_datagram(hb, f.wall, ("127.0.0.1", 14550)))
     assert f.c.refusal == ("vehicle link of companion 1: a system at 127.0.0.1:14550 (component 190) uses system "
                            "id 1, this companion's (the vehicle is at 127.0.0.1:14581)")
 
@@ -266,19 +320,23 @@ def test_replayed_input_without_addresses_never_conflicts() -> None:
 
 
 def test_simulator_keeps_the_first_sender_of_a_system_id() -> None:
-    """Two addresses sending as system id 245 to one vehicle: the conflict names both; after the owner spoke
-    again the other one's commands are dropped (no ACK), and everyone is told (STATUSTEXT WARNING)."""
+    """Two addresses sending as system id 245 to one vehicle: the other one's commands are dropped from the first
+    (no ACK); once it has sent for 1.5 s with the owner alive the conflict names both, and everyone is told
+    (STATUSTEXT WARNING)."""
     from conftest import Gcs
 
     v = VehicleCore(VehicleConfig())
     gcs = Gcs()
     me, other = ("127.0.0.1", 5000), ("127.0.0.1", 6000)
-    v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), me, v.time_s)
-    v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), other, v.time_s)
+    assert v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), me, 0.0)
     v.take_outbox()
-    v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), me, v.time_s)
+    assert v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), other, 0.1) == []
+    assert v.take_outbox() == [] and v.claims.conflicts == []
+    assert v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), me, 1.0)
+    v.take_outbox()
+    assert v.receive(gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), other, 1.6) == []
     assert v.claims.conflicts == ["vehicle 1: two systems with system id 245: 127.0.0.1:5000 and 127.0.0.1:6000"]
     texts = [m for data, addr in v.take_outbox() for m in gcs.parse(data) if m.get_type() == "STATUSTEXT"]
     assert [(t.severity, t.text) for t in texts] == [(MAV.MAV_SEVERITY_WARNING, "duplicate id 245: refused")]
-    assert v.receive(gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0), other, v.time_s) == []
+    assert v.receive(gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0), other, 1.7) == []
     assert v.take_outbox() == [] and not v.armed

@@ -136,8 +136,8 @@ def test_simulator_refuses_two_senders_with_one_id_before_arming(
 
 def test_simulator_after_arming_logs_the_duplicate_and_keeps_the_first(
         sitl: Callable[..., SitlProcess], gcs: Gcs, senders: Callable[[], socket.socket], tmp_path: Path) -> None:
-    """Armed: the simulator flies on; the line goes to stderr; the forged sender's commands get no answer while
-    the genuine one's still do."""
+    """Armed: the simulator flies on; the second sender's commands never get an answer while the genuine one's
+    do; once both have been alive for 1.5 s the line goes to stderr."""
     sim = sitl("--clock", "realtime")
     a, b = senders(), senders()
     for s in (a, b):
@@ -157,10 +157,9 @@ def test_simulator_after_arming_logs_the_duplicate_and_keeps_the_first(
 
     a.sendto(gcs.setpoint(thrust=0.5), dest)
     assert acks(a, gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)) == [MAV.MAV_RESULT_ACCEPTED]
-    assert acks(b, gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), 0.2)  # provisional: answered
-    assert acks(a, gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148)) == [MAV.MAV_RESULT_ACCEPTED]  # conflict
-    assert acks(b, gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148)) == []
-    assert acks(a, gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148)) == [MAV.MAV_RESULT_ACCEPTED]
+    for _ in range(4):  # 2 s of both, the genuine one heard every 0.5 s
+        assert acks(b, gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), 0.25) == []  # never answered
+        assert acks(a, gcs.command(MAV.MAV_CMD_REQUEST_MESSAGE, 148), 0.25) == [MAV.MAV_RESULT_ACCEPTED]
     assert sim.proc.poll() is None
     deadline = time.monotonic() + 5.0
     line = f"simulator: vehicle 1: two systems with system id 245: {_addr(a)} and {_addr(b)}"

@@ -419,8 +419,8 @@ def test_verifier_takes_genuine_frames_and_counts_every_rejection_by_reason(data
     held: dict[tuple[int, int, int], int] = {}
     expect: Counter[str] = Counter()
     for kind, frame, stream, stamp in events:
-        if kind == "heartbeat":
-            reason = None  # PX4 takes HEARTBEAT unsigned
+        if kind in ("heartbeat", "unsigned"):  # PX4 takes HEARTBEAT unsigned; our signed links take nothing
+            reason = "unsigned"
         elif kind == "unsigned":
             reason = "unsigned"
         elif kind in ("wrong_key", "tampered"):

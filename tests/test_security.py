@@ -161,28 +161,36 @@ def test_running_signed_simulator_ignores_unsigned_commands(tmp_path):
         s.bind(("127.0.0.1", 0))
         s.settimeout(0.2)
         gcs = mavlink2.MAVLink(None, 245, 190)
+        signed_gcs = Codec(245, 190, load_key(key), clock=time.time)
+
+        def listen(seconds: float) -> tuple[int, int, int]:
+            c = Codec(255, 0)
+            armed = acks = hb = 0
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                try:
+                    data = s.recv(65535)
+                except TimeoutError:
+                    continue
+                for f in split_frames(data):
+                    assert f[2] & 1  # everything the vehicle sends is signed
+                for msg in c.parse(data):
+                    if msg.get_type() == "COMMAND_ACK":
+                        acks += 1
+                    if msg.get_type() == "HEARTBEAT":
+                        hb += 1
+                        armed += bool(msg.base_mode & 128)
+            return hb, armed, acks
+
         for _ in range(20):
-            # an unsigned HEARTBEAT is allowed (PX4 does too): it makes us a peer that receives telemetry
+            # an unsigned HEARTBEAT (which PX4 accepts) is dropped like the rest: it registers no address
             s.sendto(bytes(gcs.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(gcs)), ("127.0.0.1", port))
             s.sendto(bytes(gcs.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)),
                      ("127.0.0.1", port))
             time.sleep(0.05)
-        c = Codec(255, 0)
-        armed = acks = hb = 0
-        t_end = time.monotonic() + 2.5
-        while time.monotonic() < t_end:
-            try:
-                data = s.recv(65535)
-            except TimeoutError:
-                continue
-            for f in split_frames(data):
-                assert f[2] & 1  # everything the vehicle sends is signed
-            for msg in c.parse(data):
-                if msg.get_type() == "COMMAND_ACK":
-                    acks += 1
-                if msg.get_type() == "HEARTBEAT":
-                    hb += 1
-                    armed += bool(msg.base_mode & 128)
+        assert listen(1.5) == (0, 0, 0)  # nothing comes back to an unsigned sender
+        s.sendto(signed_gcs.pack(signed_gcs.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), ("127.0.0.1", port))
+        hb, armed, acks = listen(2.5)  # a signed HEARTBEAT makes us a peer that receives telemetry
         assert hb >= 2 and armed == 0 and acks == 0
     finally:
         s.close()

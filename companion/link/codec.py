@@ -147,10 +147,13 @@ class Codec:
 
     With a signing `key`, every packed frame is signed and every parsed one verified; `clock` (UTC seconds,
     injected: the shell's wall clock, a simulated one in batch and verify) drives the signing clock, which
-    the shell restores and persists (`signer.last_stamp`, see keys.StampStore)."""
+    the shell restores and persists (`signer.last_stamp`, see keys.StampStore). A signed link accepts no unsigned
+    frame at all, not even the HEARTBEAT PX4 lets through: an unsigned frame could otherwise claim a system id,
+    register an address or count as a peer's heartbeat (`first_stamp`, `fleet_ids`: see signing.Verifier)."""
 
     def __init__(self, system_id: int, component_id: int, key: bytes | None = None, *,
-                 clock: UtcClock | None = None) -> None:
+                 clock: UtcClock | None = None, first_stamp: int = 0,
+                 fleet_ids: frozenset[int] = frozenset()) -> None:
         self.system_id = system_id
         self.component_id = component_id
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
@@ -158,7 +161,8 @@ class Codec:
         if key is not None and clock is None:
             raise ValueError("a signing codec needs a UTC clock")
         self.signer = Signer(key, clock) if key is not None and clock is not None else None
-        self.verifier = Verifier(key, clock) if key is not None and clock is not None else None
+        self.verifier = (Verifier(key, clock, frozenset(), first_stamp=first_stamp, fleet_ids=fleet_ids)
+                         if key is not None and clock is not None else None)
         if self.signer is not None:
             self._mav.signing.secret_key = key
             self._mav.signing.sign_outgoing = True

@@ -7,7 +7,7 @@ import secrets
 import stat
 from pathlib import Path
 
-from .signing import STAMP_PER_S, Signer
+from .signing import STAMP_PER_S, Signer, wall_stamp
 
 
 class KeyFileError(ValueError):
@@ -61,12 +61,27 @@ class StampStore:
             return 0
 
     def save(self, last_stamp: int) -> None:
+        self.write(last_stamp + self.MARGIN)
+
+    def write(self, stamp: int) -> None:
+        """Persist exactly `stamp`: the signer restored from it signs after it."""
         tmp = self.path.with_suffix(self.path.suffix + ".tmp")
         try:
-            tmp.write_text(str(last_stamp + self.MARGIN))
+            tmp.write_text(str(stamp))
             tmp.replace(self.path)
         except OSError:
             pass
+
+
+def align_stamps(paths: list[Path], now_utc_s: float) -> int:
+    """Start every signer of a run at one stamp: the newest of the stores and of the clock, written to each store;
+    returns it. Every frame this run signs is newer, every frame an earlier run signed is older (each earlier
+    stamp is below its own store), so receivers told this stamp drop the earlier run's frames as replays."""
+    stores = [StampStore(p) for p in paths]
+    first = max([wall_stamp(now_utc_s), *(s.load() for s in stores)])
+    for s in stores:
+        s.write(first)
+    return first
 
 
 class SigningClocks:

@@ -5,7 +5,10 @@ Signature = first 6 bytes of SHA-256(secret_key + frame up to and including link
 the time stamp counts 10 us units since 2015-01-01 UTC. The verifier checks the signature *before* it records
 a stream's time stamp (pymavlink records it first, so one forged frame with a far-future stamp would lock the
 genuine stream out), rejects replays (a stamp not newer than the stream's last), rejects new streams whose stamp
-is more than a minute old, and lets through unsigned only the messages PX4 accepts unsigned.
+is more than a minute old, and lets through unsigned only the messages it is told to (PX4 accepts HEARTBEAT,
+RADIO_STATUS, ADSB_VEHICLE and COLLISION unsigned; our own endpoints accept none, see `Codec`). With a
+`first_stamp` (the run's first signing stamp, set by the launcher) a stream of one of the `fleet_ids` that begins
+before it is a replay of an earlier run: every sender of this run signs from that stamp on.
 """
 
 from __future__ import annotations
@@ -50,10 +53,13 @@ class Verifier:
     """Checks incoming frames; `check(frame)` returns None to accept or the reason to drop. `clock` (UTC) judges
     the age of a new stream's first stamp."""
 
-    def __init__(self, key: bytes, clock: UtcClock, unsigned_allowed: frozenset[int] = UNSIGNED_ALLOWED) -> None:
+    def __init__(self, key: bytes, clock: UtcClock, unsigned_allowed: frozenset[int] = UNSIGNED_ALLOWED, *,
+                 first_stamp: int = 0, fleet_ids: frozenset[int] = frozenset()) -> None:
         self.key = key
         self.clock = clock
         self.unsigned_allowed = unsigned_allowed
+        self.first_stamp = first_stamp
+        self.fleet_ids = fleet_ids
         self.streams: dict[tuple[int, int, int], int] = {}
 
     def check(self, frame: bytes) -> str | None:
@@ -71,5 +77,7 @@ class Verifier:
                 return "replayed"
         elif sig.stamp + NEW_STREAM_MAX_AGE < wall_stamp(self.clock()):
             return "replayed"
+        elif sig.stamp < self.first_stamp and key[0] in self.fleet_ids:
+            return "replayed"  # signed before this run began: recorded in an earlier one
         self.streams[key] = sig.stamp  # only after the signature proved the frame genuine
         return None
