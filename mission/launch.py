@@ -11,7 +11,6 @@ metrics from what was recorded.
 from __future__ import annotations
 
 import json
-from collections import Counter
 import os
 import selectors
 import shlex
@@ -20,6 +19,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any

@@ -5,15 +5,32 @@ simulator and every companion at once on this 2-core machine: ~0.3 s of wall tim
 paper scenario, a quarter of its whole flight. A child forked from the launcher after `preload()` starts in a few
 milliseconds and runs exactly the same `mission.cli.main(argv)`. Fork is used only while the launcher has a single
 thread (a thread holding a lock at fork time would leave that lock held forever in the child); otherwise, and where
-fork does not exist, the child is a fresh interpreter, as before. Either way the caller gets an object with
-Popen's `pid / poll / wait / send_signal / kill / returncode`, and the child writes its output to its log, gets
-SIGTERM when the launcher dies (PR_SET_PDEATHSIG) and holds only its own descriptors (0-2 and `pass_fds`).
+fork does not exist, the child is a fresh interpreter (`python -m mission.spawn`, `_fresh_main`). Either way the
+caller gets an object with Popen's `pid / poll / wait / send_signal / kill / returncode`, and the child writes its
+output to its log, gets SIGTERM when the launcher dies (PR_SET_PDEATHSIG) and holds only its own descriptors (0-2
+and `pass_fds`).
+
+Only its own descriptors: a forked child starts with a copy of every descriptor of the launcher (the monitor
+socket, every companion's peer socket, the simulator's vehicle sockets), and one that kept a sibling's socket would
+keep that port bound after the sibling died (a restarted process could not bind it again) and could read its
+datagrams. So once os.fork has returned in the child (inside it, only the interpreter's own at-fork handlers ran:
+threading's, random's, logging's), its first act, before it calls any Python function, is a few system calls
+worked out beforehand by the launcher: stdin, stdout and stderr onto /dev/null and its log, every other
+descriptor but `pass_fds` closed. `spawn` returns only once it has (the child's copy of a pipe's write end is among
+those closed: the launcher waits for the EOF), so by the time the child's pid is known it holds nothing of the
+launcher's. Nor can anything of the launcher's close one of the child's descriptors later: the launcher's objects
+are frozen out of the garbage collector (`gc.freeze`; collection is off from before the fork until then), so an
+unreachable socket of the launcher is never finalized in the child, where its number may be a descriptor the child
+opened since; and no signal handler of the launcher's runs in the child (signals are blocked across the fork until
+the child's own dispositions are in place). A fresh interpreter gets the same from `subprocess`: close_fds closes
+before exec with no Python code in between (no preexec_fn), and Popen returns once the exec is done.
 """
 
 from __future__ import annotations
 
 import atexit
 import ctypes
+import fcntl
 import gc
 import io
 import os
@@ -29,6 +46,9 @@ _PR_SET_PDEATHSIG = 1
 # what the simulator, a companion and a companion host import after `main` dispatches to them
 PRELOAD = ("simlink.server", "simlink.world", "simlink.vehicle", "simlink.radio", "companion.app",
            "companion.host", "companion.link.udp", "companion.link.keys", "mission.impair")
+# a forked child's references to the launcher's standard streams, once it has replaced them: never released, so
+# none is finalized in the child (its descriptor number may be the child's own by then)
+_LAUNCHER_STREAMS: list[object] = []
 
 
 def die_with_parent() -> None:
@@ -37,6 +57,13 @@ def die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:
         pass
+
+
+def _outlived(launcher: int) -> None:
+    """After `die_with_parent`: if the launcher died before it was called, die now as it would have made us."""
+    if os.getppid() != launcher:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.raise_signal(signal.SIGTERM)
 
 
 def preload() -> None:
@@ -108,66 +135,130 @@ def batch_policy() -> None:
 
 def spawn(argv: list[str], log_path: Path, pass_fds: tuple[int, ...] = (),
           sched_batch: bool = False) -> subprocess.Popen | ForkedChild:
-    """Start `rendezvous ARGV` with stdout and stderr appended to `log_path` and stdin from /dev/null
-    (`sched_batch`: under SCHED_BATCH, `batch_policy`)."""
+    """Start `rendezvous ARGV` with stdout and stderr appended to `log_path`, stdin from /dev/null and no
+    descriptor of this process but `pass_fds` (`sched_batch`: under SCHED_BATCH, `batch_policy`)."""
     if not hasattr(os, "fork") or threading.active_count() > 1:
-        log = open(log_path, "ab")
-        try:
-            env = dict(os.environ, PYTHONUNBUFFERED="1")
-            return subprocess.Popen([sys.executable, "-m", "mission.cli", *argv], stdout=log,
-                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, pass_fds=pass_fds,
-                                    env=env, preexec_fn=_preexec(sched_batch))
-        finally:
-            log.close()
-    log_fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    null_fd = os.open(os.devnull, os.O_RDONLY)
+        return _spawn_fresh(argv, log_path, pass_fds, sched_batch)
+    log_fd = _above_stdio(os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644))
+    null_fd = _above_stdio(os.open(os.devnull, os.O_RDONLY))
+    closing = _closing_ranges(pass_fds)  # worked out here: the child closes before it runs any Python function
+    closed_r, closed_w = os.pipe()  # EOF on closed_r: the child has closed its copy of closed_w, i.e. all of ours
+    launcher = os.getpid()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()  # or the child would print what the launcher had buffered
         except (OSError, ValueError):
             pass
-    pid = os.fork()
-    if pid:
-        os.close(log_fd)
-        os.close(null_fd)
-        return ForkedChild(pid, argv)
-    _run_child(argv, log_fd, null_fd, pass_fds, sched_batch)  # never returns
+    collecting = gc.isenabled()
+    gc.disable()  # no collection from here to the child's gc.freeze: it would finalize the launcher's objects there
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, signal.valid_signals())  # nor a handler of the launcher's
+    pid = -1
+    try:
+        pid = os.fork()
+    finally:
+        if pid:  # the launcher (-1: the fork failed)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            if collecting:
+                gc.enable()
+            for fd in (log_fd, null_fd, closed_w):
+                os.close(fd)
+            if pid == -1:
+                os.close(closed_r)
+    if pid == 0:
+        # the child's first act: only its own descriptors (system calls only, no Python function runs)
+        try:
+            os.dup2(null_fd, 0)
+            os.dup2(log_fd, 1)
+            os.dup2(log_fd, 2)
+            for lo, hi in closing:
+                os.closerange(lo, hi)
+            gc.freeze()  # the launcher's objects: never collected here (their descriptors were closed above)
+        except BaseException:
+            os._exit(127)
+        _run_child(argv, launcher, pass_fds, sched_batch, collecting, mask)  # never returns
+    try:
+        while os.read(closed_r, 1):  # (nothing is ever written: b"" once the child has closed, or died)
+            pass
+    except BaseException:  # interrupted: no child left behind unsupervised
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        raise
+    finally:
+        os.close(closed_r)
+    return ForkedChild(pid, argv)
 
 
-def _preexec(sched_batch: bool):
-    def setup() -> None:
-        die_with_parent()
-        if sched_batch:
-            batch_policy()
-    return setup
+def _above_stdio(fd: int) -> int:
+    """`fd` moved above 0-2 if it is there (a launcher started with a standard stream closed): the child's
+    dup2 onto 0-2 must not overwrite its own log or /dev/null."""
+    if fd > 2:
+        return fd
+    try:
+        return fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 3)
+    finally:
+        os.close(fd)
 
 
-def _run_child(argv: list[str], log_fd: int, null_fd: int, pass_fds: tuple[int, ...], sched_batch: bool) -> None:
-    """In the forked child: a clean process as exec would give it, then `main(argv)`, then exit (never back into
-    the launcher's frames: their cleanup is the launcher's)."""
+def _closing_ranges(pass_fds: tuple[int, ...]) -> list[tuple[int, int]]:
+    """The [lo, hi) ranges of descriptor numbers a child closes to keep only 0-2 and `pass_fds`."""
+    keep = sorted({0, 1, 2, *pass_fds})
+    top = max(os.sysconf("SC_OPEN_MAX"), keep[-1] + 1)
+    return [(lo + 1, hi) for lo, hi in zip(keep, keep[1:] + [top]) if hi > lo + 1]
+
+
+def _spawn_fresh(argv: list[str], log_path: Path, pass_fds: tuple[int, ...],
+                 sched_batch: bool) -> subprocess.Popen:
+    """`rendezvous ARGV` in a fresh interpreter (`_fresh_main`); subprocess closes every descriptor but 0-2 and
+    `pass_fds` before exec and runs no Python code in the child before it does (no preexec_fn: that would run
+    with every descriptor still open, and is not safe while threads run, which is when this path is taken)."""
+    log = open(log_path, "ab")
+    try:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        cmd = [sys.executable, "-m", "mission.spawn", str(os.getpid()), "batch" if sched_batch else "normal", *argv]
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                close_fds=True, pass_fds=pass_fds, env=env)
+    finally:
+        log.close()
+
+
+def _fresh_main(args: list[str]) -> int:
+    """`python -m mission.spawn LAUNCHER_PID batch|normal ARGV...`: a fresh child's set-up, then `main(ARGV)`."""
+    launcher, policy, *argv = args
+    die_with_parent()
+    _outlived(int(launcher))
+    if policy == "batch":
+        batch_policy()
+    sys.argv = [sys.argv[0], *argv]
+    from mission.cli import main
+
+    return main(argv)
+
+
+def _run_child(argv: list[str], launcher: int, pass_fds: tuple[int, ...], sched_batch: bool, collecting: bool,
+               mask: set[signal.Signals]) -> None:
+    """In the forked child, once it holds only its own descriptors (`spawn`): a clean process as exec would give
+    it, then `main(argv)`, then exit (never back into the launcher's frames: their cleanup is the launcher's)."""
     rc = 1
     try:
-        die_with_parent()
-        if sched_batch:
-            batch_policy()
-        atexit._clear()  # the launcher's exit handlers are not this process's
-        # what a fresh interpreter's signal dispositions would be (main installs its own)
+        # the launcher's exit handlers are not this process's (cleared before the child opens anything: an object
+        # released here can only close a number that is already closed)
+        atexit._clear()
+        # what a fresh interpreter's signal dispositions would be (main installs its own), then the launcher's mask
         signal.signal(signal.SIGINT, signal.default_int_handler)
         for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
             signal.signal(sig, signal.SIG_DFL)
-        # collect the launcher's unreachable objects now, while their descriptors are still theirs: a socket
-        # collected after the close below would close a number this process may have reused
-        gc.collect()
-        os.dup2(null_fd, 0)
-        os.dup2(log_fd, 1)
-        os.dup2(log_fd, 2)
-        keep = sorted({0, 1, 2, *pass_fds})
-        for lo, hi in zip(keep, keep[1:] + [os.sysconf("SC_OPEN_MAX")]):
-            os.closerange(lo + 1, hi)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        die_with_parent()
+        _outlived(launcher)
+        if sched_batch:
+            batch_policy()
+        if collecting:
+            gc.enable()  # for the child's own objects (the launcher's stay frozen)
         for fd in pass_fds:
             os.set_inheritable(fd, True)
         os.environ["PYTHONUNBUFFERED"] = "1"
-        # unbuffered like PYTHONUNBUFFERED (the originals stay referenced as sys.__stdout__/__stderr__)
+        # unbuffered like PYTHONUNBUFFERED (the launcher's stay referenced: _LAUNCHER_STREAMS)
+        _LAUNCHER_STREAMS.extend((sys.stdin, sys.stdout, sys.stderr))
         sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), write_through=True, line_buffering=True)
         sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), write_through=True, line_buffering=True,
                                       errors="backslashreplace")
@@ -199,3 +290,7 @@ def _run_child(argv: list[str], log_fd: int, null_fd: int, pass_fds: tuple[int, 
             except BaseException:
                 pass
         os._exit(rc if isinstance(rc, int) and 0 <= rc < 256 else 1)
+
+
+if __name__ == "__main__":
+    sys.exit(_fresh_main(sys.argv[1:]))

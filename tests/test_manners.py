@@ -9,9 +9,9 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from conftest import mission_ms, utc_ms
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from conftest import mission_ms, utc_ms
 
 from companion.autopilot import COMPANION_COMPONENT, Companion, CompanionConfig
 from companion.link import frame as wire
