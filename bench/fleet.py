@@ -4,7 +4,7 @@
     .venv/bin/python bench/fleet.py --quick    # ~1 min (seeds 1-100 in the sweep line)
 
 - xp: why two implementations. The companion's per-tick law + controller (unicycle step, gain, dK_r/dt,
-  reference, disturbance observer, translational FL) as the flight code runs it (companion/flight.py `tick` on
+  reference, disturbance observer, translational FL) as the flight code runs it (companion/control/flight.py `tick` on
   floats) against the fleet's array code for the same tick (mission/fleet), called with one vehicle (what the
   flight path would pay if it ran code written once over an array namespace) and per vehicle at 1000;
 - throughput: vehicle-simulated seconds per wall second of fleets of random N = 2 missions, 2 to 2048 vehicles,
@@ -29,14 +29,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from companion import flight  # noqa: E402
-from mission.batch import Batch  # noqa: E402
-from mission.build import companion_config  # noqa: E402
-from mission.fleet import fly_fleet  # noqa: E402
-from mission.fleet.engine import Fleet  # noqa: E402
-from mission.fleet.setup import build  # noqa: E402
-from mission.spec import Environment, Sensors, load, random_mission  # noqa: E402
-from mission.sweep import add_sweep_parser, plan_sweep  # noqa: E402
+from companion.control import flight  # noqa: E402
+from mission.engines.batch import Batch  # noqa: E402
+from mission.engines.fleet import fly_fleet  # noqa: E402
+from mission.engines.fleet.engine import Fleet  # noqa: E402
+from mission.engines.fleet.setup import build  # noqa: E402
+from mission.spec.build import companion_config  # noqa: E402
+from mission.spec.schema import Environment, Sensors, load, random_mission  # noqa: E402
+from mission.sweep.runner import add_sweep_parser, plan_sweep  # noqa: E402
 
 BASE = load(None)
 WEATHER = {"environment": Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", seed=1),

@@ -20,9 +20,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from mission.batch import Batch  # noqa: E402
-from mission.impair import Impairment  # noqa: E402
-from mission.spec import load, random_mission  # noqa: E402
+from mission.engines.batch import Batch  # noqa: E402
+from mission.net.impair import Impairment  # noqa: E402
+from mission.spec.schema import load, random_mission  # noqa: E402
 
 LOSSY = "peers:loss=0.3,delay=100ms,seed=7"
 

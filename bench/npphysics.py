@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from simlink.attitude import AttitudeGains
-from simlink.dynamics import Model
+from simlink.physics.attitude import AttitudeGains
+from simlink.physics.dynamics import Model
 
 
 class VectorFleet:

@@ -12,8 +12,8 @@ import time
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.frames import quat_from_euler
-from simlink.dynamics import Airframe, Model
-from simlink.vehicle import VehicleConfig, VehicleCore
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
+from simlink.physics.dynamics import Airframe, Model
 from simlink.world import ClockConfig, World
 
 

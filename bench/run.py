@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from companion.link.tickprof import PROFILE_ENV  # noqa: E402
-from mission.spec import MissionError, load  # noqa: E402
+from mission.spec.schema import MissionError, load  # noqa: E402
 
 RENDEZVOUS = [sys.executable, "-m", "mission.cli"]
 SET_ATTITUDE_TARGET = 82
@@ -232,8 +232,8 @@ def bench_physics(ns: list[int], budget_steps: int, repeats: int) -> list[dict]:
     from npphysics import VectorFleet
     from physics import flying_vehicles
 
-    from simlink.attitude import AttitudeGains
-    from simlink.dynamics import Airframe, Model
+    from simlink.physics.attitude import AttitudeGains
+    from simlink.physics.dynamics import Airframe, Model
 
     model = Model(Airframe())
     rows = []

@@ -42,13 +42,13 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from mission import metrics as mx  # noqa: E402
-from mission.batch import Batch  # noqa: E402
-from mission.fleet import CHUNK_VEHICLES  # noqa: E402
-from mission.fleet.engine import Fleet  # noqa: E402
-from mission.fleet.plant import X, Y  # noqa: E402
-from mission.fleet.setup import FleetSetup, build  # noqa: E402
-from mission.spec import Environment, Mission, Sensors, load, random_mission  # noqa: E402
+from mission.analysis import metrics as mx  # noqa: E402
+from mission.engines.batch import Batch  # noqa: E402
+from mission.engines.fleet import CHUNK_VEHICLES  # noqa: E402
+from mission.engines.fleet.engine import Fleet  # noqa: E402
+from mission.engines.fleet.plant import X, Y  # noqa: E402
+from mission.engines.fleet.setup import FleetSetup, build  # noqa: E402
+from mission.spec.schema import Environment, Mission, Sensors, load, random_mission  # noqa: E402
 
 WINDS = (0.0, 3.0, 6.0)
 TURBULENCE = ("none", "light", "moderate")

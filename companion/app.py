@@ -15,14 +15,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .autopilot import Companion
-from .link import frame as wire
-from .link import tickprof
-from .link.codec import MAV, named_value_float, split_frames
-from .link.keys import SigningClocks
-from .link.tlog import TlogWriter
-from .link.udp import UdpLoop, bind_udp
-from .phase import Phase
+from companion.core import Companion
+from companion.link import frame as wire
+from companion.link import tickprof
+from companion.link.codec import MAV, named_value_float, split_frames
+from companion.link.keys import SigningClocks
+from companion.link.tlog import TlogWriter
+from companion.link.udp import UdpLoop, bind_udp
+from companion.phase import Phase
 
 
 def parse_url(url: str) -> tuple[str, str, int]:

@@ -42,7 +42,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from .link.codec import MAV, MAVLinkMessage, TimesyncV2
+from companion.link.codec import MAV, MAVLinkMessage, TimesyncV2
 
 WIRE_MS = 1 << 32  # a 32-bit millisecond stamp wraps after 49.7 days
 TIMESYNC_MAX_RTT_NS = 10_000_000  # PX4 Timesync.hpp / mavros sys_time.cpp: longer round trips are dropped

@@ -19,8 +19,8 @@ import math
 from dataclasses import replace
 from typing import Any
 
-from .link.codec import MAV, MAVLinkMessage
-from .translation import VehicleModel
+from companion.control.translation import VehicleModel
+from companion.link.codec import MAV, MAVLinkMessage
 
 PX4_MAIN_OFFBOARD = 6
 COPTER_GUIDED_NOGPS = 20

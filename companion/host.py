@@ -17,8 +17,8 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
-from .app import CompanionApp
-from .link.udp import UdpLoop
+from companion.app import CompanionApp
+from companion.link.udp import UdpLoop
 
 
 class CompanionHost:

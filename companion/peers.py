@@ -32,9 +32,9 @@ import struct
 from collections import Counter
 from dataclasses import dataclass
 
-from .link import frame as wire
-from .link.claims import SystemClaims
-from .link.codec import MAV, Codec, MAVLinkMessage
+from companion.link import frame as wire
+from companion.link.claims import SystemClaims
+from companion.link.codec import MAV, Codec, MAVLinkMessage
 
 RHO_NAME = "rho"
 PEER_HEARTBEAT_PERIOD_MS = 1000

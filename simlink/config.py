@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .ardupilot import ArduParams
-from .attitude import AttitudeGains
-from .drag import Drag
-from .dynamics import Airframe
-from .identity import Identity
-from .sensors import SensorSpec
-from .weather import WindSpec
+from simlink.autopilot.ardupilot import ArduParams
+from simlink.endpoint.identity import Identity
+from simlink.environment.sensors import SensorSpec
+from simlink.environment.weather import WindSpec
+from simlink.physics.attitude import AttitudeGains
+from simlink.physics.drag import Drag
+from simlink.physics.dynamics import Airframe
 
 # UTC of simulation time 0 in lockstep (2026-01-01T00:00:00Z): SYSTEM_TIME's time_unix_usec is this plus simulation
 # time; the companion's companion.clock.SIM_EPOCH_UTC_MS says the same (tests/test_clock.py keeps them equal)
@@ -47,7 +47,8 @@ class VehicleConfig:
     sensors: SensorSpec = field(default_factory=SensorSpec)  # what LOCAL_POSITION_NED / ATTITUDE carry
     weather_seed: int = 0  # with `instance`, seeds this vehicle's turbulence and sensor streams
     weather_from_s: float = 0.0  # wind and sensor errors begin at this simulation time (a mission: its start)
-    autopilot: str = "px4"  # the personality: "px4" (simlink/commander.py) or "ardupilot" (simlink/ardupilot.py)
+    # the personality: "px4" (simlink/autopilot/commander.py) or "ardupilot" (simlink/autopilot/ardupilot.py)
+    autopilot: str = "px4"
     ardupilot: ArduParams = field(default_factory=ArduParams)  # its parameters (the ArduCopter personality only)
     identity: Identity | None = None  # what AUTOPILOT_VERSION / PROTOCOL_VERSION say; None: the personality's
     # time (the clock issue): this vehicle's boot clock runs `boot_offset_s` ahead of simulation time (its

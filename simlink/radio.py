@@ -11,7 +11,7 @@ then not waited for again until it catches up, the companions' own rule, compani
 what a stamp can claim, so a frame stamped in the far future moves nothing. In lockstep nobody is waited for twice,
 and the bound is half the companions' peer wait, so their wait still ends on their own terms.
 
-Impairment (mission/impair.py's seeded `Impairer`, injected by the caller: this module draws no random
+Impairment (mission/net/impair.py's seeded `Impairer`, injected by the caller: this module draws no random
 number) applies per (sender, receiver) pair and per frame, on the simulation clock; released frames join the
 next tick's datagram. Without impairment a frame reaches every receiver in the tick it was sent.
 """
@@ -24,8 +24,7 @@ from typing import Any, Protocol
 
 from companion.link import frame as wire
 from companion.link.codec import MAV
-
-from .config import LOCKSTEP_EPOCH_UTC_US
+from simlink.config import LOCKSTEP_EPOCH_UTC_US
 
 WIRE_MS = 1 << 32  # distance stamps are UTC ms modulo 2^32 (companion/clock.py)
 

@@ -6,7 +6,7 @@ UDP round trip costs ~30 us this way against ~75-150 us with asyncio (design.md)
 
 Logs (`log_dir`): `sitl_v{id}.tlog`, the vehicle's end of its link; for a vehicle with weather (wind, drag or
 sensor errors) also `sitl_v{id}_truth.tlog`, the ground truth per telemetry sample (true ATTITUDE and
-LOCAL_POSITION_NED, DEBUG_VECT "wind_ned"; simlink/telemetry.py), which the metrics read instead of the link's
+LOCAL_POSITION_NED, DEBUG_VECT "wind_ned"; simlink/endpoint/telemetry.py), which the metrics read instead of the link's
 estimate. Without weather the link carries the exact state, so the link's log is the truth and no other is kept.
 """
 
@@ -25,9 +25,8 @@ from companion.link.codec import MAV
 from companion.link.keys import SigningClocks
 from companion.link.tlog import TlogWriter
 from companion.link.udp import UdpLoop, bind_udp
-
-from .radio import Radio
-from .world import World
+from simlink.radio import Radio
+from simlink.world import World
 
 RADIO_STATS = "radio.json"  # in the log directory: the radio's counters, written when the simulator stops
 

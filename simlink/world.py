@@ -11,8 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.link.codec import MAV
-
-from .vehicle import VehicleCore
+from simlink.endpoint.vehicle import VehicleCore
 
 Outgoing = tuple[int, bytes, Any]  # (vehicle index, datagram, address or None for every known peer)
 

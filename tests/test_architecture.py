@@ -13,11 +13,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("companion", "simlink", "mission")
 WIRE_OWNER = "companion/link/frame.py"
 # the modules the README tags [pure]: time, randomness and files come in as arguments or injected objects
-PURE = ("companion/rendezvous.py", "companion/translation.py", "companion/frames.py", "companion/autopilot.py",
-        "companion/flight.py", "companion/phase.py", "companion/arrival.py", "companion/peers.py",
-        "companion/filters.py", "companion/airframe.py",
+PURE = ("companion/control/rendezvous.py", "companion/control/translation.py", "companion/frames.py",
+        "companion/core.py", "companion/control/flight.py", "companion/phase.py", "companion/arrival.py",
+        "companion/peers.py", "companion/control/filters.py", "companion/control/airframe.py",
         "companion/link/codec.py", "companion/link/signing.py", "companion/link/frame.py",
-        "simlink/dynamics.py", "simlink/attitude.py", "simlink/vehicle.py", "simlink/wire.py", "simlink/world.py")
+        "simlink/physics/dynamics.py", "simlink/physics/attitude.py", "simlink/endpoint/vehicle.py",
+        "simlink/endpoint/wire.py", "simlink/world.py")
 FORBIDDEN_IMPORTS = {"socket", "time", "secrets", "threading", "selectors", "asyncio", "random", "os", "pathlib"}
 FILE_CALLS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "unlink", "mkdir"}
 MAGIC = re.compile(r"0x[fF][dDeE]\b|\\x[fF][dDeE]")
@@ -54,7 +55,7 @@ def _file_calls(tree: ast.AST) -> set[str]:
 
 
 def test_pure_modules_touch_no_clock_socket_randomness_or_file():
-    pure = list(PURE) + [str(p.relative_to(ROOT)) for p in (ROOT / "simlink").glob("*.py")
+    pure = list(PURE) + [str(p.relative_to(ROOT)) for p in (ROOT / "simlink").rglob("*.py")
                          if p.name not in ("server.py", "__init__.py") and str(p.relative_to(ROOT)) not in PURE]
     problems = {}
     for rel in pure:
@@ -75,11 +76,11 @@ def test_the_companion_command_does_not_load_the_simulator():
     """What `rendezvous companion` imports to parse its arguments, load the mission, build its config and run
     its shell: no simlink module (the flight software for a real PX4 must not load our physics)."""
     probe = ("import sys\n"
-             "from mission import cli, commands\n"
-             "from mission.build import companion_config\n"
-             "from mission.spec import load\n"
+             "from mission.cli import commands, main as cli\n"
+             "from mission.spec.build import companion_config\n"
+             "from mission.spec.schema import load\n"
              "from companion.app import CompanionApp\n"
-             "from companion.autopilot import Companion\n"
+             "from companion.core import Companion\n"
              "cli.build_parser().parse_args(['companion', '--vehicle', 'udpout://127.0.0.1:9', '--id', '1'])\n"
              "Companion(companion_config(load(None), 1))\n"
              "print(sorted(m for m in sys.modules if m.split('.')[0] == 'simlink'))\n")

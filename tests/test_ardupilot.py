@@ -1,4 +1,5 @@
-"""The ArduCopter personality (simlink/ardupilot.py) driven in memory, and the companion's dialects against it."""
+"""The ArduCopter personality (simlink/autopilot/ardupilot.py) driven in memory, and the companion's dialects against
+it."""
 
 from __future__ import annotations
 
@@ -14,13 +15,13 @@ from pymavlink.dialects.v20 import common as mav
 from test_sim_protocol import ack, heartbeat, out_msgs, send
 
 from companion import dialect
-from companion.autopilot import Companion, CompanionConfig
+from companion.control.translation import VehicleModel
+from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
-from companion.translation import VehicleModel
-from mission.batch import Batch
-from mission.spec import Mission, load
-from simlink import ardupilot as ap
-from simlink.vehicle import VehicleConfig, VehicleCore
+from mission.engines.batch import Batch
+from mission.spec.schema import Mission, load
+from simlink.autopilot import ardupilot as ap
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
 if TYPE_CHECKING:
     from conftest import Gcs
@@ -348,9 +349,9 @@ def test_arducopter_companion_uses_the_vehicles_hover_thrust() -> None:
 def test_mission_key_autopilot_and_the_sitl_flag(tmp_path: Any) -> None:
     """`autopilot` per [[vehicles]] table: px4 by default, kept through to_toml, passed to the simulator's
     configs; a bad value names the field; `sitl --autopilot` sets every vehicle and wins over the mission."""
-    from mission.cli import _sitl_from_mission, _sitl_standalone, build_parser
-    from mission.simbuild import vehicle_configs
-    from mission.spec import MissionError, parse, to_toml
+    from mission.cli.main import _sitl_from_mission, _sitl_standalone, build_parser
+    from mission.spec.schema import MissionError, parse, to_toml
+    from mission.spec.simbuild import vehicle_configs
 
     m = load(None)
     assert [v.autopilot for v in m.vehicles] == ["px4", "px4"]

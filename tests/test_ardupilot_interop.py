@@ -17,7 +17,7 @@ from conftest import assert_clean_lockstep, free_udp_port
 from pymavlink import mavutil
 from test_sim_interop import LineReader, mavproxy_exe, need_mavsdk, until
 
-from mission.spec import load, to_toml
+from mission.spec.schema import load, to_toml
 
 if TYPE_CHECKING:
     from collections.abc import Callable

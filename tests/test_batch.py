@@ -10,9 +10,9 @@ from pathlib import Path
 
 from conftest import assert_clean_lockstep
 
-from mission import metrics as mx
-from mission.batch import Batch
-from mission.spec import load
+from mission.analysis import metrics as mx
+from mission.engines.batch import Batch
+from mission.spec.schema import load
 
 
 def test_batch_k_r_trace_equals_the_stack_monitor_log(tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""Every child of `rendezvous run` holds only its own descriptors (mission/spawn.py, mission/launch.py), from the
+"""Every child of `rendezvous run` holds only its own descriptors (mission/stack/spawn.py, mission/stack/launch.py),
+from the
 first Python function it calls once os.fork has returned in it to mid-flight: the simulator the launcher's
 sockets that were passed to it (its vehicle sockets) and none of a companion's, a companion its own peer socket
 and none of a sibling's or the simulator's, a companion host the peer sockets of the companions it runs. A
@@ -110,8 +111,9 @@ def _first_call_probe(launcher: int, probe_dir: Path, name: str):
 
 def drive(out: Path, args: list[str]) -> int:
     """`rendezvous run --quiet --out OUT ARGS` with the launcher's `spawn` recorded and the child probe armed."""
-    from mission import cli, launch
-    from mission.spawn import ForkedChild
+    from mission.cli import main as cli
+    from mission.stack import launch
+    from mission.stack.spawn import ForkedChild
 
     probe_dir = out / PROBE_DIR
     probe_dir.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,7 @@ from companion.clock import (
     wire_ms,
 )
 from companion.link.codec import MAV, Codec, TimesyncV2
-from mission.batch import BATCH_EPOCH_UTC_S
+from mission.engines.batch import BATCH_EPOCH_UTC_S
 from simlink.config import LOCKSTEP_EPOCH_UTC_US
 
 MS_NS = 1_000_000

@@ -14,11 +14,11 @@ from pathlib import Path
 import pytest
 from conftest import assert_clean_lockstep
 
-import mission.batch as batch_mod
+import mission.engines.batch as batch_mod
 from companion.arrival import first_crossing
 from companion.link.codec import Codec
 from companion.link.tlog import read_tlog
-from mission.spec import Mission, load, random_mission, to_toml
+from mission.spec.schema import Mission, load, random_mission, to_toml
 
 OFFSETS_N5_S = (0.0, 7.3, 123.4, 0.9, 40.0)  # the boot offsets
 OFFSETS_PAPER_S = (7.3, 123.4)

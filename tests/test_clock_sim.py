@@ -1,4 +1,5 @@
-"""The simulator keeps time as PX4 does (simlink/telemetry.py): each vehicle its own boot clock, SYSTEM_TIME with
+"""The simulator keeps time as PX4 does (simlink/endpoint/telemetry.py): each vehicle its own boot clock, SYSTEM_TIME
+with
 UTC at 1 Hz of simulation time (or as SET_MESSAGE_INTERVAL asks), TIMESYNC v2 answered with the requester's ids."""
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from conftest import Gcs
 
 from companion.link.codec import MAV, Codec, TimesyncV2
 from simlink.config import LOCKSTEP_EPOCH_UTC_US
-from simlink.vehicle import VehicleConfig, VehicleCore
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 from simlink.world import ClockConfig, World
 
 SET_INTERVAL = MAV.MAV_CMD_SET_MESSAGE_INTERVAL

@@ -8,13 +8,13 @@ import random
 import pytest
 from conftest import utc_ms
 
-from companion import flight as fl
-from companion import rendezvous as rv
-from companion.autopilot import Companion, CompanionConfig
+from companion.control import flight as fl
+from companion.control import rendezvous as rv
+from companion.control.translation import TranslationGains, VehicleModel, control
+from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
 from companion.peers import PeerTable, encode_distance
-from companion.translation import TranslationGains, VehicleModel, control
-from mission.memnet import MemoryNet
+from mission.net.memnet import MemoryNet
 
 G = rv.UnicycleGains()
 
@@ -290,7 +290,7 @@ def test_lockstep_sync_waits_only_for_peers_that_keep_up():
 
 # --------------------------------------------------------- client state machine vs the sans-IO vehicle
 def _pair(**cfg):
-    from simlink.vehicle import VehicleConfig, VehicleCore
+    from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
     v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(5.0, 0.0, 2.0)))
     c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0, **cfg))
@@ -383,7 +383,7 @@ def test_world_lockstep_timeout_is_announced_and_counted():
     """The barrier steps without a gating vehicle's setpoint after lockstep_timeout_s: a DEBUG STATUSTEXT goes
     out before that tick's telemetry (so the tlog shows it) and the world counts it."""
     from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
-    from simlink.vehicle import VehicleConfig, VehicleCore
+    from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
     from simlink.world import ClockConfig, World
 
     v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(0.0, 0.0, 1.0)))
@@ -426,7 +426,7 @@ def test_fresh_companion_takes_back_a_vehicle_in_failsafe():
 
 def test_after_arrival_it_holds_then_lands_when_the_mission_says_so():
     """land_after_s: hold at the goal for that long after arrival, then NAV_LAND; the vehicle lands, disarms."""
-    from simlink.vehicle import VehicleConfig, VehicleCore
+    from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
     v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(0.6, 0.0, 1.0)))
     c = Companion(CompanionConfig(vehicle_id=1, altitude_m=1.0, start_s=0.5, arrival_radius_m=0.3,

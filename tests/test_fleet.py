@@ -19,13 +19,13 @@ from dataclasses import replace
 
 import pytest
 
-from mission.batch import Batch
-from mission.fleet import fly_fleet
-from mission.fleet.engine import Fleet
-from mission.fleet.setup import build
-from mission.spec import Environment, GustSpec, MissionError, Sensors, load, random_mission
-from mission.sweep import add_sweep_parser, plan_sweep
-from mission.sweepengine import SweepJob
+from mission.engines.batch import Batch
+from mission.engines.fleet import fly_fleet
+from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.setup import build
+from mission.spec.schema import Environment, GustSpec, MissionError, Sensors, load, random_mission
+from mission.sweep.engine import SweepJob
+from mission.sweep.runner import add_sweep_parser, plan_sweep
 
 ISSUE_S, ISSUE_M = 1e-3, 1e-2
 SAME_LOOP_S, SAME_LOOP_M = 1e-5, 5e-5
@@ -107,7 +107,7 @@ def test_fleet_is_deterministic_and_missions_do_not_interact() -> None:
 
 
 def _jobs(*argv: str) -> list[SweepJob]:
-    """The jobs of `rendezvous sweep ARGV` (mission/sweep.py's plan)."""
+    """The jobs of `rendezvous sweep ARGV` (mission/sweep/runner.py's plan)."""
     ap = argparse.ArgumentParser()
     add_sweep_parser(ap.add_subparsers())
     return plan_sweep(ap.parse_args(["sweep", *argv])).jobs

@@ -14,16 +14,16 @@ import math
 import numpy as np
 import pytest
 
-from companion import filters
-from companion import rendezvous as rv
-from companion import translation as tr
-from mission.fleet import control as fc
-from mission.fleet import laws as lw
-from mission.fleet import weather as fw
-from mission.fleet.plant import Plant, PlantParams
-from simlink import weather as sw
-from simlink.attitude import AttitudeGains, fly_attitude
-from simlink.dynamics import Airframe, Model
+from companion.control import filters
+from companion.control import rendezvous as rv
+from companion.control import translation as tr
+from mission.engines.fleet import control as fc
+from mission.engines.fleet import laws as lw
+from mission.engines.fleet import weather as fw
+from mission.engines.fleet.plant import Plant, PlantParams
+from simlink.environment import weather as sw
+from simlink.physics.attitude import AttitudeGains, fly_attitude
+from simlink.physics.dynamics import Airframe, Model
 
 TOL = 1e-12
 N = 400

@@ -1,5 +1,6 @@
-"""The translational loop in steady wind (disturbance observer, companion/translation.py) and the distance filter
-(companion/filters.py), on a plant of this file: no simulator wind, no MAVLink.
+"""The translational loop in steady wind (disturbance observer, companion/control/translation.py) and the distance
+filter
+(companion/control/filters.py), on a plant of this file: no simulator wind, no MAVLink.
 
 The plant is a point mass under thrust U1 along R e3 of its attitude, gravity and a disturbance acceleration;
 each angle follows its setpoint through the attitude loop of the reference parameter set closed exactly by
@@ -22,16 +23,16 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from companion import filters
-from companion import flight as fl
-from companion import rendezvous as rv
-from companion.translation import AttitudeThrust, Observer, TranslationGains, VehicleModel, thrust_axis
-from mission.build import OBSERVER_POLE_RADPS, RHO_FILTER_POLE_RADPS, companion_config
-from mission.spec import load
+from companion.control import filters
+from companion.control import flight as fl
+from companion.control import rendezvous as rv
+from companion.control.translation import AttitudeThrust, Observer, TranslationGains, VehicleModel, thrust_axis
+from mission.spec.build import OBSERVER_POLE_RADPS, RHO_FILTER_POLE_RADPS, companion_config
+from mission.spec.schema import load
 
 MODEL = VehicleModel()
 K_LIN, C_XY, C_Z = 0.39, 0.012, 0.024
-OBSERVER_POLE = OBSERVER_POLE_RADPS  # what mission/build.py turns on in windy missions (4 rad/s)
+OBSERVER_POLE = OBSERVER_POLE_RADPS  # what mission/spec/build.py turns on in windy missions (4 rad/s)
 Vec3 = tuple[float, float, float]
 Accel = Callable[[Vec3], Vec3]  # disturbance acceleration as a function of the UAV's velocity
 

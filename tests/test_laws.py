@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from conftest import assert_clean_lockstep
 
-from companion import rendezvous as rv
-from mission.batch import Batch
-from mission.impair import Impairment
-from mission.spec import load, random_mission
+from companion.control import rendezvous as rv
+from mission.engines.batch import Batch
+from mission.net.impair import Impairment
+from mission.spec.schema import load, random_mission
 
 sys.path.insert(0, str(Path(__file__).parent))
 import reference as ref  # noqa: E402

@@ -286,8 +286,8 @@ def test_the_dialects_read_none_of_the_telemetry_messages():
 def _flight_inputs(ticks: int) -> list[tuple[str, bytes, float]]:
     """What one companion is fed in a short lockstep flight against the simulator's vehicle core with a peer
     publishing a distance every tick: ("vehicle" | "peer" | "poll", datagram, wall time), in order."""
-    from companion.autopilot import Companion, CompanionConfig
-    from simlink.vehicle import VehicleConfig, VehicleCore
+    from companion.core import Companion, CompanionConfig
+    from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
     v = VehicleCore(VehicleConfig(instance=0, spawn_pos_nwu_m=(5.0, 0.0, 2.0)))
     c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0, lockstep=True))
@@ -326,11 +326,11 @@ def _replay(inputs: list[tuple[str, bytes, float]], fast: bool) -> tuple[list[An
     """Every output of a fresh core fed `inputs` (with the telemetry fast path or without it), and its state."""
     from unittest import mock
 
-    from companion.autopilot import Companion, CompanionConfig
+    from companion.core import Companion, CompanionConfig
 
     c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), altitude_m=2.0, start_s=1.0, lockstep=True))
     outs: list[Any] = []
-    off = mock.patch("companion.autopilot.telemetry_frames", lambda *_a: None)  # the codec's path only
+    off = mock.patch("companion.core.telemetry_frames", lambda *_a: None)  # the codec's path only
     with contextlib.nullcontext() if fast else off:
         for kind, data, wall in inputs:
             if kind == "vehicle":
@@ -400,7 +400,7 @@ def test_a_companion_process_loads_only_its_own_command():
     import subprocess
     import sys
 
-    code = ("import sys\nfrom mission import cli\n"
+    code = ("import sys\nfrom mission.cli import main as cli\n"
             "a = cli.build_parser(['companion', '--vehicle', 'udpout://127.0.0.1:9', '--id', '3']).parse_args("
             "['companion', '--vehicle', 'udpout://127.0.0.1:9', '--id', '3'])\n"
             "print(a.id, a.func.__name__, ' '.join(sorted(m for m in sys.modules if m.startswith('mission.'))))\n"
@@ -412,20 +412,21 @@ def test_a_companion_process_loads_only_its_own_command():
     first, second = out.stdout.splitlines()
     vid, func, modules = first.split(" ", 2)
     assert (vid, func) == ("3", "cmd_companion")
-    assert not {"mission.report", "mission.sweep", "mission.replay", "mission.verify"} & set(modules.split())
+    assert not {"mission.analysis.report", "mission.sweep.runner", "mission.replay.stream",
+            "mission.analysis.verify"} & set(modules.split())
     assert second == str(sorted(["sitl", "companion", "companion-host", "run", "report", "replay", "verify", "sweep",
                                  "keygen"]))
 
 
 def test_a_still_air_simulator_and_companion_load_no_numpy() -> None:
     """numpy (~40-60 ms to import) is loaded only by a run with noise or wind (simlink.weather.vehicle_rng): the
-    launcher preloads the simulator's and the companions' modules before it forks them (mission/spawn.py)."""
+    launcher preloads the simulator's and the companions' modules before it forks them (mission/stack/spawn.py)."""
     import subprocess
     import sys
 
-    code = ("import sys; from mission.spawn import preload; preload(); import mission.launch; "
-            "from simlink.vehicle import VehicleCore; from mission.simbuild import vehicle_configs; "
-            "from mission.spec import load; m = load(None); "
+    code = ("import sys; from mission.stack.spawn import preload; preload(); import mission.stack.launch; "
+            "from simlink.endpoint.vehicle import VehicleCore; from mission.spec.simbuild import vehicle_configs; "
+            "from mission.spec.schema import load; m = load(None); "
             "[VehicleCore(c) for c in vehicle_configs(m)]; print('numpy' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -13,14 +13,14 @@ from conftest import mission_ms, utc_ms
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.autopilot import COMPANION_COMPONENT, Companion, CompanionConfig
+from companion.core import COMPANION_COMPONENT, Companion, CompanionConfig
 from companion.link import frame as wire
 from companion.link.claims import SystemClaims
 from companion.link.codec import MAV, Codec
 from companion.peers import encode_distance
-from mission import metrics as mx
-from mission.launch import Progress
-from simlink.vehicle import VehicleConfig, VehicleCore
+from mission.analysis import metrics as mx
+from mission.stack.launch import Progress
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
 VEHICLE = ("127.0.0.1", 14581)
 PEER_A = ("127.0.0.1", 40002)

@@ -1,4 +1,5 @@
-"""What the simulated vehicle answers at connection (simlink/identity.py), in memory as tests/test_sim_protocol.py:
+"""What the simulated vehicle answers at connection (simlink/endpoint/identity.py), in memory as
+tests/test_sim_protocol.py:
 AUTOPILOT_VERSION, HOME_POSITION, PROTOCOL_VERSION, by REQUEST_MESSAGE and by the legacy commands, as PX4."""
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from pymavlink.dialects.v20 import common as mav
 
 from companion.link import frame as wire
 from companion.link.codec import Codec
-from simlink import px4
-from simlink.identity import MSG_ID_PROTOCOL_VERSION, Identity
-from simlink.vehicle import VehicleConfig, VehicleCore
+from simlink.autopilot import px4
+from simlink.endpoint.identity import MSG_ID_PROTOCOL_VERSION, Identity
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
 if TYPE_CHECKING:
     from conftest import Gcs

@@ -10,14 +10,14 @@ from dataclasses import replace
 
 import pytest
 
-from companion.autopilot import Companion, CompanionConfig
 from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
+from companion.core import Companion, CompanionConfig
 from companion.link import frame as wire
 from companion.link.codec import Codec
 from companion.peers import encode_distance
-from mission.batch import Batch
-from mission.impair import Impairer, Impairment
-from mission.spec import load, random_mission
+from mission.engines.batch import Batch
+from mission.net.impair import Impairer, Impairment
+from mission.spec.schema import load, random_mission
 from simlink.radio import Radio
 
 KEY = bytes(range(32))

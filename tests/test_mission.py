@@ -11,7 +11,18 @@ from pathlib import Path
 
 import pytest
 
-from mission.spec import TABLES, Gains, Mission, MissionError, Rates, load, parse, random_mission, table_keys, to_toml
+from mission.spec.schema import (
+    TABLES,
+    Gains,
+    Mission,
+    MissionError,
+    Rates,
+    load,
+    parse,
+    random_mission,
+    table_keys,
+    to_toml,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,8 +110,8 @@ def test_dependency_rule():
     for f in (ROOT / "simlink").rglob("*.py"):
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("companion"):
-                assert node.module.startswith(("companion.link", "companion.frames", "companion.airframe",
-                                               "companion.translation")), (f, node.module)
+                assert node.module.startswith(("companion.link", "companion.frames", "companion.control.airframe",
+                                               "companion.control.translation")), (f, node.module)
 
 
 @pytest.mark.parametrize("key", ["a\nb", "tab\there", "x y", "\x00", 7])
@@ -143,8 +154,8 @@ def test_inconsistent_clock_bounds_are_one_line_naming_both_fields(tmp_path):
 def test_simulator_clock_and_companions_share_the_missions_bounds():
     """build makes the simulator's ClockConfig and every companion's peer wait from the one [clock] pair, and
     ClockConfig itself refuses a pair where the companions would outwait the barrier."""
-    from mission.build import companion_config
-    from mission.simbuild import clock_config
+    from mission.spec.build import companion_config
+    from mission.spec.simbuild import clock_config
     from simlink.world import ClockConfig
 
     m = replace(load(), lockstep_timeout_s=0.05, peer_wait_s=0.025)
@@ -162,8 +173,8 @@ def test_simulator_clock_and_companions_share_the_missions_bounds():
 def test_vehicle_impairment_writes_a_consistent_pair_into_the_run_mission():
     """`run --impair vehicle:...` shortens both bounds in the mission every process reads (no separate
     --lockstep-timeout for the simulator): 0.05 s barrier, 0.025 s peer wait, never longer than the mission's."""
-    from mission.impair import Impairment
-    from mission.launch import mission_as_flown
+    from mission.net.impair import Impairment
+    from mission.stack.launch import mission_as_flown
 
     m = load()
     flown = mission_as_flown(m, {"vehicle": Impairment(loss=0.05)})

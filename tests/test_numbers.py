@@ -1,4 +1,4 @@
-"""The project's unicycle (companion/rendezvous.py, polar form) against the independent Cartesian one of
+"""The project's unicycle (companion/control/rendezvous.py, polar form) against the independent Cartesian one of
 tests/reference.py, alone and with a held gain: the reference each UAV tracks, on paths the full-loop tests do not
 fly (initial headings away from the goal, delta crossing +-pi, the gain's whole range)."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import rendezvous as rv
+from companion.control import rendezvous as rv
 
 sys.path.insert(0, str(Path(__file__).parent))
 import reference as ref  # noqa: E402

@@ -16,8 +16,8 @@ import pytest
 from conftest import TAIL_DEPENDENT, assert_clean_lockstep
 
 from companion.link.tlog import read_tlog
-from mission.batch import Batch
-from mission.spec import load, random_mission
+from mission.engines.batch import Batch
+from mission.spec.schema import load, random_mission
 
 # streamed telemetry (simulation-time paced) and the setpoints received by the simulator
 STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT",
@@ -164,7 +164,7 @@ def test_companion_asks_for_what_it_uses_at_the_control_rate_and_the_rest_at_gro
     mission start, 2 s) took effect: ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET in every 50 Hz sample, and
     ATTITUDE_QUATERNION at 10 Hz (every 5th sample), GLOBAL_POSITION_INT at 5 Hz (every 10th): over n samples a
     grid of every k-th sample holds n/k of them, +-1 at either end."""
-    from companion.autopilot import CONTROL_RATE_MESSAGES, GROUND_STATION_HZ, CompanionConfig
+    from companion.core import CONTROL_RATE_MESSAGES, GROUND_STATION_HZ, CompanionConfig
 
     assert CompanionConfig(1).message_intervals_us() == {30: 20_000, 32: 20_000, 83: 20_000, 31: 100_000,
                                                          33: 200_000}

@@ -16,13 +16,13 @@ from conftest import Gcs, utc_ms
 from pymavlink.dialects.v20 import common as mavlink2
 from test_control import _exchange, _pair
 
-from companion.autopilot import PX4_MAIN_OFFBOARD, Companion
+from companion.core import PX4_MAIN_OFFBOARD, Companion
 from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
 from companion.peers import PeerTable, encode_distance
-from mission.batch import Batch
-from mission.spec import load
-from simlink.vehicle import MODE_HOLD, VehicleConfig, VehicleCore
+from mission.engines.batch import Batch
+from mission.spec.schema import load
+from simlink.endpoint.vehicle import MODE_HOLD, VehicleConfig, VehicleCore
 from simlink.world import ClockConfig, World
 
 SET_ATTITUDE_TARGET = MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET

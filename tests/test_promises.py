@@ -28,10 +28,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.link.codec import Codec
 from companion.link.keys import load_key
 from companion.link.tlog import read_tlog, scan_tlog
-from mission import metrics as mx
-from mission.launch import MONITOR_PERIOD_S
-from mission.replay import frame_header
-from mission.spec import load, random_mission
+from mission.analysis import metrics as mx
+from mission.replay.stream import frame_header
+from mission.spec.schema import load, random_mission
+from mission.stack.launch import MONITOR_PERIOD_S
 
 REPO = Path(__file__).resolve().parent.parent
 TICK_MS = 20  # control period of every mission here (50 Hz)

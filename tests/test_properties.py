@@ -16,12 +16,12 @@ from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.autopilot import Companion, CompanionConfig
+from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
 from companion.link.signing import NEW_STREAM_MAX_AGE, STAMP_PER_S, Verifier, wall_stamp
 from companion.link.tlog import scan_bytes
-from mission.spec import MissionError, parse
-from simlink.vehicle import VehicleConfig, VehicleCore
+from mission.spec.schema import MissionError, parse
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
 # examples and deadline only: randomness, database and health checks come from the profile tests/conftest.py loads
 SETTINGS = settings(max_examples=300, deadline=None)

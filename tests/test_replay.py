@@ -23,9 +23,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import TlogWriter, read_tlog, scan_bytes, scan_tlog
-from mission.replay import InputError, choose_pace, frame_header, sim_schedule, time_boot_ms, wall_schedule
-from mission.report import metrics_from_logs, read_logs, sources_in
-from mission.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, TlogName, classify, companion_process
+from mission.analysis.report import metrics_from_logs, read_logs, sources_in
+from mission.replay.stream import InputError, choose_pace, frame_header, sim_schedule, time_boot_ms, wall_schedule
+from mission.stack.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, TlogName, classify, companion_process
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent

@@ -20,9 +20,9 @@ from conftest import assert_clean_lockstep, mission_ms, wait_for_frames
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
-from mission import metrics as mx
-from mission.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, companion_process
-from mission.spec import load, random_mission
+from mission.analysis import metrics as mx
+from mission.spec.schema import load, random_mission
+from mission.stack.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, companion_process
 
 sys.path.insert(0, str(Path(__file__).parent))
 import reference as ref  # noqa: E402
@@ -314,7 +314,7 @@ def test_the_launcher_asks_for_sched_batch_in_lockstep_only(tmp_path: Path, monk
                                                              sched_batch: bool) -> None:
     import dataclasses
 
-    from mission import launch
+    from mission.stack import launch
 
     asked = []
     monkeypatch.setattr(launch, "spawn", lambda argv, log, fds, **kw: asked.append(kw) or _Exited())

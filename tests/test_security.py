@@ -83,7 +83,7 @@ def test_signing_stamp_survives_restart_even_if_clock_steps_back(tmp_path):
 
 
 def _vehicle(key):
-    from simlink.vehicle import VehicleConfig, VehicleCore
+    from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
     return VehicleCore(VehicleConfig(instance=0, signing_key=key), clock_utc=time.time)
 
@@ -109,7 +109,7 @@ def test_vehicle_obeys_only_the_key_holder():
 
 
 def test_companion_accepts_only_signed_distances_from_mission_ids():
-    from companion.autopilot import Companion, CompanionConfig
+    from companion.core import Companion, CompanionConfig
 
     c = Companion(CompanionConfig(vehicle_id=1, peer_ids=(2,), signing_key=KEY), clock_utc=time.time)
     c.tel.stamp_ms = 100  # its own clock: peer stamps are judged against it (admission window), in UTC
@@ -203,8 +203,8 @@ def test_signed_batch_run_drops_nothing(tmp_path):
     nothing to the replay check (frames queued during a step used to overtake, and be overtaken by, newer ones)."""
     from dataclasses import replace
 
-    from mission.batch import Batch
-    from mission.spec import load
+    from mission.engines.batch import Batch
+    from mission.spec.schema import load
 
     b = Batch(replace(load(), key_file=str(keygen(tmp_path / "k"))))
     r = b.run()

@@ -538,7 +538,7 @@ def _mission_file(tmp_path: Path, **changes: Any) -> Path:
     """The embedded paper mission (2 vehicles) with some fields changed, written as TOML."""
     from dataclasses import replace
 
-    from mission.spec import load, to_toml
+    from mission.spec.schema import load, to_toml
 
     p = tmp_path / "mission.toml"
     p.write_text(to_toml(replace(load(None), **changes)))

@@ -10,9 +10,9 @@ import pytest
 import scipy.linalg
 
 from companion import frames
-from simlink.attitude import AttitudeGains, attitude_control
-from simlink.dynamics import Airframe, Model
-from simlink.vehicle import MODE_OFFBOARD, VehicleConfig, VehicleCore
+from simlink.endpoint.vehicle import MODE_OFFBOARD, VehicleConfig, VehicleCore
+from simlink.physics.attitude import AttitudeGains, attitude_control
+from simlink.physics.dynamics import Airframe, Model
 
 if TYPE_CHECKING:
     from conftest import Gcs

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from simlink.vehicle import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, VehicleConfig, VehicleCore
+from simlink.endpoint.vehicle import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, VehicleConfig, VehicleCore
 from simlink.world import ClockConfig, World
 
 if TYPE_CHECKING:
@@ -705,8 +705,8 @@ def test_request_message_sends_exactly_one_reply_to_the_requester(gcs: Gcs) -> N
 def test_every_message_frames_the_same_through_simlink_wire_and_pymavlink(gcs: Gcs) -> None:
     """One encoder per message: its wire-order fields framed by simlink.wire are pymavlink's bytes, and the
     message rebuilt from them for signed links decodes to the same fields."""
-    from simlink import telemetry
-    from simlink.telemetry import MESSAGES, PACKERS, ned_of
+    from simlink.endpoint import telemetry
+    from simlink.endpoint.telemetry import MESSAGES, PACKERS, ned_of
 
     v = VehicleCore(VehicleConfig(spawn_pos_nwu_m=(3.0, -4.0, 2.0)))
     fly_offboard(v, gcs, thrust=0.55, seconds=0.2)
@@ -766,7 +766,7 @@ def test_announcing_heartbeat_shows_the_new_state(gcs: Gcs) -> None:
 def test_commander_is_a_pure_state_machine() -> None:
     """The commander alone, time passed in: OFFBOARD needs a fresh setpoint, arming and entering HOLD are reported
     as transitions, loss of setpoints fails safe to HOLD, LAND after the hold time, disarm a second after landing."""
-    from simlink.commander import FAILSAFE_TEXT, Commander
+    from simlink.autopilot.commander import FAILSAFE_TEXT, Commander
 
     c = Commander(offboard_loss_timeout_s=1.0, failsafe_hold_s=2.0)
     assert c.command(SET_MODE, (129, 6, 0, math.nan), 5.0, -math.inf, True) == TEMP_REJECTED
@@ -793,7 +793,7 @@ def test_commander_is_a_pure_state_machine() -> None:
 def test_hold_and_land_are_the_translation_controller_with_the_vehicle_gains() -> None:
     """HOLD/LAND are companion.translation.control with HOLD_GAINS/LAND_GAINS: the same law as the vehicle's former
     bare gains (brake 1.5 1/s; altitude 2, 3; land speed error 2), to rounding, wherever the thrust is not zero."""
-    from simlink.holdland import HoldLand
+    from simlink.autopilot.holdland import HoldLand
 
     af = VehicleConfig().airframe
     ctl = HoldLand.for_airframe(af, math.radians(20.0), 0.7, target_altitude_m=5.0)

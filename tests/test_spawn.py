@@ -1,4 +1,4 @@
-"""mission/spawn.py: a child forked from the launcher behaves as the fresh interpreter it replaces (its output in
+"""mission/stack/spawn.py: a child forked from the launcher behaves as the fresh interpreter it replaces (its output in
 its log, only its own descriptors, Popen's exit codes), and a launcher with a second thread falls back to a fresh
 interpreter. The fork cases run in a fresh interpreter of their own, as the launcher is: this pytest process may
 hold threads of earlier tests (a tlog flusher), and then spawn rightly would not fork."""
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.spawn import ForkedChild, spawn
+from mission.stack.spawn import ForkedChild, spawn
 
 
 def _fresh(case: str, tmp_path: Path) -> None:
@@ -224,7 +224,7 @@ def case_a_launcher_socket_collected_in_the_child_never_closes_one_of_the_childs
     its own: a collection in the child must not finalize the launcher's object (it would close the child's)."""
     import gc
 
-    import mission.cli
+    import mission.cli.main
 
     gc.disable()  # the cycle below stays uncollected until the child collects
     garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

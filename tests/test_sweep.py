@@ -63,10 +63,10 @@ def test_small_sweep_table_is_unchanged_by_the_reshape(tmp_path):
 
 def test_sweep_jobs_are_dataclasses_and_a_stack_job_is_a_run_command(tmp_path):
     """plan_sweep: laws x protocols x seeds as SweepJob; a full-stack job is `rendezvous run` of its mission."""
-    from mission.cli import build_parser
-    from mission.spec import MissionError
-    from mission.sweep import plan_sweep
-    from mission.sweepengine import SweepJob, stack_argv
+    from mission.cli.main import build_parser
+    from mission.spec.schema import MissionError
+    from mission.sweep.engine import SweepJob, stack_argv
+    from mission.sweep.runner import plan_sweep
 
     parser = build_parser()
     args = parser.parse_args(["sweep", "--uavs", "4", "--seeds", "3,5", "--law", "logn", "--compare",
@@ -97,6 +97,6 @@ def test_sweep_jobs_are_dataclasses_and_a_stack_job_is_a_run_command(tmp_path):
 
 
 def load_random(n: int, seed: int):
-    from mission.spec import load, random_mission
+    from mission.spec.schema import load, random_mission
 
     return random_mission(load(None), n, seed)

@@ -52,7 +52,7 @@ def rows_of(out: Path) -> list[dict]:
 
 def same_sweep(rows: list[dict]) -> list[dict]:
     """A table without what depends on the run (wall times, which worker): what must not change."""
-    from mission.sweeptable import RUN_DEPENDENT
+    from mission.sweep.table import RUN_DEPENDENT
 
     return [{k: v for k, v in r.items() if k not in RUN_DEPENDENT} for r in rows]
 
@@ -76,7 +76,7 @@ def reference(sweep_file, tmp_path_factory) -> list[dict]:
 
 
 def test_two_local_workers_give_the_table_of_one(sweep_file, reference, tmp_path):
-    from mission.sweepfile import draws, load_sweep
+    from mission.sweep.spec import draws, load_sweep
 
     proc = sweep(str(sweep_file), "--workers", "2", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -190,7 +190,7 @@ def test_ctrl_c_keeps_the_rows_and_resume_flies_only_the_rest(tmp_path):
 
 def fly_flaky(jobs):
     """A test engine: seed 2 raises (the whole chunk), the others fly in batch."""
-    from mission.sweepengine import fly_batch
+    from mission.sweep.engine import fly_batch
 
     if any(j.params["seed"] == 2 for j in jobs):
         raise RuntimeError("seed 2 is cursed")
@@ -200,9 +200,9 @@ def fly_flaky(jobs):
 def test_a_failing_job_is_a_row_with_its_error_and_resume_flies_it_again(tmp_path, monkeypatch):
     from distributed import Client, LocalCluster
 
-    from mission import sweepengine
-    from mission.cli import build_parser
-    from mission.sweep import plan_sweep, run_sweep
+    from mission.cli.main import build_parser
+    from mission.sweep import engine as sweepengine
+    from mission.sweep.runner import plan_sweep, run_sweep
 
     monkeypatch.setitem(sweepengine.ENGINES, "flaky", sweepengine.EngineSpec(f"{__name__}:fly_flaky"))
     parser = build_parser()
@@ -227,7 +227,7 @@ def fly_or_die(jobs):
     """A test engine: the worker process running seed 3 dies (as on an out-of-memory kill). The last seed: on one
     worker thread the others have finished by then, so none of them was processing on the worker that died (an
     earlier seed let the scheduler's next task share its death now and then: a KilledWorker row too)."""
-    from mission.sweepengine import fly_batch
+    from mission.sweep.engine import fly_batch
 
     if any(j.params["seed"] == 3 for j in jobs):
         os._exit(1)
@@ -242,9 +242,9 @@ def test_a_job_whose_worker_dies_is_a_row_too(tmp_path, monkeypatch):
     import dask
     from distributed import Client, LocalCluster
 
-    from mission import sweepengine
-    from mission.cli import build_parser
-    from mission.sweep import plan_sweep, run_sweep
+    from mission.cli.main import build_parser
+    from mission.sweep import engine as sweepengine
+    from mission.sweep.runner import plan_sweep, run_sweep
 
     monkeypatch.setitem(sweepengine.ENGINES, "mortal", sweepengine.EngineSpec(f"{__name__}:fly_or_die"))
     args = build_parser().parse_args(["sweep", "--law", "logn", "--uavs", "2", "--seeds", "1-3", "--time-limit",
@@ -261,7 +261,7 @@ def test_a_job_whose_worker_dies_is_a_row_too(tmp_path, monkeypatch):
 
 def test_without_dask_the_sweep_names_the_extra(tmp_path):
     probe = ("import sys; sys.modules['distributed'] = None\n"
-             "from mission.cli import main\n"
+             "from mission.cli.main import main\n"
              f"sys.exit(main(['sweep', '--batch', '--law', 'logn', '--out', {str(tmp_path)!r}]))\n")
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
@@ -283,8 +283,8 @@ def test_without_dask_the_sweep_names_the_extra(tmp_path):
     ("[sweep]\n[grid]\nwind = ['6']\n", "grid.wind[0]: --wind '6': expected SPEED@DIR"),
 ])
 def test_sweep_file_errors_name_the_field(tmp_path, text, error):
-    from mission.spec import MissionError
-    from mission.sweepfile import load_sweep
+    from mission.spec.schema import MissionError
+    from mission.sweep.spec import load_sweep
 
     p = tmp_path / "s.toml"
     p.write_text(text)
@@ -295,8 +295,8 @@ def test_sweep_file_errors_name_the_field(tmp_path, text, error):
 
 def test_the_readme_sweep_file_is_a_valid_sweep(tmp_path):
     """The README's sweep file example plans as it says: 2 laws x 2 sizes x 2 sensor presets x 50 draws."""
-    from mission.cli import build_parser
-    from mission.sweep import plan_sweep
+    from mission.cli.main import build_parser
+    from mission.sweep.runner import plan_sweep
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     block = readme[readme.index("  ```toml\n  [sweep]") + len("  ```toml\n"):]

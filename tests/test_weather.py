@@ -18,9 +18,9 @@ import pytest
 from scipy.integrate import quad
 
 from companion import frames
-from simlink import weather as W
-from simlink.drag import Drag, body_z_ned, terminal_speed_mps
-from simlink.sensors import PRESETS, Sensors, SensorSpec, sensor_spec
+from simlink.environment import weather as W
+from simlink.environment.sensors import PRESETS, Sensors, SensorSpec, sensor_spec
+from simlink.physics.drag import Drag, body_z_ned, terminal_speed_mps
 
 DT = 0.001  # physics step
 

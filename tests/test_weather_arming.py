@@ -25,11 +25,11 @@ from pathlib import Path
 from conftest import assert_clean_lockstep
 from test_weather_run import run_stack, streamed, write_mission
 
-from companion.autopilot import Companion, CompanionConfig
+from companion.core import Companion, CompanionConfig
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
-from mission.spec import Environment, Sensors
-from simlink.vehicle import VehicleConfig, VehicleCore
+from mission.spec.schema import Environment, Sensors
+from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 
 ARM, SET_MODE = MAV.MAV_CMD_COMPONENT_ARM_DISARM, MAV.MAV_CMD_DO_SET_MODE
 ARMED_TICK_MS = 120  # see the module docstring
@@ -100,7 +100,7 @@ def test_lockstep_companion_answers_tick_0_again_only_when_the_vehicle_shows_no_
     """Its one answer to tick 0 lost (a lossy vehicle link): the world would wait for it forever. The vehicle's
     telemetry shows it holds no setpoint (no ATTITUDE_TARGET): after REPEATS_BEFORE_REANSWER repeats like that the
     companion answers tick 0 again, once; a vehicle that shows a setpoint is never answered twice."""
-    from companion.autopilot import REPEATS_BEFORE_REANSWER
+    from companion.core import REPEATS_BEFORE_REANSWER
 
     v, c = _pair(lockstep=True)
     c.on_vehicle_datagram(b"".join(v.heartbeat_frames()), 0.0)
@@ -168,8 +168,8 @@ def test_windy_mission_starting_at_t0_is_the_same_run_twice(tmp_path: Path) -> N
 
 def test_the_expected_tick_is_the_batch_runs_tick() -> None:
     """Batch (the in-memory stack, deterministic by construction) arms on the same tick."""
-    from mission.batch import Batch
-    from mission.spec import load
+    from mission.engines.batch import Batch
+    from mission.spec.schema import load
 
     b = Batch(replace(load(), start_s=0.0, time_limit_s=0.3, environment=Environment(wind_mps=6.0)))
     b.run()

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from mission import metrics as mx
+from mission.analysis import metrics as mx
 
 
 def _trace(points: list[tuple[float, tuple[float, float, float]]]) -> mx.Trace:
@@ -47,8 +47,8 @@ def _png_size(path) -> tuple[int, int]:
 def test_separation_series_and_the_safety_plot_with_and_without_wind(tmp_path) -> None:
     """The series is the closest pair at every common instant after the start, its minimum the metric; the plot
     gets a wind panel (a taller figure: 7 in vs 4 in at 110 dpi) only when a trace has wind."""
-    from mission.plots import plot_separation
-    from mission.rundir import RunDir
+    from mission.analysis.plots import plot_separation
+    from mission.stack.rundir import RunDir
 
     a = _trace([(1.0, (0.0, 0.0, 1.0)), (2.0, (3.0, 0.0, 1.0)), (2.02, (2.0, 0.0, 1.0)), (2.04, (1.0, 0.0, 1.0))])
     b = _trace([(1.0, (0.0, 0.0, 1.0)), (2.0, (0.0, 0.0, 1.0)), (2.02, (0.0, 0.0, 1.0)), (2.04, (0.0, 0.0, 1.0))])
@@ -66,7 +66,7 @@ def test_separation_series_and_the_safety_plot_with_and_without_wind(tmp_path) -
 def test_a_figure_that_fails_in_the_plot_worker_is_named(tmp_path, monkeypatch):
     """The worker renders each figure but the first in a forked child: a child's failure is not lost, the
     worker raises naming the figure (the launcher then reports "plots: ..." and the others are written)."""
-    from mission import plots, plotworker
+    from mission.analysis import plots, plotworker
 
     def broken(*_args):
         raise ValueError("no axes today")

@@ -22,13 +22,12 @@ from conftest import TAIL_DEPENDENT, Gcs, assert_clean_lockstep
 from companion import frames
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
-from mission import cli, commands
-from mission import metrics as mx
-from mission.batch import Batch
-from mission.report import read_logs, report, sources_in
-from mission.rundir import RunDir, classify
-from mission.simbuild import drag_model, sensor_model, vehicle_configs, wind_spec
-from mission.spec import (
+from mission.analysis import metrics as mx
+from mission.analysis.report import read_logs, report, sources_in
+from mission.cli import commands
+from mission.cli import main as cli
+from mission.engines.batch import Batch
+from mission.spec.schema import (
     SENSOR_PRESETS,
     TURBULENCE_LEVELS,
     Environment,
@@ -39,12 +38,14 @@ from mission.spec import (
     parse,
     to_toml,
 )
-from simlink import dynamics as dyn
-from simlink.drag import Drag, body_z_ned
-from simlink.sensors import PRESETS
-from simlink.telemetry import WIND_NAME
-from simlink.vehicle import MODE_HOLD, VehicleConfig, VehicleCore
-from simlink.weather import TURBULENCE_W20_MPS, Gust, WindSpec
+from mission.spec.simbuild import drag_model, sensor_model, vehicle_configs, wind_spec
+from mission.stack.rundir import RunDir, classify
+from simlink.endpoint.telemetry import WIND_NAME
+from simlink.endpoint.vehicle import MODE_HOLD, VehicleConfig, VehicleCore
+from simlink.environment.sensors import PRESETS
+from simlink.environment.weather import TURBULENCE_W20_MPS, Gust, WindSpec
+from simlink.physics import dynamics as dyn
+from simlink.physics.drag import Drag, body_z_ned
 
 ARM, SET_MODE = 400, 176
 STREAMED = {30, 31, 32, 33, 83, 82}  # ATTITUDE, _QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, targets
@@ -271,7 +272,7 @@ def test_run_seed_is_a_sweep_jobs_seed() -> None:
     """`run --uavs N --seed S` plus weather flies the mission a sweep job of the same parameters flies (the seed
     places the UAVs and seeds the weather), so a sweep's row can be re-flown, with its logs, by `run`; without
     --seed the mission's own [environment] seed stays (every result printed before is unchanged)."""
-    from mission.sweepfile import PARAMS, job_mission
+    from mission.sweep.spec import PARAMS, job_mission
 
     params = dict.fromkeys(PARAMS) | {"uavs": 3, "seed": 7, "wind_mps": 6.0, "wind_dir_deg": 250.0,
                                       "turbulence": "light", "sensors": "rtk"}

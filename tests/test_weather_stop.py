@@ -17,12 +17,12 @@ from test_weather_run import run_stack, write_mission
 
 from companion.arrival import TAIL_MS
 from companion.link.codec import Codec
-from mission import metrics as mx
-from mission.batch import Batch
-from mission.logtail import PositionTail, distances_estimated, truth_tails
-from mission.rundir import RunDir
-from mission.spec import Environment, Sensors, load
-from simlink.telemetry import WIND_NAME
+from mission.analysis import metrics as mx
+from mission.engines.batch import Batch
+from mission.spec.schema import Environment, Sensors, load
+from mission.stack.logtail import PositionTail, distances_estimated, truth_tails
+from mission.stack.rundir import RunDir
+from simlink.endpoint.telemetry import WIND_NAME
 
 RADII = (5.0, 2.0, 1.0, 0.5, 0.1)
 # mocap noise and a constant 7 cm horizontal bias: each companion regulates its estimate to the goal, so its true

@@ -12,8 +12,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from . import frame as wire
-from .signing import Signer, UtcClock, Verifier
+from companion.link import frame as wire
+from companion.link.signing import Signer, UtcClock, Verifier
 
 MAV = mavlink2
 MAVLinkMessage = mavlink2.MAVLink_message

@@ -7,7 +7,7 @@ import secrets
 import stat
 from pathlib import Path
 
-from .signing import STAMP_PER_S, Signer, wall_stamp
+from companion.link.signing import STAMP_PER_S, Signer, wall_stamp
 
 
 class KeyFileError(ValueError):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 
-from . import frame as wire
+from companion.link import frame as wire
 
 EPOCH_2015_S = 1420070400
 STAMP_PER_S = 100_000

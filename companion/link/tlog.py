@@ -19,7 +19,7 @@ import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import frame as wire
+from companion.link import frame as wire
 
 _STAMP = struct.Struct(">Q")
 _PACK_STAMP = _STAMP.pack

@@ -1,0 +1,1 @@
+"""What a run produced: metrics, reports, plots and bit-for-bit verification."""

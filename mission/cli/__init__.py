@@ -1,0 +1,1 @@
+"""The `rendezvous` command line: `main` dispatches to one function per command."""

@@ -1,0 +1,1 @@
+"""In-process engines: batch (the same cores wired in memory) and the vectorized fleet engine."""

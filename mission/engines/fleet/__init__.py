@@ -1,0 +1,103 @@
+"""The fleet engine: many missions stepped together as numpy arrays, for studies (`fly_fleet(jobs)`).
+
+The vehicle axis is every vehicle of every mission: the plant (simlink/physics/dynamics.py's RK4 at the physics rate,
+simlink/physics/attitude.py's inner loop), the weather (simlink/environment/weather.py's steady wind,
+    gusts and Dryden turbulence,
+drag.py, sensors.py), the companion's translational loop with its disturbance observer
+(companion/control/translation.py), the distance filter (companion/control/filters.py),
+    the unicycle and both laws with logn's
+dK_r/dt (companion/control/rendezvous.py, companion/control/flight.py),
+    and no protocol. No MAVLink: the distances a companion
+would send its peers are exchanged in memory with batch's lockstep timing (engine.py says which tick's).
+Modules: `plant` (physics), `laws` (unicycle, gains), `control` (translational loop, observer, filter),
+`weather` (wind and sensors), `setup` (the configs, from mission/spec/build.py and mission/spec/simbuild.py),
+`engine` (the loop, traces, metrics).
+
+Design choice: two implementations, pinned together by tests. The issue prefers one implementation of each law
+and controller over an array namespace (SciPy's array-API `xp`), so flight code and fleet cannot drift. Measured
+(`python bench/fleet.py`, the "xp" table, side by side in one run): the companion's per-tick scalar code on
+plain floats against the same code written over arrays and called with one vehicle, as the flight path would
+call it: 349 us against 25.5 us per tick, 13.7x (11.8x and 22.7x in two earlier runs): numpy's per-call
+overhead on 1-element arrays dwarfs the arithmetic of the companion's whole tick, a few tens of microseconds of
+`math`; at 1000 vehicles the same array code costs 0.75 us per vehicle. That would slow
+every flight, batch and full stack alike, so the flight code stays on floats and the fleet has its own array
+code, written in the scalar code's order of operations. What keeps them together: tests/test_fleet_laws.py
+pins every array function to its scalar original on random inputs, and tests/test_fleet.py flies the same
+missions in fleet and batch (arrival within 1 ms, positions within 1 cm; measured: at most 4.7e-7 s and
+2.4e-6 m, the float32 rounding of the MAVLink fields batch has and the fleet has not).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.setup import build, check
+from mission.spec.schema import Mission
+
+CHUNK_VEHICLES = 1024  # vehicles per fleet: past ~500 numpy's per-call cost is amortised; bounds the trace memory
+
+
+class Job(Protocol):
+    """What `fly_fleet` needs of a job (mission/sweep/engine.py's SweepJob has it)."""
+
+    def mission(self) -> Mission: ...
+
+    def impairment(self) -> Any: ...
+
+
+def fly_missions(missions: Sequence[Mission], protocols: Sequence[bool]) -> list[dict]:
+    """Fly missions as one fleet (same [rates] and start_s); one metrics dict per mission, in order."""
+    return Fleet(build(list(missions), list(protocols))).run()
+
+
+def _fly_chunk(chunk: list[tuple[int, Mission]]) -> list[dict | BaseException]:
+    """One fleet's rows; if the fleet cannot be built (one mission's configuration fails, e.g. its key file),
+    each mission alone, so only the failing ones become errors (one bad job must not stop the sweep)."""
+    try:
+        return list(fly_missions([m for _, m in chunk], [m.protocol for _, m in chunk]))
+    except Exception:  # noqa: BLE001 - isolated below, mission by mission
+        pass
+    out: list[dict | BaseException] = []
+    for _, m in chunk:
+        try:
+            out += fly_missions([m], [m.protocol])
+        except Exception as exc:  # noqa: BLE001 - the job's result
+            out.append(exc)
+    return out
+
+
+def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list[dict | BaseException]:
+    """The sweep engine (mission/sweep/engine.py): per job, in job order, its metrics (the keys of batch's
+    metrics.json, clock "fleet") or the exception that stopped it (the mission cannot be built, or asks for
+    what the fleet does not model: landing, link impairment, an ArduCopter vehicle, a start before 0.5 s).
+
+    Jobs are flown in fleets of up to `chunk_vehicles` vehicles, grouped by clock ([rates], start_s); a
+    mission's metrics do not depend on its fleet mates (tests/test_fleet.py). `wall_time_s` of a row is its
+    fleet's wall time divided by the fleet's missions (what one mission cost)."""
+    results: list[dict | BaseException | None] = [None] * len(jobs)
+    groups: dict[tuple, list[tuple[int, Mission]]] = {}
+    for i, job in enumerate(jobs):
+        try:
+            m = job.mission()
+            check(m)
+            imp = job.impairment()
+            if imp is not None and imp.active:
+                raise ValueError("the fleet engine has ideal peer links only (impaired jobs: --engine batch)")
+        except Exception as exc:  # noqa: BLE001 - the job's result
+            results[i] = exc
+            continue
+        groups.setdefault((m.rates, m.start_s), []).append((i, m))
+    for members in groups.values():
+        start = 0
+        while start < len(members):
+            end, size = start, 0
+            while end < len(members) and (end == start or size + len(members[end][1].vehicles) <= chunk_vehicles):
+                size += len(members[end][1].vehicles)
+                end += 1
+            chunk = members[start:end]
+            for (i, _m), res in zip(chunk, _fly_chunk(chunk)):
+                results[i] = res
+            start = end
+    return [r for r in results if r is not None]

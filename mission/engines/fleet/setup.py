@@ -1,0 +1,122 @@
+"""What the fleet flies, built from the same builders as batch and the full stack (mission/spec/build.py's companion
+configs, mission/spec/simbuild.py's vehicle configs), so a parameter cannot mean one thing here and another there:
+every per-vehicle number as an array over the fleet (one float when every vehicle shares it)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core import CompanionConfig
+from mission.engines.fleet.control import Translation
+from mission.engines.fleet.laws import Logn, Unicycle
+from mission.engines.fleet.plant import PlantParams, uniform
+from mission.spec.build import companion_config
+from mission.spec.schema import Mission, MissionError
+from mission.spec.simbuild import vehicle_configs
+from simlink.endpoint.vehicle import VehicleConfig
+
+MIN_START_S = 0.5  # the fleet begins at the mission start with every vehicle armed and holding (batch: ~0.12 s)
+
+
+@dataclass
+class FleetSetup:
+    """The fleet's missions and every vehicle's configuration, missions contiguous."""
+
+    missions: list[Mission]
+    protocols: list[bool]
+    companions: list[CompanionConfig]
+    vehicles: list[VehicleConfig]
+    sizes: np.ndarray  # vehicles per mission
+    period_s: float
+    steps_per_tick: int
+    inner_every: int
+    dt: float
+    start_s: float
+
+    def per_vehicle(self, f) -> np.ndarray:  # noqa: ANN001 - f: CompanionConfig | VehicleConfig -> float
+        return np.array([f(c) for c in self.companions], dtype=float)
+
+
+def check(m: Mission) -> None:
+    """What the fleet does not model; a MissionError naming the field."""
+    if m.land_after_s is not None:
+        raise MissionError("mission.land_after_s: the fleet engine does not land (use --engine batch)")
+    bad = [v.id for v in m.vehicles if v.autopilot != "px4"]
+    if bad:
+        raise MissionError(f"vehicles: the fleet engine flies PX4 vehicles only (UAV {bad[0]}: "
+                           f"{m.vehicles[[v.id for v in m.vehicles].index(bad[0])].autopilot}; use --engine batch)")
+    if m.start_after_ready_s is not None:  # the clock issue's start rule: batch flies the agreement
+        raise MissionError("mission.start_after_ready_s: the fleet engine starts at start_s (use --engine batch)")
+    if m.start_s < MIN_START_S:
+        raise MissionError(f"mission.start_s: the fleet engine needs >= {MIN_START_S} s (arming), got {m.start_s}")
+
+
+def build(missions: list[Mission], protocols: list[bool]) -> FleetSetup:
+    """The fleet of `missions` (each flown with its protocol flag); rates and start time must agree."""
+    if not missions:
+        raise ValueError("a fleet needs at least one mission")
+    m0 = missions[0]
+    for m in missions:
+        check(m)
+        if m.rates != m0.rates or m.start_s != m0.start_s:
+            raise ValueError("one fleet flies missions of one clock: same [rates] and start_s")
+    companions, vehicles = [], []
+    for m, protocol in zip(missions, protocols):
+        companions += [companion_config(m, v.id, protocol=protocol, lockstep=True) for v in m.vehicles]
+        vehicles += vehicle_configs(m)
+    r = m0.rates
+    steps = max(1, round(r.physics_hz / r.control_hz))
+    return FleetSetup(missions, protocols, companions, vehicles, np.array([len(m.vehicles) for m in missions]),
+                      1.0 / r.control_hz, steps, max(1, round(r.physics_hz / r.attitude_hz)), 1.0 / r.physics_hz,
+                      m0.start_s)
+
+
+def plant_params(fs: FleetSetup) -> PlantParams:
+    """The simulator's model of every vehicle (simlink.dynamics.Model, simlink/physics/plant.py Air)."""
+    vs = fs.vehicles
+    coef = np.array([v.airframe.coefficients for v in vs])  # a1..a5, b1..b3
+    mass = np.array([v.airframe.mass_kg for v in vs])
+    g = np.array([v.airframe.g_mps2 for v in vs])
+    k_lin = np.array([v.drag.k_lin_per_s for v in vs])
+    c_xy = np.array([v.drag.quad_xy_n_per_mps2 for v in vs]) / mass
+    c_dz = np.array([v.drag.quad_z_n_per_mps2 - v.drag.quad_xy_n_per_mps2 for v in vs]) / mass
+    return PlantParams(
+        *(uniform(coef[:, i]) for i in range(8)), om=uniform([v.airframe.omega_r_radps for v in vs]),
+        inv_m=uniform(1.0 / mass), mass_g=uniform(mass * g), g=uniform(g),
+        k1=uniform([v.attitude_gains.k1 for v in vs]), k2=uniform([v.attitude_gains.k2 for v in vs]),
+        max_thrust_n=uniform([v.airframe.max_thrust_n for v in vs]), k_lin=uniform(k_lin), c_xy=uniform(c_xy),
+        c_dz=uniform(c_dz))
+
+
+def translation(fs: FleetSetup) -> Translation:
+    """Every companion's translational gains and model."""
+    cs = fs.companions
+    u = lambda f: uniform([f(c) for c in cs])  # noqa: E731
+    return Translation(kz1=u(lambda c: c.translation.altitude_poles[0] * c.translation.altitude_poles[1]),
+                       kz2=u(lambda c: c.translation.altitude_poles[0] + c.translation.altitude_poles[1]),
+                       kx1=u(lambda c: c.translation.xy_poles[0] * c.translation.xy_poles[1]),
+                       kx2=u(lambda c: c.translation.xy_poles[0] + c.translation.xy_poles[1]),
+                       max_tilt=u(lambda c: c.translation.max_tilt_rad), mass=u(lambda c: c.model.mass_kg),
+                       g=u(lambda c: c.model.g_mps2), max_thrust_n=u(lambda c: c.model.max_thrust_n),
+                       observer_pole=u(lambda c: c.translation.observer_pole_radps))
+
+
+def unicycle(fs: FleetSetup) -> Unicycle:
+    cs = fs.companions
+    return Unicycle(uniform([c.unicycle.k1 for c in cs]), uniform([c.unicycle.k2 for c in cs]),
+                    uniform([c.unicycle.k3 for c in cs]))
+
+
+def logn(fs: FleetSetup) -> Logn:
+    cs = fs.companions
+    return Logn(uniform([c.logn.c for c in cs]), uniform([c.logn.k_min for c in cs]),
+                uniform([c.logn.k_max for c in cs]), uniform([c.logn.cos2_min for c in cs]),
+                uniform([c.logn.rho_min_m for c in cs]))
+
+
+def heading(c: CompanionConfig) -> float:
+    """The initial heading, nan for "at the goal"."""
+    return math.nan if c.heading_rad is None else c.heading_rad

@@ -1,0 +1,1 @@
+"""Replaying recorded tlogs: the re-stream and its pacing."""

@@ -1,0 +1,92 @@
+"""Turn a Mission into each companion's config (and the signing material both sides share). The simulator's
+side is `simbuild.py`, so the companion command never loads the simulator."""
+
+from __future__ import annotations
+
+import math
+
+from companion.control.rendezvous import LognParams, UnicycleGains
+from companion.control.translation import TranslationGains, VehicleModel
+from companion.core import CompanionConfig
+from companion.link.keys import load_key
+from mission.spec.schema import Mission
+
+# What the auto (-1) weather gains of [gains] become (companion/control/translation.py,
+# companion/control/filters.py): the
+# observer's double pole at 2x the x-y loop's poles, so the disturbance estimate settles before the loop it feeds;
+# the distance filter's at 2.5x the logn consensus rate of a pair (k1 c N/(N-1) = 2 rad/s).
+OBSERVER_POLE_RADPS = 4.0
+RHO_FILTER_POLE_RADPS = 5.0
+
+
+def observer_pole(m: Mission) -> float:
+    """The disturbance observer's pole: as given, or auto: on when [environment] has any wind (what it rejects),
+    off otherwise, so a still-air mission flies the paper's PD controller bit for bit."""
+    given = m.gains.observer_pole
+    if given is not None:
+        return given
+    return OBSERVER_POLE_RADPS if m.environment.windy else 0.0
+
+
+def noisy_position(m: Mission) -> bool:
+    """The mission's telemetry carries position errors (a preset other than perfect, or explicit position noise or
+    bias): the distances K_r is computed from are noisy."""
+    s = m.sensors
+    explicit = [v for v in (s.pos_white_m, s.pos_bias_m) if v is not None]
+    return s.preset != "perfect" or any(x > 0.0 for v in explicit for x in v)
+
+
+def rho_filter_pole(m: Mission) -> float:
+    """The distance filter's pole: as given, or auto: on when the positions are noisy, off (the distance as
+    measured, bit for bit) with exact telemetry."""
+    given = m.gains.rho_filter_pole
+    if given is not None:
+        return given
+    return RHO_FILTER_POLE_RADPS if noisy_position(m) else 0.0
+
+
+def signing_key(m: Mission) -> bytes | None:
+    """The mission's signing key (None: signing off). Raises KeyFileError with one line."""
+    return load_key(m.key_file) if m.key_file else None
+
+
+def stamp_file(m: Mission, role: str) -> str | None:
+    """Where a signer of the mission persists its signing clock (next to the key), None without signing."""
+    return f"{m.key_file}.{role}.stamp" if m.key_file else None
+
+
+def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = None,
+                     lockstep: bool | None = None) -> CompanionConfig:
+    """The companion config of vehicle `vehicle_id` in mission `m`."""
+    v = next((v for v in m.vehicles if v.id == vehicle_id), None)
+    if v is None:
+        raise ValueError(f"--id {vehicle_id}: not a vehicle of mission {m.name!r} (ids {m.ids})")
+    a = m.airframe
+    return CompanionConfig(
+        vehicle_id=v.id,
+        peer_ids=tuple(i for i in m.ids if i != v.id),
+        goal_xy_m=m.goal_xy_m,
+        altitude_m=v.altitude_m,
+        heading_rad=None if v.heading_deg is None else math.radians(v.heading_deg),
+        start_s=m.start_s,
+        epoch_utc_ms=m.epoch_utc_ms,
+        start_after_ready_s=m.start_after_ready_s,
+        control_rate_hz=m.rates.control_hz,
+        unicycle=UnicycleGains(m.gains.k1, m.gains.k2, m.gains.k3),
+        translation=TranslationGains(m.gains.altitude_poles, m.gains.xy_poles, math.radians(m.gains.max_tilt_deg),
+                                     observer_pole(m)),
+        model=VehicleModel(a.mass_kg, a.g_mps2, a.max_thrust_n),
+        protocol=m.protocol if protocol is None else protocol,
+        law=m.law,
+        logn=LognParams(c=m.logn_c, k_min=m.logn_k_min, k_max=m.logn_k_max, aging=m.logn_aging),
+        kdot=m.gains.reference_kdot,
+        rho_filter_pole_radps=rho_filter_pole(m),
+        peer_timeout_s=m.peer_timeout_s,
+        lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
+        peer_wait_s=m.peer_wait_s,
+        arrival_radius_m=min(m.radii_m),
+        report_radii_m=tuple(m.radii_m),
+        land_after_s=m.land_after_s,
+        signing_key=signing_key(m),
+        signing_stamp_file=stamp_file(m, f"companion-v{v.id}"),
+    )

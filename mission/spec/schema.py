@@ -1,0 +1,413 @@
+"""Mission files: TOML read into validated, frozen dataclasses. The paper scenario is embedded as the default.
+
+Every problem is reported as one `MissionError` line naming the field (`vehicles[1].altitude_m: ...`).
+Frames: the paper's (x north, y west, z up), as in the article.
+
+Each key is declared once, on its dataclass field: its default, its TOML table and name, and its rule (how it
+is checked and written). `parse` and `to_toml` are both driven by those declarations.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import tomllib
+from collections.abc import Callable, Iterator
+from dataclasses import MISSING, Field, dataclass, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from companion.clock import SIM_EPOCH_UTC_MS
+from companion.control.airframe import Airframe  # one airframe type for the mission, the companion and the simulator
+from mission.spec.tomlkeys import (
+    Axes,
+    Bool,
+    Int,
+    MissionError,
+    Num,
+    Optional,
+    Radii,
+    Rule,
+    SecondsOrNever,
+    Str,
+    TableList,
+    Unset,
+    UtcInstant,
+    Vec,
+    _quoted,
+    toml_key,
+    toml_value,
+)
+
+DEFAULT_MISSION = "paper.toml"
+AUTOPILOTS = ("px4", "ardupilot")
+
+
+# ------------------------------------------------------------------------------------ the mission
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One [[vehicles]] table: a UAV, its start, assigned altitude, initial heading and, simulated, how long
+    before the mission epoch its autopilot booted (its time_boot_ms = simulation time + boot_offset_s)."""
+
+    id: int
+    start_m: tuple[float, float, float]
+    altitude_m: float
+    heading_deg: float | None  # None: pointing at the goal
+    autopilot: str = "px4"  # the simulated vehicle's personality: "px4" or "ardupilot" (ArduCopter)
+    boot_offset_s: float = 0.0
+
+
+_AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
+_AUTO_RHO_FILTER = "auto, 5 rad/s when [sensors] adds position noise, 0 (off) otherwise"
+
+
+@dataclass(frozen=True)
+class Gains:
+    """[gains]: the control poles, the tilt clip, the unicycle gains, and the flight software's weather gains:
+    the disturbance observer's and the distance filter's double poles (rad/s; 0 off, None = -1 in TOML auto,
+    resolved by mission/spec/build.py) and the logn reference's dK_r/dt term."""
+
+    attitude_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(10.0, 15.0))
+    altitude_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(2.0, 3.0))
+    xy_poles: tuple[float, float] = toml_key("gains", Vec(2, positive=True), default=(2.0, 2.0))
+    max_tilt_deg: float = toml_key("gains", Num(0.0, 80.0, strict_lo=True), default=30.0)
+    k1: float = toml_key("gains", Num(0.0, strict_lo=True), default=0.2)
+    k2: float = toml_key("gains", Num(0.0, strict_lo=True), default=1.0)
+    k3: float = toml_key("gains", Num(0.0, strict_lo=True), default=1.0)
+    observer_pole: float | None = toml_key("gains", Unset(Num(0.0, 100.0), _AUTO_OBSERVER), default=None)
+    rho_filter_pole: float | None = toml_key("gains", Unset(Num(0.0, 100.0), _AUTO_RHO_FILTER), default=None)
+    reference_kdot: bool = toml_key("gains", Bool(), default=True)
+
+
+@dataclass(frozen=True)
+class Rates:
+    """[rates]: physics, attitude loop and control (= telemetry) rates."""
+
+    physics_hz: float = toml_key("rates", Num(1.0, 100000.0, strict_lo=True), default=1000.0)
+    attitude_hz: float = toml_key("rates", Num(1.0, 100000.0), default=500.0)
+    control_hz: float = toml_key("rates", Num(1.0, 1000.0), default=50.0)
+
+
+# The names simlink knows them by (simlink.weather.TURBULENCE_W20_MPS, simlink.sensors.PRESETS; the mission may
+# not import simlink: `rendezvous companion` loads no simulator; tests/test_weather_run.py keeps them equal).
+TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+SENSOR_PRESETS = ("perfect", "mocap", "rtk", "gps")
+
+
+@dataclass(frozen=True)
+class GustSpec:
+    """One gust of [environment] gusts: a full 1-cosine pulse up to `peak_mps` and back over `duration_s`,
+    starting `start_s` after the mission start, blowing FROM `dir_deg` (clockwise from north)."""
+
+    start_s: float
+    duration_s: float
+    peak_mps: float
+    dir_deg: float
+
+
+GUST_RULES = (("start_s", Num(0.0, 86400.0)), ("duration_s", Num(0.0, 3600.0, strict_lo=True)),
+              ("peak_mps", Num(0.0, 100.0)), ("dir_deg", Num(-360.0, 360.0)))
+
+
+@dataclass(frozen=True)
+class Environment:
+    """[environment]: the air (steady wind FROM wind_dir_deg, updraft, Dryden turbulence, gusts) and the seed of
+    every vehicle's turbulence and sensor streams (with its instance: the same seed, the same weather)."""
+
+    wind_mps: float = toml_key("environment", Num(0.0, 100.0), default=0.0)
+    wind_dir_deg: float = toml_key("environment", Num(-360.0, 360.0), default=0.0)
+    wind_up_mps: float = toml_key("environment", Num(-20.0, 20.0), default=0.0)
+    turbulence: str = toml_key("environment", Str(TURBULENCE_LEVELS), default="none")
+    gusts: tuple[GustSpec, ...] = toml_key("environment", TableList(GustSpec, GUST_RULES), default=())
+    seed: int = toml_key("environment", Int(0, 2**31 - 1), default=0)
+
+    @property
+    def windy(self) -> bool:
+        """Any wind: steady, vertical, turbulent or a gust."""
+        return self.wind_mps > 0.0 or self.wind_up_mps != 0.0 or self.turbulence != "none" or bool(self.gusts)
+
+
+_PRESETS = "the preset's value"
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """[sensors]: what the vehicle's telemetry carries, a `preset` (perfect = the exact state) and any of its
+    values set explicitly (-1 = the preset's); sigmas per axis, N E D / roll pitch yaw, one number for all."""
+
+    preset: str = toml_key("sensors", Str(SENSOR_PRESETS), default="perfect")
+    pos_white_m: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    pos_bias_m: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    bias_tau_s: float | None = toml_key("sensors", Unset(Num(0.0, 1e6, strict_lo=True), _PRESETS), default=None)
+    vel_white_mps: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    att_white_deg: tuple[float, float, float] | None = toml_key("sensors", Unset(Axes(), _PRESETS), default=None)
+    latency_s: float | None = toml_key("sensors", Unset(Num(0.0, 10.0), _PRESETS), default=None)
+    update_hz: float | None = toml_key("sensors", Unset(Num(0.0, 1000.0), _PRESETS), default=None)
+
+
+_AUTO_DRAG = "auto, the reference airframe's value in wind, 0 in still air"
+_ZERO_ALLOWED = {"jr_kgm2", "omega_r_radps", "max_thrust_n"}  # Jr, Omega_r may be 0; max_thrust_n 0 means 2 m g
+
+
+def _airframe_rule(name: str) -> Rule:
+    """Every airframe parameter is overridable: >= 0 for those that may be zero, > 0 otherwise."""
+    return Num(0.0, strict_lo=name not in _ZERO_ALLOWED)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A whole mission, as every process of a run reads it."""
+
+    name: str = toml_key("mission", Str(), default="mission")
+    vehicles: tuple[VehicleSpec, ...] = ()
+    goal_xy_m: tuple[float, float] = toml_key("mission", Vec(2), default=(0.0, 0.0))
+    start_s: float = toml_key("mission", Num(0.0, 3600.0), default=2.0)
+    # the time base (companion/clock.py): mission time = UTC - the epoch; start_utc (UTC ms) fixes the start's
+    # instant (the epoch is then start_utc - start_s), start_after_ready_s replaces it by "every peer ready + S"
+    start_utc_ms: int | None = toml_key("mission", UtcInstant(), "start_utc", default=None)
+    start_after_ready_s: float | None = toml_key("mission", Optional(Num(0.0, 3600.0)), default=None)
+    time_limit_s: float = toml_key("mission", Num(0.0, 86400.0, strict_lo=True), default=90.0)
+    radii_m: tuple[float, ...] = toml_key("mission", Radii(), default=(1.0, 0.5, 0.1))
+    land_after_s: float | None = toml_key("mission", SecondsOrNever(), default=None)
+    out_dir: str = toml_key("mission", Str(), default="runs/latest")
+    clock: str = toml_key("clock", Str(("lockstep", "realtime")), "mode", default="lockstep")
+    speedup: float = toml_key("clock", Num(0.0, 1000.0, strict_lo=True), default=1.0)
+    # the two lockstep bounds (wall clock), one rule: the companion's peer wait ends before the simulator's
+    # barrier gives up on it, so a waiting companion is never dropped from the barrier
+    lockstep_timeout_s: float = toml_key("clock", Num(0.0, 3600.0, strict_lo=True), default=2.0)
+    peer_wait_s: float = toml_key("clock", Num(0.0, 3600.0, strict_lo=True), default=1.0)
+    rates: Rates = toml_key("rates", default_factory=Rates)
+    airframe: Airframe = toml_key("airframe", default_factory=Airframe)
+    # drag from the air-relative velocity (simlink/physics/drag.py's model and reference values); None (-1 in TOML) =
+    # auto: the reference airframe's value when [environment] has wind, 0 in still air (the paper's model)
+    drag_k_lin_per_s: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
+    drag_quad_xy_n_per_mps2: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
+    drag_quad_z_n_per_mps2: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
+    gains: Gains = toml_key("gains", default_factory=Gains)
+    environment: Environment = toml_key("environment", default_factory=Environment)
+    sensors: Sensors = toml_key("sensors", default_factory=Sensors)
+    protocol: bool = toml_key("rendezvous", Bool(), default=True)
+    law: str = toml_key("rendezvous", Str(("paper", "logn")), default="logn")
+    logn_c: float = toml_key("rendezvous", Num(0.0, 1000.0, strict_lo=True), default=5.0)
+    logn_k_min: float = toml_key("rendezvous", Num(0.0, 100.0, strict_lo=True), default=0.5)
+    logn_k_max: float = toml_key("rendezvous", Num(0.0, 100.0, strict_lo=True), default=1.6)
+    logn_aging: bool = toml_key("rendezvous", Bool(), default=True)
+    peer_timeout_s: float = toml_key("rendezvous", Num(0.0, 3600.0, strict_lo=True), default=1.0)
+    vehicle_base_port: int = toml_key("ports", Int(0, 65535), "vehicle_base", default=0)
+    peer_base_port: int = toml_key("ports", Int(0, 65535), "peer_base", default=0)
+    key_file: str | None = toml_key("security", Str(optional=True), default=None)  # MAVLink 2 signing when set
+
+    @property
+    def ids(self) -> list[int]:
+        """The vehicles' ids (MAVLink system ids), in mission order."""
+        return [v.id for v in self.vehicles]
+
+    @property
+    def epoch_utc_ms(self) -> int:
+        """UTC of mission time 0: start_utc - start_s, else the simulator's lockstep epoch (2026-01-01Z)."""
+        return SIM_EPOCH_UTC_MS if self.start_utc_ms is None else self.start_utc_ms - round(self.start_s * 1000)
+
+
+TABLES = ("mission", "clock", "rates", "airframe", "gains", "environment", "sensors", "rendezvous", "ports",
+          "security")
+
+
+@dataclass(frozen=True)
+class _Key:
+    """One declared key: where it lives, which field it fills, its rule and default."""
+
+    table: str
+    name: str
+    attr: str
+    rule: Rule
+    default: Any
+    nested: bool = False  # a field of the table's dataclass (else a Mission field that lives in this table)
+
+
+def _default(f: Field) -> Any:
+    """A field's declared default (its factory's product for a nested table)."""
+    if f.default is not MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not MISSING else None
+
+
+def _keys_of(cls: type, table: str) -> Iterator[_Key]:
+    """The keys a dataclass declares for `table`, in field order (Airframe's all, under the airframe rule)."""
+    for f in fields(cls):
+        if cls is Airframe:
+            yield _Key(table, f.name, f.name, _airframe_rule(f.name), _default(f), True)
+        elif f.metadata.get("rule") is not None and f.metadata["table"] == table:
+            yield _Key(table, f.metadata["name"] or f.name, f.name, f.metadata["rule"], _default(f), cls is not Mission)
+
+
+def _nested(table: str) -> Field | None:
+    """The Mission field holding `table` as a whole dataclass (rates, airframe, gains), if any."""
+    return next((f for f in fields(Mission) if f.metadata.get("table") == table and f.metadata["rule"] is None),
+                None)
+
+
+def table_keys(table: str) -> list[_Key]:
+    """Every key of one TOML table, in the order they are checked and written: its dataclass's, then the Mission
+    fields declared in it (the drag keys of [airframe])."""
+    nested = _nested(table)
+    own = list(_keys_of(type(_default(nested)), table)) if nested is not None else []
+    return own + list(_keys_of(Mission, table))
+
+
+# ------------------------------------------------------------------------------------ checking
+def _table(d: Any, path: str, allowed: set[str]) -> dict:
+    """`d` as a table with only `allowed` keys."""
+    if not isinstance(d, dict):
+        raise MissionError(f"{path}: must be a table, got {type(d).__name__}")
+    unknown = sorted(set(d) - allowed, key=str)
+    if unknown:
+        raise MissionError(f"{path}.{_quoted(unknown[0])}: unknown key (allowed: {', '.join(sorted(allowed))})")
+    return d
+
+
+def _check_clock(v: dict[str, Any]) -> None:
+    """The companion's lockstep peer wait must end before the simulator's lockstep timeout."""
+    if not v["peer_wait_s"] < v["lockstep_timeout_s"]:
+        raise MissionError(f"clock.peer_wait_s: must be < clock.lockstep_timeout_s ({v['lockstep_timeout_s']}), "
+                           f"got {v['peer_wait_s']}")
+
+
+def _check_rates(v: dict[str, Any]) -> None:
+    """attitude <= physics, control <= attitude, and control divides physics."""
+    physics, attitude, control = v["physics_hz"], v["attitude_hz"], v["control_hz"]
+    if attitude > physics:
+        raise MissionError(f"rates.attitude_hz: must be <= rates.physics_hz ({physics}), got {attitude}")
+    if control > attitude:
+        raise MissionError(f"rates.control_hz: must be <= rates.attitude_hz ({attitude}), got {control}")
+    if abs(physics / control - round(physics / control)) > 1e-9:
+        raise MissionError(f"rates.control_hz: must divide rates.physics_hz ({physics}), got {control}")
+
+
+def _check_rendezvous(v: dict[str, Any]) -> None:
+    """The logn clip is an interval."""
+    if v["logn_k_max"] < v["logn_k_min"]:
+        raise MissionError(f"rendezvous.logn_k_max: must be >= logn_k_min ({v['logn_k_min']}), got {v['logn_k_max']}")
+
+
+def _check_ports(vbase: int, pbase: int, n: int) -> None:
+    """The vehicle and peer port ranges of n vehicles do not overlap and fit below 65536."""
+    if vbase and pbase and (vbase < pbase + n and pbase < vbase + n):
+        raise MissionError(f"ports.peer_base: ports {pbase}..{pbase + n - 1} collide with "
+                           f"ports.vehicle_base {vbase}..{vbase + n - 1}")
+    if vbase + n > 65536 or pbase + n > 65536:
+        raise MissionError("ports: base + number of vehicles exceeds 65535")
+
+
+_CHECKS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "clock": _check_clock, "rates": _check_rates, "rendezvous": _check_rendezvous}
+
+
+def _vehicle(v: Any, path: str) -> VehicleSpec:
+    """One [[vehicles]] table (every key but heading_deg and autopilot is required)."""
+    _table(v, path, {f.name for f in fields(VehicleSpec)})
+    if "id" not in v:
+        raise MissionError(f"{path}.id: missing (system id 1..250)")
+    vid = Int(1, 250).read(v, "id", path, 0)
+    start = Vec(3).read(v, "start_m", path, None)
+    if start[2] < 0:
+        raise MissionError(f"{path}.start_m: altitude (third value) must be >= 0, got {start[2]}")
+    alt = Num(0.0, 1000.0, strict_lo=True).read(v, "altitude_m", path, None)
+    if alt is None:
+        raise MissionError(f"{path}.altitude_m: missing (the assigned altitude, m)")
+    heading = None if v.get("heading_deg", "goal") == "goal" else Num(-360.0, 360.0).read(v, "heading_deg", path, 0.0)
+    autopilot = Str(choices=AUTOPILOTS).read(v, "autopilot", path, "px4")
+    boot = Num(0.0, 1e6).read(v, "boot_offset_s", path, 0.0)
+    if abs(boot * 1000 - round(boot * 1000)) > 1e-6:
+        raise MissionError(f"{path}.boot_offset_s: must be a whole number of milliseconds, got {boot!r}")
+    return VehicleSpec(vid, start, alt, heading, autopilot, boot)
+
+
+def _vehicles(raw: Any) -> tuple[VehicleSpec, ...]:
+    """Every [[vehicles]] table; at least one, ids unique."""
+    if not isinstance(raw, list) or not raw:
+        raise MissionError("vehicles: missing; give at least one [[vehicles]] table")
+    vehicles = tuple(_vehicle(v, f"vehicles[{i}]") for i, v in enumerate(raw))
+    ids = [v.id for v in vehicles]
+    for i, vid in enumerate(ids):
+        if vid in ids[:i]:
+            raise MissionError(f"vehicles[{i}].id: {vid} is used twice; ids must be unique")
+    return vehicles
+
+
+# ----------------------------------------------------------------------------------- parse, write
+def parse(doc: dict, source: str = "mission") -> Mission:
+    """Validate a TOML document and build the Mission."""
+    _table(doc, source, {*TABLES, "vehicles"})
+    raw = {t: _table(doc.get(t, {}), t, {k.name for k in table_keys(t)}) for t in TABLES}
+    values: dict[str, Any] = {}
+    for t in TABLES:
+        keys = table_keys(t)
+        read = {k.attr: k.rule.read(raw[t], k.name, t, k.default) for k in keys}
+        if t in _CHECKS:
+            _CHECKS[t](read)
+        nested = _nested(t)
+        if nested is not None:
+            values[nested.name] = type(_default(nested))(**{k.attr: read[k.attr] for k in keys if k.nested})
+        values.update({k.attr: read[k.attr] for k in keys if not k.nested})
+    vehicles = _vehicles(doc.get("vehicles"))
+    _check_ports(values["vehicle_base_port"], values["peer_base_port"], len(vehicles))
+    return Mission(vehicles=vehicles, **values)
+
+
+def to_toml(m: Mission) -> str:
+    """Serialise a Mission back to TOML (so companions read exactly what the launcher used)."""
+    sections = []
+    for t in TABLES:
+        nested = _nested(t)
+        holder = getattr(m, nested.name) if nested is not None else m
+        lines = [f"{k.name} = {text}" for k in table_keys(t)
+                 if (text := k.rule.write(getattr(holder if k.nested else m, k.attr)))]
+        if lines:
+            sections.append("\n".join([f"[{t}]", *lines]))
+    for v in m.vehicles:
+        heading = "goal" if v.heading_deg is None else v.heading_deg
+        sections.append("\n".join(["[[vehicles]]", f"id = {v.id}", f"start_m = {toml_value(v.start_m)}",
+                                   f"altitude_m = {toml_value(v.altitude_m)}",
+                                   f"heading_deg = {toml_value(heading)}"]
+                                  + ([f"autopilot = {toml_value(v.autopilot)}"] if v.autopilot != "px4" else [])
+                                  + ([f"boot_offset_s = {toml_value(v.boot_offset_s)}"] if v.boot_offset_s else [])))
+    return "\n\n".join(sections) + "\n"
+
+
+def load(path: str | Path | None = None) -> Mission:
+    """Read a mission file (None: the embedded paper scenario). Raises MissionError with one line."""
+    if path is None:
+        text = resources.files("mission.spec").joinpath(DEFAULT_MISSION).read_text()
+        source = "paper.toml (embedded)"
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise MissionError(f"{p}: cannot read: {exc.strerror}") from None
+        source = str(p)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{source}: invalid TOML: {exc}") from None
+    try:
+        m = parse(doc, source)
+    except MissionError as exc:
+        raise MissionError(f"{source}: {exc}") from None
+    if m.key_file and path is not None and not Path(m.key_file).is_absolute():
+        m = replace(m, key_file=str((Path(path).parent / m.key_file).resolve()))  # relative to the mission file
+    return m
+
+
+def random_mission(base: Mission, n: int, seed: int) -> Mission:
+    """N vehicles at seeded random places 10-25 m from the goal, distinct altitudes 1.0, 1.5, 2.0, ..."""
+    rng = random.Random(seed)
+    gx, gy = base.goal_xy_m
+    vehicles = []
+    for i in range(n):
+        r = rng.uniform(10.0, 25.0)
+        a = rng.uniform(-math.pi, math.pi)
+        z0 = rng.uniform(0.1, 3.0)
+        vehicles.append(VehicleSpec(i + 1, (gx + r * math.cos(a), gy + r * math.sin(a), z0), 1.0 + 0.5 * i, None))
+    return replace(base, name=f"random-n{n}-s{seed}", vehicles=tuple(vehicles))

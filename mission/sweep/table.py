@@ -1,0 +1,213 @@
+"""A sweep's table: one row per job, streamed to `sweep.csv` and `sweep.jsonl` as jobs finish, sorted by job at
+the end; `--resume` reads it back; the progress bar; the summary per cell (mean, p95 and max spread).
+
+A row: `job` (its number, the key), `name`, every parameter (mission/sweepfile.PARAMS, resolved against the base
+mission), the metrics (`arrived_all`, `spread_s` and `mean_arrival_s` at the smallest radius, `sim_time_s`,
+`flight_wall_s` the flight loop's own wall time, `failures` the mission's), `error` (the job raised: its
+exception, metrics empty), `wall_s` (the job's wall time on its worker), `worker` (Dask worker address), `pid`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from mission.analysis.metrics import radius_key
+from mission.spec.schema import MissionError
+from mission.sweep.spec import PARAMS
+
+METRICS = ("arrived_all", "spread_s", "mean_arrival_s", "sim_time_s", "flight_wall_s", "failures")
+WHERE = ("error", "wall_s", "worker", "pid")
+FIELDS = ["job", "name", *PARAMS, *METRICS, *WHERE]
+RUN_DEPENDENT = ("flight_wall_s", "wall_s", "worker", "pid")  # what differs between two runs of one sweep
+
+
+def metric_values(metrics: dict | None) -> dict[str, Any]:
+    """The row's metrics from a run's metrics (None: the job failed, nothing measured)."""
+    if metrics is None:
+        return {"arrived_all": False, "spread_s": None, "mean_arrival_s": None, "sim_time_s": None,
+                "flight_wall_s": None, "failures": ""}
+    radii = metrics.get("radii_m") or []
+    key = radius_key(min(radii)) if radii else None
+    return {"arrived_all": bool(metrics.get("arrived_all")),
+            "spread_s": (metrics.get("spread_s") or {}).get(key) if key else None,
+            "mean_arrival_s": (metrics.get("mean_arrival_s") or {}).get(key) if key else None,
+            "sim_time_s": metrics.get("sim_time_s"), "flight_wall_s": metrics.get("wall_time_s"),
+            "failures": "; ".join(metrics.get("failures") or [])}
+
+
+def make_row(job: int, name: str, params: dict[str, Any], outcome: dict[str, Any]) -> dict[str, Any]:
+    """One row from a job's resolved parameters and what its worker returned (sweepengine.run_chunk)."""
+    row = {"job": job, "name": name, **params, **metric_values(outcome["metrics"])}
+    row.update({k: outcome[k] for k in WHERE})
+    return row
+
+
+class TableWriter:
+    """Appends rows to sweep.csv and sweep.jsonl, flushed one by one (a Ctrl-C or a crash keeps every row
+    written); `finish` rewrites both sorted by job."""
+
+    def __init__(self, out: Path, rows: list[dict[str, Any]]) -> None:
+        self.out = out
+        self.csv_path, self.jsonl_path = out / "sweep.csv", out / "sweep.jsonl"
+        self.rows = {r["job"]: r for r in rows}
+        self._rewrite()
+        self._csv_fh = open(self.csv_path, "a", newline="")
+        self._jsonl_fh = open(self.jsonl_path, "a")
+        self._csv = csv.DictWriter(self._csv_fh, fieldnames=FIELDS)
+
+    def _rewrite(self) -> None:
+        """Both tables from the rows held, sorted by job (written aside, then renamed over)."""
+        rows = [self.rows[k] for k in sorted(self.rows)]
+        for path, write in ((self.csv_path, _write_csv), (self.jsonl_path, _write_jsonl)):
+            tmp = path.with_suffix(path.suffix + ".tmp")
+            with open(tmp, "w", newline="") as fh:
+                write(fh, rows)
+            os.replace(tmp, path)
+
+    def write(self, row: dict[str, Any]) -> None:
+        """One more row, on disk at once."""
+        self.rows[row["job"]] = row
+        self._csv.writerow({k: row.get(k) for k in FIELDS})
+        self._jsonl_fh.write(json.dumps(row) + "\n")
+        self._csv_fh.flush()
+        self._jsonl_fh.flush()
+
+    def finish(self) -> list[dict[str, Any]]:
+        """Close, rewrite sorted by job (the same table whatever the order of completion); the rows."""
+        self._csv_fh.close()
+        self._jsonl_fh.close()
+        self._rewrite()
+        return [self.rows[k] for k in sorted(self.rows)]
+
+
+def _write_csv(fh: TextIO, rows: list[dict[str, Any]]) -> None:
+    w = csv.DictWriter(fh, fieldnames=FIELDS)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r.get(k) for k in FIELDS})
+
+
+def _write_jsonl(fh: TextIO, rows: list[dict[str, Any]]) -> None:
+    for r in rows:
+        fh.write(json.dumps(r) + "\n")
+
+
+def read_done(out: Path, expected: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
+    """`--resume`: the rows of sweep.jsonl that need no rerun (a row with an error is flown again). `expected`
+    maps job -> its row's parameters; a row whose parameters differ means another sweep: a MissionError."""
+    path = out / "sweep.jsonl"
+    if not path.exists():
+        return []
+    done = {}
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue  # a line cut short when the sweep was killed
+        k = row.get("job") if isinstance(row, dict) else None
+        if k not in expected:
+            raise MissionError(f"{path}: job {k!r} is not in this sweep; use another --out or drop --resume")
+        theirs = {p: row.get(p) for p in expected[k]}
+        if theirs != expected[k]:
+            raise MissionError(f"{path}: job {k} has other parameters than this sweep's ({theirs} vs "
+                               f"{expected[k]}); use another --out or drop --resume")
+        if not row.get("error"):
+            done[k] = row
+    return [done[k] for k in sorted(done)]
+
+
+class ProgressBar:
+    """Jobs done, failed, elapsed and ETA on stderr: redrawn on a terminal, a line every 2 s otherwise."""
+
+    def __init__(self, total: int, stream: TextIO = sys.stderr, width: int = 30) -> None:
+        self.total, self.stream, self.width = total, stream, width
+        self.done = 0
+        self.failed = 0
+        self.start_mono_s = time.monotonic()
+        self.tty = stream.isatty()
+        self._last_print_s = -1.0
+
+    def update(self, ok: bool) -> None:
+        """One more job finished (`ok`: every UAV arrived, no error)."""
+        self.done += 1
+        self.failed += 0 if ok else 1
+        now_s = time.monotonic()
+        if not self.tty and self.done < self.total and now_s - self._last_print_s < 2.0:
+            return  # not a terminal: a line every 2 s at most
+        self._last_print_s = now_s
+        elapsed_s = now_s - self.start_mono_s
+        eta_s = elapsed_s / self.done * (self.total - self.done)
+        fill = round(self.width * self.done / max(1, self.total))
+        failed = f", {self.failed} not arrived or failed" if self.failed else ""
+        text = (f"[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} runs{failed}  "
+                f"{elapsed_s:.0f} s elapsed, eta {eta_s:.0f} s")
+        print(("\r" + text) if self.tty else text, end="" if self.tty else "\n", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """End the bar's line on a terminal."""
+        if self.tty:
+            print(file=self.stream, flush=True)
+
+
+def p95(xs: list[float]) -> float:
+    """The 95th percentile, linear between order statistics (statistics.quantiles, inclusive); one value: it."""
+    return xs[0] if len(xs) == 1 else statistics.quantiles(xs, n=20, method="inclusive")[18]
+
+
+def summarize(rows: list[dict[str, Any]], cell_axes: list[str]) -> list[dict[str, Any]]:
+    """One summary per cell (the values of `cell_axes`), in order of first appearance: runs, arrived, errors,
+    spread mean / median / p95 / max (ms), mean arrival and its sd, and simulated per wall second per job."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[a] for a in cell_axes), []).append(r)
+    out = []
+    for cell, rs in groups.items():
+        sp = [r["spread_s"] for r in rs if r["spread_s"] is not None]
+        ma = [r["mean_arrival_s"] for r in rs if r["mean_arrival_s"] is not None]
+        sim = sum(r["sim_time_s"] or 0.0 for r in rs)
+        wall = sum(r["wall_s"] or 0.0 for r in rs)
+        out.append({**dict(zip(cell_axes, cell)), "runs": len(rs), "arrived": sum(bool(r["arrived_all"]) for r in rs),
+                    "errors": sum(bool(r["error"]) for r in rs),
+                    "spread_mean_ms": statistics.mean(sp) * 1e3 if sp else None,
+                    "spread_median_ms": statistics.median(sp) * 1e3 if sp else None,
+                    "spread_p95_ms": p95(sp) * 1e3 if sp else None, "spread_max_ms": max(sp) * 1e3 if sp else None,
+                    "mean_arrival_s": statistics.mean(ma) if ma else None,
+                    "mean_arrival_sd_s": statistics.stdev(ma) if len(ma) > 1 else None,
+                    "sim_s_per_wall_s_per_job": sim / wall if wall > 0 else None})
+    return out
+
+
+def _f(x: float | None, spec: str) -> str:
+    """A number of the table, "-" when missing or not finite."""
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def _cell_text(axis: str, v: Any) -> str:
+    if axis == "protocol":
+        return "yes" if v else "no"
+    return "-" if v is None or v == "" else format(v, "g") if isinstance(v, float) else str(v)
+
+
+def summary_table(summary: list[dict[str, Any]], cell_axes: list[str], radius: str) -> str:
+    """The printed table of the summaries: the cell's values, then the numbers."""
+    widths = {a: max([6 if a == "law" else len(a), *(len(_cell_text(a, s[a])) for s in summary)]) for a in cell_axes}
+    head = " ".join(f"{a:{widths[a]}s}" for a in cell_axes)
+    lines = [f"{head} {'runs':>4s} {'arrived':>7s} {'spread@' + radius + ' m mean':>19s} "
+             f"{'median':>9s} {'p95':>9s} {'max':>9s} {'mean arrival':>13s} {'sd':>7s}"]
+    for s in summary:
+        cell = " ".join(f"{_cell_text(a, s[a]):{widths[a]}s}" for a in cell_axes)
+        errors = f"  {s['errors']} failed" if s["errors"] else ""
+        lines.append(
+            f"{cell} {s['runs']:4d} {s['arrived']:7d} {_f(s['spread_mean_ms'], '.2f') + ' ms':>19s} "
+            f"{_f(s['spread_median_ms'], '.2f') + ' ms':>9s} {_f(s['spread_p95_ms'], '.2f') + ' ms':>9s} "
+            f"{_f(s['spread_max_ms'], '.2f') + ' ms':>9s} {_f(s['mean_arrival_s'], '.3f') + ' s':>13s} "
+            f"{_f(s['mean_arrival_sd_s'], '.3f'):>7s}{errors}")
+    return "\n".join(lines)
