@@ -3,10 +3,11 @@
     .venv/bin/python bench/fleet.py            # ~2-4 min
     .venv/bin/python bench/fleet.py --quick    # ~1 min (seeds 1-100 in the sweep line)
 
-- xp: why two implementations. The companion's per-tick law + controller (unicycle step, gain, dK_r/dt,
-  reference, disturbance observer, translational FL) as the flight code runs it (companion/control/flight.py `tick` on
-  floats) against the fleet's array code for the same tick (mission/fleet), called with one vehicle (what the
-  flight path would pay if it ran code written once over an array namespace) and per vehicle at 1000;
+- xp: the price of the namespace. The companion's per-tick law + controller (unicycle step, gain, dK_r/dt,
+  reference, disturbance observer, translational FL), written once over an array namespace: as the flight code
+  runs it (companion/control/flight.py `tick`, SCALAR on floats) against the same formulas called by the fleet
+  (mission/engines/fleet, numpy) with one vehicle (why the flight code passes floats, not 1-element arrays) and
+  per vehicle at 1000;
 - throughput: vehicle-simulated seconds per wall second of fleets of random N = 2 missions, 2 to 2048 vehicles,
   still air and in weather (6 m/s, light turbulence, rtk sensors), with batch (one mission in memory) beside it;
 - sweep: `fly_fleet` over the jobs of `rendezvous sweep --uavs 2 --seeds 1-1000` (2000 missions: paper and logn),
@@ -54,7 +55,8 @@ def _best(f, repeats: int) -> float:  # noqa: ANN001
 
 
 def bench_xp(ticks: int, repeats: int) -> dict:
-    """Microseconds per companion tick: scalar flight code, the fleet's array code at 1 and at 1000 vehicles."""
+    """Microseconds per companion tick: the flight code on floats, the fleet's numpy calls of the same formulas at
+    1 and at 1000 vehicles."""
     m = replace(BASE, law="logn", gains=replace(BASE.gains, observer_pole=4.0))
     cfg = companion_config(m, 1, lockstep=True)
     law = cfg.flight_law()
@@ -145,8 +147,8 @@ def bench_sweep(seeds: str, workers: int) -> dict:
 def table(res: dict) -> str:
     x = res["xp"]
     lines = ["fleet engine (one process)",
-             "companion tick (law + controller), us: scalar flight code "
-             f"{x['scalar_us']:.1f} | fleet array code, 1 vehicle {x['array_1_us']:.1f} "
+             "companion tick (law + controller), us: on floats (SCALAR) "
+             f"{x['scalar_us']:.1f} | on arrays (numpy), 1 vehicle {x['array_1_us']:.1f} "
              f"({x['array_1_over_scalar']:.1f}x) | per vehicle at 1000 {x['array_1000_us_per_vehicle']:.2f}",
              "vehicle-sim-s per s (wall | CPU)  vehicles         still        weather"]
     pair = lambda v: "            -" if v is None else f"{v[0]:6.0f} |{v[1]:6.0f}"  # noqa: E731

@@ -1,4 +1,4 @@
-"""The issue's sweep: `rendezvous sweep --engine fleet --uavs 2 --seeds 1-1000` (2000 missions: paper and logn),
+"""The 2000-mission sweep: `rendezvous sweep --engine fleet --uavs 2 --seeds 1-1000` (2000 missions: paper and logn),
 its wall time beside the 2-minute target, and a check that every mission arrived. A benchmark, not a test: it
 takes 70-100 s on this 2-core machine (moved out of the default test run, which it pushed past 10 minutes).
 

@@ -1,6 +1,6 @@
 """Several companions per process against one per process (`run --companions-per-process K`), side by side.
 
-    .venv/bin/python bench/run.py --hosts 10:1,5,10 --hosts 50:1,25 --hosts 100:50 [--repeats R]
+    .venv/bin/python -m bench.run --hosts 10:1,5,10 --hosts 50:1,25 --hosts 100:50 [--repeats R]
 
 For each N the K values run alternating, repeat by repeat (the same machine load for each), lockstep, whole
 `rendezvous run` processes: real-time factor of the process and of the flight, wall s, CPU s per role (every
@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from run import companion_cpu_per_tick_ms, fmt, label, med, mission_args, run_process
+from bench.stack import companion_cpu_per_tick_ms, fmt, label, med, mission_args, run_process
 
 
 def parse_spec(text: str) -> tuple[int, list[int]]:

@@ -1,19 +1,18 @@
 """A vectorised numpy variant of the simulator's physics: N vehicles stepped as arrays (bench only).
 
 The same closed loop as VehicleCore in OFFBOARD (attitude inner loop eqs 25-27 every `inner_every` steps,
-RK4 of eq 2 at dt), with the state as a (12, N) array, so bench/run.py can choose the implementation by
-measurement. It agrees with the scalar path to float rounding (numpy's sin/cos may differ from libm
-by an ulp).
+RK4 of eq 2 at dt), with the state as a (12, N) array in the simulator's layout, so bench/run.py can choose
+the implementation by measurement. The formulas are the simulator's own general forms called with numpy
+(simlink.physics.dynamics `derivative`, simlink.physics.attitude `attitude_inputs`); it agrees with the scalar
+path to float rounding (numpy's sin/cos may differ from libm by an ulp).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from simlink.physics.attitude import AttitudeGains
-from simlink.physics.dynamics import Model
+from simlink.physics.attitude import AttitudeGains, attitude_inputs
+from simlink.physics.dynamics import Model, derivative
 
 
 class VectorFleet:
@@ -28,27 +27,7 @@ class VectorFleet:
         self.tick = 0
 
     def _deriv(self, s: np.ndarray, f: np.ndarray, bu: np.ndarray) -> np.ndarray:
-        m = self.m
-        phi, p, th, q, psi, r = s[0], s[1], s[2], s[3], s[4], s[5]
-        cphi, sphi, cth, sth, cpsi, spsi = (
-            np.cos(phi),
-            np.sin(phi),
-            np.cos(th),
-            np.sin(th),
-            np.cos(psi),
-            np.sin(psi),
-        )
-        om = m.omega_r
-        d = np.empty_like(s)
-        d[0], d[2], d[4] = p, q, r
-        d[1] = m.a1 * q * r - m.a2 * q * om + bu[0]
-        d[3] = m.a3 * p * r + m.a4 * p * om + bu[1]
-        d[5] = m.a5 * p * q + bu[2]
-        d[6], d[8], d[10] = s[7], s[9], s[11]
-        d[7] = -m.g + cphi * cth * f
-        d[9] = (cphi * sth * cpsi + sphi * spsi) * f
-        d[11] = (cphi * sth * spsi - sphi * cpsi) * f
-        return d
+        return np.array(derivative(s, bu[0], bu[1], bu[2], f, self.m, None, np))
 
     def advance(
         self,
@@ -60,17 +39,12 @@ class VectorFleet:
         theta_d: np.ndarray,
         psi_d: np.ndarray,
     ) -> None:
-        m, k1, k2 = self.m, self.k1, self.k2
+        m = self.m
         for _ in range(steps):
             s = self.s
             if self.tick % inner_every == 0:
-                p, q, r = s[1], s[3], s[5]
-                om = m.omega_r
-                wrap = (s[4] - psi_d + math.pi) % (2.0 * math.pi) - math.pi
                 self.u[0] = u1
-                self.u[1] = (-m.a1 * q * r + m.a2 * q * om - k1 * (s[0] - phi_d) - k2 * p) / m.b1
-                self.u[2] = (-m.a3 * p * r - m.a4 * p * om - k1 * (s[2] - theta_d) - k2 * q) / m.b2
-                self.u[3] = (-m.a5 * p * q - k1 * wrap - k2 * r) / m.b3
+                self.u[1], self.u[2], self.u[3] = attitude_inputs(s, phi_d, theta_d, psi_d, m, self.k1, self.k2, np)
             f = self.u[0] * m.inv_m
             bu = np.array([m.b1 * self.u[1], m.b2 * self.u[2], m.b3 * self.u[3]])
             h = 0.5 * dt

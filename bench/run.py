@@ -36,133 +36,25 @@ import math
 import os
 import platform
 import shutil
-import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
+if __name__ == "__main__" and not __package__:
+    # `python bench/run.py` (the README's spelling) is `python -m bench.run` from the root: the benchmark is a module of
+    # the bench package, found from the root, never from a directory of scripts on sys.path
+    import runpy
 
-from companion.link.tickprof import PROFILE_ENV  # noqa: E402
-from mission.spec.schema import MissionError, load  # noqa: E402
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
+    runpy.run_module("bench.run", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
 
-RENDEZVOUS = [sys.executable, "-m", "mission.cli"]
+from bench.stack import ROOT, companion_cpu_per_tick_ms, fmt, label, med, mission_args, run_process
+from companion.link.tickprof import PROFILE_ENV
+
 SET_ATTITUDE_TARGET = 82
 LOCAL_POSITION_NED = 32
-
-
-# ------------------------------------------------------------------ processes and memory
-def _vmhwm_kib(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1])
-    except (OSError, ValueError):
-        return None
-    return None
-
-
-def _cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds a process has used so far."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def run_process(argv: list[str], out: Path, timeout_s: float, cwd: Path = ROOT) -> dict:
-    """Run `rendezvous ...` (of the tree at `cwd`) to completion; wall time of the whole process, peak memory
-    and CPU seconds per process role."""
-    out.mkdir(parents=True, exist_ok=True)
-    peak: dict[str, int] = {}
-    cpu: dict[str, float] = {}  # newest CPU seconds seen per process (children: until they exit)
-    t0 = time.perf_counter()
-    p = subprocess.Popen(
-        RENDEZVOUS + argv,
-        cwd=cwd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-    )
-    pids_file = out / "pids.json"
-    deadline = t0 + timeout_s
-    timed_out = False
-    while p.poll() is None:
-        if time.perf_counter() > deadline:
-            p.terminate()
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-            timed_out = True
-            break
-        roles = {"launcher": p.pid}
-        try:
-            roles.update(json.loads(pids_file.read_text()))
-        except (OSError, ValueError):
-            pass
-        seen: set[int] = set()  # a companion host is listed once per hosted companion too: count its pid once
-        for name, pid in roles.items():
-            if pid in seen:
-                continue
-            seen.add(pid)
-            kib = _vmhwm_kib(pid)
-            role = "companion" if name.startswith("companion") else name
-            if kib is not None:
-                peak[role] = max(peak.get(role, 0), kib)
-            c = _cpu_s(pid)
-            if c is not None:
-                cpu[name] = c
-        time.sleep(0.05)
-    wall = time.perf_counter() - t0
-    text = p.stdout.read().decode(errors="replace") if p.stdout else ""
-    metrics = {}
-    try:
-        metrics = json.loads((out / "metrics.json").read_text())
-    except (OSError, ValueError):
-        pass
-    return {
-        "wall_s": wall,
-        "code": p.returncode,
-        "timed_out": timed_out,
-        "metrics": metrics,
-        "peak_kib": peak,
-        "cpu_s": {"sitl": cpu.get("sitl"), "companions": sum(v for k, v in cpu.items() if k.startswith("companion")),
-                  "launcher": cpu.get("launcher")},
-        "tail": text.strip().splitlines()[-3:],
-        "out": out,
-    }
-
-
-def companion_cpu_per_tick_ms(r: dict) -> float | None:
-    """CPU ms one companion process spent per control tick of the flight (whole process, start-up included):
-    the companions' CPU seconds over (UAVs x simulated s x control rate)."""
-    m, cpu = r["metrics"], r["cpu_s"].get("companions")
-    try:
-        rate_hz = load(r["out"] / "mission.toml").rates.control_hz
-    except (OSError, MissionError):
-        rate_hz = 50.0
-    n, sim = len(m.get("uavs") or []), m.get("sim_time_s")
-    return 1e3 * cpu / (n * sim * rate_hz) if cpu and n and sim else None
-
-
-def mission_args(n: int | None, seed: int) -> list[str]:
-    return [] if n is None else ["--uavs", str(n), "--seed", str(seed)]
-
-
-def label(n: int | None) -> str:
-    return "paper (N=2)" if n is None else f"N={n}"
-
-
-def med(xs: list[float]) -> float | None:
-    xs = [x for x in xs if x is not None and math.isfinite(x)]
-    return statistics.median(xs) if xs else None
 
 
 def bench_missions(
@@ -229,9 +121,9 @@ def textbook_rk4(model, s, u1, u2, u3, u4, dt):
 
 def bench_physics(ns: list[int], budget_steps: int, repeats: int) -> list[dict]:
     import numpy as np
-    from npphysics import VectorFleet
-    from physics import flying_vehicles
 
+    from bench.npphysics import VectorFleet
+    from bench.physics import flying_vehicles
     from simlink.physics.attitude import AttitudeGains
     from simlink.physics.dynamics import Airframe, Model
 
@@ -291,7 +183,7 @@ def bench_physics(ns: list[int], budget_steps: int, repeats: int) -> list[dict]:
 
 
 def bench_telemetry(repeats: int) -> dict:
-    from physics import flying_vehicles
+    from bench.physics import flying_vehicles
 
     (v,) = flying_vehicles(1)
     out = {}
@@ -514,10 +406,6 @@ def bench_realtime(ns: list[int], seconds: float, seed: int, tmp: Path, log) -> 
 
 
 # ------------------------------------------------------------------ table
-def fmt(x, spec=".1f", unit=""):
-    return "-" if x is None else f"{x:{spec}}{unit}"
-
-
 def table(res: dict) -> str:
     lines = [
         f"rendezvous benchmarks  ({res['machine']}, {res['date']}, repeats {res['repeats']}, medians)",
@@ -664,7 +552,9 @@ def main(argv: list[str] | None = None) -> int:
     res["load_avg_end"] = os.getloadavg()
     args.json.write_text(json.dumps(res, indent=2))
     print(table(res))
-    __import__("fleet").report_for_run(res, args)  # the fleet engine beside batch and stack (bench/fleet.py)
+    from bench import fleet
+
+    fleet.report_for_run(res, args)  # the fleet engine beside batch and stack (bench/fleet.py)
     print(f"\nwrote {args.json}" + (f"; runs in {tmp}" if args.keep else ""))
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -673,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main_hosts(args: argparse.Namespace) -> int:
     """`--hosts`: companions per process, side by side (bench/hosts.py); writes its rows to --json."""
-    import hosts
+    from bench import hosts
 
     specs = [hosts.parse_spec(t) for t in args.hosts]
     tmp = Path(tempfile.mkdtemp(prefix="rendezvous-bench-"))

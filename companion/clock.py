@@ -40,6 +40,7 @@ everyone waiting (the mission's time limit ends the run).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion.link.codec import MAV, MAVLinkMessage, TimesyncV2
@@ -177,6 +178,14 @@ class ReadyStart:
     first_ms: dict[int, int] = field(default_factory=dict)  # oldest stamp held from each peer: its ready instant
     start_ms: int | None = None
 
+    def publish(self, utc_ms: int, ready_now: bool) -> bool:
+        """Does our distance stamped `utc_ms` go to the peers? From our first one sent while READY (`ready_now`)
+        on; that one's stamp is our ready instant (`note_own`, called here for each one sent)."""
+        if not (ready_now or self.own_ready_ms is not None):
+            return False
+        self.note_own(utc_ms)
+        return True
+
     def note_own(self, ready_ms: int) -> None:
         """Our vehicle is ready at UTC `ready_ms` (the stamp of our first distance sent to the peers)."""
         if self.own_ready_ms is None:
@@ -220,8 +229,10 @@ class TimeKeeper:
     """The companion's side of the time base, I/O-free: the estimator fed from the vehicle link, TIMESYNC requests
     due on our clock, UTC of the vehicle's stamps, the start rule and the log of the estimates."""
 
-    def __init__(self, base: TimeBase, vehicle_id: int, component_id: int, peer_ids: tuple[int, ...]) -> None:
+    def __init__(self, base: TimeBase, vehicle_id: int, component_id: int, peer_ids: tuple[int, ...],
+                 clock_utc: Callable[[], float] | None = None) -> None:
         self.base = base
+        self.clock_utc = clock_utc  # our clock for TIMESYNC (UTC seconds, injected), else the shell's time
         self.ids = (vehicle_id, component_id)
         self.estimator = ClockEstimator()
         self.peer_ids = frozenset(peer_ids)
@@ -251,6 +262,22 @@ class TimeKeeper:
         if target == self.ids or target == (0, 0):  # (0, 0): a v1 responder, which has no target fields
             self.estimator.on_timesync(int(m.tc1), int(m.ts1), local_ns)
         return None
+
+    def local_ns(self, now_s: float) -> int:
+        """Our clock for TIMESYNC [ns]: the injected UTC clock (the shell's wall UTC), else the shell's `now_s`."""
+        return round((self.clock_utc() if self.clock_utc is not None else now_s) * 1e9)
+
+    def on_clock_message(self, m: MAVLinkMessage, now_s: float) -> tuple[list[MAVLinkMessage], list[MAVLinkMessage]]:
+        """SYSTEM_TIME or TIMESYNC from our autopilot at the shell's `now_s`: our answer to its TIMESYNC request
+        (if any), and after a SYSTEM_TIME the estimates for the logs (`log_frames`)."""
+        reply = self.on_vehicle_message(m, self.local_ns(now_s))
+        system_time = m.get_msgId() == MAV.MAVLINK_MSG_ID_SYSTEM_TIME
+        return [] if reply is None else [reply], (self.log_frames(int(m.time_boot_ms)) if system_time else [])
+
+    def requests(self, now_s: float) -> list[MAVLinkMessage]:
+        """What is due on our clock: the SYSTEM_TIME request, then the TIMESYNC request."""
+        due = (self.system_time_request(now_s), self.request(now_s, self.local_ns(now_s)))
+        return [m for m in due if m is not None]
 
     def request(self, now_s: float, local_ns: int) -> MAVLinkMessage | None:
         """A TIMESYNC request when one is due on our clock (`now_s`), stamped `local_ns`."""

@@ -1,9 +1,9 @@
 """How the companion speaks to each kind of autopilot, recognised from its HEARTBEAT. Pure: no I/O, wall time in.
 
-- PX4 (any autopilot that is not ArduPilot; ../shared/mavlink-notes.md): stream setpoints first, then
+- PX4 (any autopilot that is not ArduPilot; docs/mavlink.md): stream setpoints first, then
   DO_SET_MODE OFFBOARD (main mode 6 in param2), then arm; OFFBOARD is custom_mode main 6 (<< 16); normalized
   thrust as sent; the mission's thrust model.
-- ArduCopter (HEARTBEAT autopilot ARDUPILOTMEGA; ../shared/real-world.md section 4): before the mode switch,
+- ArduCopter (HEARTBEAT autopilot ARDUPILOTMEGA; docs/ardupilot.md): before the mode switch,
   in order, each retried until answered: SET_MESSAGE_INTERVAL of LOCAL_POSITION_NED and ATTITUDE at the control
   rate (ArduCopter's stream groups default to 0 Hz), read GUID_OPTIONS and set bit 3 (thrust is a throttle, not
   a climb rate) confirmed from PARAM_VALUE, read MOT_THST_HOVER; then DO_SET_MODE GUIDED_NOGPS (param2 = 20),

@@ -4,7 +4,7 @@ Each hosted companion is still its own `Companion` core and `CompanionApp` (its 
 monitor stream and ports): what it sends and logs is what it would as a process of its own. What they share is
 the process and its one `UdpLoop`: one epoll wait per pass for all of them, so K companions cost one wake-up
 where they cost K (on a 2-core machine at N = 50 the N + 1 processes' wake-ups and cold caches were most of a
-companion's CPU, README "Companion CPU per tick").
+companion's CPU, docs/performance.md).
 
 A pass serves only the apps that are due: a datagram came in for it, its core's next wake has come, or it was
 last served `max_idle_s` ago (what the loop's bounded sleep gives a companion process of its own).

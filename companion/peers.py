@@ -32,6 +32,7 @@ import struct
 from collections import Counter
 from dataclasses import dataclass
 
+from companion.clock import ReadyStart, unwrap_ms
 from companion.link import frame as wire
 from companion.link.claims import SystemClaims
 from companion.link.codec import MAV, Codec, MAVLinkMessage
@@ -181,6 +182,40 @@ class PeerTable:
         """The bounded wait for `tick_ms` expired: stop waiting for the late peers until they catch up."""
         for i in self.behind(tick_ms, slack_ms):
             self.lagging[i] = tick_ms
+
+
+def admit_datagram(data: bytes, codec: Codec, link: PeerLink, table: PeerTable, now_ms: int | None,
+                   ready: ReadyStart | None, addr: object, now_wall: float) -> int:
+    """A datagram from the peer link, sent from `addr` (if the shell knows it: duplicate ids are conflicts,
+    `link.claims`): each distance admitted (the sender's id claim, then the table, its 32-bit UTC stamp unwrapped
+    against our UTC `now_ms`, None while unknown; the start rule "ready + S" notes it too), heartbeats counted
+    and otherwise ignored; returns how many distances became a peer's newest value. An unsigned datagram of
+    distances only (the radio's, every tick) is read from its bytes; anything else, or any signed datagram
+    (verified first), takes the codec."""
+    n = 0
+    fast = None if codec.verifier is not None else decode_distances(data)
+    if fast is not None:  # what link.admit does for a distance: the sender's id claim, then the table
+        for sid, stamp, rho in fast:
+            if link.claims.observe(sid, addr, now_wall, what="a peer"):
+                n += _admit_distance(table, ready, sid, stamp, rho, now_ms)
+        return n
+    for m in codec.parse(data):
+        if not link.admit(m, addr, now_wall):
+            continue
+        d = decode_distance(m)
+        if d is None:
+            table.dropped["not_a_distance"] += 1
+            continue
+        n += _admit_distance(table, ready, *d, now_ms)
+    return n
+
+
+def _admit_distance(table: PeerTable, ready: ReadyStart | None, sid: int, stamp: int, rho: float,
+                    now: int | None) -> int:
+    """One peer distance (its 32-bit UTC stamp unwrapped against our UTC `now`) into the table; 1 if newest."""
+    if ready is not None:
+        ready.note_peer(sid, stamp)
+    return table.update(sid, stamp if now is None else unwrap_ms(stamp, now), rho, now_ms=-1 if now is None else now)
 
 
 def encode_distance(codec: Codec, stamp_ms: int, rho_m: float) -> bytes:

@@ -2,7 +2,7 @@
 
 Telemetry goes to the configured companion port, the optional ground-station port, and every address that has
 sent this vehicle a valid MAVLink frame in the last `peer_ttl_s` seconds. Blocking sockets + `selectors`: a
-UDP round trip costs ~30 us this way against ~75-150 us with asyncio (design.md).
+UDP round trip costs ~30 us this way against ~75-150 us with asyncio (docs/architecture.md).
 
 Logs (`log_dir`): `sitl_v{id}.tlog`, the vehicle's end of its link; for a vehicle with weather (wind, drag or
 sensor errors) also `sitl_v{id}_truth.tlog`, the ground truth per telemetry sample (true ATTITUDE and

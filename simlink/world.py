@@ -2,6 +2,13 @@
 
 Sans-IO: the shell passes wall time in and gets datagrams out. `service(now_wall)` returns what to send and
 the wall time it next wants to be called; `on_datagram(...)` feeds one received datagram to its vehicle.
+
+Messages due between two samples (an interval faster than the control period, or off its grid:
+simlink/endpoint/telemetry.py) carry the state and stamp of their own instant in both clocks. In lockstep they go
+in the step's datagram, before the sample (LOCAL_POSITION_NED, the companion's tick, stays last). In real time
+each vehicle with such a message integrates up to the instant the paced clock reached (`advance_until`) and the
+World sends them then, at their wall time; the step finishes at its own. A telemetry datagram longer than
+MAX_DATAGRAM is split at frame boundaries (MAVSDK reads at most 2048 bytes of one).
 """
 
 from __future__ import annotations
@@ -11,9 +18,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.link.codec import MAV
+from companion.link.frame import bundle
 from simlink.endpoint.vehicle import VehicleCore
 
 Outgoing = tuple[int, bytes, Any]  # (vehicle index, datagram, address or None for every known peer)
+MAX_DATAGRAM = 1472  # bytes of MAVLink frames per telemetry datagram: one Ethernet MTU's UDP payload
 
 
 @dataclass(frozen=True)
@@ -120,9 +129,27 @@ class World:
         self._telemetry_sent_for_tick = self.ticks
         # frames queued during the step (state-change HEARTBEAT/STATUSTEXT) go first: they were packed, and with
         # signing stamped, before this telemetry; a receiver must never see a stream's stamps go backwards
+        # (frames of messages due inside the step are packed with the sample, after those: see telemetry.sample)
         out: list[Outgoing] = self._replies()
         for i, v in enumerate(self.vehicles):
-            out.append((i, b"".join(v.telemetry_frames()), None))
+            frames = v.telemetry_frames()
+            data = b"".join(frames)
+            if len(data) <= MAX_DATAGRAM:
+                out.append((i, data, None))
+            else:
+                out += [(i, d, None) for d in bundle(frames, MAX_DATAGRAM)]
+        return out
+
+    def _substeps(self, target_sim: float, end_us: int) -> list[Outgoing]:
+        """Real time: the messages due inside the coming step whose instants the paced clock `target_sim` reached,
+        each vehicle integrated up to them (what that integration announced first)."""
+        period = self.clock.period_s
+        moved = [i for i, v in enumerate(self.vehicles) if v.telemetry.next_due_us < end_us]
+        for i in moved:
+            self.vehicles[i].advance_until(period, target_sim)
+        out = self._replies()
+        for i in moved:
+            out += [(i, d, None) for d in bundle(self.vehicles[i].substep_frames(), MAX_DATAGRAM)]
         return out
 
     def _replies(self) -> list[Outgoing]:
@@ -185,4 +212,10 @@ class World:
         if stepped == 50:  # far behind the wall clock: do not try to catch up forever
             self._wall0, self._sim_at_wall0 = now_wall, self.time_s
         next_tick_wall = self._wall0 + (self.time_s + c.period_s - self._sim_at_wall0) / c.speedup
+        end_us = round((self.time_s + c.period_s) * 1e6)
+        if any(v.telemetry.next_due_us < end_us for v in self.vehicles):  # messages due inside the coming step
+            out += self._substeps(self._sim_at_wall0 + (now_wall - self._wall0) * c.speedup, end_us)
+            subs = [t for v in self.vehicles if (t := v.next_substep_s(c.period_s)) is not None]
+            if subs:
+                next_tick_wall = min(next_tick_wall, self._wall0 + (min(subs) - self._sim_at_wall0) / c.speedup)
         return out, min(next_wake, next_tick_wall)

@@ -1,6 +1,6 @@
 """Independent in-process reference of the rendezvous closed loop (pure numpy + scipy, no project code).
 
-Written from the equations of shared/paper.md (errata applied) in a formulation deliberately different from the
+Written from the equations of the paper (docs/laws.md, errata applied) in a formulation deliberately different from the
 project's, so that a mistake in either shows up when the tests compare the two:
 - unicycle (eqs 34-36, 38) integrated in *Cartesian* coordinates (x, y, theta); rho, gamma and delta are computed
   from the Cartesian state at every right-hand-side evaluation (delta as the continuous lift of the direction to
@@ -40,7 +40,7 @@ _TOL = {"method": "RK45", "rtol": 1e-10, "atol": 1e-12}  # DOP853: the same rho 
 
 @dataclass(frozen=True)
 class RefParams:
-    """The paper's reference parameter set (shared/paper.md) and the logn law's constants (README)."""
+    """The paper's reference parameter set (docs/laws.md) and the logn law's constants (README)."""
 
     m: float = 0.65
     l: float = 0.23

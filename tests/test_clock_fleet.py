@@ -1,4 +1,4 @@
-"""One clock across vehicles (the clock issue's acceptance): a fleet whose autopilots booted at different times
+"""One clock across vehicles (docs/clock.md), end to end: a fleet whose autopilots booted at different times
 flies exactly the run of a fleet with one boot time, because the companions stamp, age and start in UTC; the old
 boot-time stamping, forced by `CompanionConfig.boot_time_stamps`, breaks it. Batch (the very cores) and the full
 multi-process stack, with `verify` and `report` on the latter."""
@@ -20,7 +20,7 @@ from companion.link.codec import Codec
 from companion.link.tlog import read_tlog
 from mission.spec.schema import Mission, load, random_mission, to_toml
 
-OFFSETS_N5_S = (0.0, 7.3, 123.4, 0.9, 40.0)  # the issue's boot offsets
+OFFSETS_N5_S = (0.0, 7.3, 123.4, 0.9, 40.0)  # five different boot offsets
 OFFSETS_PAPER_S = (7.3, 123.4)
 
 

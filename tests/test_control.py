@@ -148,10 +148,10 @@ def test_the_observer_runs_only_while_the_vehicle_flies_our_setpoints():
     for _ in range(200):
         _exchange(v, c, wall, ticks=1, peer_rho=5.0)
         if not c.tel.armed:
-            assert c._acq.observer is None
+            assert c.acq.observer is None
             seen_unarmed = True
         if c.phase == "READY":
-            seen_ready |= c._acq.observer is not None
+            seen_ready |= c.acq.observer is not None
         if c.flight is not None:
             assert c.flight.observer is not None
             worst = max(worst, max(abs(x) for x in c.flight.observer.dist_mps2))
@@ -230,7 +230,7 @@ def test_forged_far_future_stamp_cannot_lock_a_peer_out():
     as are implausible distances, each counted; the genuine stream goes on being accepted."""
     t = PeerTable((2,), timeout_s=1.0)
     assert t.update(2, 5000, 12.0, now_ms=5000)
-    assert not t.update(2, 5000 + 1_000_000, 1e30, now_ms=5000)  # the exact frame of the issue
+    assert not t.update(2, 5000 + 1_000_000, 1e30, now_ms=5000)  # the far-future lockout frame
     assert not t.update(2, 5000 + 1_000_000, 0.5, now_ms=5000)  # plausible distance, far-future stamp
     assert not t.update(2, 5020, 2e4, now_ms=5020)  # beyond 10 km
     assert t.update(2, 5000 + 500, 11.0, now_ms=5000)  # the edge of the window is still inside

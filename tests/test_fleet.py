@@ -1,11 +1,11 @@
 """The fleet engine against batch: the same missions flown both ways give the same flights; and the fleet is
 deterministic (same inputs, same outputs; a mission's flight does not depend on its fleet mates).
 
-Tolerances. The issue's bounds are 1 ms in every arrival time and 1 cm in position. Both engines run the same
+Tolerances. The required bounds are 1 ms in every arrival time and 1 cm in position. Both engines run the same
 closed loop in float64; batch also passes every value through MAVLink's float32 fields (telemetry, setpoint
 quaternion, distances), the fleet does not. That rounding (relative 6e-8, i.e. ~1.5e-6 m at 25 m, ~4e-9 m near
 the goal) is the whole expected difference: measured up to 2.2e-7 s in arrival and 5.2e-7 m in position in still
-air, 4.7e-7 s and 2.4e-6 m in the weather mission. So besides the issue's bounds the test holds them to
+air, 4.7e-7 s and 2.4e-6 m in the weather mission. So besides the required bounds the test holds them to
 SAME_LOOP_S / SAME_LOOP_M, 20x the measured gap:
 tight enough to catch a dropped term (logn without dK_r/dt moves the paper scenario's arrivals by 1.2 ms and an
 N = 5 mission's by 11 ms; a one-tick shift of the start moves them by ~20 ms).

@@ -1,10 +1,15 @@
-"""Every array function of the fleet pinned to the scalar code it re-implements (the flight software and the
-simulator), on seeded random inputs that reach every branch (clips, guards, series).
+"""The fleet runs the flight software's and the simulator's formulas themselves, written once over an array
+namespace (companion/control/arrays.py): each is called here with numpy on arrays of vehicles and with SCALAR
+on floats, on seeded random inputs that reach every branch (clips, guards, series), and the two must agree. What
+this pins is the namespace (numpy's where/clip/minimum/maximum against SCALAR's, a guarded branch finite for
+every input), the fleet's own structure around the formulas (its peer means over each mission, the RK4 and the
+loop of its plant against the simulator's hand-inlined hot path, its Dryden coefficients on the vehicles that
+need them) and the state layout both share.
 
 Tolerance: both sides do the same float64 operations in the same order; numpy's sin/cos/exp/log may differ
 from libm by 1 ulp (relative 1.1e-16), which the few operations after them grow by at most a few ulps of the
-largest intermediate value: TOL = 1e-12 relative to max(1, |value|) leaves ~1e4 of margin, while any formula
-difference (a sign, a dropped term, another order of the RK4 stages) is orders of magnitude larger.
+largest intermediate value: TOL = 1e-12 relative to max(1, |value|) leaves ~1e4 of margin, while any difference
+of structure (a skipped term that is not zero, another order of the RK4 stages) is orders of magnitude larger.
 """
 
 from __future__ import annotations
@@ -19,7 +24,6 @@ from companion.control import rendezvous as rv
 from companion.control import translation as tr
 from mission.engines.fleet import control as fc
 from mission.engines.fleet import laws as lw
-from mission.engines.fleet import weather as fw
 from mission.engines.fleet.plant import Plant, PlantParams
 from simlink.environment import weather as sw
 from simlink.physics.attitude import AttitudeGains, fly_attitude
@@ -42,10 +46,6 @@ def _plant(model: Model, gains: AttitudeGains, drag: tuple[float, float, float],
     return Plant(prm, s, np.zeros(s.shape[1], dtype=bool), 0.001, 2)
 
 
-# the fleet's rows (PHI, TH, PSI, P, Q, R, X, Y, Z, VX, VY, VZ) from the simulator's (phi, p, th, q, psi, r, ...)
-TO_FLEET = [0, 2, 4, 1, 3, 5, 8, 10, 6, 9, 11, 7]
-
-
 def _states(n: int) -> np.ndarray:
     """Simulator-order states: tilted up to 0.6 rad, spinning, moving, well above the ground."""
     s = RNG.uniform(-1, 1, (n, 12)) * [0.6, 3, 0.6, 3, 3, 2, 1, 3, 20, 5, 20, 5]
@@ -61,12 +61,13 @@ def test_plant_fly_equals_the_simulators_fused_offboard_loop(omega_r: float) -> 
     s = _states(N)
     thrust = RNG.uniform(0.0, 1.0, N)
     sp = RNG.uniform(-0.5, 0.5, (3, N))
-    plant = _plant(model, gains, (0.0, 0.0, 0.0), s[:, TO_FLEET].T.copy())
+    plant = _plant(model, gains, (0.0, 0.0, 0.0), s.T.copy())
+    assert plant.prm.gyro == (omega_r != 0.0) and plant.prm.yaw_coupling
     plant.fly(40, 20, thrust, sp[0], sp[1], sp[2])
     for i in range(N):
         ref, *_ = fly_attitude(model, gains, tuple(s[i]), (0.0,) * 4, thrust[i] * model.airframe.max_thrust_n,
                                sp[0, i], sp[1, i], sp[2, i], 40, 20, 2, 0.001, math.inf, 1.0)
-        close(plant.s[:, i], np.array(ref)[TO_FLEET])
+        close(plant.s[:, i], ref)
 
 
 def test_plant_drag_step_equals_the_simulators_rk4_air() -> None:
@@ -76,19 +77,19 @@ def test_plant_drag_step_equals_the_simulators_rk4_air() -> None:
     s = _states(N)
     wind = RNG.uniform(-8, 8, (3, N))
     u = RNG.uniform(-1, 1, (4, N)) * [[12], [0.1], [0.1], [0.05]]
-    plant = _plant(model, AttitudeGains(), (k_lin, c_xy, c_dz), s[:, TO_FLEET].T.copy())
+    plant = _plant(model, AttitudeGains(), (k_lin, c_xy, c_dz), s.T.copy())
     plant.f = u[0] * model.inv_m
     plant.bu = np.stack((model.b1 * u[1], model.b2 * u[2], model.b3 * u[3]))
-    plant._rk4(wind)
+    plant._rk4((*wind, k_lin, c_xy, c_dz))
     for i in range(N):
         ref = model.rk4_air(tuple(s[i]), *u[:, i], 0.001, tuple(wind[:, i]), k_lin, c_xy, c_dz)
-        close(plant.s[:, i], np.array(ref)[TO_FLEET])
+        close(plant.s[:, i], ref)
 
 
 def test_unicycle_start() -> None:
     x, y = RNG.uniform(-25, 25, (2, N))
     heading = np.where(RNG.uniform(size=N) < 0.5, np.nan, RNG.uniform(-2 * math.pi, 2 * math.pi, N))
-    out = lw.polar_from_start(x, y, 1.5, -2.0, heading)
+    out = rv.unicycle_start(x, y, 1.5, -2.0, heading, np)
     for i in range(N):
         p = rv.polar_from_start((x[i], y[i]), (1.5, -2.0), None if math.isnan(heading[i]) else heading[i])
         close([a[i] for a in out], [p.rho_m, p.gamma_rad, p.delta_rad])
@@ -101,9 +102,8 @@ def test_unicycle_step_and_reference() -> None:
     dl = RNG.uniform(-3, 3, N)
     k = RNG.uniform(0.5, 1.6, N)
     k_dot = RNG.uniform(-2, 2, N)
-    ug = lw.Unicycle(0.2, 1.0, 1.0)
-    st = lw.step(rho, gam, dl, k, ug, 0.02)
-    ref = lw.reference(*st, k, ug, 1.5, -2.0, k_dot)
+    st = rv.unicycle_step(rho, gam, dl, k, g, 0.02, np)
+    ref = rv.unicycle_reference(*st, k, g, 1.5, -2.0, k_dot, np)
     for i in range(N):
         p = rv.step(rv.Polar(rho[i], gam[i], dl[i]), k[i], g, 0.02)
         close([a[i] for a in st], [p.rho_m, p.gamma_rad, p.delta_rad])
@@ -120,12 +120,11 @@ def test_gains_paper_logn_and_dk_dt() -> None:
     gam = RNG.uniform(-1.6, 1.6, n)
     gam[::7] = math.pi / 2 - 1e-3  # cos^2 < cos2_min: the clip guard
     p = rv.LognParams()
-    lp = lw.Logn(p.c, p.k_min, p.k_max, p.cos2_min, p.rho_min_m)
     paper = lw.paper_gain(rho, grp)
-    e = lw.logn_disagreement(lw.log_guarded(rho, lp), grp)
-    logn = lw.logn_gain_of(e, gam, lp)
+    e = lw.logn_disagreement(filters.log_guarded(rho, p.rho_min_m, np), grp)
+    logn = rv.logn_gain_of(e, gam, p, np)
     e_rate = RNG.uniform(-1, 1, n)
-    rate = lw.logn_gain_rate(logn, e, e_rate, gam[::-1], 0.02, lp)
+    rate = rv.logn_gain_rate(logn, e, e_rate, gam[::-1], 0.02, p, np)
     for a, size in zip(grp.starts, sizes):
         for i in range(a, a + size):
             peers = [rho[j] for j in range(a, a + size) if j != i]
@@ -139,7 +138,6 @@ def test_gains_paper_logn_and_dk_dt() -> None:
 def test_translation_control_and_observer() -> None:
     gains = tr.TranslationGains(observer_pole_radps=4.0)
     model = tr.VehicleModel()
-    t = fc.Translation(6.0, 5.0, 4.0, 4.0, gains.max_tilt_rad, model.mass_kg, model.g_mps2, model.max_thrust_n, 4.0)
     pos = RNG.uniform(-20, 20, (3, N))
     vel = RNG.uniform(-6, 6, (3, N))
     att = RNG.uniform(-0.6, 0.6, (3, N))
@@ -148,8 +146,9 @@ def test_translation_control_and_observer() -> None:
     o = fc.Observer(RNG.uniform(-6, 6, (3, N)), dist.copy(), RNG.uniform(0, 12.7, N), RNG.uniform(-1, 1, (3, N)))
     o0 = fc.Observer(o.vel.copy(), o.dist.copy(), o.thrust_n.copy(), o.e3.copy())
     e3 = fc.thrust_axis(*att)
-    fc.observe(o, vel, e3, 0.02, t)
-    out = fc.control(pos, vel, att[0], att[1], ref, 1.5, 0.0, t, o.dist)
+    fc.observe(o, vel, e3, 0.02, gains, model)
+    out = tr.attitude_thrust(pos, vel, att[0], att[1], ref[0:2], ref[2:4], ref[4:6], 1.5, 0.0, gains, model, o.dist,
+                             np)
     for i in range(N):
         close(e3[:, i], tr.thrust_axis(*att[:, i]))
         so = tr.Observer(1000, tuple(o0.vel[:, i]), tuple(o0.dist[:, i]), o0.thrust_n[i], tuple(o0.e3[:, i]))
@@ -158,7 +157,7 @@ def test_translation_control_and_observer() -> None:
         close(o.dist[:, i], so.dist_mps2)
         c = tr.control(tuple(pos[:, i]), tuple(vel[:, i]), att[0, i], att[1, i], (ref[0][i], ref[1][i]),
                        (ref[2][i], ref[3][i]), (ref[4][i], ref[5][i]), 1.5, 0.0, gains, model, so.dist_mps2)
-        close([a[i] for a in out], [c.phi_rad, c.theta_rad, c.psi_rad, c.thrust_norm])
+        close([np.broadcast_to(a, (N,))[i] for a in out], [c.phi_rad, c.theta_rad, c.psi_rad, c.thrust_norm])
     assert np.any(np.abs(out[0]) >= gains.max_tilt_rad - 1e-12)  # the tilt clip was exercised
 
 
@@ -182,13 +181,38 @@ NOISE_ROWS = [5, 6, 7, 11, 12, 13]
 def test_dryden_coefficients_both_branches() -> None:
     tau_uv = np.exp(RNG.uniform(-2, 6, N))  # r = dt / tau from 1e-6 (series) to 0.007 and past 0.01
     tau_w = np.exp(RNG.uniform(-6, 3, N))
-    out = fw.dryden_coefficients(0.001, tau_uv, tau_w)
+    out = np.array(sw.dryden_coefficients(0.001, tau_uv, tau_w, np))
     assert np.any(0.001 / tau_w > 0.01) and np.any(0.001 / tau_uv < 0.01)
     filt = [i for i in range(14) if i not in NOISE_ROWS]
     calm = tau_w > 0.1  # every r below 0.01: the fleet's unmasked path
-    out_calm = fw.dryden_coefficients(0.001, tau_uv[calm], tau_w[calm])
+    out_calm = np.array(sw.dryden_coefficients(0.001, tau_uv[calm], tau_w[calm], np))
     for got, tu, tw in ((out, tau_uv, tau_w), (out_calm, tau_uv[calm], tau_w[calm])):
         for i in range(tu.size):
             ref = np.array(sw.dryden_coefficients(0.001, tu[i], tw[i]))
             close(got[filt, i], ref[filt])
             close(got[NOISE_ROWS, i], ref[NOISE_ROWS], NOISE_TOL)
+
+
+def test_fleet_wind_is_the_simulators_wind_per_vehicle() -> None:
+    """FleetAir (the fleet's bookkeeping of many vehicles: which recompute their scales and coefficients, block
+    draws, gusts per group) against each vehicle's simulator Wind stepped alone, over moving states that cross
+    the reuse rule's threshold, the altitude clamp and the hover rule."""
+    from mission.engines.fleet.weather import FleetAir
+    from simlink.physics.dynamics import VX, VY, VZ, X, Y, Z
+
+    specs = [sw.WindSpec(6.0, 270.0, 0.5, "light", (sw.Gust(0.05, 0.2, 3.0, 200.0),)), sw.WindSpec(3.0, 30.0),
+             sw.WindSpec(0.0, 0.0, 0.0, "severe"), sw.WindSpec(8.0, 135.0, 0.0, "moderate")]
+    n = 12
+    fleet = FleetAir([specs[i % 4].at_vehicle(7, i) for i in range(n)], 0.0)
+    alone = [specs[i % 4].at_vehicle(7, i) for i in range(n)]
+    s = _states(n).T
+    s[Z] = np.linspace(0.5, 400.0, n)  # below 3 m and above 1000 ft too
+    s[VX, :3] = 0.0  # hovering: V = 1 m/s
+    for k in range(300):
+        t = k * 0.001
+        s[VX:VY + 1:2] += 0.05 * RNG.standard_normal((2, n))
+        fleet.advance(t, 0.001, s)
+        for i, w in enumerate(alone):
+            w.time_s = t
+            w.step(0.001, (s[X, i], -s[Y, i], -s[Z, i]), (s[VX, i], -s[VY, i], -s[VZ, i]))
+            close(fleet.wind_nwu[:, i] * [1, -1, -1], w.velocity_ned_mps)

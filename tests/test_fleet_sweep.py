@@ -1,6 +1,6 @@
 """`rendezvous sweep --engine fleet`: the fleet as a sweep engine on the local Dask cluster. Its rows equal the
 batch engine's (arrivals within the 1 ms of tests/test_fleet.py: a spread or a mean of two arrivals is within
-2 ms). The issue's sweep of 1000 seeds is `python bench/fleet_sweep.py` (70-100 s: a benchmark)."""
+2 ms). The 2000-mission sweep of 1000 seeds is `python bench/fleet_sweep.py` (70-100 s: a benchmark)."""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ PY = [sys.executable, "-m", "mission.cli"]
 
 def _hostile(rng: random.Random) -> bytes:
     """Random bytes, truncated frames, bad CRC, NaN/negative/huge distances, plausible distances stamped far in
-    the future (the lockout of issue 10), distances from strangers, a forced disarm."""
+    the future (the far-future stamp lockout), distances from strangers, a forced disarm."""
     peer = mavlink2.MAVLink(None, srcSystem=2, srcComponent=191)
     stranger = mavlink2.MAVLink(None, srcSystem=9, srcComponent=191)
     kind = rng.randrange(7)

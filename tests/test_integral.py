@@ -6,7 +6,7 @@ The plant is a point mass under thrust U1 along R e3 of its attitude, gravity an
 each angle follows its setpoint through the attitude loop of the reference parameter set closed exactly by
 feedback linearization (angle'' = -150 (angle - setpoint) - 25 angle', poles 10 and 15 rad/s); RK4 at 500 Hz,
 the companion's control functions at 50 Hz with the setpoint held in between (as the vehicle holds it).
-Steady wind w acts through the drag of ../shared/real-world.md section 2 on the air-relative velocity v - w:
+Steady wind w acts through the drag of docs/weather.md (Drag) on the air-relative velocity v - w:
 a = -k_lin (v - w) - (c / m) |v - w| (v - w), k_lin = 0.39 1/s, c = 0.012 N/(m/s)^2 horizontally, 0.024
 vertically, m = 0.65 kg: a hovering UAV in a 6 m/s wind feels 0.39 * 6 + 0.012 * 36 / 0.65 = 3.00 m/s^2.
 """
@@ -247,7 +247,7 @@ def rendezvous_in_wind(disturbance: Accel, pole: float, t_s: float = 36.0, hold_
 
 def test_pd_alone_never_reaches_0_1_m_in_a_6_mps_wind() -> None:
     """Steady 6 m/s wind from the north, PD loop alone: both UAVs stall about 0.75 m downwind of the goal
-    (measured 0.75 and 0.75 m), never inside 0.1 m (real-world.md's figure for the paper's controller)."""
+    (measured 0.75 and 0.75 m), never inside 0.1 m (docs/weather.md's figure for the paper's controller)."""
     arrived, tail = rendezvous_in_wind(wind_drag(6.0, 0.0), 0.0)
     assert arrived == [None, None]
     assert all(0.6 < r < 0.9 for r in tail), tail

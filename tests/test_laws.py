@@ -154,7 +154,7 @@ def test_lossy_delayed_peer_link_needs_aging() -> None:
 
 
 def test_logn_n10_spread_with_the_gain_rate_term() -> None:
-    """The issue's target: logn N = 10, mean spread at 0.1 m over seeds 1-5 (batch, the project's cores) <= 10 us
+    """The target: logn N = 10, mean spread at 0.1 m over seeds 1-5 (batch, the project's cores) <= 10 us
     with the reference's dK_r/dt term. Measured 0.87 us (per seed 0.90, 0.90, 0.90, 0.86, 0.79 us); without the
     term 84.9 us (89.1, 86.9, 80.2, 80.0, 88.2 us). Bounds: mean <= 2.6 us (3x), and seed 1 without the term
     >= 30 us (measured 89.1 us, the old code's figure bit for bit: the switch off restores it)."""

@@ -1,4 +1,4 @@
-"""The companion's cheaper per-tick paths (issue 14, "a leaner full stack") against the paths they stand in for.
+"""The companion's cheaper per-tick paths (the fast decoders and framing) against the paths they stand in for.
 
 Each fast path must give the very bytes or values of the general one (pymavlink's packer and parser), and leave
 everything unusual to the general path with its counters.
@@ -339,7 +339,8 @@ def _replay(inputs: list[tuple[str, bytes, float]], fast: bool) -> tuple[list[An
                 outs.append(c.on_peer_datagram(data))
             else:
                 outs.append(c.poll(wall))
-    state = {"tel": vars(c.tel), "phase": c.phase, "seq": (c._order.newest, c._order.mode_from), "events": c.events,
+    order = c.acq.order
+    state = {"tel": vars(c.tel), "phase": c.phase, "seq": (order.newest, order.mode_from), "events": c.events,
              "dropped": dict(c.codec.dropped), "claims": (dict(c.vehicle_claims.dropped), c.vehicle_claims.conflicts),
              "rho": c.rho_m, "gain": c.gain, "peers": dict(c.peers.dropped)}
     return outs, state

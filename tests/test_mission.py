@@ -103,15 +103,18 @@ def _imports(pkg: str) -> set[str]:
 
 def test_dependency_rule():
     """companion imports neither simlink nor mission; simlink only what it shares with the flight software:
-    companion.link (the wire), companion.frames, companion.airframe, and companion.translation (the vehicle's
-    hold/land controller is the companion's translational feedback linearization, reused, not re-derived)."""
+    companion.link (the wire), companion.frames, companion.airframe, companion.translation (the vehicle's
+    hold/land controller is the companion's translational feedback linearization, reused, not re-derived), and
+    companion.control.arrays (the array namespace the simulator's formulas are written against, floats or a fleet's
+    arrays)."""
     assert not _imports("companion") & {"simlink", "mission"}
     assert "mission" not in _imports("simlink")
     for f in (ROOT / "simlink").rglob("*.py"):
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("companion"):
                 assert node.module.startswith(("companion.link", "companion.frames", "companion.control.airframe",
-                                               "companion.control.translation")), (f, node.module)
+                                               "companion.control.translation", "companion.control.arrays")), \
+                    (f, node.module)
 
 
 @pytest.mark.parametrize("key", ["a\nb", "tab\there", "x y", "\x00", 7])

@@ -16,7 +16,8 @@ from conftest import Gcs, utc_ms
 from pymavlink.dialects.v20 import common as mavlink2
 from test_control import _exchange, _pair
 
-from companion.core import PX4_MAIN_OFFBOARD, Companion
+from companion.core import Companion
+from companion.dialect import PX4_MAIN_OFFBOARD
 from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
 from companion.peers import PeerTable, encode_distance
@@ -119,7 +120,7 @@ def test_in_order_heartbeat_after_a_second_of_telemetry_updates_the_mode():
         for _ in range(samples):
             c.on_vehicle_datagram(b"".join(v.telemetry_frames()), wall[0])
             v.advance(TICK_S)
-        v.commander.mode = MODE_HOLD  # the mode changed silently in between (e.g. its announcement was lost)
+        v.personality.mode = MODE_HOLD  # the mode changed silently in between (e.g. its announcement was lost)
         c.on_vehicle_datagram(b"".join(v.heartbeat_frames()), wall[0])
         if c.tel.main_mode != MODE_HOLD[0]:
             missed.append(samples)

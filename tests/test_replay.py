@@ -551,7 +551,7 @@ def _check_pace(t_hello: float, got: list[tuple[float, bytes]], due_s: list[floa
 
 def test_replay_of_a_lockstep_run_goes_at_simulation_pace(run_dir: Path) -> None:
     """The receiver's sim-time stamps against its wall clock: the flight plays in (its sim duration) / speed,
-    not in the lockstep run's wall time / speed (the issue: 27 s of flight replayed in 2.3 s at --speed 1)."""
+    not in the lockstep run's wall time / speed (the bug was 27 s of flight replayed in 2.3 s at --speed 1)."""
     records = scan_tlog(run_dir / "sitl_v1.tlog").records
     speed = 10.0
     sim_span = sim_schedule(records)[-1]  # type: ignore[index]

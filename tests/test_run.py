@@ -32,7 +32,7 @@ import reference as ref  # noqa: E402
 # LOCAL_POSITION_NED carries x, y, z as float32, rounded by <= half an ulp per axis: 0.95 um at 16-32 m (<= 1.35 um
 # in rho), 0.12 um at 2-4 m (one ulp 0.24 um), 0.06 um at 1-2 m. A distance error d at radius R moves that
 # crossing by d / |rho'| with rho' ~ -k1 R = -0.2 R /s: <= 0.4 us at R = 1 m, 0.3 us at 0.1 m. Tolerances 2.5-5x
-# those figures (the ceilings, 0.2 ms / 0.1 ms / 1 mm, hold a fortiori):
+# those figures (the required ceilings, 0.2 ms / 0.1 ms / 1 mm, hold a fortiori):
 ARRIVAL_TOL_S = 1e-6  # measured 0.21 us; float32 bound ~0.4 us
 SPREAD_TOL_S = 1e-6  # measured 0.25 us (a difference of two arrivals)
 RHO_TOL_M = 3e-6  # measured 1.09 um; float32 bound 1.35 um

@@ -684,7 +684,7 @@ def test_request_message_sends_exactly_one_reply_to_the_requester(gcs: Gcs) -> N
     ACCEPTED ACK; a streamed message once now even when its stream is off; an unknown id UNSUPPORTED and no
     reply; ATTITUDE_TARGET before any setpoint FAILED (nothing to report yet)."""
     v = VehicleCore(VehicleConfig())
-    me = ("127.0.0.1", 6001)
+    me = ("127.0.0.1", 5000)  # the address `send` and `ack` use: one ground station
     for msg_id, kind in ((mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION"),
                          (mav.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION")):
         send(v, gcs.command(REQUEST, msg_id), me)

@@ -244,7 +244,7 @@ def case_a_launcher_socket_collected_in_the_child_never_closes_one_of_the_childs
         result.write_text(json.dumps({"reused": mine[-1].fileno() == number, "before": before, "after": after}))
         return 0
 
-    mission.cli.main = child_main
+    mission.cli.main.main = child_main
     p = spawn(["collect"], tmp_path / "child.log")
     assert p.wait(timeout=20) == 0, (tmp_path / "child.log").read_text()
     r = json.loads(result.read_text())

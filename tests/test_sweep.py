@@ -29,11 +29,11 @@ def test_sweep_runs_every_mission_and_summarises_per_law(tmp_path):
     assert "spread@0.1 m" in proc.stdout and "runs" in proc.stderr  # the table, and the progress bar
 
 
-# The table of the sweep above as printed before the reshape (issue 11): batch runs are deterministic, so the
+# The table of the sweep above as printed before the sweep code was reshaped: batch runs are deterministic, so the
 # jobs as dataclasses, the split cmd_sweep, the outcome rows and the move to Dask must reproduce it to the last digit.
-# captured before the reshape; the logn row changed once since, on purpose: the weather issue added dK_r/dt to
+# captured before the reshape; the logn row changed once since, on purpose: the weather work added dK_r/dt to
 # logn's reference (spread 0.04 -> 0.00 ms, mean arrival 25.332 -> 25.340 s); the paper law and no protocol are
-# as they were. The p95 column came with the Dask sweep (issue 14): with two seeds it is min + 0.95 (max - min),
+# as they were. The p95 column came with the Dask sweep: with two seeds it is min + 0.95 (max - min),
 # min = 2 mean - max: paper 90.18 + 0.95 * 169.48 = 251.19 ms, no protocol 4023.99 + 0.95 * 139.98 = 4156.97 ms.
 TABLE_BEFORE_RESHAPE = """\
 law    protocol runs arrived   spread@0.1 m mean    median       p95       max  mean arrival      sd
@@ -100,3 +100,78 @@ def load_random(n: int, seed: int):
     from mission.spec.schema import load, random_mission
 
     return random_mission(load(None), n, seed)
+
+
+# ------------------------------------------------------------------------------------ every radius
+def test_a_row_carries_the_spread_and_mean_arrival_at_every_radius(tmp_path):
+    """make_row / TableWriter: `spread_s@R` and `mean_arrival_s@R` for each of the sweep's radii, in the mission's
+    order, after the smallest radius's `spread_s` and `mean_arrival_s` (kept: the same numbers again); a job that
+    raised has them empty; the CSV's header is the row's columns."""
+    import csv
+
+    from mission.sweep.table import FIELDS, TableWriter, fields, make_row, summarize, summary_tables
+
+    radii = (1.0, 0.5, 0.1)
+    metrics = {"radii_m": list(radii), "arrived_all": True, "sim_time_s": 27.0, "wall_time_s": 1.0, "failures": [],
+               "spread_s": {"1": 0.3, "0.5": 0.2, "0.1": 0.1}, "mean_arrival_s": {"1": 14.0, "0.5": 18.0, "0.1": 26.0}}
+    where = {"error": "", "wall_s": 1.5, "worker": "w", "pid": 7}
+    params = {"law": "paper", "protocol": True, "uavs": 2, "seed": 1, "wind_mps": 0.0, "wind_dir_deg": 0.0,
+              "turbulence": "none", "sensors": "perfect", "impair": "", "time_limit_s": 90.0}
+    row = make_row(0, "0000_paper_p_s1", params, {"metrics": metrics, **where}, radii)
+    assert list(row) == fields(radii)
+    after = fields(radii).index("mean_arrival_s") + 1
+    assert fields(radii)[after:after + 7] == ["spread_s@1", "mean_arrival_s@1", "spread_s@0.5", "mean_arrival_s@0.5",
+                                              "spread_s@0.1", "mean_arrival_s@0.1", "sim_time_s"]
+    assert [c for c in fields(radii) if "@" not in c] == FIELDS  # the columns as they were, in their order
+    assert (row["spread_s"], row["mean_arrival_s"]) == (0.1, 26.0) == (row["spread_s@0.1"], row["mean_arrival_s@0.1"])
+    assert (row["spread_s@1"], row["mean_arrival_s@0.5"]) == (0.3, 18.0)
+    failed = make_row(1, "0001_paper_p_s2", params, {"metrics": None, **where, "error": "RuntimeError: x"}, radii)
+    assert list(failed) == fields(radii) and failed["spread_s@1"] is None and failed["mean_arrival_s@0.5"] is None
+    writer = TableWriter(tmp_path, [], radii)
+    writer.write(row)
+    writer.write(failed)
+    rows = writer.finish()
+    with open(tmp_path / "sweep.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert list(table[0]) == fields(radii) and table[0]["spread_s@0.5"] == "0.2" and table[1]["spread_s@0.5"] == ""
+    assert [json.loads(line) for line in (tmp_path / "sweep.jsonl").read_text().splitlines()] == rows
+    by_radius = {"0.1": summarize(rows, ["law"]), "1": summarize(rows, ["law"], 1.0),
+                 "0.5": summarize(rows, ["law"], "0.5")}
+    assert by_radius["1"][0]["spread_mean_ms"] == pytest.approx(300.0) and by_radius["0.5"][0]["mean_arrival_s"] == 18.0
+    text = summary_tables(by_radius, ["law"], "0.1")
+    heads = [line for line in text.splitlines() if line.startswith("law")]
+    assert [h.split()[3] for h in heads] == ["spread@0.1", "spread@1", "spread@0.5"]  # the smallest first
+
+
+def test_a_sweep_table_and_summary_cover_every_radius_of_the_base_mission(tmp_path):
+    """A sweep file whose base mission has radii 2 and 0.3 m: sweep.csv and sweep.jsonl carry both radii's
+    columns, equal to each job's own metrics.json (--keep); the printed summary has a table per radius (the
+    smallest first, as always) and sweep.json every radius's summary; its `runs` keep the smallest radius's
+    columns (as before)."""
+    import csv
+
+    study = tmp_path / "study.toml"
+    study.write_text('[sweep]\nengine = "batch"\n\n[base.mission]\nradii_m = [2.0, 0.3]\ntime_limit_s = 40.0\n\n'
+                     '[grid]\nlaw = ["paper", "logn"]\n')
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "sweep", str(study), "--workers", "1", "--keep",
+                           "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = [json.loads(line) for line in (out / "sweep.jsonl").read_text().splitlines()]
+    assert len(rows) == 2
+    for r in rows:
+        m = json.loads((out / r["name"] / "metrics.json").read_text())
+        for key in ("2", "0.3"):
+            assert r[f"spread_s@{key}"] == m["spread_s"][key] and r[f"mean_arrival_s@{key}"] == m["mean_arrival_s"][key]
+        assert (r["spread_s"], r["mean_arrival_s"]) == (r["spread_s@0.3"], r["mean_arrival_s@0.3"])
+    with open(out / "sweep.csv", newline="") as fh:
+        header = next(csv.reader(fh))
+    assert {"spread_s@2", "mean_arrival_s@2", "spread_s@0.3", "mean_arrival_s@0.3"} <= set(header)
+    assert proc.stdout.index("spread@0.3 m mean") < proc.stdout.index("spread@2 m mean")
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["radius_m"] == "0.3" and doc["radii_m"] == ["2", "0.3"]
+    assert list(doc["summary_by_radius"]) == ["2", "0.3"]
+    assert doc["summary_by_radius"]["0.3"] == doc["summary"]
+    paper = next(s for s in doc["summary_by_radius"]["2"] if s["law"] == "paper")
+    assert paper["spread_mean_ms"] == pytest.approx(next(r["spread_s@2"] for r in rows if r["law"] == "paper") * 1e3)
+    assert "spread_s@2" not in doc["runs"][0] and "spread_s" in doc["runs"][0]

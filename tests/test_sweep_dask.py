@@ -302,7 +302,8 @@ def test_the_readme_sweep_file_is_a_valid_sweep(tmp_path):
     block = readme[readme.index("  ```toml\n  [sweep]") + len("  ```toml\n"):]
     block = block[:block.index("  ```\n")]
     (tmp_path / "study.toml").write_text("\n".join(line[2:] for line in block.splitlines()))
-    (tmp_path / "mission.toml").write_text((Path(__file__).resolve().parents[1] / "mission/paper.toml").read_text())
+    paper = Path(__file__).resolve().parents[1] / "mission/spec/paper.toml"
+    (tmp_path / "mission.toml").write_text(paper.read_text())
     plan = plan_sweep(build_parser().parse_args(["sweep", str(tmp_path / "study.toml")]))
     assert len(plan.jobs) == 2 * 2 * 2 * 50 and plan.engine == "batch"
     assert plan.sweep.cell_axes == ["law", "protocol", "uavs", "sensors"]

@@ -56,7 +56,7 @@ def test_dryden_scales_and_intensities_follow_mil_f_8785c():
         assert s_w == pytest.approx(0.8) and s_u == s_v == pytest.approx(0.8 / (0.177 + 0.000823 * h) ** 0.4)
     l_u, _, _ = W.dryden_scales_m(10.0)
     s_u, _, s_w = W.dryden_sigmas_mps(1.0, 10.0)
-    assert l_u == pytest.approx(67.0, abs=0.5) and s_u / s_w == pytest.approx(1.89, abs=0.005)  # real-world.md
+    assert l_u == pytest.approx(67.0, abs=0.5) and s_u / s_w == pytest.approx(1.89, abs=0.005)  # docs/weather.md
     assert W.dryden_scales_m(0.2) == W.dryden_scales_m(3.0)  # h >= 3 m
     assert W.dryden_scales_m(2000.0) == W.dryden_scales_m(304.8)  # the low-altitude model stops at 1000 ft
     kt = 1852.0 / 3600.0
@@ -247,7 +247,7 @@ def test_body_z_axis_is_the_plants_thrust_axis():
 
 
 def test_terminal_speed_at_30_and_45_deg():
-    """real-world.md: 9.8 m/s at 30 deg, 14.7 m/s at 45 deg with the defaults (its rounding: the quadratic
+    """docs/weather.md: 9.8 m/s at 30 deg, 14.7 m/s at 45 deg with the defaults (its rounding: the quadratic
     m g tan(tilt) = m k v + c v^2 gives 9.891 and 14.794); tolerance 1.5 %. A point mass at that tilt with the
     full body-frame drag (c_z included) and the thrust holding altitude settles there too (to 1e-6)."""
     drag = Drag()

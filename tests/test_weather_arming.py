@@ -100,7 +100,7 @@ def test_lockstep_companion_answers_tick_0_again_only_when_the_vehicle_shows_no_
     """Its one answer to tick 0 lost (a lossy vehicle link): the world would wait for it forever. The vehicle's
     telemetry shows it holds no setpoint (no ATTITUDE_TARGET): after REPEATS_BEFORE_REANSWER repeats like that the
     companion answers tick 0 again, once; a vehicle that shows a setpoint is never answered twice."""
-    from companion.core import REPEATS_BEFORE_REANSWER
+    from companion.gate import REPEATS_BEFORE_REANSWER
 
     v, c = _pair(lockstep=True)
     c.on_vehicle_datagram(b"".join(v.heartbeat_frames()), 0.0)

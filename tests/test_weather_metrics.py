@@ -1,4 +1,4 @@
-"""Metrics the weather issue adds: the minimum pairwise 3-D separation (the safety number of a rendezvous)."""
+"""Weather metrics: the minimum pairwise 3-D separation (the safety number of a rendezvous)."""
 
 from __future__ import annotations
 

@@ -176,7 +176,7 @@ def test_fused_and_generic_paths_fly_the_same_weather(gcs: Gcs) -> None:
     cfg = VehicleConfig(spawn_pos_nwu_m=(0.0, 0.0, 10.0), drag=Drag(), weather_seed=7,
                         wind=WindSpec(5.0, 30.0, 0.0, "severe", (Gust(0.3, 1.0, 4.0, 120.0),)))
     fast, slow = VehicleCore(cfg), VehicleCore(cfg)
-    slow.commander.offboard_flying = lambda *_: False  # type: ignore[method-assign]
+    slow.personality.offboard_flying = lambda *_: False  # type: ignore[method-assign]
     for v in (fast, slow):
         offboard(v, gcs)
         fly(v, 1.5)

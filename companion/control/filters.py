@@ -15,18 +15,33 @@ disagreement decays at lambda = k1 c N/(N-1) = 2 rad/s for N = 2 (1.1 rad/s for 
 5 rad/s costs the consensus loop 4.9 deg of phase at 2 rad/s (gain 1.10), and sits 31x below the 50 Hz tick's
 Nyquist rate (157 rad/s). On white noise sampled at 50 Hz it keeps 0.12 of the variance of ln(rho) (std x 0.35)
 and gives its rate with std 0.79 sigma per second (a difference of successive raw samples: 70.7 sigma).
+
+`alpha_beta_gains`, `track_update` and `log_guarded` take floats (SCALAR) or arrays of vehicles (numpy: the fleet
+engine), companion/control/arrays.py.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
+
+from companion.control.arrays import SCALAR
 
 
-def alpha_beta_gains(pole_radps: float, h_s: float) -> tuple[float, float]:
+def alpha_beta_gains(pole_radps: float, h_s: float, xp: Any = SCALAR) -> tuple[float, float]:
     """(alpha, beta) placing both poles of the sampled tracker at -pole_radps for a sample interval h_s."""
-    theta = math.exp(-pole_radps * h_s)
+    theta = xp.exp(-pole_radps * h_s)
     return 1.0 - theta * theta, (1.0 - theta) * (1.0 - theta)
+
+
+def track_update(value: float, rate: float, z: float, h_s: float, pole_radps: float, xp: Any = SCALAR
+                 ) -> tuple[float, float]:
+    """(value, rate) after sample z, h_s after the last: predict, then correct by the innovation."""
+    alpha, beta = alpha_beta_gains(pole_radps, h_s, xp)
+    x = value + h_s * rate
+    r = z - x
+    return x + alpha * r, rate + beta / h_s * r
 
 
 def variance_ratios(alpha: float, beta: float) -> tuple[float, float]:
@@ -51,13 +66,16 @@ def track(t: Track | None, z: float, now_ms: int, pole_radps: float, rate0: floa
     h = (now_ms - t.stamp_ms) / 1000.0
     if h <= 0.0:
         return t
-    alpha, beta = alpha_beta_gains(pole_radps, h)
-    x = t.value + h * t.rate
-    r = z - x
-    return Track(x + alpha * r, t.rate + beta / h * r, now_ms)
+    value, rate = track_update(t.value, t.rate, z, h, pole_radps)
+    return Track(value, rate, now_ms)
 
 
 RHO_MIN_M = 1e-3  # ln guard at the goal (as the logn law's)
+
+
+def log_guarded(rho_m: float, rho_min_m: float = RHO_MIN_M, xp: Any = SCALAR) -> float:
+    """ln max(rho, rho_min): the log of a distance, guarded at the goal (the filter's and the logn law's)."""
+    return xp.log(xp.maximum(rho_m, rho_min_m))
 
 
 @dataclass(frozen=True)
@@ -79,4 +97,4 @@ class RhoFilter:
 
 def filter_rho(f: RhoFilter, rho_m: float, now_ms: int, pole_radps: float) -> RhoFilter:
     """One measured distance through the filter (pole_radps > 0; with the filter off the companion skips it)."""
-    return RhoFilter(track(f.log, math.log(max(rho_m, RHO_MIN_M)), now_ms, pole_radps))
+    return RhoFilter(track(f.log, log_guarded(rho_m), now_ms, pole_radps))

@@ -96,11 +96,6 @@ def _logn_rhos(law: FlightLaw, peers: Mapping[int, tuple[float, float]]) -> list
     return [r for r, _ in peers.values()]
 
 
-def _log_rate(rho_m: float, rho_prev_m: float, dt_s: float, rho_min_m: float) -> float:
-    """d ln(rho) / dt from two successive distances dt_s apart (ln guarded as the logn law's)."""
-    return (math.log(max(rho_m, rho_min_m)) - math.log(max(rho_prev_m, rho_min_m))) / dt_s
-
-
 def gain_rate(law: FlightLaw, f: Flight, k: float, rho_m: float, peers: Mapping[int, tuple[float, float]],
               peer_previous: Mapping[int, tuple[float, float]], rho_log_rate: float | None, dt_s: float) -> float:
     """dK_r/dt of the logn law over the last tick (0 where it does not apply: other law, no protocol, switched
@@ -108,11 +103,11 @@ def gain_rate(law: FlightLaw, f: Flight, k: float, rho_m: float, peers: Mapping[
     if not (law.kdot and law.protocol and law.law == "logn") or dt_s <= 0.0 or math.isnan(f.rho_m):
         return 0.0
     p = law.logn
-    own = _log_rate(rho_m, f.rho_m, dt_s, p.rho_min_m) if rho_log_rate is None else rho_log_rate
+    own = rv.log_rate(rho_m, f.rho_m, dt_s, p.rho_min_m) if rho_log_rate is None else rho_log_rate
     rates = []
     for i, (r, _) in peers.items():
         prev = peer_previous.get(i)
-        rates.append(_log_rate(r, prev[0], prev[1], p.rho_min_m) if prev and prev[1] > 0 else -law.unicycle.k1)
+        rates.append(rv.log_rate(r, prev[0], prev[1], p.rho_min_m) if prev and prev[1] > 0 else -law.unicycle.k1)
     e = rv.logn_disagreement(rho_m, _logn_rhos(law, peers), p)
     e_rate = own - sum(rates) / len(rates) if rates else 0.0
     return rv.logn_gain_rate(k, e, e_rate, f.polar.gamma_rad, dt_s, p)

@@ -25,13 +25,19 @@ by the clips. The estimate is bounded to what the vehicle can compensate at all 
 U1_max sin(tilt limit) / m, vertically [-g, U1_max / m - g]), so a glitch cannot hold it beyond that.
 The observer runs only while the vehicle flies our setpoints (armed, OFFBOARD): on the ground, on a crane or
 under another controller its model does not hold; it starts again from d_hat = 0 whenever that ends.
+
+`thrust_axis`, `observer_update` and `attitude_thrust` are written over an array namespace `xp`
+(companion/control/arrays.py): floats here (SCALAR), arrays of vehicles in the fleet engine (numpy), with the
+gains and the model holding one value or one per vehicle.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
+from companion.control.arrays import SCALAR
 from companion.control.filters import alpha_beta_gains
 
 Vec3 = tuple[float, float, float]
@@ -68,10 +74,6 @@ class AttitudeThrust:
     thrust_norm: float
 
 
-def _clip(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
-
-
 @dataclass(frozen=True)
 class Observer:
     """Disturbance observer state (paper frame): velocity and disturbance-acceleration estimates, the thrust sent
@@ -84,18 +86,42 @@ class Observer:
     e3: Vec3
 
 
-def thrust_axis(phi_rad: float, theta_rad: float, psi_rad: float) -> Vec3:
+def thrust_axis(phi_rad: float, theta_rad: float, psi_rad: float, xp: Any = SCALAR) -> Vec3:
     """R e3 for ZYX angles (eq 4 corrected, and cos phi cos theta): the direction of the thrust."""
-    cf, sf = math.cos(phi_rad), math.sin(phi_rad)
-    ct, st = math.cos(theta_rad), math.sin(theta_rad)
-    cp, sp = math.cos(psi_rad), math.sin(psi_rad)
+    cf, sf = xp.cos(phi_rad), xp.sin(phi_rad)
+    ct, st = xp.cos(theta_rad), xp.sin(theta_rad)
+    cp, sp = xp.cos(psi_rad), xp.sin(psi_rad)
     return (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct)
+
+
+def observer_update(vel_mps: Vec3, dist_mps2: Vec3, thrust_n: float, e3_prev: Vec3, vel_meas_mps: Vec3, e3: Vec3,
+                    h_s: float, gains: TranslationGains, model: VehicleModel, xp: Any = SCALAR
+                    ) -> tuple[Vec3, Vec3]:
+    """The observer's (velocity, disturbance) estimates after one measured velocity, h_s after the last: predict
+    with the applied acceleration (thrust_n along the mean of both ends' R e3, minus g) plus d_hat, correct both
+    by the alpha-beta gains of the observer pole, d_hat bounded to what the vehicle can compensate."""
+    alpha, beta = alpha_beta_gains(gains.observer_pole_radps, h_s, xp)
+    m, g = model.mass_kg, model.g_mps2
+    k = thrust_n / m / 2.0
+    a_xy_max = model.max_thrust_n * xp.sin(gains.max_tilt_rad) / m
+    lo = (-a_xy_max, -a_xy_max, -g)
+    hi = (a_xy_max, a_xy_max, model.max_thrust_n / m - g)
+    vel, dist = [], []
+    for i in range(3):
+        a = k * (e3_prev[i] + e3[i])
+        if i == 2:
+            a = a - g
+        pred = vel_mps[i] + h_s * (a + dist_mps2[i])
+        r = vel_meas_mps[i] - pred
+        vel.append(pred + alpha * r)
+        dist.append(xp.clip(dist_mps2[i] + beta / h_s * r, lo[i], hi[i]))
+    return (vel[0], vel[1], vel[2]), (dist[0], dist[1], dist[2])
 
 
 def observe(obs: Observer | None, vel_mps: Vec3, att_rad: Vec3, now_ms: int, gains: TranslationGains,
             model: VehicleModel) -> Observer:
-    """One velocity sample (with the measured attitude) through the disturbance observer: predict with the
-    applied acceleration plus d_hat, correct both by the alpha-beta gains of the observer pole."""
+    """One velocity sample (with the measured attitude) through the disturbance observer (`observer_update`);
+    None starts it, a stamp not newer leaves it, a gap or no setpoint sent since restarts its velocity."""
     e3 = thrust_axis(*att_rad)
     if obs is None:
         return Observer(now_ms, vel_mps, (0.0, 0.0, 0.0), math.nan, e3)
@@ -104,24 +130,40 @@ def observe(obs: Observer | None, vel_mps: Vec3, att_rad: Vec3, now_ms: int, gai
         return obs
     if h > OBSERVER_MAX_GAP_S or math.isnan(obs.thrust_n):
         return Observer(now_ms, vel_mps, obs.dist_mps2, math.nan, e3)
-    alpha, beta = alpha_beta_gains(gains.observer_pole_radps, h)
-    k = obs.thrust_n / model.mass_kg / 2.0
-    a_xy_max = model.max_thrust_n * math.sin(gains.max_tilt_rad) / model.mass_kg
-    lo = (-a_xy_max, -a_xy_max, -model.g_mps2)
-    hi = (a_xy_max, a_xy_max, model.max_thrust_n / model.mass_kg - model.g_mps2)
-    vel, dist = [], []
-    for i in range(3):
-        a = k * (obs.e3[i] + e3[i]) - (model.g_mps2 if i == 2 else 0.0)
-        pred = obs.vel_mps[i] + h * (a + obs.dist_mps2[i])
-        r = vel_mps[i] - pred
-        vel.append(pred + alpha * r)
-        dist.append(_clip(obs.dist_mps2[i] + beta / h * r, lo[i], hi[i]))
-    return Observer(now_ms, (vel[0], vel[1], vel[2]), (dist[0], dist[1], dist[2]), math.nan, e3)
+    vel, dist = observer_update(obs.vel_mps, obs.dist_mps2, obs.thrust_n, obs.e3, vel_mps, e3, h, gains, model)
+    return Observer(now_ms, vel, dist, math.nan, e3)
 
 
 def sent(obs: Observer, att: AttitudeThrust, model: VehicleModel) -> Observer:
     """The observer after setpoint `att` went out: the thrust the vehicle applies until the next sample."""
     return Observer(obs.stamp_ms, obs.vel_mps, obs.dist_mps2, att.thrust_norm * model.max_thrust_n, obs.e3)
+
+
+def attitude_thrust(
+    pos_m: Vec3, vel_mps: Vec3, phi_rad: float, theta_rad: float, ref_pos_xy_m: tuple[float, float],
+    ref_vel_xy_mps: tuple[float, float], ref_acc_xy_mps2: tuple[float, float], altitude_m: float, psi_d_rad: float,
+    gains: TranslationGains, model: VehicleModel, dist_mps2: Vec3 = (0.0, 0.0, 0.0), xp: Any = SCALAR,
+) -> tuple[float, float, float, float]:
+    """(phi_d, theta_d, psi_d, thrust_norm) of `control`, on floats or on arrays of vehicles."""
+    m, g = model.mass_kg, model.g_mps2
+    dx, dy, dz = dist_mps2
+    kz1 = gains.altitude_poles[0] * gains.altitude_poles[1]
+    kz2 = gains.altitude_poles[0] + gains.altitude_poles[1]
+    kx1 = gains.xy_poles[0] * gains.xy_poles[1]
+    kx2 = gains.xy_poles[0] + gains.xy_poles[1]
+    tilt = xp.cos(phi_rad) * xp.cos(theta_rad)
+    u1 = m * (g - kz1 * (pos_m[2] - altitude_m) - kz2 * vel_mps[2] - dz) / xp.maximum(tilt, 0.1)
+    u1 = xp.clip(u1, 0.0, model.max_thrust_n)
+    ax = ref_acc_xy_mps2[0] - kx1 * (pos_m[0] - ref_pos_xy_m[0]) - kx2 * (vel_mps[0] - ref_vel_xy_mps[0]) - dx
+    ay = ref_acc_xy_mps2[1] - kx1 * (pos_m[1] - ref_pos_xy_m[1]) - kx2 * (vel_mps[1] - ref_vel_xy_mps[1]) - dy
+    lift = u1 > 1e-9
+    safe = xp.where(lift, u1, 1.0)
+    ux, uy = xp.where(lift, m * ax / safe, 0.0), xp.where(lift, m * ay / safe, 0.0)
+    sp, cp = xp.sin(psi_d_rad), xp.cos(psi_d_rad)
+    phi_d = xp.arcsin(xp.clip(ux * sp - uy * cp, -1.0, 1.0))
+    theta_d = xp.arcsin(xp.clip((ux * cp + uy * sp) / xp.cos(phi_d), -1.0, 1.0))
+    lim = gains.max_tilt_rad
+    return xp.clip(phi_d, -lim, lim), xp.clip(theta_d, -lim, lim), psi_d_rad, u1 / model.max_thrust_n
 
 
 def control(
@@ -140,23 +182,5 @@ def control(
 ) -> AttitudeThrust:
     """One evaluation of the outer loop for measured state (paper frame) and the reference; `dist_mps2` is the
     disturbance estimate it cancels (the default zeros leave every operation bitwise as without it)."""
-    m, g = model.mass_kg, model.g_mps2
-    dx, dy, dz = dist_mps2
-    kz1 = gains.altitude_poles[0] * gains.altitude_poles[1]
-    kz2 = gains.altitude_poles[0] + gains.altitude_poles[1]
-    kx1 = gains.xy_poles[0] * gains.xy_poles[1]
-    kx2 = gains.xy_poles[0] + gains.xy_poles[1]
-    tilt = math.cos(phi_rad) * math.cos(theta_rad)
-    u1 = m * (g - kz1 * (pos_m[2] - altitude_m) - kz2 * vel_mps[2] - dz) / max(tilt, 0.1)
-    u1 = _clip(u1, 0.0, model.max_thrust_n)
-    ax = ref_acc_xy_mps2[0] - kx1 * (pos_m[0] - ref_pos_xy_m[0]) - kx2 * (vel_mps[0] - ref_vel_xy_mps[0]) - dx
-    ay = ref_acc_xy_mps2[1] - kx1 * (pos_m[1] - ref_pos_xy_m[1]) - kx2 * (vel_mps[1] - ref_vel_xy_mps[1]) - dy
-    if u1 > 1e-9:
-        ux, uy = m * ax / u1, m * ay / u1
-    else:
-        ux = uy = 0.0
-    sp, cp = math.sin(psi_d_rad), math.cos(psi_d_rad)
-    phi_d = math.asin(_clip(ux * sp - uy * cp, -1.0, 1.0))
-    theta_d = math.asin(_clip((ux * cp + uy * sp) / math.cos(phi_d), -1.0, 1.0))
-    lim = gains.max_tilt_rad
-    return AttitudeThrust(_clip(phi_d, -lim, lim), _clip(theta_d, -lim, lim), psi_d_rad, u1 / model.max_thrust_n)
+    return AttitudeThrust(*attitude_thrust(pos_m, vel_mps, phi_rad, theta_rad, ref_pos_xy_m, ref_vel_xy_mps,
+                                           ref_acc_xy_mps2, altitude_m, psi_d_rad, gains, model, dist_mps2))

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-RCVBUF_BYTES = 4 << 20  # datagram bursts are dropped by the kernel with the default buffer (design.md)
+RCVBUF_BYTES = 4 << 20  # datagram bursts are dropped by the kernel with the default buffer (docs/architecture.md)
 
 
 def bind_udp(host: str = "127.0.0.1", port: int = 0, what: str = "socket", fd: int | None = None) -> socket.socket:
@@ -41,7 +41,7 @@ Handler = Callable[[bytes, Any, float], None]  # (datagram, sender address, now_
 class UdpLoop:
     """The one event loop of every shell (companion, simulator, peer hub, vehicle-link relay): non-blocking
     sockets + epoll (selectors where there is no epoll), no asyncio (a loopback round trip costs ~30 us this
-    way against 75-150 us, design.md).
+    way against 75-150 us, docs/architecture.md).
 
     `run(service)` repeats: `service(now_s)` does the shell's due work (feed its sans-IO core, send what it
     returns) and returns the time it next wants to run; the loop then sleeps in epoll until then (at most

@@ -34,7 +34,8 @@ class Batch:
     """One mission flown in memory; `run()` returns metrics like `rendezvous run` writes."""
 
     def __init__(self, m: Mission, *, protocol: bool = True, drop_peer: int | None = None,
-                 drop_after_s: float = math.inf, peer_impairment: Impairment | None = None) -> None:
+                 drop_after_s: float = math.inf, peer_impairment: Impairment | None = None,
+                 record_velocity: bool = False) -> None:
         self.m = m
         self.protocol = protocol
         self.wall = 0.0
@@ -46,6 +47,9 @@ class Batch:
                                      session_id=v.id) for v in m.vehicles]
         self.index = {v.id: i for i, v in enumerate(m.vehicles)}
         self.traces = {v.id: mx.Trace() for v in m.vehicles}
+        # `record_velocity` (mission/api.py's trajectories): each trace sample's true velocity, paper frame
+        self.velocities: dict[int, list[tuple[float, float, float]]] | None = (
+            {v.id: [] for v in m.vehicles} if record_velocity else None)
         self.drop_peer = drop_peer  # a companion that falls silent (stops everything) at drop_after_s
         self.drop_after_s = drop_after_s
         self.net = self._network(peer_impairment)
@@ -97,6 +101,8 @@ class Batch:
             sp = vs.setpoint
             tr.limit_t_s.append(tr.t_s[-1])
             tr.at_limit.append(max(abs(sp.phi_rad), abs(sp.theta_rad)) >= mx.TILT_LIMIT_RAD - 1e-4)
+            if self.velocities is not None:
+                self.velocities[v.id].append(dyn.velocity_mps(vs.state))
 
     def _on_monitor(self, i: int, frame: bytes) -> None:
         """K_r and the companion's own distance as the stack's monitor log records them, with their own stamp."""

@@ -218,7 +218,7 @@ class Launcher:
             try:
                 self._start(monitor)
                 early = len(self.m.vehicles) <= (os.cpu_count() or 1)
-                if early:  # loads matplotlib at a low priority while the flight runs (mission/plotworker)
+                if early:  # loads matplotlib at a low priority while the flight runs (mission/analysis/plotworker.py)
                     self.plots.start()
                 self._watch(monitor, wall0_s)
                 if not early:  # loads it while the processes stop and the logs are read

@@ -36,7 +36,7 @@ class PositionTail:
 
     def new_samples(self) -> list[tuple[int, float]]:
         """(mission ms, rho m) of the samples written since the last call, oldest first (none if the log does not
-        exist yet); mission time = the vehicle's time_boot_ms - its boot offset (the clock issue)."""
+        exist yet); mission time = the vehicle's time_boot_ms - its boot offset (docs/clock.md)."""
         try:
             with open(self.path, "rb") as f:
                 f.seek(self._offset)

@@ -3,10 +3,12 @@
 A fresh `python -m mission.cli sitl ...` spends ~0.1 s of CPU importing before it serves, and a run starts the
 simulator and every companion at once on this 2-core machine: ~0.3 s of wall time before the first tick of the
 paper scenario, a quarter of its whole flight. A child forked from the launcher after `preload()` starts in a few
-milliseconds and runs exactly the same `mission.cli.main(argv)`. Fork is used only while the launcher has a single
-thread (a thread holding a lock at fork time would leave that lock held forever in the child); otherwise, and where
-fork does not exist, the child is a fresh interpreter (`python -m mission.spawn`, `_fresh_main`). Either way the
-caller gets an object with Popen's `pid / poll / wait / send_signal / kill / returncode`, and the child writes its
+milliseconds and runs exactly the same entry point, `ENTRY` (the `rendezvous` console script,
+"mission.cli.main:main", named as a string and imported when the child runs it: this module imports nothing of the
+command line, which imports it). Fork is used only while the launcher has a single thread (a thread holding a lock
+at fork time would leave that lock held forever in the child); otherwise, and where fork does not exist, the child
+is a fresh interpreter (`python -m mission.stack.spawn`, `_fresh_main`). Either way the caller gets an object with
+Popen's `pid / poll / wait / send_signal / kill / returncode`, and the child writes its
 output to its log, gets SIGTERM when the launcher dies (PR_SET_PDEATHSIG) and holds only its own descriptors (0-2
 and `pass_fds`).
 
@@ -32,6 +34,7 @@ import atexit
 import ctypes
 import fcntl
 import gc
+import importlib
 import io
 import os
 import signal
@@ -40,15 +43,23 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
+ENTRY = "mission.cli.main:main"  # what a child runs with its argv: the `rendezvous` command (pyproject's script)
 # what the simulator, a companion and a companion host import after `main` dispatches to them
 PRELOAD = ("simlink.server", "simlink.world", "simlink.endpoint.vehicle", "simlink.radio", "companion.app",
            "companion.host", "companion.link.udp", "companion.link.keys", "mission.net.impair")
 # a forked child's references to the launcher's standard streams, once it has replaced them: never released, so
 # none is finalized in the child (its descriptor number may be the child's own by then)
 _LAUNCHER_STREAMS: list[object] = []
+
+
+def entry_point() -> Callable[[list[str]], int]:
+    """`ENTRY`, imported by name (module:function)."""
+    module, _, name = ENTRY.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def die_with_parent() -> None:
@@ -68,8 +79,6 @@ def _outlived(launcher: int) -> None:
 
 def preload() -> None:
     """Import, once in the launcher, what every forked child would otherwise import on its own."""
-    import importlib
-
     for name in PRELOAD:
         importlib.import_module(name)
 
@@ -223,22 +232,21 @@ def _spawn_fresh(argv: list[str], log_path: Path, pass_fds: tuple[int, ...],
 
 
 def _fresh_main(args: list[str]) -> int:
-    """`python -m mission.spawn LAUNCHER_PID batch|normal ARGV...`: a fresh child's set-up, then `main(ARGV)`."""
+    """`python -m mission.stack.spawn LAUNCHER_PID batch|normal ARGV...`: a fresh child's set-up, then
+    `ENTRY(ARGV)`."""
     launcher, policy, *argv = args
     die_with_parent()
     _outlived(int(launcher))
     if policy == "batch":
         batch_policy()
     sys.argv = [sys.argv[0], *argv]
-    from mission.cli.main import main
-
-    return main(argv)
+    return entry_point()(argv)
 
 
 def _run_child(argv: list[str], launcher: int, pass_fds: tuple[int, ...], sched_batch: bool, collecting: bool,
                mask: set[signal.Signals]) -> None:
     """In the forked child, once it holds only its own descriptors (`spawn`): a clean process as exec would give
-    it, then `main(argv)`, then exit (never back into the launcher's frames: their cleanup is the launcher's)."""
+    it, then `ENTRY(argv)`, then exit (never back into the launcher's frames: their cleanup is the launcher's)."""
     rc = 1
     try:
         # the launcher's exit handlers are not this process's (cleared before the child opens anything: an object
@@ -265,8 +273,7 @@ def _run_child(argv: list[str], launcher: int, pass_fds: tuple[int, ...], sched_
                                       errors="backslashreplace")
         sys.stdin = io.TextIOWrapper(io.FileIO(0, "r", closefd=False))
         sys.argv = [sys.argv[0], *argv]
-        from mission.cli.main import main
-
+        main = entry_point()
         try:
             rc = main(argv)
         except SystemExit as exc:

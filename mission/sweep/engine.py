@@ -10,7 +10,7 @@ that flies many missions at once (as arrays) takes a chunk of jobs per task: `En
 
 Registering one is one entry of `ENGINES`, e.g. the fleet engine:
 
-    "fleet": EngineSpec("mission.engines.fleet:fly_jobs", chunk=256, per_core=True),
+    "fleet": EngineSpec("mission.engines.fleet:fly_fleet", chunk=256, per_core=True),
 
 `job.mission()` is the Mission to fly (lockstep), `job.impairment()` its peer-link impairment (None: ideal),
 `job.protocol` whether the protocol is on.
@@ -43,7 +43,7 @@ class SweepJob:
 
     job: int
     name: str
-    params: dict[str, Any]  # mission.sweepfile.PARAMS; None = the base mission's value
+    params: dict[str, Any]  # mission/sweep/spec.PARAMS; None = the base mission's value
     base_toml: str
     out: str | None = None  # this job's run directory (stack: always; batch: with --keep); on the worker's host
     timeout_s: float = 900.0  # wall-clock bound of one full-stack run

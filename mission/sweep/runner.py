@@ -13,7 +13,7 @@ mission, the companion on a real vehicle and the simulator never need it.
 Jobs (mission/sweep/spec.py) go to the workers in chunks (an engine's `chunk`, mission/sweep/engine.py); each row
 goes to the table (mission/sweep/table.py) the moment its job finishes, and the table is sorted by job at the end,
 so a sweep gives the same table whatever the number of workers or the order of completion (all but the wall
-times and which worker ran each job: sweeptable.RUN_DEPENDENT). A job that raised is a row with its error.
+times and which worker ran each job: mission/sweep/table.RUN_DEPENDENT). A job that raised is a row with its error.
 `--resume` skips the jobs already in the table (and flies again those whose row is an error); Ctrl-C keeps every
 row written.
 """
@@ -45,7 +45,7 @@ from mission.sweep.spec import (
     resolved,
     wind_params,
 )
-from mission.sweep.table import ProgressBar, TableWriter, make_row, read_done, summarize, summary_table
+from mission.sweep.table import FIELDS, ProgressBar, TableWriter, make_row, read_done, summarize, summary_tables
 
 DASK_MISSING = ("rendezvous sweep runs on Dask, which is not installed: pip install -e '.[sweep]' "
                 "(or pip install 'dask[distributed]')")
@@ -67,6 +67,11 @@ class SweepPlan:
     @property
     def spec(self) -> EngineSpec:
         return ENGINES[self.engine]
+
+    @property
+    def radii_m(self) -> tuple[float, ...]:
+        """Every job's radii: the base mission's (no sweep parameter changes them)."""
+        return self.sweep.base.radii_m
 
 
 def _list(text: str, flag: str, name: str, conv: type = str) -> list[Any]:
@@ -171,7 +176,7 @@ def run_sweep(plan: SweepPlan, client: Any, bar_stream: Any = sys.stderr) -> tup
 
     plan.out.mkdir(parents=True, exist_ok=True)
     done = read_done(plan.out, plan.rows) if plan.resume else []
-    writer = TableWriter(plan.out, done)
+    writer = TableWriter(plan.out, done, plan.radii_m)
     todo = [j for j in plan.jobs if j.job not in writer.rows]
     if plan.resume:
         print(f"resume: {len(done)} of {len(plan.jobs)} jobs already in {writer.jsonl_path}", file=sys.stderr)
@@ -189,7 +194,7 @@ def run_sweep(plan: SweepPlan, client: Any, bar_stream: Any = sys.stderr) -> tup
                              "worker": "", "pid": None} for j in futures[fut]]
             for o in outcomes:
                 job = by_job[o["job"]]
-                row = make_row(job.job, job.name, plan.rows[job.job], o)
+                row = make_row(job.job, job.name, plan.rows[job.job], o, plan.radii_m)
                 writer.write(row)
                 bar.update(bool(row["arrived_all"]) and not row["error"])
     except KeyboardInterrupt:
@@ -205,6 +210,42 @@ def run_sweep(plan: SweepPlan, client: Any, bar_stream: Any = sys.stderr) -> tup
     return rows, interrupted
 
 
+@dataclass
+class SweepResult:
+    """What a sweep gave: every row (sorted by job), the summary per cell at every radius (radius key -> cells,
+    in the mission's order), the smallest radius's key, the wall time, and whether Ctrl-C cut it short."""
+
+    rows: list[dict[str, Any]]
+    summary_by_radius: dict[str, list[dict[str, Any]]]
+    radius: str
+    wall_s: float
+    interrupted: bool
+
+
+def execute(plan: SweepPlan, bar_stream: Any = sys.stderr) -> SweepResult:
+    """Run a planned sweep on Dask (a local cluster or the plan's scheduler), summarise it per cell at every
+    radius and write sweep.json beside the streamed sweep.csv and sweep.jsonl. Raises SweepSetupError."""
+    t0_s = time.perf_counter()
+    with ExitStack() as stack:
+        client = open_client(stack, plan)
+        rows, interrupted = run_sweep(plan, client, bar_stream)
+    wall_s = time.perf_counter() - t0_s
+    cells = plan.sweep.cell_axes
+    radius = radius_key(min(plan.radii_m))
+    # the smallest radius from its own columns (`spread_s`, `mean_arrival_s`: also in rows resumed from a table
+    # written before the per-radius columns)
+    by_radius = {radius_key(r): summarize(rows, cells, None if radius_key(r) == radius else r)
+                 for r in plan.radii_m}
+    # sweep.json: the summary and every row at the smallest radius as before (`radius_m`, `summary`, `runs` with
+    # the columns of FIELDS), every radius's summary in `summary_by_radius` (its rows' columns: sweep.jsonl)
+    doc = {"radius_m": radius, "radii_m": [radius_key(r) for r in plan.radii_m], "engine": plan.engine,
+           "scheduler": plan.scheduler, "workers": plan.workers, "wall_s": wall_s, "cells": cells,
+           "summary": by_radius[radius], "summary_by_radius": by_radius,
+           "runs": [{k: r.get(k) for k in FIELDS} for r in rows]}
+    (plan.out / "sweep.json").write_text(json.dumps(doc, indent=2))
+    return SweepResult(rows, by_radius, radius, wall_s, interrupted)
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     """`rendezvous sweep`: plan, run every job on Dask, summarise per cell, write the tables."""
     try:
@@ -215,29 +256,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     where = plan.scheduler or f"a local cluster of {plan.workers} worker{'s' if plan.workers > 1 else ''}"
     print(f"sweep: {len(plan.jobs)} runs of {plan.sweep.base.name} (engine {plan.engine}) on {where}",
           file=sys.stderr, flush=True)
-    t0_s = time.perf_counter()
     # Ctrl-C / kill -INT stop the sweep (rows kept, exit 130) even when it was started with SIGINT ignored, as a
     # shell starts a background job and as Python then leaves it: `rendezvous run` handles it the same way
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        with ExitStack() as stack:
-            client = open_client(stack, plan)
-            rows, interrupted = run_sweep(plan, client)
+        res = execute(plan)
     except (SweepSetupError, MissionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    wall_s = time.perf_counter() - t0_s
-    cells = plan.sweep.cell_axes
-    summary = summarize(rows, cells)
-    radius = radius_key(min(plan.sweep.base.radii_m))
-    doc = {"radius_m": radius, "engine": plan.engine, "scheduler": plan.scheduler, "workers": plan.workers,
-           "wall_s": wall_s, "cells": cells, "summary": summary, "runs": rows}
-    (plan.out / "sweep.json").write_text(json.dumps(doc, indent=2))
-    print(summary_table(summary, cells, radius))
+    rows = res.rows
+    print(summary_tables(res.summary_by_radius, plan.sweep.cell_axes, res.radius))
     sim_s = sum(r["sim_time_s"] or 0.0 for r in rows)
-    print(f"{len(rows)} runs, {sim_s:.0f} s simulated in {wall_s:.1f} s wall ({sim_s / wall_s:.0f}x real time "
-          f"overall); wrote {plan.out}/sweep.csv, sweep.jsonl, sweep.json")
-    if interrupted:
+    print(f"{len(rows)} runs, {sim_s:.0f} s simulated in {res.wall_s:.1f} s wall ({sim_s / res.wall_s:.0f}x real "
+          f"time overall); wrote {plan.out}/sweep.csv, sweep.jsonl, sweep.json")
+    if res.interrupted:
         print(f"interrupted: {len(rows)} of {len(plan.jobs)} jobs in the table; --resume flies the rest",
               file=sys.stderr)
         return 130

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from mission.net.impair import Impairment, parse_impairment
+from mission.spec.overrides import parse_wind
 from mission.spec.schema import (
     DEFAULT_MISSION,
     SENSOR_PRESETS,
@@ -253,8 +254,6 @@ def _axis_values(name: str, raw: Any, where: str) -> list[Any]:
 
 def wind_params(text: Any, where: str) -> dict[str, float]:
     """'6@270' as {wind_mps, wind_dir_deg} (m/s blowing FROM deg clockwise from north)."""
-    from mission.cli.commands import parse_wind
-
     if not isinstance(text, str):
         raise MissionError(f"{where}: expected 'SPEED@DIR', e.g. '6@270', got {text!r}")
     try:
@@ -315,7 +314,7 @@ def load_sweep(path: Path) -> SweepDef:
         raise MissionError(f"{source}: sweep.{bad[0]}: unknown key (allowed: engine, mission, seed)")
     mission = sw.get("mission")
     if mission is None:
-        base_text, base_source = resources.files("mission").joinpath(DEFAULT_MISSION).read_text(), DEFAULT_MISSION
+        base_text, base_source = resources.files("mission.spec").joinpath(DEFAULT_MISSION).read_text(), DEFAULT_MISSION
     elif isinstance(mission, str):
         mpath = path.parent / mission
         try:

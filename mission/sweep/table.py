@@ -1,10 +1,14 @@
 """A sweep's table: one row per job, streamed to `sweep.csv` and `sweep.jsonl` as jobs finish, sorted by job at
 the end; `--resume` reads it back; the progress bar; the summary per cell (mean, p95 and max spread).
 
-A row: `job` (its number, the key), `name`, every parameter (mission/sweepfile.PARAMS, resolved against the base
-mission), the metrics (`arrived_all`, `spread_s` and `mean_arrival_s` at the smallest radius, `sim_time_s`,
+A row: `job` (its number, the key), `name`, every parameter (mission/sweep/spec.PARAMS, resolved against the base
+mission), the metrics (`arrived_all`, `spread_s` and `mean_arrival_s` at the smallest radius, then both at every
+radius of the mission, in its order: `spread_s@1`, `mean_arrival_s@1`, `spread_s@0.5`, ... (the radius as
+metrics.json's key; the smallest radius's pair repeats `spread_s` and `mean_arrival_s`), `sim_time_s`,
 `flight_wall_s` the flight loop's own wall time, `failures` the mission's), `error` (the job raised: its
 exception, metrics empty), `wall_s` (the job's wall time on its worker), `worker` (Dask worker address), `pid`.
+Every job of a sweep has the base mission's radii (no sweep parameter changes them), so the columns are the same
+for every row.
 """
 
 from __future__ import annotations
@@ -25,43 +29,73 @@ from mission.sweep.spec import PARAMS
 
 METRICS = ("arrived_all", "spread_s", "mean_arrival_s", "sim_time_s", "flight_wall_s", "failures")
 WHERE = ("error", "wall_s", "worker", "pid")
-FIELDS = ["job", "name", *PARAMS, *METRICS, *WHERE]
+FIELDS = ["job", "name", *PARAMS, *METRICS, *WHERE]  # the columns without the per-radius ones (sweep.json's runs)
 RUN_DEPENDENT = ("flight_wall_s", "wall_s", "worker", "pid")  # what differs between two runs of one sweep
 
 
-def metric_values(metrics: dict | None) -> dict[str, Any]:
-    """The row's metrics from a run's metrics (None: the job failed, nothing measured)."""
+def spread_column(radius: float | str) -> str:
+    """`spread_s@0.5`: the spread at that radius (s)."""
+    return f"spread_s@{radius if isinstance(radius, str) else radius_key(radius)}"
+
+
+def arrival_column(radius: float | str) -> str:
+    """`mean_arrival_s@0.5`: the mean arrival at that radius (s after the start)."""
+    return f"mean_arrival_s@{radius if isinstance(radius, str) else radius_key(radius)}"
+
+
+def radius_columns(radii: tuple[float, ...] | list[float]) -> list[str]:
+    """The per-radius columns, radius by radius in the mission's order."""
+    return [c for r in radii for c in (spread_column(r), arrival_column(r))]
+
+
+def fields(radii: tuple[float, ...] | list[float] = ()) -> list[str]:
+    """The table's columns for a sweep whose missions have these radii."""
+    return ["job", "name", *PARAMS, *METRICS[:3], *radius_columns(radii), *METRICS[3:], *WHERE]
+
+
+def metric_values(metrics: dict | None, radii: tuple[float, ...] | list[float] = ()) -> dict[str, Any]:
+    """The row's metrics from a run's metrics (None: the job failed, nothing measured); `radii`: the sweep's, one
+    spread and one mean arrival column each."""
+    keys = [radius_key(r) for r in radii]
     if metrics is None:
-        return {"arrived_all": False, "spread_s": None, "mean_arrival_s": None, "sim_time_s": None,
-                "flight_wall_s": None, "failures": ""}
-    radii = metrics.get("radii_m") or []
-    key = radius_key(min(radii)) if radii else None
+        return {"arrived_all": False, "spread_s": None, "mean_arrival_s": None,
+                **dict.fromkeys(radius_columns(keys)), "sim_time_s": None, "flight_wall_s": None, "failures": ""}
+    own = metrics.get("radii_m") or []
+    key = radius_key(min(own)) if own else None
+    spread, mean = metrics.get("spread_s") or {}, metrics.get("mean_arrival_s") or {}
+    at_radii = {}
+    for k in keys:
+        at_radii[spread_column(k)], at_radii[arrival_column(k)] = spread.get(k), mean.get(k)
     return {"arrived_all": bool(metrics.get("arrived_all")),
-            "spread_s": (metrics.get("spread_s") or {}).get(key) if key else None,
-            "mean_arrival_s": (metrics.get("mean_arrival_s") or {}).get(key) if key else None,
+            "spread_s": spread.get(key) if key else None,
+            "mean_arrival_s": mean.get(key) if key else None, **at_radii,
             "sim_time_s": metrics.get("sim_time_s"), "flight_wall_s": metrics.get("wall_time_s"),
             "failures": "; ".join(metrics.get("failures") or [])}
 
 
-def make_row(job: int, name: str, params: dict[str, Any], outcome: dict[str, Any]) -> dict[str, Any]:
-    """One row from a job's resolved parameters and what its worker returned (sweepengine.run_chunk)."""
-    row = {"job": job, "name": name, **params, **metric_values(outcome["metrics"])}
+def make_row(job: int, name: str, params: dict[str, Any], outcome: dict[str, Any],
+             radii: tuple[float, ...] | list[float] = ()) -> dict[str, Any]:
+    """One row from a job's resolved parameters and what its worker returned (mission/sweep/engine.run_chunk),
+    with the spread and mean arrival at each of `radii`."""
+    row = {"job": job, "name": name, **params, **metric_values(outcome["metrics"], radii)}
     row.update({k: outcome[k] for k in WHERE})
     return row
 
 
 class TableWriter:
     """Appends rows to sweep.csv and sweep.jsonl, flushed one by one (a Ctrl-C or a crash keeps every row
-    written); `finish` rewrites both sorted by job."""
+    written); `finish` rewrites both sorted by job. `radii`: the sweep's, whose columns the CSV has (a row
+    read back from an older table without them shows them empty)."""
 
-    def __init__(self, out: Path, rows: list[dict[str, Any]]) -> None:
+    def __init__(self, out: Path, rows: list[dict[str, Any]], radii: tuple[float, ...] | list[float] = ()) -> None:
         self.out = out
         self.csv_path, self.jsonl_path = out / "sweep.csv", out / "sweep.jsonl"
+        self.fields = fields(radii)
         self.rows = {r["job"]: r for r in rows}
         self._rewrite()
         self._csv_fh = open(self.csv_path, "a", newline="")
         self._jsonl_fh = open(self.jsonl_path, "a")
-        self._csv = csv.DictWriter(self._csv_fh, fieldnames=FIELDS)
+        self._csv = csv.DictWriter(self._csv_fh, fieldnames=self.fields)
 
     def _rewrite(self) -> None:
         """Both tables from the rows held, sorted by job (written aside, then renamed over)."""
@@ -69,13 +103,13 @@ class TableWriter:
         for path, write in ((self.csv_path, _write_csv), (self.jsonl_path, _write_jsonl)):
             tmp = path.with_suffix(path.suffix + ".tmp")
             with open(tmp, "w", newline="") as fh:
-                write(fh, rows)
+                write(fh, rows, self.fields)
             os.replace(tmp, path)
 
     def write(self, row: dict[str, Any]) -> None:
         """One more row, on disk at once."""
         self.rows[row["job"]] = row
-        self._csv.writerow({k: row.get(k) for k in FIELDS})
+        self._csv.writerow({k: row.get(k) for k in self.fields})
         self._jsonl_fh.write(json.dumps(row) + "\n")
         self._csv_fh.flush()
         self._jsonl_fh.flush()
@@ -88,14 +122,14 @@ class TableWriter:
         return [self.rows[k] for k in sorted(self.rows)]
 
 
-def _write_csv(fh: TextIO, rows: list[dict[str, Any]]) -> None:
-    w = csv.DictWriter(fh, fieldnames=FIELDS)
+def _write_csv(fh: TextIO, rows: list[dict[str, Any]], columns: list[str]) -> None:
+    w = csv.DictWriter(fh, fieldnames=columns)
     w.writeheader()
     for r in rows:
-        w.writerow({k: r.get(k) for k in FIELDS})
+        w.writerow({k: r.get(k) for k in columns})
 
 
-def _write_jsonl(fh: TextIO, rows: list[dict[str, Any]]) -> None:
+def _write_jsonl(fh: TextIO, rows: list[dict[str, Any]], columns: list[str]) -> None:
     for r in rows:
         fh.write(json.dumps(r) + "\n")
 
@@ -162,16 +196,20 @@ def p95(xs: list[float]) -> float:
     return xs[0] if len(xs) == 1 else statistics.quantiles(xs, n=20, method="inclusive")[18]
 
 
-def summarize(rows: list[dict[str, Any]], cell_axes: list[str]) -> list[dict[str, Any]]:
+def summarize(rows: list[dict[str, Any]], cell_axes: list[str], radius: float | str | None = None
+              ) -> list[dict[str, Any]]:
     """One summary per cell (the values of `cell_axes`), in order of first appearance: runs, arrived, errors,
-    spread mean / median / p95 / max (ms), mean arrival and its sd, and simulated per wall second per job."""
+    spread mean / median / p95 / max (ms), mean arrival and its sd, and simulated per wall second per job; at the
+    smallest radius (`spread_s`, `mean_arrival_s`), or at `radius` (its columns)."""
+    spread_col, arrival_col = ("spread_s", "mean_arrival_s") if radius is None else (
+        spread_column(radius), arrival_column(radius))
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault(tuple(r[a] for a in cell_axes), []).append(r)
     out = []
     for cell, rs in groups.items():
-        sp = [r["spread_s"] for r in rs if r["spread_s"] is not None]
-        ma = [r["mean_arrival_s"] for r in rs if r["mean_arrival_s"] is not None]
+        sp = [r[spread_col] for r in rs if r.get(spread_col) is not None]
+        ma = [r[arrival_col] for r in rs if r.get(arrival_col) is not None]
         sim = sum(r["sim_time_s"] or 0.0 for r in rs)
         wall = sum(r["wall_s"] or 0.0 for r in rs)
         out.append({**dict(zip(cell_axes, cell)), "runs": len(rs), "arrived": sum(bool(r["arrived_all"]) for r in rs),
@@ -211,3 +249,11 @@ def summary_table(summary: list[dict[str, Any]], cell_axes: list[str], radius: s
             f"{_f(s['spread_max_ms'], '.2f') + ' ms':>9s} {_f(s['mean_arrival_s'], '.3f') + ' s':>13s} "
             f"{_f(s['mean_arrival_sd_s'], '.3f'):>7s}{errors}")
     return "\n".join(lines)
+
+
+def summary_tables(by_radius: dict[str, list[dict[str, Any]]], cell_axes: list[str], smallest: str) -> str:
+    """The printed summary: the smallest radius's table first (as it always was), then one per other radius of
+    the mission, in its order."""
+    tables = [summary_table(by_radius[smallest], cell_axes, smallest)]
+    tables += [summary_table(s, cell_axes, r) for r, s in by_radius.items() if r != smallest]
+    return "\n\n".join(tables)

@@ -1,8 +1,8 @@
 """ArduCopter's personality for one simulated vehicle: its modes, arming, GUIDED attitude semantics, stream groups.
 
-The same interface as the PX4 `Commander` (command, supervise, offboard_flying, base_mode, system_status,
-take_transitions), so `VehicleCore` picks one per vehicle (`VehicleConfig.autopilot`) and stays the router.
-ArduCopter's semantics (../shared/real-world.md section 4; ArduPilot/ardupilot ArduCopter/GCS_Mavlink.cpp,
+A `Personality` (simlink/autopilot/personality.py), as PX4's `Commander` is, so `VehicleCore` keeps one per vehicle
+(`VehicleConfig.autopilot`) and stays the router; the arming and mode bookkeeping both share is `ModeMachine`.
+ArduCopter's semantics (docs/ardupilot.md; ArduPilot/ardupilot ArduCopter/GCS_Mavlink.cpp,
 mode_guided.cpp; where this file and a real ArduCopter disagree, ArduCopter wins):
 - HEARTBEAT autopilot ARDUPILOTMEGA, custom_mode = the mode number; base_mode = CUSTOM_MODE_ENABLED |
   STABILIZE_ENABLED | MANUAL_INPUT_ENABLED, + GUIDED_ENABLED in the position-controlled modes (the mode list
@@ -23,19 +23,25 @@ Pure: time and the vehicle's facts are arguments.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import TYPE_CHECKING, NamedTuple
 
 from companion.link.codec import MAV
-from simlink.autopilot.commander import Transition
-from simlink.autopilot.holdland import HoldLand
-from simlink.autopilot.setpoint import Setpoint
-from simlink.physics.dynamics import Airframe, euler_rad, velocity_mps
-from simlink.physics.plant import NO_INPUTS, Inputs, Plant
+from simlink.autopilot import px4
+from simlink.autopilot.personality import ModeMachine
+from simlink.config import GUID_OPTIONS_THRUST as GUID_OPTIONS_THRUST  # its values live with the config (re-exported)
+from simlink.config import ArduParams
+from simlink.physics.dynamics import euler_rad, velocity_mps
+from simlink.physics.plant import NO_INPUTS
 
 if TYPE_CHECKING:
     from companion.link.codec import MAVLinkMessage
-    from simlink.endpoint.telemetry import Telemetry
+    from simlink.autopilot.holdland import HoldLand
+    from simlink.autopilot.personality import PlantView, StreamRates
+    from simlink.autopilot.setpoint import Setpoint
+    from simlink.config import Identity, VehicleConfig
+    from simlink.physics.dynamics import Airframe
+    from simlink.physics.plant import Inputs
 
 # ArduCopter mode numbers (mode.h; pymavlink mode_mapping_acm has the names MAVProxy shows)
 STABILIZE, ACRO, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, CIRCLE, LAND = 0, 1, 2, 3, 4, 5, 6, 7, 9
@@ -50,32 +56,22 @@ NOT_ARMABLE = (LAND, RTL)
 POSITION_CONTROLLED = (AUTO, RTL, LOITER, 19, 23, GUIDED, CIRCLE, POSHOLD, BRAKE, SMART_RTL)  # base_mode |= 8
 BASE_MODE = (MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
              | MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
-GUID_OPTIONS_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is a throttle, not a climb rate
 FORCE_ARM_MAGIC = 2989
 FORCE_DISARM_MAGIC = 21196
 VELZ_P = 5.0  # the vertical velocity loop's gain [1/s] (ArduCopter PSC_VELZ_P default)
 VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # flight_sw_version: ArduCopter 4.5.7, official
+# AUTOPILOT_VERSION's values: PX4's with ArduCopter's flight_sw_version (until it passes its own)
+IDENTITY = replace(px4.IDENTITY, flight_sw_version=VERSION, middleware_sw_version=VERSION)
+# the ArduCopter personality's parameters, in PARAM index order (their values and ranges: simlink/endpoint/params.py)
+PARAM_NAMES = ("GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "SIM_MASS",
+               "SIM_THRUST_MAX")
 # REQUEST_DATA_STREAM groups -> the messages of ours that ArduCopter streams in them (GCS_Mavlink.cpp STREAM_*)
 STREAM_GROUPS = {
     MAV.MAV_DATA_STREAM_EXTENDED_STATUS: (MAV.MAVLINK_MSG_ID_SYS_STATUS,),
     MAV.MAV_DATA_STREAM_POSITION: (MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     MAV.MAV_DATA_STREAM_EXTRA1: (MAV.MAVLINK_MSG_ID_ATTITUDE,),
-    MAV.MAV_DATA_STREAM_EXTRA3: (MAV.MAVLINK_MSG_ID_SYSTEM_TIME,),  # the clock issue's SYSTEM_TIME
+    MAV.MAV_DATA_STREAM_EXTRA3: (MAV.MAVLINK_MSG_ID_SYSTEM_TIME,),  # SYSTEM_TIME, the time base (docs/clock.md)
 }
-
-
-@dataclass(frozen=True)
-class ArduParams:
-    """ArduCopter's parameters that change how it flies here (PARAM protocol: simlink/endpoint/params.py)."""
-
-    guid_options: int = 0  # GUID_OPTIONS bitmask; bit 3 = thrust
-    guid_timeout_s: float = 3.0  # GUID_TIMEOUT (0.1..5)
-    wpnav_speed_up_cms: float = 250.0  # WPNAV_SPEED_UP: climb rate at thrust 1 (climb-rate mode)
-    wpnav_speed_dn_cms: float = 150.0  # WPNAV_SPEED_DN: descent rate at thrust 0
-
-    @property
-    def thrust_mode(self) -> bool:
-        return bool(self.guid_options & GUID_OPTIONS_THRUST)
 
 
 class CopterMode(NamedTuple):
@@ -107,40 +103,48 @@ def climb_thrust_n(climb_mps: float, vz_up_mps: float, phi_rad: float, theta_rad
     return min(max_thrust_n, max(0.0, mass_kg * (g_mps2 + VELZ_P * (climb_mps - vz_up_mps)) / tilt))
 
 
-class ArduCopter:
+class ArduCopter(ModeMachine[CopterMode]):
     """Arming state, mode and GUIDED setpoint validity of one vehicle flying ArduCopter's semantics."""
 
     autopilot = MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
     flight_sw_version = VERSION
+    force_disarm_magic = FORCE_DISARM_MAGIC
+    air_disarm_refusal = MAV.MAV_RESULT_FAILED  # Copter refuses a GCS disarm while flying unless forced
     failsafe = False  # no failsafe is modelled (GUID_TIMEOUT levels the vehicle without changing the mode)
 
     def __init__(self, params: ArduParams, disarm_after_landing_s: float = 1.0) -> None:
+        super().__init__(CopterMode(STABILIZE), disarm_after_landing_s)
         self.params = params
-        self.disarm_after_landing_s = disarm_after_landing_s
-        self.armed = False
-        self.mode = CopterMode(STABILIZE)
         self.guided_since_s = math.inf  # when GUIDED/GUIDED_NOGPS was entered (setpoints before are not flown)
         self.landed = True  # as the last supervised step saw it (HEARTBEAT system_status)
         self.stream_group_us: dict[int, int] = {}  # the intervals REQUEST_DATA_STREAM set, per message
-        self._transitions: list[Transition] = []
+
+    @classmethod
+    def from_config(cls, cfg: VehicleConfig) -> ArduCopter:
+        return cls(cfg.ardupilot)
 
     @property
-    def offboard_loss_timeout_s(self) -> float:
-        """GUID_TIMEOUT: the fused setpoint path stops there (vehicle.advance)."""
-        return self.params.guid_timeout_s
+    def default_identity(self) -> Identity:
+        return IDENTITY
 
-    def take_transitions(self) -> list[Transition]:
-        out, self._transitions = self._transitions, []
-        return out
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return PARAM_NAMES
+
+    def configure(self, cfg: VehicleConfig) -> None:
+        self.params = cfg.ardupilot
+
+    @property
+    def offboard_loss_timeout_s(self) -> float:  # type: ignore[override]
+        """GUID_TIMEOUT: the fused setpoint path stops there (`fly`)."""
+        return self.params.guid_timeout_s
 
     # ------------------------------------------------------------------ commands
     def command(self, command: int, p: tuple[float, ...], now_s: float, last_setpoint_s: float,
                 landed: bool) -> int | None:
         """MAV_RESULT of ARM_DISARM, DO_SET_MODE or NAV_LAND (LAND mode, as Copter), None for any other command."""
         if command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] not in (0.0, 1.0):
-                return MAV.MAV_RESULT_DENIED
-            return self._arm(p[0] == 1.0, p[1] == FORCE_DISARM_MAGIC, now_s, landed)
+            return self._arm_command(p, now_s, landed)
         if command == MAV.MAV_CMD_DO_SET_MODE:
             if not all(math.isfinite(v) for v in p[:2]):
                 return MAV.MAV_RESULT_DENIED
@@ -158,40 +162,21 @@ class ArduCopter:
         self._enter(CopterMode(number), now_s)
         return MAV.MAV_RESULT_ACCEPTED
 
-    def _arm(self, arm: bool, force: bool, now_s: float, landed: bool) -> int:
-        if arm == self.armed:
-            return MAV.MAV_RESULT_ACCEPTED  # idempotent: a retry of an accepted command
-        if arm:
-            if self.mode.number in NOT_ARMABLE:
-                return MAV.MAV_RESULT_FAILED  # "Mode not armable"
-            self.armed = True
-            self._transitions.append(Transition(now_s, "armed", armed=True))
-            return MAV.MAV_RESULT_ACCEPTED
-        if not landed and not force:
-            return MAV.MAV_RESULT_FAILED  # Copter refuses a GCS disarm while flying unless forced
-        self._disarm(now_s)
-        return MAV.MAV_RESULT_ACCEPTED
+    def _arming_refused(self) -> int | None:
+        return MAV.MAV_RESULT_FAILED if self.mode.number in NOT_ARMABLE else None  # "Mode not armable"
 
-    def _disarm(self, now_s: float) -> None:
-        self.armed = False
-        self._transitions.append(Transition(now_s, "disarmed"))
-
-    def _enter(self, mode: CopterMode, now_s: float) -> None:
-        if mode == self.mode:
-            return
-        self.mode = mode
-        if mode.number in GUIDED_MODES:
+    def _entering(self, mode: CopterMode, changed: bool, now_s: float) -> None:
+        if changed and mode.number in GUIDED_MODES:
             self.guided_since_s = now_s
-        hold = mode.number not in GUIDED_MODES and mode.number not in LANDING_MODES
-        self._transitions.append(Transition(now_s, "mode " + mode.name, hold=hold))
+
+    def _holds(self, mode: CopterMode) -> bool:
+        return mode.number not in GUIDED_MODES and mode.number not in LANDING_MODES
 
     # -------------------------------------------------------------- supervision
     def supervise(self, now_s: float, last_setpoint_s: float, landed: bool, landed_since_s: float) -> None:
         """Every generic physics step: LAND and RTL disarm after touchdown."""
         self.landed = landed
-        if (self.armed and self.mode.number in LANDING_MODES and landed
-                and now_s - landed_since_s >= self.disarm_after_landing_s):
-            self._disarm(now_s)
+        self._disarm_after_touchdown(now_s, landed, landed_since_s)
 
     def setpoint_live(self, now_s: float, last_setpoint_s: float) -> bool:
         """In a GUIDED mode with a setpoint received there, not older than GUID_TIMEOUT."""
@@ -216,10 +201,10 @@ class ArduCopter:
     @property
     def base_mode(self) -> int:
         flags = BASE_MODE | (MAV.MAV_MODE_FLAG_GUIDED_ENABLED if self.mode.number in POSITION_CONTROLLED else 0)
-        return flags | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        return flags | self._armed_flag()
 
     # ------------------------------------------------------------ messages
-    def on_message(self, msg: MAVLinkMessage, system_id: int, telemetry: Telemetry, now_s: float) -> bool:
+    def on_message(self, msg: MAVLinkMessage, system_id: int, streams: StreamRates, now_s: float) -> bool:
         """What only ArduCopter handles: SET_MODE, and REQUEST_DATA_STREAM (a group's rate in Hz; 0 or
         start_stop 0 = off). One schedule per vehicle here (ArduPilot keeps one per link), so a message's explicit
         SET_MESSAGE_INTERVAL wins over a group rate: a ground station's REQUEST_DATA_STREAM (MAVProxy asks 4 Hz)
@@ -235,13 +220,13 @@ class ArduCopter:
         rate_hz = msg.req_message_rate if msg.start_stop else 0
         interval_us = round(1e6 / rate_hz) if rate_hz > 0 else -1
         for m in stream_messages(msg.req_stream_id):
-            explicit = m in telemetry.intervals_us and telemetry.intervals_us[m] != self.stream_group_us.get(m)
-            if not explicit and telemetry.set_interval(m, interval_us) == MAV.MAV_RESULT_ACCEPTED:
-                self.stream_group_us[m] = telemetry.intervals_us[m]
+            explicit = m in streams.intervals_us and streams.intervals_us[m] != self.stream_group_us.get(m)
+            if not explicit and streams.set_interval(m, interval_us) == MAV.MAV_RESULT_ACCEPTED:
+                self.stream_group_us[m] = streams.intervals_us[m]
         return True
 
     # ---------------------------------------------------------------- control
-    def control(self, plant: Plant, sp: Setpoint, last_setpoint_s: float, holdland: HoldLand,
+    def control(self, plant: PlantView, sp: Setpoint, last_setpoint_s: float, holdland: HoldLand,
                 airframe: Airframe) -> Inputs:
         """U1..U4 of the generic path: the live GUIDED setpoint (throttle or climb rate), else level with the
         yaw kept and zero climb (GUID_TIMEOUT, or no setpoint yet), LAND/RTL descend, the rest hold."""

@@ -1,64 +1,75 @@
-"""The PX4 commander of one vehicle: arming, modes, the offboard-loss failsafe. A pure state machine.
+"""The PX4 personality of one vehicle: the commander's arming, modes, offboard-loss failsafe, and PX4's control law.
 
-Time and the facts it needs from the rest of the vehicle (when the last setpoint arrived, whether it is on the
-ground, since when) are arguments; it answers commands with a MAV_RESULT and queues what changed as
-`Transition`s, which the vehicle drains (`take_transitions`) to announce them and to act on them (release the
-spawn crane, capture the hold altitude). Semantics as PX4's (../shared/mavlink-notes.md): every command is
-idempotent (MAVSDK retries with confirmation 0), OFFBOARD needs a live setpoint stream, disarming in the air
-needs the force magic, the offboard-loss failsafe holds, then lands, then disarms on the ground.
+A pure state machine (simlink/autopilot/personality.py's `Personality`; the arming and mode bookkeeping it shares
+with ArduCopter is `ModeMachine`). Time and the facts it needs from the rest of the vehicle (when the last setpoint
+arrived, whether it is on the ground, since when) are arguments; it answers commands with a MAV_RESULT and queues
+what changed as `Transition`s, which the vehicle drains (`take_transitions`) to announce them and to act on them
+(release the spawn crane, capture the hold altitude). Semantics as PX4's (docs/mavlink.md): every
+command is idempotent (MAVSDK retries with confirmation 0), OFFBOARD needs a live setpoint stream, disarming in
+the air needs the force magic, the offboard-loss failsafe holds, then lands, then disarms on the ground.
+Control: OFFBOARD flies the attitude setpoint with its normalized thrust; HOLD/POSCTL and LAND fly the vehicle's
+own position loops (holdland.py); on the ground, disarmed or on the crane, nothing.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING
 
 from companion.link.codec import MAV
 from simlink.autopilot import px4
+from simlink.autopilot.personality import ModeMachine, Transition
 from simlink.autopilot.px4 import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, MODE_POSCTL, Mode
+from simlink.physics.plant import NO_INPUTS
+
+if TYPE_CHECKING:
+    from simlink.autopilot.holdland import HoldLand
+    from simlink.autopilot.personality import PlantView
+    from simlink.autopilot.setpoint import Setpoint
+    from simlink.config import Identity, VehicleConfig
+    from simlink.physics.dynamics import Airframe
+    from simlink.physics.plant import Inputs
 
 FAILSAFE_TEXT = "failsafe: offboard setpoints lost"
 
 
-class Transition(NamedTuple):
-    """One state change: when, what (the text announced in STATUSTEXT and kept in the vehicle's events)."""
-
-    t_s: float
-    text: str
-    armed: bool = False  # this is the arming
-    hold: bool = False  # a HOLD or POSCTL mode was entered: the hold controller takes the current altitude
-
-
-class Commander:
-    """Arming state, mode and failsafe of one vehicle."""
+class Commander(ModeMachine[Mode]):
+    """Arming state, mode and failsafe of one vehicle flying PX4's semantics."""
 
     autopilot = MAV.MAV_AUTOPILOT_PX4  # HEARTBEAT.autopilot (simlink/autopilot/ardupilot.py is the other personality)
     flight_sw_version = px4.VERSION
+    force_disarm_magic = px4.FORCE_DISARM_MAGIC
+    air_disarm_refusal = MAV.MAV_RESULT_DENIED  # PX4 refuses to disarm in the air unless forced
 
     def __init__(self, offboard_loss_timeout_s: float, failsafe_hold_s: float,
                  disarm_after_landing_s: float = 1.0) -> None:
+        super().__init__(MODE_HOLD, disarm_after_landing_s)
         self.offboard_loss_timeout_s = offboard_loss_timeout_s  # COM_OF_LOSS_T
         self.failsafe_hold_s = failsafe_hold_s
-        self.disarm_after_landing_s = disarm_after_landing_s
-        self.armed = False
-        self.mode: Mode = MODE_HOLD
         self.failsafe = False
         self.failsafe_since_s = 0.0
-        self._transitions: list[Transition] = []
 
-    def take_transitions(self) -> list[Transition]:
-        """What changed since the last call, in order."""
-        out, self._transitions = self._transitions, []
-        return out
+    @classmethod
+    def from_config(cls, cfg: VehicleConfig) -> Commander:
+        return cls(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s)
+
+    @property
+    def default_identity(self) -> Identity:
+        return px4.IDENTITY
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return px4.PARAM_NAMES
+
+    def configure(self, cfg: VehicleConfig) -> None:
+        self.offboard_loss_timeout_s = cfg.offboard_loss_timeout_s
 
     # ------------------------------------------------------------------ commands
     def command(self, command: int, p: tuple[float, ...], now_s: float, last_setpoint_s: float,
                 landed: bool) -> int | None:
         """MAV_RESULT of a commander command (ARM_DISARM, DO_SET_MODE, NAV_LAND), None for any other command."""
         if command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] not in (0.0, 1.0):
-                return MAV.MAV_RESULT_DENIED  # NaN or junk is neither arm nor disarm
-            return self._arm(p[0] == 1.0, p[1] == px4.FORCE_DISARM_MAGIC, now_s, landed)
+            return self._arm_command(p, now_s, landed)
         if command == MAV.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p, now_s, last_setpoint_s)
         if command == MAV.MAV_CMD_NAV_LAND:
@@ -68,24 +79,10 @@ class Commander:
             return MAV.MAV_RESULT_ACCEPTED
         return None
 
-    def _arm(self, arm: bool, force: bool, now_s: float, landed: bool) -> int:
-        if arm == self.armed:
-            return MAV.MAV_RESULT_ACCEPTED  # idempotent: a retry of an accepted command
-        if arm:
-            self.armed = True
-            self._transitions.append(Transition(now_s, "armed", armed=True))
-            return MAV.MAV_RESULT_ACCEPTED
-        if not landed and not force:
-            return MAV.MAV_RESULT_DENIED  # PX4 refuses to disarm in the air unless forced
-        self._disarm(now_s)
-        return MAV.MAV_RESULT_ACCEPTED
-
-    def _disarm(self, now_s: float) -> None:
-        self.armed = False
+    def _disarmed(self) -> None:
         self.failsafe = False
         if self.mode == MODE_OFFBOARD or self.mode == MODE_LAND:
             self.mode = MODE_HOLD  # silently: disarmed, the mode only says what arming would fly
-        self._transitions.append(Transition(now_s, "disarmed"))
 
     def _set_mode(self, p: tuple[float, ...], now_s: float, last_setpoint_s: float) -> int:
         if not all(math.isfinite(v) for v in p[:2]):
@@ -107,14 +104,12 @@ class Commander:
             return MAV.MAV_RESULT_ACCEPTED
         return MAV.MAV_RESULT_UNSUPPORTED
 
-    def _enter(self, mode: Mode, now_s: float) -> None:
-        changed = mode != self.mode
-        self.mode = mode
+    def _entering(self, mode: Mode, changed: bool, now_s: float) -> None:
         if mode == MODE_OFFBOARD:
             self.failsafe = False
-        if changed:
-            self._transitions.append(Transition(now_s, "mode " + mode.name,
-                                                hold=mode in (MODE_HOLD, MODE_POSCTL)))
+
+    def _holds(self, mode: Mode) -> bool:
+        return mode in (MODE_HOLD, MODE_POSCTL)
 
     # -------------------------------------------------------------- supervision
     def supervise(self, now_s: float, last_setpoint_s: float, landed: bool, landed_since_s: float) -> None:
@@ -128,8 +123,7 @@ class Commander:
             self._transitions.append(Transition(now_s, FAILSAFE_TEXT))
         if self.failsafe and self.mode == MODE_HOLD and now_s - self.failsafe_since_s >= self.failsafe_hold_s:
             self._enter(MODE_LAND, now_s)
-        if self.mode == MODE_LAND and landed and now_s - landed_since_s >= self.disarm_after_landing_s:
-            self._disarm(now_s)
+        self._disarm_after_touchdown(now_s, landed, landed_since_s)
 
     def offboard_flying(self, pinned: bool, landed: bool, now_s: float = 0.0, last_setpoint_s: float = 0.0) -> bool:
         """Armed in OFFBOARD and in the air: the setpoint alone decides the step (the fused hot path)."""
@@ -150,4 +144,19 @@ class Commander:
     @property
     def base_mode(self) -> int:
         """HEARTBEAT base_mode: custom modes, and the armed flag."""
-        return MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        return MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | self._armed_flag()
+
+    # ---------------------------------------------------------------- control
+    def control(self, plant: PlantView, sp: Setpoint, last_setpoint_s: float, holdland: HoldLand,
+                airframe: Airframe) -> Inputs:
+        """U1..U4 for the current mode: OFFBOARD tracks the setpoint, HOLD/POSCTL/LAND the vehicle's own loops."""
+        if not self.armed or plant.pinned:
+            return NO_INPUTS
+        max_thrust_n = airframe.max_thrust_n
+        if self.mode == MODE_OFFBOARD:
+            return plant.attitude_inputs(sp.thrust_norm * max_thrust_n, sp.phi_rad, sp.theta_rad, sp.psi_rad)
+        if plant.landed:
+            return NO_INPUTS  # idle on the ground
+        s = plant.state
+        cmd = holdland.land(s) if self.mode == MODE_LAND else holdland.hold(s)
+        return plant.attitude_inputs(cmd.thrust_norm * max_thrust_n, cmd.phi_rad, cmd.theta_rad, cmd.psi_rad)

@@ -1,7 +1,8 @@
 """PX4's numbers as the simulator speaks them: custom modes, version, capabilities. The one place that knows them.
 
 PX4 packs its mode in HEARTBEAT.custom_mode as main << 16 | sub << 24 (px4_custom_mode.h); DO_SET_MODE carries
-main and sub as small integers in param2 and param3 (MAVSDK `offboard.start()`: 1 | 128, 6, 0).
+main and sub as small integers in param2 and param3 (MAVSDK `offboard.start()`: 1 | 128, 6, 0). Values only: the
+behaviour is commander.py's.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from companion.link.codec import MAV
-from simlink.endpoint.identity import Identity
+from simlink.config import Identity
 
 MAIN_POSCTL = 3
 MAIN_AUTO = 4
@@ -65,3 +66,5 @@ CAPABILITIES = (
 IDENTITY = Identity(CAPABILITIES, VERSION, middleware_sw_version=VERSION, vendor_id=VENDOR_ID,
                     product_id=PRODUCT_ID)
 FORCE_DISARM_MAGIC = 21196  # ARM_DISARM param2: disarm even in the air
+# the PX4 personality's parameters, in PARAM index order (their values and ranges: simlink/endpoint/params.py)
+PARAM_NAMES = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")

@@ -1,6 +1,6 @@
 """The OFFBOARD attitude setpoint: what a SET_ATTITUDE_TARGET must satisfy to be accepted, and what is kept of it.
 
-PX4 semantics (../shared/mavlink-notes.md): type_mask bits mean "ignore"; attitude + thrust (0x07) is flown,
+PX4 semantics (docs/mavlink.md): type_mask bits mean "ignore"; attitude + thrust (0x07) is flown,
 body-rate mode (attitude ignored) is not; the quaternion rotates NED into body FRD; thrust is normalized along
 body -z and clamped to [0, 1] here (MAVSDK passes anything through). Every accepted setpoint is proof of life.
 """

@@ -12,62 +12,46 @@ PROTOCOL_VERSION (MAV_CMD_REQUEST_PROTOCOL_VERSION 519, or REQUEST_MESSAGE 300).
   and the HOME_POSITION stream sends on change); home is the vehicle's position then (before arming, its
   spawn position: where PX4 would have set it at its first GPS fix).
 
-What the answers carry is an `Identity` (`VehicleConfig.identity`; by default the personality's: PX4's in
-`simlink/autopilot/px4.py`,
-    for the ArduCopter personality the same with its flight_sw_version until it passes its own): the
-capability bits, versions, vendor/product ids and a uid that is unique per vehicle (the 8-byte `uid`, repeated
-in the 18-byte `uid2` that MAVSDK reports as `hardware_uid`). PROTOCOL_VERSION is not in pymavlink's common
-dialect; its frame is built here from the MAVLink definition (id 300, CRC extra 217, 22-byte payload) through
-pymavlink's framing, so it is signed like every other frame; `protocol_version = None` answers 519/300 with
-MAV_RESULT_UNSUPPORTED instead (the NACK a GCS falls back from).
+What the answers carry is an `Identity` (`VehicleConfig.identity`, the value type in simlink/config.py; by default
+the personality's `default_identity`: PX4's in simlink/autopilot/px4.py, for the ArduCopter personality the same
+with its flight_sw_version until it passes its own): the capability bits, versions, vendor/product ids and a uid
+that is unique per vehicle (the 8-byte `uid`, repeated in the 18-byte `uid2` that MAVSDK reports as
+`hardware_uid`). PROTOCOL_VERSION is not in pymavlink's common dialect; its frame is built here from the MAVLink
+definition (id 300, CRC extra 217, 22-byte payload) through pymavlink's framing, so it is signed like every other
+frame; `protocol_version = None` answers 519/300 with MAV_RESULT_UNSUPPORTED instead (the NACK a GCS falls back
+from).
+
+Functions of values, not of the vehicle: they take what they read and return the fields or frames to send; the
+vehicle (simlink/endpoint/vehicle.py) queues them, so this module imports no behaviour above it.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from companion.frames import nwu_to_ned
 from companion.link.claims import SystemClaims
 from companion.link.codec import MAV, MAVLinkMessage
+from simlink.config import UID_BASE as UID_BASE  # the value types live with the config (re-exported here)
+from simlink.config import Identity as Identity
 from simlink.physics.dynamics import position_m
 
 if TYPE_CHECKING:
-    from simlink.endpoint.vehicle import VehicleCore
+    from simlink.config import VehicleConfig
+    from simlink.physics.dynamics import State
 
 MSG_ID_PROTOCOL_VERSION = 300
 CLAIM_LIVE_S = 3.0  # simulation s: a sender silent this long gives its system id up (MAVSDK's link timeout)
-UID_BASE = 0x5253494D00000000  # "RSIM" << 32; + system id: unique per simulated vehicle
+EARTH_RADIUS_M = 6378137.0
 LEGACY_REQUESTS = {  # legacy command -> the message it requests (PX4 answers them as REQUEST_MESSAGE)
     MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
     MAV.MAV_CMD_REQUEST_PROTOCOL_VERSION: MSG_ID_PROTOCOL_VERSION,
     MAV.MAV_CMD_GET_HOME_POSITION: MAV.MAVLINK_MSG_ID_HOME_POSITION,
 }
-
-
-@dataclass(frozen=True)
-class Identity:
-    """The values a vehicle reports about itself (AUTOPILOT_VERSION, PROTOCOL_VERSION)."""
-
-    capabilities: int
-    flight_sw_version: int
-    middleware_sw_version: int = 0
-    os_sw_version: int = 0
-    board_version: int = 0
-    vendor_id: int = 0
-    product_id: int = 0
-    uid_base: int = UID_BASE
-    protocol_version: tuple[int, int, int] | None = (200, 100, 200)  # (current, min, max) x 100; None: NACK
-
-    def uid(self, system_id: int) -> int:
-        """The vehicle's 64-bit uid: unique per system id within one simulator."""
-        return (self.uid_base + system_id) & 0xFFFFFFFFFFFFFFFF
-
-    def uid2(self, system_id: int) -> bytes:
-        """The 18-byte uid2 (MAVSDK's `hardware_uid`): the uid, big-endian, zero-padded."""
-        return self.uid(system_id).to_bytes(8, "big") + bytes(10)
 
 
 class ProtocolVersionMessage(MAV.MAVLink_message):
@@ -92,17 +76,8 @@ class ProtocolVersionMessage(MAV.MAVLink_message):
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
 
 
-def default_for(commander: Any) -> Identity:
-    """The Identity of a vehicle whose config names none: PX4's, with the personality's flight_sw_version."""
-    from simlink.autopilot import px4  # px4 builds its IDENTITY from this module's Identity
-
-    version = getattr(commander, "flight_sw_version", px4.VERSION)
-    return replace(px4.IDENTITY, flight_sw_version=version, middleware_sw_version=version)
-
-
-def autopilot_version_fields(v: VehicleCore) -> tuple:
+def autopilot_version_fields(ident: Identity, sid: int) -> tuple:
     """AUTOPILOT_VERSION in wire order: capabilities, uid, versions, vendor and product ids, custom versions, uid2."""
-    ident, sid = v.identity, v.cfg.system_id
     return (ident.capabilities, ident.uid(sid), ident.flight_sw_version, ident.middleware_sw_version,
             ident.os_sw_version, ident.board_version, ident.vendor_id, ident.product_id,
             *bytes(8), *bytes(8), *bytes(8), *ident.uid2(sid))
@@ -120,28 +95,28 @@ class Home:
     def at_spawn(cls, spawn_pos_nwu_m: tuple[float, float, float]) -> Home:
         return cls(*nwu_to_ned(*spawn_pos_nwu_m))
 
+    @classmethod
+    def here(cls, s: State) -> Home:
+        """Home where the vehicle is (at arming, as PX4; the vehicle then announces it: HOME_POSITION)."""
+        return cls(*nwu_to_ned(*position_m(s)))
 
-def home_position_fields(v: VehicleCore) -> tuple:
+
+def home_position_fields(c: VehicleConfig, h: Home, east_radius_m: float, time_s: float,
+                         boot_offset_ms: int) -> tuple:
     """HOME_POSITION in wire order: lat, lon [degE7], alt [mm], local x, y, z, q, approach x, y, z, time_usec;
-    lat/lon from the local position by the flat-earth offset GLOBAL_POSITION_INT uses."""
-    c, h = v.cfg, v.home
-    lat = round((c.home_lat_deg + math.degrees(h.n_m / 6378137.0)) * 1e7)
-    lon = round((c.home_lon_deg + math.degrees(h.e_m / v.telemetry.east_radius_m)) * 1e7)
+    lat/lon from the local position by the flat-earth offset GLOBAL_POSITION_INT uses (`east_radius_m`: metres per
+    radian east at home), time_usec on the boot clock: simulation time + `boot_offset_ms` (docs/clock.md)."""
+    lat = round((c.home_lat_deg + math.degrees(h.n_m / EARTH_RADIUS_M)) * 1e7)
+    lon = round((c.home_lon_deg + math.degrees(h.e_m / east_radius_m)) * 1e7)
     return (lat, lon, round((c.home_alt_m - h.d_m) * 1000), h.n_m, h.e_m, h.d_m, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, int(v.time_s * 1e6) + v.telemetry.boot_offset_ms * 1000)  # the boot clock (the clock issue)
+            0.0, int(time_s * 1e6) + boot_offset_ms * 1000)
 
 
-def set_home_here(v: VehicleCore) -> bytes:
-    """Home := where the vehicle is (at arming, as PX4); returns the HOME_POSITION frame announcing it."""
-    v.home = Home(*nwu_to_ned(*position_m(v.plant.state)))
-    frame = v.telemetry.request(MAV.MAVLINK_MSG_ID_HOME_POSITION, v)
-    assert isinstance(frame, bytes)  # HOME_POSITION always has something to report
-    return frame
-
-
-def request(v: VehicleCore, command: int, p1: float) -> tuple[int, bytes | None] | None:
+def request(command: int, p1: float, ident: Identity, pack: Callable[[MAVLinkMessage], bytes],
+            message: Callable[[int], bytes | int]) -> tuple[int, bytes | None] | None:
     """The identity requests among the commands: (MAV_RESULT, the reply frame or None), or None when `command`
-    is not one of them (the vehicle's other handlers take it)."""
+    is not one of them (the vehicle's other handlers take it). `pack` frames a message on the vehicle's link,
+    `message(msg_id)` is the telemetry's REQUEST_MESSAGE (the frame, or the MAV_RESULT refusing it)."""
     if command in LEGACY_REQUESTS:
         msg_id = LEGACY_REQUESTS[command]
     elif command == MAV.MAV_CMD_REQUEST_MESSAGE and math.isfinite(p1) and round(p1) == MSG_ID_PROTOCOL_VERSION:
@@ -149,11 +124,11 @@ def request(v: VehicleCore, command: int, p1: float) -> tuple[int, bytes | None]
     else:
         return None
     if msg_id == MSG_ID_PROTOCOL_VERSION:
-        pv = v.identity.protocol_version
+        pv = ident.protocol_version
         if pv is None:
             return MAV.MAV_RESULT_UNSUPPORTED, None
-        return MAV.MAV_RESULT_ACCEPTED, v.codec.pack(ProtocolVersionMessage(*pv))
-    reply = v.telemetry.request(msg_id, v)
+        return MAV.MAV_RESULT_ACCEPTED, pack(ProtocolVersionMessage(*pv))
+    reply = message(msg_id)
     return (reply, None) if isinstance(reply, int) else (MAV.MAV_RESULT_ACCEPTED, reply)
 
 
@@ -162,15 +137,16 @@ def link_claims(system_id: int) -> SystemClaims:
     return SystemClaims(f"vehicle {system_id}", CLAIM_LIVE_S)
 
 
-def claim(v: VehicleCore, msg: MAVLinkMessage, addr: Any, now_s: float) -> bool:
-    """False for a frame to drop: its system id is held by another address (companion.link.claims). A new live
-    duplicate is announced to everyone (STATUSTEXT WARNING); the shell refuses to start on one before the first
-    arming. A transient sender (a forged burst) is an event only: nothing is sent, so nothing changes."""
-    known = len(v.claims.conflicts)
-    ok = v.claims.observe(msg.get_srcSystem(), addr, now_s)
-    for line in v.claims.conflicts[known:]:
-        v.events.append((v.time_s, line))
-        text = f"duplicate id {msg.get_srcSystem()}: refused"
-        v._outbox.append((v.codec.pack(v.codec.mav.statustext_encode(MAV.MAV_SEVERITY_WARNING, text.encode())),
-                          None))
-    return ok
+def claim(claims: SystemClaims, msg: MAVLinkMessage, addr: Any, now_s: float) -> tuple[bool, list[str]]:
+    """(False for a frame to drop: its system id is held by another address (companion.link.claims); the conflict
+    lines this frame revealed). The vehicle records each new live duplicate as an event and announces it to
+    everyone (`duplicate_text`, STATUSTEXT WARNING); the shell refuses to start on one before the first arming. A
+    transient sender (a forged burst) is not a conflict: nothing is sent, so nothing changes."""
+    known = len(claims.conflicts)
+    ok = claims.observe(msg.get_srcSystem(), addr, now_s)
+    return ok, claims.conflicts[known:]
+
+
+def duplicate_text(system_id: int) -> bytes:
+    """The STATUSTEXT announcing a live duplicate of `system_id`."""
+    return f"duplicate id {system_id}: refused".encode()

@@ -4,7 +4,9 @@ The PX4 personality has three REAL32 parameters: COM_OF_LOSS_T (PX4's offboard-l
 SIM_THRUST_MAX (the airframe); the ArduCopter one has GUID_OPTIONS (INT32), GUID_TIMEOUT, MOT_THST_HOVER (read
 only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scale) and the two SIM_ ones.
 MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in, new configs
-and message fields out.
+and message fields out. Which parameters a vehicle has, in which index order, is its personality's
+(`Personality.param_names`: simlink/autopilot/px4.py's and ardupilot.py's PARAM_NAMES); this module knows what
+each name means (its value, its range) and how the PARAM protocol carries it.
 """
 
 from __future__ import annotations
@@ -17,20 +19,13 @@ from typing import Any
 from companion.link.codec import MAV, MAVLinkMessage
 from simlink.config import VehicleConfig
 
-NAMES = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")  # the PX4 personality's
-ARDUPILOT_NAMES = ("GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-                   "SIM_MASS", "SIM_THRUST_MAX")
+POSITIVE_PARAMS = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")  # PX4's and the SIM_ ones: any positive value
 INT32_PARAMS = ("GUID_OPTIONS",)  # sent as MAV_PARAM_TYPE_INT32 with the value C-cast to float, as ArduPilot
 FTP_NAK = 129
 FTP_PAYLOAD_LEN = 251
 FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 FTP_FILE_OPCODES = (4, 5, 6, 7, 8)  # OpenFileRO, ReadFile, CreateFile, WriteFile, RemoveFile
-
-
-def names(cfg: VehicleConfig) -> tuple[str, ...]:
-    """The parameters of the vehicle's personality, in index order."""
-    return ARDUPILOT_NAMES if cfg.autopilot == "ardupilot" else NAMES
 
 
 def param_id(raw: Any) -> str:
@@ -40,9 +35,9 @@ def param_id(raw: Any) -> str:
     return str(raw).rstrip("\x00").strip()
 
 
-def index_of(msg: MAVLinkMessage, cfg: VehicleConfig) -> int:
-    """The parameter a PARAM_REQUEST_READ asks for (by index, or by name when the index is -1); -1 if unknown."""
-    table = names(cfg)
+def index_of(msg: MAVLinkMessage, table: tuple[str, ...]) -> int:
+    """The parameter of `table` a PARAM_REQUEST_READ asks for (by index, or by name when the index is -1); -1 if
+    unknown."""
     if msg.param_index >= 0:
         return msg.param_index if msg.param_index < len(table) else -1
     pid = param_id(msg.param_id)
@@ -55,9 +50,8 @@ def hover_thrust(cfg: VehicleConfig) -> float:
     return af.mass_kg * af.g_mps2 / af.max_thrust_n
 
 
-def value(cfg: VehicleConfig, idx: int) -> float:
-    """The current value of parameter `idx`."""
-    name = names(cfg)[idx]
+def value(cfg: VehicleConfig, name: str) -> float:
+    """The current value of parameter `name`."""
     ap = cfg.ardupilot
     values = {"COM_OF_LOSS_T": lambda: cfg.offboard_loss_timeout_s, "SIM_MASS": lambda: cfg.airframe.mass_kg,
               "SIM_THRUST_MAX": lambda: cfg.airframe.max_thrust_n, "GUID_OPTIONS": lambda: float(ap.guid_options),
@@ -80,12 +74,12 @@ def _ardupilot_value(cfg: VehicleConfig, name: str, v: float) -> VehicleConfig |
     return None
 
 
-def with_value(cfg: VehicleConfig, name: str, v: float) -> VehicleConfig | None:
-    """The config with parameter `name` set to `v`, or None when the name is unknown or the value out of range
-    (PX4's and the SIM_ parameters: positive)."""
-    if name not in names(cfg) or not math.isfinite(v):
+def with_value(cfg: VehicleConfig, table: tuple[str, ...], name: str, v: float) -> VehicleConfig | None:
+    """The config with parameter `name` set to `v`, or None when the name is not in `table` (the vehicle's) or the
+    value out of range (PX4's and the SIM_ parameters: positive)."""
+    if name not in table or not math.isfinite(v):
         return None
-    if name not in NAMES:
+    if name not in POSITIVE_PARAMS:  # ArduCopter's, each with its range
         return _ardupilot_value(cfg, name, v)
     if v <= 0:
         return None
@@ -96,11 +90,11 @@ def with_value(cfg: VehicleConfig, name: str, v: float) -> VehicleConfig | None:
     return replace(cfg, airframe=af)
 
 
-def param_value(mav: Any, cfg: VehicleConfig, idx: int) -> MAVLinkMessage:
-    """PARAM_VALUE of parameter `idx`."""
-    table = names(cfg)
-    ptype = MAV.MAV_PARAM_TYPE_INT32 if table[idx] in INT32_PARAMS else MAV.MAV_PARAM_TYPE_REAL32
-    return mav.param_value_encode(table[idx].encode(), value(cfg, idx), ptype, len(table), idx)
+def param_value(mav: Any, cfg: VehicleConfig, table: tuple[str, ...], idx: int) -> MAVLinkMessage:
+    """PARAM_VALUE of parameter `idx` of `table`."""
+    name = table[idx]
+    ptype = MAV.MAV_PARAM_TYPE_INT32 if name in INT32_PARAMS else MAV.MAV_PARAM_TYPE_REAL32
+    return mav.param_value_encode(name.encode(), value(cfg, name), ptype, len(table), idx)
 
 
 def ftp_nak(mav: Any, request: MAVLinkMessage) -> MAVLinkMessage:

@@ -1,4 +1,4 @@
-"""What the companion sees: an estimator-like state with noise, bias and latency (../shared/real-world.md 3, 7).
+"""What the companion sees: an estimator-like state with noise, bias and latency (docs/weather.md, Sensors).
 
 Per axis: y = x + b + sigma_w N, with b a first-order Gauss-Markov bias of stationary std sigma_b and time
 constant tau, advanced exactly over any interval: b+ = e^{-dt/tau} b + sigma_b sqrt(1 - e^{-2 dt/tau}) N
@@ -64,7 +64,7 @@ def _axes(xy: float, z: float) -> Vec3:
     return xy, xy, z
 
 
-# real-world.md section 7 (recommendations built on section 3's sources); attitude sigmas are our estimates.
+# docs/weather.md, Sensors (presets built on the sources named below); attitude sigmas are our estimates.
 # Attitude: a mocap rigid body, 0.5 mm markers over a ~0.2 m arm, gives ~2.5 mrad; an EKF's IMU attitude
 # (rtk and gps alike) ~0.2 deg in roll and pitch and ~1 deg in yaw (magnetometer).
 EKF_ATTITUDE_RAD: Vec3 = (math.radians(0.2), math.radians(0.2), math.radians(1.0))

@@ -1,6 +1,6 @@
 """Wind for the simulator: steady wind, Dryden turbulence (MIL-F-8785C, low altitude), discrete 1-cosine gusts.
 
-Pure models (facts and formulas: ../shared/real-world.md section 1): time comes in as the physics step `dt_s`,
+Pure models (facts and formulas: docs/weather.md): time comes in as the physics step `dt_s`,
 randomness as a seeded `numpy.random.Generator` (one per vehicle, `vehicle_rng`), no clock, no I/O, no global
 state, so lockstep runs are deterministic. Frame: NED world frame (north, east, down), m and m/s; the altitude
 above ground is -pos_ned_m[2] (the plant's ground is d = 0). The wind is updated once per physics step (1 kHz)
@@ -16,7 +16,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+from companion.control.arrays import SCALAR, piecewise
 
 if TYPE_CHECKING:  # numpy is loaded by the first generator made (a still-air run never needs it)
     import numpy as np
@@ -26,7 +28,7 @@ FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
 # MIL-F-8785C low-altitude intensity: the wind speed at 20 ft (6.1 m); light / moderate / severe = 15 / 30 / 45 kt
 TURBULENCE_W20_MPS = {"none": 0.0, "light": 15.0 * KT_MPS, "moderate": 30.0 * KT_MPS, "severe": 45.0 * KT_MPS}
-MIN_ALTITUDE_M = 3.0  # real-world.md: h >= 3 m (the scales vanish at the ground)
+MIN_ALTITUDE_M = 3.0  # docs/weather.md: h >= 3 m (the scales vanish at the ground)
 MAX_ALTITUDE_M = 1000.0 * FT_M  # the low-altitude model holds below 1000 ft; above it we keep its 1000 ft values
 MIN_AIRSPEED_MPS = 1.0  # hover rule: V = max(|v_a|, 1 m/s), since tau = L/V diverges at V -> 0
 STREAM_WIND, STREAM_SENSORS = 0, 1  # independent random streams per vehicle, so noise never shifts the wind
@@ -59,57 +61,79 @@ def turbulence_w20_mps(level: str | float) -> float:
     return float(level)
 
 
-def _clamped_altitude_ft(alt_m: float) -> float:
-    return min(max(alt_m, MIN_ALTITUDE_M), MAX_ALTITUDE_M) / FT_M
+def clamped_altitude_m(alt_m: float, xp: Any = SCALAR) -> float:
+    """The altitude the low-altitude model is evaluated at: within [MIN_ALTITUDE_M, MAX_ALTITUDE_M]."""
+    return xp.clip(alt_m, MIN_ALTITUDE_M, MAX_ALTITUDE_M)
+
+
+def dryden_scale_lengths(alt_m: float, xp: Any = SCALAR) -> tuple[float, float]:
+    """(L_u = L_v, L_w) [m]: L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2 (h in ft, clamped)."""
+    h = clamped_altitude_m(alt_m, xp) / FT_M
+    return h / (0.177 + 0.000823 * h) ** 1.2 * FT_M, h * FT_M
 
 
 def dryden_scales_m(alt_m: float) -> Vec3:
     """Turbulence scale lengths L_u, L_v, L_w [m]: L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2 (h in ft)."""
-    h = _clamped_altitude_ft(alt_m)
-    l_uv = h / (0.177 + 0.000823 * h) ** 1.2 * FT_M
-    return l_uv, l_uv, h * FT_M
+    l_uv, l_w = dryden_scale_lengths(alt_m)
+    return l_uv, l_uv, l_w
+
+
+def dryden_intensities(w20_mps: float, alt_m: float, xp: Any = SCALAR) -> tuple[float, float]:
+    """(sigma_u = sigma_v, sigma_w): sigma_w = 0.1 W20, sigma_u = sigma_w / (0.177 + 0.000823 h)^0.4 (h in ft)."""
+    h = clamped_altitude_m(alt_m, xp) / FT_M
+    s_w = 0.1 * w20_mps
+    return s_w / (0.177 + 0.000823 * h) ** 0.4, s_w
 
 
 def dryden_sigmas_mps(w20_mps: float, alt_m: float) -> Vec3:
     """Turbulence intensities: sigma_w = 0.1 W20, sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4."""
-    h = _clamped_altitude_ft(alt_m)
-    s_w = 0.1 * w20_mps
-    s_uv = s_w / (0.177 + 0.000823 * h) ** 0.4
+    s_uv, s_w = dryden_intensities(w20_mps, alt_m)
     return s_uv, s_uv, s_w
 
 
-def _second_order_noise(r: float) -> tuple[float, float, float]:
+def _noise_integrals_series(r: float) -> tuple[float, float, float]:
+    """int_0^r s^k e^{-2s} ds, k = 0, 1, 2, by their series (r < 0.01)."""
+    return ((r - r * r + 2 * r**3 / 3 - r**4 / 3 + 2 * r**5 / 15),
+            (r * r / 2 - 2 * r**3 / 3 + r**4 / 2 - 4 * r**5 / 15 + r**6 / 9),
+            (r**3 / 3 - r**4 / 2 + 2 * r**5 / 5 - 2 * r**6 / 9 + 2 * r**7 / 21))
+
+
+def _noise_integrals_closed(r: float, xp: Any = SCALAR) -> tuple[float, float, float]:
+    """int_0^r s^k e^{-2s} ds, k = 0, 1, 2, in closed form (r >= 0.01)."""
+    e2 = xp.exp(-2.0 * r)
+    return 0.5 * (1.0 - e2), 0.25 - e2 * (0.5 * r + 0.25), 0.25 - e2 * (0.5 * r * r + 0.5 * r + 0.25)
+
+
+def _second_order_noise(r: float, xp: Any = SCALAR) -> tuple[float, float, float]:
     """Cholesky factor (l11, l21, l22) of the exact one-step noise covariance of the normalized v/w filter.
 
     In time units of tau the filter is xi' = [[0, 1], [-1, -2]] xi + [0, 1] dW (critically damped, stationary
     covariance I/4); over r = dt/tau the covariance is Q_ij = int_0^r e^{As} b b' e^{A's} ds, with entries
     int s^k e^{-2s} ds (k = 0, 1, 2). Below r = 0.01 their series (5 terms, relative error < 1e-10) replaces the
     closed form, which cancels catastrophically for tiny r (hover: tau up to minutes)."""
-    if r < 0.01:
-        i0, i1, i2 = ((r - r * r + 2 * r**3 / 3 - r**4 / 3 + 2 * r**5 / 15),
-                      (r * r / 2 - 2 * r**3 / 3 + r**4 / 2 - 4 * r**5 / 15 + r**6 / 9),
-                      (r**3 / 3 - r**4 / 2 + 2 * r**5 / 5 - 2 * r**6 / 9 + 2 * r**7 / 21))
-    else:
-        e2 = math.exp(-2.0 * r)
-        i0 = 0.5 * (1.0 - e2)
-        i1 = 0.25 - e2 * (0.5 * r + 0.25)
-        i2 = 0.25 - e2 * (0.5 * r * r + 0.5 * r + 0.25)
+    i0, i1, i2 = piecewise(xp, r < 0.01, _noise_integrals_series, lambda x: _noise_integrals_closed(x, xp), r)
     q11, q12, q22 = i2, i1 - i2, i0 - 2.0 * i1 + i2
-    l11 = math.sqrt(q11)
+    l11 = xp.sqrt(q11)
     l21 = q12 / l11
-    return l11, l21, math.sqrt(max(q22 - l21 * l21, 0.0))
+    return l11, l21, xp.sqrt(xp.maximum(q22 - l21 * l21, 0.0))
 
 
-def dryden_coefficients(dt_s: float, tau_uv_s: float, tau_w_s: float) -> tuple[float, ...]:
+def dryden_coefficients(dt_s: float, tau_uv_s: float, tau_w_s: float, xp: Any = SCALAR) -> tuple[float, ...]:
     """Exact discretization over dt of the normalized (unit-variance) Dryden filters for correlation times
     tau_uv = L_u/V (u and v: L_u = L_v) and tau_w = L_w/V; the tuple feeds `dryden_advance`."""
     r = dt_s / tau_uv_s
-    a = math.exp(-r)
-    b = math.sqrt(-math.expm1(-2.0 * r))  # u: AR(1) keeping variance 1
+    a = xp.exp(-r)
+    b = xp.sqrt(-xp.expm1(-2.0 * r))  # u: AR(1) keeping variance 1
     rw = dt_s / tau_w_s
-    aw = math.exp(-rw)
-    return (a, b, a * (1.0 + r), a * r, a * (1.0 - r), *_second_order_noise(r),
-            aw * (1.0 + rw), aw * rw, aw * (1.0 - rw), *_second_order_noise(rw))
+    aw = xp.exp(-rw)
+    return (a, b, a * (1.0 + r), a * r, a * (1.0 - r), *_second_order_noise(r, xp),
+            aw * (1.0 + rw), aw * rw, aw * (1.0 - rw), *_second_order_noise(rw, xp))
+
+
+def stale(value: float, key: float, xp: Any = SCALAR) -> bool:
+    """Has `value` moved by more than REUSE_REL from `key`, the value the cached scales or coefficients were
+    computed at (a key of -1: never computed)?"""
+    return xp.abs(value - key) > REUSE_REL * key
 
 
 def dryden_advance(state: Sequence, c: Sequence, n: Sequence) -> tuple:
@@ -128,6 +152,26 @@ def dryden_advance(state: Sequence, c: Sequence, n: Sequence) -> tuple:
 SQRT3 = math.sqrt(3.0)
 
 
+def dryden_velocity(state: Sequence, s_uv: float, s_w: float) -> Vec3:
+    """(u, v, w) [m/s] of the normalized filters' state at the intensities sigma_u = sigma_v and sigma_w."""
+    return s_uv * state[0], s_uv * (state[1] + SQRT3 * state[2]), s_w * (state[3] + SQRT3 * state[4])
+
+
+def dryden_stationary(rng: np.random.Generator) -> tuple[float, ...]:
+    """A draw of the normalized filters' state from their stationary distribution (xu ~ N(0, 1), the v and w
+    pairs with covariance I/4): the air was turbulent before the simulation began."""
+    xu = rng.standard_normal()
+    v1, v2, w1, w2 = (0.5 * rng.standard_normal(4)).tolist()
+    return (xu, v1, v2, w1, w2)
+
+
+def hover_rates(dt_s: float, airspeed_mps: float, l_uv_m: float, l_w_m: float, xp: Any = SCALAR
+                ) -> tuple[float, float, float]:
+    """(V, dt/tau_uv, dt/tau_w) with the hover rule V = max(|v_a|, 1 m/s) and tau = L/V."""
+    v = xp.maximum(airspeed_mps, MIN_AIRSPEED_MPS)
+    return v, dt_s * v / l_uv_m, dt_s * v / l_w_m
+
+
 class Dryden:
     """Dryden turbulence of one vehicle in the turbulence axes (u longitudinal, v lateral, w down), in m/s.
 
@@ -139,27 +183,24 @@ class Dryden:
     def __init__(self, w20_mps: float, rng: np.random.Generator) -> None:
         self.w20_mps = w20_mps
         self._rng = rng
-        xu = rng.standard_normal()
-        v1, v2, w1, w2 = (0.5 * rng.standard_normal(4)).tolist()  # stationary covariance of (x1, x2) is I/4
-        self.state: tuple[float, ...] = (xu, v1, v2, w1, w2)
+        self.state: tuple[float, ...] = dryden_stationary(rng)
         self._normals: list[float] = []
         self._i = 0
         self._h_key = -1.0
-        self._scales = self._sigmas = (0.0, 0.0, 0.0)
+        self._scales = self._sigmas = (0.0, 0.0)
         self._r_key = (-1.0, -1.0)
         self._coef: tuple[float, ...] = ()
 
     def step(self, dt_s: float, alt_m: float, airspeed_mps: float) -> Vec3:
         """Advance by dt at altitude `alt_m` and air-relative speed `airspeed_mps`; returns (u, v, w) in m/s."""
-        h = min(max(alt_m, MIN_ALTITUDE_M), MAX_ALTITUDE_M)
-        if abs(h - self._h_key) > REUSE_REL * self._h_key:
+        h = clamped_altitude_m(alt_m)
+        if stale(h, self._h_key):
             self._h_key = h
-            self._scales, self._sigmas = dryden_scales_m(h), dryden_sigmas_mps(self.w20_mps, h)
-        l_uv, _, l_w = self._scales
-        v_mps = max(airspeed_mps, MIN_AIRSPEED_MPS)
-        r_uv, r_w = dt_s * v_mps / l_uv, dt_s * v_mps / l_w
+            self._scales, self._sigmas = dryden_scale_lengths(h), dryden_intensities(self.w20_mps, h)
+        l_uv, l_w = self._scales
+        v_mps, r_uv, r_w = hover_rates(dt_s, airspeed_mps, l_uv, l_w)
         k_uv, k_w = self._r_key
-        if abs(r_uv - k_uv) > REUSE_REL * k_uv or abs(r_w - k_w) > REUSE_REL * k_w:
+        if stale(r_uv, k_uv) or stale(r_w, k_w):
             self._coef = dryden_coefficients(dt_s, l_uv / v_mps, l_w / v_mps)
             self._r_key = (r_uv, r_w)
         i = self._i
@@ -167,8 +208,8 @@ class Dryden:
             self._normals, i = self._rng.standard_normal(self.BLOCK).tolist(), 0
         self._i = i + 5
         s = self.state = dryden_advance(self.state, self._coef, self._normals[i:i + 5])
-        s_uv, _, s_w = self._sigmas
-        return s_uv * s[0], s_uv * (s[1] + SQRT3 * s[2]), s_w * (s[3] + SQRT3 * s[4])
+        s_uv, s_w = self._sigmas
+        return dryden_velocity(s, s_uv, s_w)
 
 
 @dataclass(frozen=True)
@@ -210,6 +251,27 @@ class Gust:
         speed = self.speed_mps(t_s)
         return speed * self._to_ne[0], speed * self._to_ne[1], 0.0
 
+    def added(self, n: float, e: float, t_s: float) -> tuple[float, float]:
+        """The horizontal wind (n, e) with this gust's at time t added (floats, or arrays of vehicles)."""
+        speed = self.speed_mps(t_s)
+        return n + speed * self._to_ne[0], e + speed * self._to_ne[1]
+
+
+def airspeed_mps(vel_ned_mps: Sequence, mean_ned_mps: Sequence, xp: Any = SCALAR) -> float:
+    """|v - w_mean|: the air-relative speed that sets the Dryden time scales (the turbulence does not feed its own
+    time scale)."""
+    van, vae, vad = vel_ned_mps[0] - mean_ned_mps[0], vel_ned_mps[1] - mean_ned_mps[1], vel_ned_mps[2] - mean_ned_mps[2]
+    return xp.sqrt(van * van + vae * vae + vad * vad)
+
+
+def with_turbulence(mean_ned_mps: Sequence, axis: Sequence, uvw_mps: Sequence) -> Vec3:
+    """The mean wind plus the turbulence: u along `axis` (the steady wind's horizontal direction), v to its right,
+    w down (floats, or arrays of vehicles)."""
+    n, e, d = mean_ned_mps
+    cx, sx = axis
+    u, v, w = uvw_mps
+    return n + cx * u - sx * v, e + sx * u + cx * v, d + w
+
 
 def gust_ramp_s(length_m: float, airspeed_mps: float) -> float:
     """Ramp time of a gust of length d_m met at airspeed V (hover rule: V >= 1 m/s)."""
@@ -218,7 +280,7 @@ def gust_ramp_s(length_m: float, airspeed_mps: float) -> float:
 
 def gust_train(rng: np.random.Generator, until_s: float, every_s: tuple[float, float] = (20.0, 40.0),
                peak_mps: float = 3.0, ramp_s: float = 5.0, dir_deg: float = 0.0) -> tuple[Gust, ...]:
-    """Full 1-cosine gusts starting at uniform random intervals in `every_s` until `until_s` (real-world.md
+    """Full 1-cosine gusts starting at uniform random intervals in `every_s` until `until_s` (docs/weather.md
     "gusty": every 20-40 s, V_m = 3 m/s, d_m = 30 m, i.e. a 5 s ramp at 6 m/s mean wind)."""
     out, t = [], 0.0
     while True:
@@ -286,15 +348,13 @@ class Wind:
                 self._active = [g for g in self._active if g.end_s >= t]
                 self._prune_s = min((g.end_s for g in self._active), default=math.inf)
             for g in self._active:
-                speed = g.speed_mps(t)
-                n, e = n + speed * g._to_ne[0], e + speed * g._to_ne[1]
-        self.mean_ned_mps = (n, e, d)
-        if self.dryden is not None:
-            van, vae, vad = vel_ned_mps[0] - n, vel_ned_mps[1] - e, vel_ned_mps[2] - d
-            u, v, w = self.dryden.step(dt_s, -pos_ned_m[2], math.sqrt(van * van + vae * vae + vad * vad))
-            cx, sx = self._axis
-            n, e, d = n + cx * u - sx * v, e + sx * u + cx * v, d + w
-        self.velocity_ned_mps = (n, e, d)
+                n, e = g.added(n, e, t)
+        mean = self.mean_ned_mps = (n, e, d)
+        if self.dryden is None:
+            self.velocity_ned_mps = mean
+        else:
+            uvw = self.dryden.step(dt_s, -pos_ned_m[2], airspeed_mps(vel_ned_mps, mean))
+            self.velocity_ned_mps = with_turbulence(mean, self._axis, uvw)
 
 
 @dataclass(frozen=True)

@@ -2,16 +2,21 @@
 
 Runs in the vehicle at 500 Hz, tracking the latest accepted attitude setpoint with zero desired rates and
 accelerations (the outer loop produces angles only). Poles at -d1, -d2 per axis: K1 = d1 d2, K2 = d1 + d2.
+
+Eqs 25-27 are written twice: `attitude_inputs`, the general form over an array namespace (floats for the
+simulator's generic step, numpy arrays of vehicles for the fleet engine and bench/npphysics.py), and inlined in
+`fly_attitude`, the OFFBOARD hot path, with the same operations in the same order.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from companion.frames import wrap_pi
-from simlink.physics.dynamics import Model, State, Z, _rk4, _rk4_air, euler_rad, euler_rates_radps
+from companion.control.arrays import SCALAR
+from simlink.physics.dynamics import PHI, PSI, THETA, Model, P, Q, R, State, Z, _rk4
 
 if TYPE_CHECKING:
     from simlink.physics.plant import Air
@@ -33,18 +38,45 @@ class AttitudeGains:
         return self.d1 + self.d2
 
 
+def attitude_inputs(s: Sequence[Any], phi_d: Any, theta_d: Any, psi_d: Any, m: Any, k1: Any, k2: Any,
+                    xp: Any = SCALAR) -> tuple[Any, Any, Any]:
+    """U2, U3, U4 of eqs 25-27 for state `s` (simlink.physics.dynamics's layout; floats, or rows of arrays) and
+    desired angles (paper frame), desired rates and accelerations zero; `m` the model (a1..a5, b1..b3, omega_r;
+    `gyro` False skips the Omega_r terms where they are zero)."""
+    phi, p, th, q, psi, r = s[PHI], s[P], s[THETA], s[Q], s[PSI], s[R]
+    u2 = -m.a1 * q * r
+    u3 = -m.a3 * p * r
+    if m.gyro:
+        om = m.omega_r
+        u2 = u2 + m.a2 * q * om
+        u3 = u3 - m.a4 * p * om
+    u2 = (u2 - k1 * (phi - phi_d) - k2 * p) / m.b1
+    u3 = (u3 - k1 * (th - theta_d) - k2 * q) / m.b2
+    u4 = (-m.a5 * p * q - k1 * ((psi - psi_d + xp.pi) % (2.0 * xp.pi) - xp.pi) - k2 * r) / m.b3
+    return u2, u3, u4
+
+
 def attitude_control(
     model: Model, s: State, phi_d: float, theta_d: float, psi_d: float, gains: AttitudeGains
 ) -> tuple[float, float, float]:
     """U2, U3, U4 of eqs 25-27 for desired angles (paper frame), desired rates and accelerations zero."""
-    k1, k2 = gains.k1, gains.k2
-    phi, theta, psi = euler_rad(s)
-    p, q, r = euler_rates_radps(s)
-    om = model.omega_r
-    u2 = (-model.a1 * q * r + model.a2 * q * om - k1 * (phi - phi_d) - k2 * p) / model.b1
-    u3 = (-model.a3 * p * r - model.a4 * p * om - k1 * (theta - theta_d) - k2 * q) / model.b2
-    u4 = (-model.a5 * p * q - k1 * wrap_pi(psi - psi_d) - k2 * r) / model.b3
-    return u2, u3, u4
+    return attitude_inputs(s, phi_d, theta_d, psi_d, model, gains.k1, gains.k2)
+
+
+def _loss_tick(tick: int, end: int, dt: float, last_setpoint_s: float, loss_timeout_s: float) -> int:
+    """The first physics tick in [tick, end) at whose start the offboard-loss check fires,
+    tick * dt - last_setpoint_s > loss_timeout_s (end if none). The check is monotone in the tick, so the fused
+    loop evaluates it here, a few times per call, instead of at every step."""
+    t0 = (last_setpoint_s + loss_timeout_s) / dt
+    if not math.isfinite(t0):  # the check is the same at every tick
+        return tick if tick * dt - last_setpoint_s > loss_timeout_s else end
+    c = math.ceil(t0)
+    c = tick if c < tick else end if c > end else c
+    while c > tick and (c - 1) * dt - last_setpoint_s > loss_timeout_s:
+        c -= 1
+    while c < end and not c * dt - last_setpoint_s > loss_timeout_s:
+        c += 1
+    return c
 
 
 def fly_attitude(
@@ -56,13 +88,11 @@ def fly_attitude(
 
     Per step, exactly as VehicleCore's generic path: the offboard-loss check at the step's start
     time (tick * dt), the inner loop on ticks divisible by `inner_every` (eqs 25-27 with the thrust `u1`),
-    then RK4. Stops early before a step whose supervisor would act (offboard loss) and after a step that
-    touches the ground (z <= 0), so the caller's generic path handles both.
-    Returns (state, inputs, tick, touched ground). With weather (`air`): `_fly_attitude_air`.
+    with weather (`air`) the wind advanced at the step's start (`Air.advance`), then RK4 (with drag when the
+    airframe has any). Stops early before a step whose supervisor would act (offboard loss) and after a step
+    that touches the ground (z <= 0), so the caller's generic path handles both.
+    Returns (state, inputs, tick, touched ground).
     """
-    if air is not None:
-        return _fly_attitude_air(model, gains, s, inputs, u1, phi_d, theta_d, psi_d, tick, steps, inner_every, dt,
-                                 last_setpoint_s, loss_timeout_s, air)
     a1, a2, a3, a4, a5 = model.a1, model.a2, model.a3, model.a4, model.a5
     b1, b2, b3 = model.b1, model.b2, model.b3
     om, inv_m, g = model.omega_r, model.inv_m, model.g
@@ -71,66 +101,34 @@ def fly_attitude(
     pi, two_pi = math.pi, 2.0 * math.pi
     u1_, u2, u3, u4 = inputs
     bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1_ * inv_m
+    f_sp = u1 * inv_m  # the setpoint's U1 / m, held from the first inner-loop tick on
     rk4 = _rk4
     iz = Z
-    end = tick + steps
-    while tick < end:
-        if tick * dt - last_setpoint_s > loss_timeout_s:
-            break  # the supervisor fails safe at this step: the generic path runs it
-        phi, p, th, q, psi, r, z, vz, x, vx, y, vy = s
-        if tick % inner_every == 0:
-            # attitude_control(), inlined: same operations, same order
-            u2 = (na1 * q * r + a2 * q * om - k1 * (phi - phi_d) - k2 * p) / b1
-            u3 = (na3 * p * r - a4 * p * om - k1 * (th - theta_d) - k2 * q) / b2
-            u4 = (na5 * p * q - k1 * ((psi - psi_d + pi) % two_pi - pi) - k2 * r) / b3
-            u1_ = u1
-            bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1 * inv_m
-        s = rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt)
-        tick += 1
-        if s[iz] <= 0.0:
-            return s, (u1_, u2, u3, u4), tick, True
-    return s, (u1_, u2, u3, u4), tick, False
-
-
-def _fly_attitude_air(
-    model: Model, gains: AttitudeGains, s: State, inputs: tuple[float, float, float, float], u1: float,
-    phi_d: float, theta_d: float, psi_d: float, tick: int, steps: int, inner_every: int, dt: float,
-    last_setpoint_s: float, loss_timeout_s: float, air: Air,
-) -> tuple[State, tuple[float, float, float, float], int, bool]:
-    """`fly_attitude` in weather: per step as the generic path, the offboard-loss check, the inner loop, the wind
-    advanced at the step's start (`Air.advance`), then RK4 with drag (`_rk4_air`; plain `_rk4` without drag)."""
-    a1, a2, a3, a4, a5 = model.a1, model.a2, model.a3, model.a4, model.a5
-    b1, b2, b3 = model.b1, model.b2, model.b3
-    om, inv_m, g = model.omega_r, model.inv_m, model.g
-    k1, k2 = gains.k1, gains.k2
-    na1, na3, na5 = -a1, -a3, -a5
-    pi, two_pi = math.pi, 2.0 * math.pi
-    u1_, u2, u3, u4 = inputs
-    bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1_ * inv_m
-    k_lin, c_xy, c_dz, drag = air.k_lin_per_s, air.c_xy_per_m, air.c_dz_per_m, air.drag.active
-    stepping = air.stepping
-    wx, wy, wz = air.wind_nwu_mps
-    iz = Z
-    end = tick + steps
-    while tick < end:
-        if tick * dt - last_setpoint_s > loss_timeout_s:
-            break
-        phi, p, th, q, psi, r, z, vz, x, vx, y, vy = s
-        if tick % inner_every == 0:
-            u2 = (na1 * q * r + a2 * q * om - k1 * (phi - phi_d) - k2 * p) / b1
-            u3 = (na3 * p * r - a4 * p * om - k1 * (th - theta_d) - k2 * q) / b2
-            u4 = (na5 * p * q - k1 * ((psi - psi_d + pi) % two_pi - pi) - k2 * r) / b3
-            u1_ = u1
-            bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, u1 * inv_m
-        if stepping:
-            air.advance(tick * dt, dt, s)
-            wx, wy, wz = air.wind_nwu_mps
-            stepping = air.stepping
+    end = _loss_tick(tick, tick + steps, dt, last_setpoint_s, loss_timeout_s)
+    stepping = drag = False
+    wind: tuple[float, float, float, float, float, float] | None = None
+    if air is not None:
+        k_lin, c_xy, c_dz, drag = air.k_lin_per_s, air.c_xy_per_m, air.c_dz_per_m, air.drag.active
+        stepping = air.stepping
         if drag:
-            s = _rk4_air(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt,
-                         wx, wy, wz, k_lin, c_xy, c_dz)
-        else:
-            s = _rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt)
+            wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)
+    inner = tick + (-tick) % inner_every  # the next tick divisible by inner_every: the inner loop runs there
+    while tick < end:
+        phi, p, th, q, psi, r, z, vz, x, vx, y, vy = s
+        if tick == inner:
+            inner += inner_every
+            # attitude_inputs(), inlined: same operations, same order
+            u2 = (na1 * q * r + a2 * q * om - k1 * (phi - phi_d) - k2 * p) / b1
+            u3 = (na3 * p * r - a4 * p * om - k1 * (th - theta_d) - k2 * q) / b2
+            u4 = (na5 * p * q - k1 * ((psi - psi_d + pi) % two_pi - pi) - k2 * r) / b3
+            u1_ = u1
+            bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, f_sp
+        if stepping:
+            air.advance(tick * dt, dt, s)  # type: ignore[union-attr]
+            stepping = air.stepping  # type: ignore[union-attr]
+            if drag:
+                wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)  # type: ignore[union-attr]
+        s = rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt, wind)
         tick += 1
         if s[iz] <= 0.0:
             return s, (u1_, u2, u3, u4), tick, True

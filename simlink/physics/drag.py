@@ -1,4 +1,4 @@
-"""Aerodynamic drag of the airframe from the air-relative velocity v_a = v - w (../shared/real-world.md section 2).
+"""Aerodynamic drag of the airframe from the air-relative velocity v_a = v - w (docs/weather.md, Drag).
 
     F = -m k_lin v_a - |v_a| C v_a,    C = diag(c_xy, c_xy, c_z) in the body frame (c = 0.5 rho CdA)
 
@@ -43,7 +43,7 @@ class Drag:
     """Drag coefficients of one airframe (overridable per mission); `force_ned_n` is the force on it."""
 
     mass_kg: float = 0.65
-    k_lin_per_s: float = 0.39  # linear (rotor) drag per unit mass; real-world.md range 0.3-0.5 1/s
+    k_lin_per_s: float = 0.39  # linear (rotor) drag per unit mass; docs/weather.md range 0.3-0.5 1/s
     quad_xy_n_per_mps2: float = 0.012  # 0.5 rho CdA along body x and y; range 0.005-0.015
     quad_z_n_per_mps2: float = 0.024  # along body z, about 2x (RotorPy c_Dz = 2 c_Dx)
 

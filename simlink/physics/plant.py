@@ -13,8 +13,9 @@ holds a landed vehicle, the crane a pinned one).
 
 from __future__ import annotations
 
-import math
+from typing import Any
 
+from companion.control.arrays import SCALAR
 from simlink.environment.weather import Vec3, Wind
 from simlink.physics import dynamics
 from simlink.physics.attitude import AttitudeGains, attitude_control, fly_attitude
@@ -23,6 +24,12 @@ from simlink.physics.dynamics import Airframe, Model, State
 
 Inputs = tuple[float, float, float, float]  # U1 [N], U2..U4
 NO_INPUTS: Inputs = (0.0, 0.0, 0.0, 0.0)
+
+
+def rests(u1_n: Any, phi_rad: Any, theta_rad: Any, weight_n: Any, xp: Any = SCALAR) -> Any:
+    """Does a landed vehicle stay on the ground: the thrust's vertical part U1 cos(phi) cos(theta) at most its
+    weight m g (floats, or arrays of vehicles)."""
+    return u1_n * xp.cos(phi_rad) * xp.cos(theta_rad) <= weight_n
 
 
 class Air:
@@ -159,7 +166,7 @@ class Plant:
         af = self.model.airframe
         if self.landed:
             phi, theta, _ = dynamics.euler_rad(s)
-            if u1 * math.cos(phi) * math.cos(theta) <= af.mass_kg * af.g_mps2:
+            if rests(u1, phi, theta, af.mass_kg * af.g_mps2):
                 self.state = dynamics.on_ground(s)  # resting on the ground: yaw may still turn
                 return
             self.landed = False

@@ -1,30 +1,30 @@
 """The fleet engine: many missions stepped together as numpy arrays, for studies (`fly_fleet(jobs)`).
 
-The vehicle axis is every vehicle of every mission: the plant (simlink/physics/dynamics.py's RK4 at the physics rate,
-simlink/physics/attitude.py's inner loop), the weather (simlink/environment/weather.py's steady wind,
-    gusts and Dryden turbulence,
-drag.py, sensors.py), the companion's translational loop with its disturbance observer
-(companion/control/translation.py), the distance filter (companion/control/filters.py),
-    the unicycle and both laws with logn's
-dK_r/dt (companion/control/rendezvous.py, companion/control/flight.py),
-    and no protocol. No MAVLink: the distances a companion
-would send its peers are exchanged in memory with batch's lockstep timing (engine.py says which tick's).
-Modules: `plant` (physics), `laws` (unicycle, gains), `control` (translational loop, observer, filter),
-`weather` (wind and sensors), `setup` (the configs, from mission/spec/build.py and mission/spec/simbuild.py),
-`engine` (the loop, traces, metrics).
+The vehicle axis is every vehicle of every mission: the plant (simlink/physics/dynamics.py's eq 2 with drag,
+RK4 at the physics rate, simlink/physics/attitude.py's inner loop, ground contact), the weather
+(simlink/environment/weather.py's steady wind, gusts and Dryden turbulence; sensors.py's estimator errors), the
+companion's translational loop with its disturbance observer (companion/control/translation.py), the distance
+filter (companion/control/filters.py), the unicycle and both laws with logn's dK_r/dt
+(companion/control/rendezvous.py, companion/control/flight.py), and no protocol. No MAVLink: the distances a
+companion would send its peers are exchanged in memory with batch's lockstep timing (engine.py says which
+tick's). Modules: `plant` (the state and the integrator of many vehicles), `laws` (the peers' means per
+mission), `control` (the observer's and the filter's state), `weather` (wind bookkeeping and sensors), `setup`
+(the configs, from mission/spec/build.py and mission/spec/simbuild.py), `engine` (the loop, traces, metrics).
 
-Design choice: two implementations, pinned together by tests. The issue prefers one implementation of each law
-and controller over an array namespace (SciPy's array-API `xp`), so flight code and fleet cannot drift. Measured
-(`python bench/fleet.py`, the "xp" table, side by side in one run): the companion's per-tick scalar code on
-plain floats against the same code written over arrays and called with one vehicle, as the flight path would
-call it: 349 us against 25.5 us per tick, 13.7x (11.8x and 22.7x in two earlier runs): numpy's per-call
-overhead on 1-element arrays dwarfs the arithmetic of the companion's whole tick, a few tens of microseconds of
-`math`; at 1000 vehicles the same array code costs 0.75 us per vehicle. That would slow
-every flight, batch and full stack alike, so the flight code stays on floats and the fleet has its own array
-code, written in the scalar code's order of operations. What keeps them together: tests/test_fleet_laws.py
-pins every array function to its scalar original on random inputs, and tests/test_fleet.py flies the same
-missions in fleet and batch (arrival within 1 ms, positions within 1 cm; measured: at most 4.7e-7 s and
-2.4e-6 m, the float32 rounding of the MAVLink fields batch has and the fleet has not).
+One implementation. Every law, the translational controller, the observer, the filters, eq 2, eqs 25-27 and
+the wind's formulas are written once, against an array namespace (companion/control/arrays.py): the flight
+code and the simulator call them with `SCALAR` on floats (the same bits as before, and the same cost: a
+companion tick measured 13.3-14.1 us against 13.6-14.0 us before, side by side), the fleet with numpy on its
+arrays; the fleet adopts the simulator's state layout and the companion's parameter types (floats, or one value
+per vehicle). The simulator keeps its hand-inlined RK4 and inner loop as the measured hot path
+(simlink/physics/attitude.py `fly_attitude`), the only second writing of eqs 2 and 25-27. What this package
+adds is structure: the vehicles of a mission as contiguous groups (the peers' means), which vehicles recompute
+their cached Dryden terms, the fleet's RK4 over (12, N) arrays, its traces and metrics. Still restated here:
+the sensor model (simlink/environment/sensors.py is written on floats; `weather.FleetSensors`).
+tests/test_fleet_laws.py runs each shared function with numpy and with SCALAR on random inputs reaching every
+branch (it pins the namespace and the fleet's structure), and tests/test_fleet.py flies the same missions in
+fleet and batch (arrival within 1 ms, positions within 1 cm; measured: at most 4.7e-7 s and 2.4e-6 m, the
+float32 rounding of the MAVLink fields batch has and the fleet has not).
 """
 
 from __future__ import annotations

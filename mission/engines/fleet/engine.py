@@ -24,11 +24,14 @@ import time
 import numpy as np
 
 from companion.arrival import TAIL_MS
+from companion.control import rendezvous as rv
+from companion.control.filters import log_guarded
+from companion.control.translation import attitude_thrust
 from mission.analysis import metrics as mx
 from mission.engines.fleet import laws as lw
-from mission.engines.fleet.control import LogTrack, Observer, control, filter_rho, observe, thrust_axis
-from mission.engines.fleet.plant import PHI, PSI, TH, VX, VZ, Plant, X, Y, Z, at_rest
-from mission.engines.fleet.setup import FleetSetup, heading, logn, plant_params, translation, unicycle
+from mission.engines.fleet.control import LogTrack, Observer, filter_rho, observe, thrust_axis
+from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, Plant, X, Y, Z, at_rest
+from mission.engines.fleet.setup import FleetSetup, heading, logn, plant_params, select, translation, unicycle
 from mission.engines.fleet.weather import FleetAir, FleetSensors
 from mission.stack.logtail import distances_estimated
 
@@ -46,7 +49,7 @@ class Fleet:
         spawn = np.array([v.spawn_pos_nwu_m for v in fs.vehicles], dtype=float).T
         self.plant = Plant(plant_params(fs), at_rest(spawn, np.array([v.spawn_yaw_rad for v in fs.vehicles])),
                            spawn[2] <= 0.0, fs.dt, fs.inner_every)
-        self.tr, self.uni, self.logn = translation(fs), unicycle(fs), logn(fs)
+        (self.tr, self.model), self.uni, self.logn = translation(fs), unicycle(fs), logn(fs)
         self.goal = (per(lambda c: c.goal_xy_m[0]), per(lambda c: c.goal_xy_m[1]))
         self.alt = per(lambda c: c.altitude_m)
         self.psi_d = per(lambda c: c.psi_d_rad)
@@ -76,13 +79,13 @@ class Fleet:
         s = self.plant.s
         n = s.shape[1]
         zeros = np.zeros(n)
-        hold_ref = (s[X], s[Y], zeros, zeros, zeros, zeros)
-        *_, thrust = control(s[X:Z + 1], s[VX:VZ + 1], s[PHI], s[TH], hold_ref, s[Z], self.psi_d, self.tr,
-                             np.zeros((3, n)))
-        self.obs = Observer(np.zeros((3, n)), np.zeros((3, n)), thrust * self.tr.max_thrust_n,
-                            thrust_axis(s[PHI], s[TH], s[PSI]))
+        *_, thrust = attitude_thrust((s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ]), s[PHI], s[THETA], (s[X], s[Y]),
+                                     (zeros, zeros), (zeros, zeros), s[Z], self.psi_d, self.tr, self.model,
+                                     (zeros, zeros, zeros), np)
+        self.obs = Observer(np.zeros((3, n)), np.zeros((3, n)), thrust * self.model.max_thrust_n,
+                            thrust_axis(s[PHI], s[THETA], s[PSI]))
         rho = np.hypot(s[X] - self.goal[0], s[Y] - self.goal[1])
-        self.filt = LogTrack(np.log(np.maximum(rho, 1e-3)), zeros.copy())
+        self.filt = LogTrack(log_guarded(rho, xp=np), zeros.copy())
         self.polar: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.gain = np.ones(n)
         self.rho_prev = rho
@@ -94,14 +97,13 @@ class Fleet:
 
     def _gain(self, rho: np.ndarray, gam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """K_r of every vehicle from its mission's distances of this tick, and logn's disagreement."""
-        ln = lw.log_guarded(rho, self.logn)
-        e = lw.logn_disagreement(ln, self.groups)
-        k = np.where(self.is_logn, lw.logn_gain_of(e, gam, self.logn), lw.paper_gain(rho, self.groups))
+        e = lw.logn_disagreement(log_guarded(rho, self.logn.rho_min_m, np), self.groups)
+        k = np.where(self.is_logn, rv.logn_gain_of(e, gam, self.logn, np), lw.paper_gain(rho, self.groups))
         return np.where(self.protocol, k, 1.0), e
 
     def _control_tick(self, first: bool) -> tuple[np.ndarray, ...]:
         s = self._meas
-        pos, vel = s[X:Z + 1], s[VX:VZ + 1]
+        pos, vel = (s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ])
         gx, gy = self.goal
         rho = np.hypot(pos[0] - gx, pos[1] - gy)
         h = self.fs.period_s
@@ -109,29 +111,29 @@ class Fleet:
         if filtered.any():
             rho = np.where(filtered, filter_rho(self.filt, rho, h, np.where(filtered, self.filter_pole, 1.0)), rho)
         if first:
-            self.polar = lw.polar_from_start(pos[0], pos[1], gx, gy, self.heading)
+            self.polar = rv.unicycle_start(pos[0], pos[1], gx, gy, self.heading, np)
             gamma_prev = self.polar[1]
         else:
             assert self.polar is not None
             gamma_prev = self.polar[1]
-            self.polar = lw.step(*self.polar, self.gain, self.uni, h)
+            self.polar = rv.unicycle_step(*self.polar, self.gain, self.uni, h, np)
         pr, pg, pd = self.polar
         k, e = self._gain(rho, pg)
         k_dot = np.zeros_like(k)
         if not first and self.kdot.any():
-            rmin = self.logn.rho_min_m
-            diff_rate = (np.log(np.maximum(rho, rmin)) - np.log(np.maximum(self.rho_prev, rmin))) / h
+            diff_rate = rv.log_rate(rho, self.rho_prev, h, self.logn.rho_min_m, np)
             own = np.where(filtered, self.filt.rate, diff_rate)
-            e_rate = np.where(self.groups.peers > 0, own - self.groups.others_mean(diff_rate), 0.0)
-            k_dot = np.where(self.kdot, lw.logn_gain_rate(k, e, e_rate, gamma_prev, h, self.logn), 0.0)
-        ref = lw.reference(pr, pg, pd, k, self.uni, gx, gy, k_dot)
+            e_rate = np.where(self.groups.has_peers, own - self.groups.others_mean(diff_rate), 0.0)
+            k_dot = np.where(self.kdot, rv.logn_gain_rate(k, e, e_rate, gamma_prev, h, self.logn, np), 0.0)
+        px, py, vx, vy, ax, ay = rv.unicycle_reference(pr, pg, pd, k, self.uni, gx, gy, k_dot, np)
         obs_on = self.observer_pole > 0.0
         if obs_on.any():
-            observe(self.obs, vel, thrust_axis(s[PHI], s[TH], s[PSI]), h, self.tr)
+            observe(self.obs, vel, thrust_axis(s[PHI], s[THETA], s[PSI]), h, self.tr, self.model)
             self.obs.dist[:, ~obs_on] = 0.0
-        phi_d, th_d, psi_d, thrust = control(pos, vel, s[PHI], s[TH], ref, self.alt, self.psi_d, self.tr,
-                                             self.obs.dist)
-        self.obs.thrust_n = thrust * self.tr.max_thrust_n
+        phi_d, th_d, psi_d, thrust = attitude_thrust(pos, vel, s[PHI], s[THETA], (px, py), (vx, vy), (ax, ay),
+                                                     self.alt, self.psi_d, self.tr, self.model, self.obs.dist, np)
+        psi_d = np.broadcast_to(psi_d, thrust.shape)
+        self.obs.thrust_n = thrust * self.model.max_thrust_n
         self.gain, self.rho_prev = k, rho
         return phi_d, th_d, psi_d, thrust
 
@@ -140,8 +142,8 @@ class Fleet:
             self._traces = np.concatenate((self._traces, np.zeros_like(self._traces)), axis=0)
         s, rows = self.plant.s, self.orig
         t = self._traces[col]
-        t[0:3, rows] = s[X:Z + 1]
-        t[3, rows] = np.degrees(np.arccos(np.clip(np.cos(s[PHI]) * np.cos(s[TH]), -1.0, 1.0)))
+        t[0, rows], t[1, rows], t[2, rows] = s[X], s[Y], s[Z]
+        t[3, rows] = np.degrees(np.arccos(np.clip(np.cos(s[PHI]) * np.cos(s[THETA]), -1.0, 1.0)))
         t[4, rows] = self.at_limit
 
     def _finish(self, k: int, col: int) -> np.ndarray | None:
@@ -179,10 +181,8 @@ class Fleet:
                      "is_logn", "kdot", "r_min", "arrived_ms", "at_limit"):
             setattr(self, name, getattr(self, name)[keep])
         self.goal = (self.goal[0][keep], self.goal[1][keep])
-        for obj in (self.tr, self.uni, self.logn):
-            for name, v in vars(obj).items():
-                if isinstance(v, np.ndarray):
-                    setattr(obj, name, v[keep])
+        self.tr, self.model, self.uni, self.logn = (select(p, keep) for p in (self.tr, self.model, self.uni,
+                                                                                self.logn))
         if self.air is not None:
             self.air.select(keep)
         if self.sensors is not None:

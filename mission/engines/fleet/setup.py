@@ -5,13 +5,14 @@ every per-vehicle number as an array over the fleet (one float when every vehicl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
+from companion.control.rendezvous import LognParams, UnicycleGains
+from companion.control.translation import TranslationGains, VehicleModel
 from companion.core import CompanionConfig
-from mission.engines.fleet.control import Translation
-from mission.engines.fleet.laws import Logn, Unicycle
 from mission.engines.fleet.plant import PlantParams, uniform
 from mission.spec.build import companion_config
 from mission.spec.schema import Mission, MissionError
@@ -48,7 +49,7 @@ def check(m: Mission) -> None:
     if bad:
         raise MissionError(f"vehicles: the fleet engine flies PX4 vehicles only (UAV {bad[0]}: "
                            f"{m.vehicles[[v.id for v in m.vehicles].index(bad[0])].autopilot}; use --engine batch)")
-    if m.start_after_ready_s is not None:  # the clock issue's start rule: batch flies the agreement
+    if m.start_after_ready_s is not None:  # the start_after_ready_s rule: batch flies the agreement
         raise MissionError("mission.start_after_ready_s: the fleet engine starts at start_s (use --engine batch)")
     if m.start_s < MIN_START_S:
         raise MissionError(f"mission.start_s: the fleet engine needs >= {MIN_START_S} s (arming), got {m.start_s}")
@@ -84,37 +85,48 @@ def plant_params(fs: FleetSetup) -> PlantParams:
     c_xy = np.array([v.drag.quad_xy_n_per_mps2 for v in vs]) / mass
     c_dz = np.array([v.drag.quad_z_n_per_mps2 - v.drag.quad_xy_n_per_mps2 for v in vs]) / mass
     return PlantParams(
-        *(uniform(coef[:, i]) for i in range(8)), om=uniform([v.airframe.omega_r_radps for v in vs]),
+        *(uniform(coef[:, i]) for i in range(8)), omega_r=uniform([v.airframe.omega_r_radps for v in vs]),
         inv_m=uniform(1.0 / mass), mass_g=uniform(mass * g), g=uniform(g),
         k1=uniform([v.attitude_gains.k1 for v in vs]), k2=uniform([v.attitude_gains.k2 for v in vs]),
         max_thrust_n=uniform([v.airframe.max_thrust_n for v in vs]), k_lin=uniform(k_lin), c_xy=uniform(c_xy),
         c_dz=uniform(c_dz))
 
 
-def translation(fs: FleetSetup) -> Translation:
-    """Every companion's translational gains and model."""
+def translation(fs: FleetSetup) -> tuple[TranslationGains, VehicleModel]:
+    """Every companion's translational gains and model (companion.translation's types, one value or one per
+    vehicle in each field)."""
     cs = fs.companions
     u = lambda f: uniform([f(c) for c in cs])  # noqa: E731
-    return Translation(kz1=u(lambda c: c.translation.altitude_poles[0] * c.translation.altitude_poles[1]),
-                       kz2=u(lambda c: c.translation.altitude_poles[0] + c.translation.altitude_poles[1]),
-                       kx1=u(lambda c: c.translation.xy_poles[0] * c.translation.xy_poles[1]),
-                       kx2=u(lambda c: c.translation.xy_poles[0] + c.translation.xy_poles[1]),
-                       max_tilt=u(lambda c: c.translation.max_tilt_rad), mass=u(lambda c: c.model.mass_kg),
-                       g=u(lambda c: c.model.g_mps2), max_thrust_n=u(lambda c: c.model.max_thrust_n),
-                       observer_pole=u(lambda c: c.translation.observer_pole_radps))
+    t = lambda c: c.translation  # noqa: E731
+    gains = TranslationGains(altitude_poles=(u(lambda c: t(c).altitude_poles[0]), u(lambda c: t(c).altitude_poles[1])),
+                             xy_poles=(u(lambda c: t(c).xy_poles[0]), u(lambda c: t(c).xy_poles[1])),
+                             max_tilt_rad=u(lambda c: t(c).max_tilt_rad),
+                             observer_pole_radps=u(lambda c: t(c).observer_pole_radps))
+    model = VehicleModel(u(lambda c: c.model.mass_kg), u(lambda c: c.model.g_mps2), u(lambda c: c.model.max_thrust_n))
+    return gains, model
 
 
-def unicycle(fs: FleetSetup) -> Unicycle:
+def unicycle(fs: FleetSetup) -> UnicycleGains:
     cs = fs.companions
-    return Unicycle(uniform([c.unicycle.k1 for c in cs]), uniform([c.unicycle.k2 for c in cs]),
-                    uniform([c.unicycle.k3 for c in cs]))
+    return UnicycleGains(uniform([c.unicycle.k1 for c in cs]), uniform([c.unicycle.k2 for c in cs]),
+                         uniform([c.unicycle.k3 for c in cs]))
 
 
-def logn(fs: FleetSetup) -> Logn:
+def logn(fs: FleetSetup) -> LognParams:
     cs = fs.companions
-    return Logn(uniform([c.logn.c for c in cs]), uniform([c.logn.k_min for c in cs]),
-                uniform([c.logn.k_max for c in cs]), uniform([c.logn.cos2_min for c in cs]),
-                uniform([c.logn.rho_min_m for c in cs]))
+    return LognParams(uniform([c.logn.c for c in cs]), uniform([c.logn.k_min for c in cs]),
+                      uniform([c.logn.k_max for c in cs]), uniform([c.logn.cos2_min for c in cs]),
+                      uniform([c.logn.rho_min_m for c in cs]), aging=False)
+
+
+def select(params: Any, keep: np.ndarray) -> Any:
+    """Frozen parameters (one value or one per vehicle in each field, tuples of them too) of the vehicles `keep`."""
+    def pick(v: Any) -> Any:
+        if isinstance(v, np.ndarray):
+            return v[keep]
+        return tuple(pick(x) for x in v) if isinstance(v, tuple) else v
+
+    return replace(params, **{f.name: pick(getattr(params, f.name)) for f in fields(params)})
 
 
 def heading(c: CompanionConfig) -> float:

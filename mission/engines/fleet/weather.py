@@ -1,13 +1,17 @@
-"""Weather of the fleet on arrays: each vehicle's wind (simlink/environment/weather.py: steady + 1-cosine gusts + Dryden
-turbulence, advanced once per physics step at the step's start, held over it) and its sensor model
-(simlink/environment/sensors.py: white noise + Gauss-Markov bias redrawn at the update rate,
-    latency as a FIFO of samples).
+"""Weather of the fleet on arrays: each vehicle's wind (simlink/environment/weather.py: steady + 1-cosine gusts +
+Dryden turbulence, advanced once per physics step at the step's start, held over it) and its sensor model
+(simlink/environment/sensors.py: white noise + Gauss-Markov bias redrawn at the update rate, latency as a FIFO
+of samples).
 
-Every vehicle draws from its own seeded generator (`simlink.weather.vehicle_rng`, the simulator's streams), in
-blocks: a numpy Generator gives the same numbers in one call of n as in n calls of one, so the fleet meets the
-same turbulence and the same noise as batch, draw for draw. The Dryden step keeps the simulator's reuse rule
-(scales and coefficients recomputed only past a 0.1 % change), so its coefficients are the simulator's too.
-Wind and sensor errors begin at the mission start, where the fleet begins (simlink/physics/plant.py Air's onset).
+The wind's formulas are simlink.environment.weather's, called with numpy (scales, intensities, the exact
+discretization with both branches of its noise factor, the filters' advance, the hover rule, the reuse rule,
+the gusts, the turbulence axes); each vehicle starts from the state its simulator `Wind` would (built here, one
+per vehicle, from the mission's spec and the vehicle's seeded stream) and draws from that stream in blocks: a
+numpy Generator gives the same numbers in one call of n as in n calls of one, so the fleet meets the same
+turbulence and the same noise as batch, draw for draw. This module keeps only the bookkeeping of many vehicles
+(which of them recompute their cached scales or coefficients at a step: the simulator's reuse rule, per
+vehicle). Wind and sensor errors begin at the mission start, where the fleet begins (simlink/physics/plant.py
+Air's onset).
 """
 
 from __future__ import annotations
@@ -16,90 +20,45 @@ import math
 
 import numpy as np
 
-from mission.engines.fleet.plant import PHI, PSI, TH, VX, VY, VZ, X, Y, Z
+from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, X, Y, Z
 from simlink.environment.weather import (
-    FT_M,
-    MAX_ALTITUDE_M,
-    MIN_AIRSPEED_MPS,
-    MIN_ALTITUDE_M,
-    REUSE_REL,
-    SQRT3,
     STREAM_SENSORS,
-    STREAM_WIND,
+    Dryden,
+    airspeed_mps,
+    clamped_altitude_m,
     dryden_advance,
-    steady_wind_ned_mps,
-    turbulence_w20_mps,
+    dryden_coefficients,
+    dryden_intensities,
+    dryden_scale_lengths,
+    dryden_velocity,
+    hover_rates,
+    stale,
     vehicle_rng,
+    with_turbulence,
 )
 
-BLOCK_STEPS = 1024
 NED_TO_NWU = np.array([[1.0], [-1.0], [-1.0]])  # companion.frames.ned_to_nwu, per row
-
-
-def _series(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The series of the noise covariance's integrals below r = 0.01 (powers by products: pow is ~10x slower
-    on arrays; the two agree to an ulp)."""
-    x2 = x * x
-    x3, x4 = x2 * x, x2 * x2
-    x5, x6, x7 = x4 * x, x3 * x3, x4 * x3
-    return (x - x2 + 2 * x3 / 3 - x4 / 3 + 2 * x5 / 15, x2 / 2 - 2 * x3 / 3 + x4 / 2 - 4 * x5 / 15 + x6 / 9,
-            x3 / 3 - x4 / 2 + 2 * x5 / 5 - 2 * x6 / 9 + 2 * x7 / 21)
-
-
-def _second_order_noise(r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """simlink.environment.weather._second_order_noise on arrays (series below r = 0.01, closed form above; each branch
-    evaluated only where it applies)."""
-    small = r < 0.01
-    if small.all():  # the usual case near the ground (r = dt V / L, L of metres): no masks
-        i0, i1, i2 = _series(r)
-    else:
-        i0, i1, i2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
-        if small.any():
-            i0[small], i1[small], i2[small] = _series(r[small])
-        big = ~small
-        x = r[big]
-        e2 = np.exp(-2.0 * x)
-        i0[big] = 0.5 * (1.0 - e2)
-        i1[big] = 0.25 - e2 * (0.5 * x + 0.25)
-        i2[big] = 0.25 - e2 * (0.5 * x * x + 0.5 * x + 0.25)
-    q11, q12, q22 = i2, i1 - i2, i0 - 2.0 * i1 + i2
-    l11 = np.sqrt(q11)
-    l21 = q12 / l11
-    return l11, l21, np.sqrt(np.maximum(q22 - l21 * l21, 0.0))
-
-
-def dryden_coefficients(dt: float, tau_uv: np.ndarray, tau_w: np.ndarray) -> np.ndarray:
-    """simlink.environment.weather.dryden_coefficients on arrays: (14, N)."""
-    r = dt / tau_uv
-    a = np.exp(-r)
-    b = np.sqrt(-np.expm1(-2.0 * r))
-    rw = dt / tau_w
-    aw = np.exp(-rw)
-    return np.stack((a, b, a * (1.0 + r), a * r, a * (1.0 - r), *_second_order_noise(r),
-                     aw * (1.0 + rw), aw * rw, aw * (1.0 - rw), *_second_order_noise(rw)))
 
 
 class FleetAir:
     """The wind at every vehicle; `wind_nwu` (3, N) is the wind of the current step in the plant's frame."""
 
-    def __init__(self, steady_ned: np.ndarray, w20: np.ndarray, gusts: list, rngs: list, onset_s: float) -> None:
-        self.steady = steady_ned
-        self.gusts = gusts  # per vehicle: its Gust tuple (vehicle time)
-        self.any_gust = any(gusts)
+    def __init__(self, winds: list, onset_s: float) -> None:
+        """`winds`: each vehicle's simulator wind (simlink.environment.weather.Wind), as built, not yet stepped."""
+        self.steady = np.array([w.steady_ned_mps for w in winds], dtype=float).T
+        self.gusts = [w.gusts for w in winds]  # per vehicle: its gusts in start order (vehicle time)
+        self.any_gust = any(self.gusts)
         self._group_gusts()
-        self.w20 = w20
-        self.turb = np.flatnonzero(w20 > 0.0)
-        n = steady_ned.shape[1]
-        horiz = np.hypot(steady_ned[0], steady_ned[1])
-        safe = np.where(horiz > 0, horiz, 1.0)
-        self.axis = np.where(horiz > 0, steady_ned[:2] / safe, np.array([[1.0], [0.0]]))
+        self.w20 = np.array([w.dryden.w20_mps if w.dryden else 0.0 for w in winds])
+        self.turb = np.flatnonzero(self.w20 > 0.0)
+        self.axis = np.array([w._axis for w in winds], dtype=float).T
         self.onset_s = onset_s
-        self.wind_nwu = np.zeros((3, n))
-        self._set(steady_ned)
-        self._rngs = [rngs[i] for i in self.turb]
-        t = len(self.turb)
-        init = np.array([[g.standard_normal(), *(0.5 * g.standard_normal(4)).tolist()] for g in self._rngs])
-        self.state = tuple(init.T) if t else tuple(np.zeros((5, 0)))
+        self.wind_nwu = np.zeros((3, len(winds)))
+        self._set(self.steady)
+        dry = [winds[i].dryden for i in self.turb]
+        self._rngs = [d._rng for d in dry]
+        t = len(dry)
+        self.state = tuple(np.array([d.state for d in dry]).T) if t else tuple(np.zeros((5, 0)))
         self.h_key = np.full(t, -1.0)
         self.r_key = np.full((2, t), -1.0)
         self.scales = np.zeros((2, t))
@@ -114,11 +73,7 @@ class FleetAir:
         vs = fs.vehicles
         if all(v.wind.still and not v.drag.active for v in vs):
             return None
-        steady = np.array([steady_wind_ned_mps(v.wind.speed_mps, v.wind.from_deg, v.wind.up_mps) for v in vs]).T
-        w20 = np.array([turbulence_w20_mps(v.wind.turbulence) for v in vs])
-        rngs = [vehicle_rng(v.weather_seed, v.instance, STREAM_WIND) for v in vs]
-        return cls(steady, w20, [tuple(sorted(v.wind.gusts, key=lambda g: g.start_s)) for v in vs], rngs,
-                   vs[0].weather_from_s)
+        return cls([v.wind.at_vehicle(v.weather_seed, v.instance) for v in vs], vs[0].weather_from_s)
 
     def _group_gusts(self) -> None:
         """Vehicles meeting the same gusts (one mission's, or equal missions'): one evaluation per group."""
@@ -154,8 +109,7 @@ class FleetAir:
             n, e = mean[0, ix], mean[1, ix]
             for g in gs:  # in start order, as Wind.step adds the active ones
                 if g.start_s <= t_s:
-                    speed = g.speed_mps(t_s)
-                    n, e = n + speed * g._to_ne[0], e + speed * g._to_ne[1]
+                    n, e = g.added(n, e, t_s)
             mean[0, ix], mean[1, ix] = n, e
         return mean
 
@@ -170,44 +124,35 @@ class FleetAir:
             ned = ned.copy() if ned is self.steady else ned
             ti = slice(None) if self.turb.size == self.w20.size else self.turb
             m = ned[:, ti]
-            van, vae, vad = s[VX, ti] - m[0], -s[VY, ti] - m[1], -s[VZ, ti] - m[2]
-            u, v, w = self._dryden(dt, s[Z, ti], np.sqrt(van * van + vae * vae + vad * vad))
-            cx, sx = self.axis[0, ti], self.axis[1, ti]
-            ned[0, ti] = m[0] + cx * u - sx * v
-            ned[1, ti] = m[1] + sx * u + cx * v
-            ned[2, ti] = m[2] + w
+            speed = airspeed_mps((s[VX, ti], -s[VY, ti], -s[VZ, ti]), m, np)
+            uvw = self._dryden(dt, s[Z, ti], speed)
+            ned[0, ti], ned[1, ti], ned[2, ti] = with_turbulence(m, self.axis[:, ti], uvw)
         self._set(ned)
 
     def _dryden(self, dt: float, alt: np.ndarray, airspeed: np.ndarray) -> tuple[np.ndarray, ...]:
-        """simlink.environment.weather.Dryden.step for every turbulent vehicle."""
-        h = np.minimum(np.maximum(alt, MIN_ALTITUDE_M), MAX_ALTITUDE_M)
-        redo = np.abs(h - self.h_key) > REUSE_REL * self.h_key
+        """simlink.environment.weather.Dryden.step for every turbulent vehicle: the scales and the coefficients
+        recomputed for the vehicles whose own cached ones are stale."""
+        h = clamped_altitude_m(alt, np)
+        redo = stale(h, self.h_key, np)
         if redo.any():
             hr = h[redo]
             self.h_key[redo] = hr
-            hf = np.minimum(np.maximum(hr, MIN_ALTITUDE_M), MAX_ALTITUDE_M) / FT_M
-            self.scales[0, redo] = hf / (0.177 + 0.000823 * hf) ** 1.2 * FT_M
-            self.scales[1, redo] = hf * FT_M
-            s_w = 0.1 * self.w20[self.turb][redo]
-            self.sigmas[0, redo] = s_w / (0.177 + 0.000823 * hf) ** 0.4
-            self.sigmas[1, redo] = s_w
+            self.scales[:, redo] = dryden_scale_lengths(hr, np)
+            self.sigmas[:, redo] = dryden_intensities(self.w20[self.turb][redo], hr, np)
         l_uv, l_w = self.scales
-        v = np.maximum(airspeed, MIN_AIRSPEED_MPS)
-        r_uv, r_w = dt * v / l_uv, dt * v / l_w
+        v, r_uv, r_w = hover_rates(dt, airspeed, l_uv, l_w, np)
         k_uv, k_w = self.r_key
-        redo = (np.abs(r_uv - k_uv) > REUSE_REL * k_uv) | (np.abs(r_w - k_w) > REUSE_REL * k_w)
+        redo = stale(r_uv, k_uv, np) | stale(r_w, k_w, np)
         if redo.any():
-            self.coef[:, redo] = dryden_coefficients(dt, l_uv[redo] / v[redo], l_w[redo] / v[redo])
+            self.coef[:, redo] = dryden_coefficients(dt, l_uv[redo] / v[redo], l_w[redo] / v[redo], np)
             self.r_key[0, redo], self.r_key[1, redo] = r_uv[redo], r_w[redo]
         if self._i + 5 > self._normals.shape[1]:
-            self._normals = np.array([g.standard_normal(5 * BLOCK_STEPS) for g in self._rngs])
+            self._normals = np.array([g.standard_normal(Dryden.BLOCK) for g in self._rngs])
             self._i = 0
         n = self._normals[:, self._i:self._i + 5].T
         self._i += 5
         self.state = dryden_advance(self.state, self.coef, n)
-        s = self.state
-        s_uv, s_w = self.sigmas
-        return s_uv * s[0], s_uv * (s[1] + SQRT3 * s[2]), s_w * (s[3] + SQRT3 * s[4])
+        return dryden_velocity(self.state, self.sigmas[0], self.sigmas[1])
 
 
 LATENCY_EPS_S = 1e-9  # simlink.sensors.LATENCY_EPS_S
@@ -296,7 +241,7 @@ class FleetSensors:
         t = self.tick_s(k)
         self._redraw(t)
         e = self.error
-        truth = np.stack((s[X], -s[Y], -s[Z], s[VX], -s[VY], -s[VZ], s[PHI], -s[TH], -s[PSI]))
+        truth = np.stack((s[X], -s[Y], -s[Z], s[VX], -s[VY], -s[VZ], s[PHI], -s[THETA], -s[PSI]))
         reading = truth + e
         reading[8] = (reading[8] + math.pi) % (2.0 * math.pi) - math.pi
         slot = self._ring.shape[0]
@@ -308,6 +253,6 @@ class FleetSensors:
         out[X], out[Y], out[Z] = np.where(act, r[0], s[X]), np.where(act, -r[1], s[Y]), np.where(act, -r[2], s[Z])
         out[VX], out[VY], out[VZ] = (np.where(act, r[3], s[VX]), np.where(act, -r[4], s[VY]),
                                      np.where(act, -r[5], s[VZ]))
-        out[PHI], out[TH], out[PSI] = (np.where(act, r[6], s[PHI]), np.where(act, -r[7], s[TH]),
+        out[PHI], out[THETA], out[PSI] = (np.where(act, r[6], s[PHI]), np.where(act, -r[7], s[THETA]),
                                        np.where(act, -r[8], s[PSI]))
         return out

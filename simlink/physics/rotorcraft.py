@@ -1,0 +1,563 @@
+"""The rotorcraft below an autopilot's own inner loops: PX4's or ArduCopter's attitude and rate controllers, mixer
+and thrust curve, and four rotors (simlink.physics.motors), driving the paper's rigid body (dynamics.py) through
+its U1..U4. Pure: the plant's state and clock come in, nothing of I/O or time.
+
+Per physics tick k (the global tick, so the schedules survive any control period; 1 kHz by default):
+- PX4 (`Px4Rotorcraft`): every 4th tick (ATTITUDE_LOOP_HZ 250) the attitude controller turns the setpoint
+  quaternion into a body-rate setpoint, held; every 2nd tick (RATE_LOOP_HZ 500) the gyro filters, the rate PID
+  (with the saturation flags of the previous allocation), the allocator and the thrust model give the four motor
+  commands, held; every tick the rotors' speeds at the start of the step give the wrench (x_quad_wrench, FRD ->
+  the paper's FLU: U1 = thrust, U2 = tau_x / l, U3 = tau_y / l, U4 = tau_z) the RK4 step holds, then the speeds
+  follow the held commands through the first-order lag (motor_step, exact for the held command).
+- ArduCopter (`ApRotorcraft`): every 2nd tick (500 Hz) the gyro low-pass, the rate PIDs on the previous step's
+  rate target and the mixer's previous limit flags, angle boost, the mixer (ap_mix with get_throttle_avg_max),
+  the thrust linearization per motor, then input shaping and the angle controller for the next rate target (the
+  desired attitude is the setpoint's, as mode_guided keeps it); every tick the wrench of the speeds at the start
+  of the step, then ArduPilot SITL's motor: the commands slewed at `Rotors.slew_per_s`, the speed following the
+  slewed command at once.
+
+Frames: the loops work in PX4's and ArduPilot's (NED world, FRD body). The paper's state gives the attitude
+quaternion through companion.frames (euler_nwu_to_ned, then quat_from_euler) and the gyro as its Euler rates in
+FRD, (phi', -theta', -psi') (the model integrates Euler rates: body rates to first order).
+
+The loops are the pure functions of simlink.autopilot.px4_loops, ardupilot_loops and allocation, called once per
+tick by `step` (the generic path: every tick the vehicle does not fly a live setpoint, and the reference).
+`Px4Rotorcraft.fly` is the OFFBOARD hot path: the same per-tick arithmetic inlined on local floats, the same
+operations in the same order (tests/test_inner_loop_flights.py checks it against `step` bit for bit), with the
+attitude quaternion of the setpoint normalized once, the unsaturated allocation (every output inside (0, 1) after
+the mix: PX4's desaturation passes then add exact zeros) taken without its passes, and everything else (a
+saturated mix, a nonlinear thrust model) through the general functions.
+
+State per vehicle: rotor speeds, held motor commands, held rate setpoint / rate target, saturation or limit flags,
+the filters' and integrators' states; reset when the vehicle arms (`arm`): the rotors at the hover speed when the
+crane lets go in the air (at idle on the ground), the filters at the current gyro. Counters for the metrics:
+rate-loop steps and those with any motor at 0 or 1 (PX4: a motor command at a bound; ArduCopter: a motor thrust),
+and `hover`, the true hover command of this plant (PX4: the collective; ArduCopter: MOT_THST_HOVER's throttle).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+from companion.frames import euler_nwu_to_ned, quat_from_euler
+from simlink.autopilot.allocation import (
+    PX4_PITCH,
+    PX4_ROLL,
+    ap_mix,
+    ap_thrust_to_actuator,
+    ap_throttle_avg_max,
+    px4_thrust_to_command,
+    saturation,
+)
+from simlink.autopilot.ardupilot_loops import (
+    LOOP_HZ,
+    ApParams,
+    ApPidState,
+    ap_attitude_init,
+    ap_gyro_init,
+    ap_gyro_step,
+    ap_hover_thrust,
+    ap_input_quaternion,
+    ap_rate_step,
+    ap_throttle_boosted,
+)
+from simlink.autopilot.px4_loops import (
+    ATTITUDE_LOOP_HZ,
+    FLT_EPSILON,
+    I_FACTOR_RATE_RADPS,
+    RATE_LOOP_HZ,
+    Px4GyroState,
+    Px4Params,
+    Px4RateState,
+    biquad_lowpass,
+    px4_attitude,
+    px4_gyro_init,
+    px4_gyro_step,
+    px4_motor_commands,
+    px4_rate_step,
+)
+from simlink.physics import dynamics
+from simlink.physics.attitude import _loss_tick
+from simlink.physics.dynamics import PHI, PSI, THETA, Z, Airframe, P, Q, R, _rk4
+from simlink.physics.motors import (
+    SQRT1_2,
+    Rotors,
+    command_for_omega,
+    frd_to_flu,
+    hover_command,
+    hover_omega_radps,
+    lag_coefficients,
+    motor_step,
+    omega_command,
+    slew_step,
+    x_quad_wrench,
+)
+
+if TYPE_CHECKING:
+    from simlink.physics.plant import Plant
+
+Inputs = tuple[float, float, float, float]
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+Quad = tuple[float, float, float, float]
+AT_BOUND = 1e-9  # a motor within this of 0 or 1 counts as saturated (the mixers' outputs land there to rounding)
+
+
+# ------------------------------------------------------------------ the plant's side, per tick
+def rotor_inputs(rotors: Rotors, arm_m: float, omega: Quad) -> Inputs:
+    """U1..U4 of the paper's model from four rotor speeds: the X quad's wrench (FRD) in the FLU body frame, the
+    roll and pitch torques over the arm (U2 = tau_x / l, U3 = tau_y / l, as eq 2 has them), the yaw torque as is."""
+    thrust, tx, ty, tz = x_quad_wrench(rotors, arm_m, omega)
+    fx, fy, fz = frd_to_flu((tx, ty, tz))
+    return thrust, fx / arm_m, fy / arm_m, fz
+
+
+def attitude_ned(s: dynamics.State) -> Quat:
+    """The attitude quaternion (FRD -> NED) of a paper-frame state."""
+    return quat_from_euler(*euler_nwu_to_ned(s[PHI], s[THETA], s[PSI]))
+
+
+def gyro_frd(s: dynamics.State) -> Vec3:
+    """What the gyro reads, FRD: the model's Euler rates with y and z flipped (body rates to first order)."""
+    return s[P], -s[Q], -s[R]
+
+
+def saturated(motors: Quad) -> bool:
+    """Any of four motor outputs in [0, 1] at a bound."""
+    lo, hi = AT_BOUND, 1.0 - AT_BOUND
+    return any(m <= lo or m >= hi for m in motors)
+
+
+def _arming_speed(rotors: Rotors, airframe: Airframe, landed: bool) -> float:
+    """The rotor speed at arming: idle on the ground, the hover speed (within the range) in the air (the crane
+    lets go of a vehicle whose rotors carry it)."""
+    if landed:
+        return rotors.omega_min_radps
+    w = hover_omega_radps(rotors, airframe.mass_kg, airframe.g_mps2)
+    return min(max(w, rotors.omega_min_radps), rotors.omega_max_radps)
+
+
+# ------------------------------------------------------------------ PX4
+class Px4Rotorcraft:
+    """PX4's attitude and rate loops, allocator and thrust model, and the four rotors, of one vehicle."""
+
+    def __init__(self, params: Px4Params, rotors: Rotors, airframe: Airframe, physics_rate_hz: float) -> None:
+        self.dt = 1.0 / physics_rate_hz
+        self.rate_every = max(1, round(physics_rate_hz / RATE_LOOP_HZ))
+        self.att_every = max(1, round(physics_rate_hz / ATTITUDE_LOOP_HZ))
+        self.rate_dt = self.rate_every * self.dt
+        self.active = False  # armed and reset (`arm`); the personality resets it when it arms again
+        self.omega: Quad = (0.0, 0.0, 0.0, 0.0)
+        self.cmd: Quad = (0.0, 0.0, 0.0, 0.0)  # motor commands, held between rate-loop steps
+        self.rate_sp: Vec3 = (0.0, 0.0, 0.0)  # held between attitude-loop steps
+        self.sat_pos: tuple[bool, bool, bool] = (False, False, False)
+        self.sat_neg: tuple[bool, bool, bool] = (False, False, False)
+        self.rates = Px4RateState()
+        self.rate_steps = 0  # rate-loop steps flown, and those with a motor at 0 or 1 (the metrics' counters)
+        self.saturated_steps = 0
+        self.configure(params, rotors, airframe)
+        self.gyro: Px4GyroState = px4_gyro_init(params, (0.0, 0.0, 0.0), self.rate_dt)
+
+    def configure(self, params: Px4Params, rotors: Rotors, airframe: Airframe) -> None:
+        """New parameters (a PARAM_SET, a new mass); the loops' state is kept."""
+        self.p, self.rotors, self.airframe = params, rotors, airframe
+        # the true hover command of this plant: the collective that holds the weight (what MPC_THR_HOVER should be)
+        self.hover = hover_command(rotors, airframe.mass_kg, airframe.g_mps2, params.THR_MDL_FAC)
+        self._fused = _px4_constants(params, rotors, airframe, self.dt, self.rate_dt)
+
+    def arm(self, plant: Plant) -> None:
+        """Reset on arming: rotors at the arming speed, commands holding it, filters at the current gyro."""
+        w = _arming_speed(self.rotors, self.airframe, plant.landed)
+        self.omega = (w, w, w, w)
+        c = command_for_omega(self.rotors, w)
+        self.cmd = (c, c, c, c)
+        self.rate_sp = (0.0, 0.0, 0.0)
+        self.sat_pos = self.sat_neg = (False, False, False)
+        self.gyro = px4_gyro_init(self.p, gyro_frd(plant.state), self.rate_dt)
+        self.rates = Px4RateState()
+        self.active = True
+
+    def step(self, plant: Plant, q_sp: Quat, thrust: float) -> Inputs:
+        """One physics tick of the chain (the generic path, the reference of `fly`): the loops due at the plant's
+        tick, then U1..U4 of the rotor speeds at the start of the step; the speeds advance over the step."""
+        p, s, tick = self.p, plant.state, plant.tick
+        if tick % self.att_every == 0:
+            self.rate_sp = px4_attitude(p, attitude_ned(s), q_sp)
+        if tick % self.rate_every == 0:
+            self.gyro, rate, acc = px4_gyro_step(p, self.gyro, gyro_frd(s), self.rate_dt)
+            self.rates, torque = px4_rate_step(p, self.rates, self.rate_sp, rate, acc, self.rate_dt, self.sat_pos,
+                                               self.sat_neg, plant.landed)
+            self.cmd, unallocated = px4_motor_commands(p, thrust, torque)
+            self.sat_pos, self.sat_neg = saturation(unallocated)
+            self.rate_steps += 1
+            self.saturated_steps += saturated(self.cmd)
+        inputs = rotor_inputs(self.rotors, self.airframe.arm_m, self.omega)
+        self.omega = motor_step(self.rotors, self.omega, self.cmd, self.dt)
+        return inputs
+
+    def fly(self, plant: Plant, q_sp: Quat, thrust: float, steps: int, last_setpoint_s: float,
+            loss_timeout_s: float) -> int:
+        """Up to `steps` fused OFFBOARD ticks (`step` inlined, then the plant's step); returns the ticks done.
+        Stops before the tick where the offboard-loss failsafe would act and after touching the ground, as
+        Plant.fly does (the caller's generic path takes both)."""
+        return _px4_fly(self, plant, q_sp, thrust, steps, last_setpoint_s, loss_timeout_s)
+
+
+def _px4_constants(p: Px4Params, rot: Rotors, af: Airframe, dt: float, rate_dt: float) -> tuple[Any, ...]:
+    """What the fused loop needs of the parameters, computed as the general functions compute it."""
+    f_rate = biquad_lowpass(1.0 / rate_dt, p.IMU_GYRO_CUTOFF)
+    f_acc = biquad_lowpass(1.0 / rate_dt, p.IMU_DGYRO_CUTOFF)
+    w_yaw = min(max(p.MC_YAW_WEIGHT, 0.0), 1.0)
+    k_yaw = p.MC_YAW_P / w_yaw if w_yaw > 1e-4 else p.MC_YAW_P
+    axes = ((p.MC_ROLLRATE_P, p.MC_ROLLRATE_I, p.MC_ROLLRATE_D, p.MC_ROLLRATE_FF, p.MC_ROLLRATE_K, p.MC_RR_INT_LIM),
+            (p.MC_PITCHRATE_P, p.MC_PITCHRATE_I, p.MC_PITCHRATE_D, p.MC_PITCHRATE_FF, p.MC_PITCHRATE_K,
+             p.MC_PR_INT_LIM),
+            (p.MC_YAWRATE_P, p.MC_YAWRATE_I, p.MC_YAWRATE_D, p.MC_YAWRATE_FF, p.MC_YAWRATE_K, p.MC_YR_INT_LIM))
+    gains = tuple(x for kp, ki, kd, kff, k, lim in axes for x in (k * kp, k * ki, k * kd, kff, lim))
+    yaw_alpha = (rate_dt / (1.0 / (2.0 * math.pi * p.MC_YAW_TQ_CUTOFF) + rate_dt)
+                 if p.MC_YAW_TQ_CUTOFF > FLT_EPSILON else None)
+    a_up, a_down = lag_coefficients(rot, dt)
+    return (f_rate, f_acc, w_yaw, k_yaw, gains, yaw_alpha,
+            (math.radians(p.MC_ROLLRATE_MAX), math.radians(p.MC_PITCHRATE_MAX), math.radians(p.MC_YAWRATE_MAX)),
+            a_up, a_down, rot.omega_min_radps, rot.omega_max_radps - rot.omega_min_radps, rot.k_thrust,
+            rot.k_moment, af.arm_m * SQRT1_2)
+
+
+def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: int, last_setpoint_s: float,
+             loss_timeout_s: float) -> int:
+    """`Px4Rotorcraft.step` and `Plant.step` inlined over up to `steps` ticks (see the module docstring)."""
+    p = ch.p
+    (f_rate, f_acc, w_yaw, k_yaw, gains, yaw_alpha, (lim_r, lim_p, lim_y), a_up, a_down, w_min, w_span, k_t, k_m,
+     d_arm) = ch._fused
+    (kp0, ki0, kd0, kff0, il0, kp1, ki1, kd1, kff1, il1, kp2, ki2, kd2, kff2, il2) = gains
+    rb0, rb1, rb2, ra1, ra2 = f_rate.b0, f_rate.b1, f_rate.b2, f_rate.a1, f_rate.a2
+    ab0, ab1, ab2, aa1, aa2 = f_acc.b0, f_acc.b1, f_acc.b2, f_acc.a1, f_acc.a2
+    roll_p, pitch_p, airmode, thr_mdl = p.MC_ROLL_P, p.MC_PITCH_P, p.MC_AIRMODE, p.THR_MDL_FAC
+    na_up, na_down = 1.0 - a_up, 1.0 - a_down
+    arm_m = ch.airframe.arm_m
+    model = plant.model
+    a1, a2, a3, a4, a5 = model.a1, model.a2, model.a3, model.a4, model.a5
+    b1, b2, b3 = model.b1, model.b2, model.b3
+    om, inv_m, g = model.omega_r, model.inv_m, model.g
+    dt, rate_dt = ch.dt, ch.rate_dt
+    rate_hz = 1.0 / rate_dt
+    sqrt, cos, sin, acos, asin = math.sqrt, math.cos, math.sin, math.acos, math.asin
+    eps = FLT_EPSILON
+    rk4, iz = _rk4, Z
+    sx, sy = PX4_ROLL, PX4_PITCH
+    # the setpoint, normalized once (px4_attitude's first step, the same every tick)
+    qw, qx, qy, qz = q_sp
+    n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    dw, dx_, dy_, dz_ = qw / n, qx / n, qy / n, qz / n
+    ddx, ddy, ddz = 2.0 * (dw * dy_ + dx_ * dz_), 2.0 * (dy_ * dz_ - dw * dx_), dw * dw - dx_ * dx_ - dy_ * dy_ + dz_ * dz_
+    dd = ddx * ddx + ddy * ddy + ddz * ddz
+    c_thr = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust  # xp.clip(thrust, 0, 1)
+    # the chain's state as locals
+    w0, w1, w2, w3 = ch.omega
+    m0, m1, m2, m3 = ch.cmd
+    rsx, rsy, rsz = ch.rate_sp
+    spx, spy, spz = ch.sat_pos
+    snx, sny, snz = ch.sat_neg
+    gs = ch.gyro
+    (r0a, r0b), (r1a, r1b), (r2a, r2b) = gs.rate_lpf
+    (c0a, c0b), (c1a, c1b), (c2a, c2b) = gs.accel_lpf
+    pgx, pgy, pgz = gs.prev
+    (ig0, ig1, ig2), ytq = ch.rates.integral, ch.rates.yaw_torque
+    n_rate, n_sat = ch.rate_steps, ch.saturated_steps
+    # speed commands of the held motor commands (omega_command), recomputed at each rate-loop step
+    wc0 = w_min + w_span * (0.0 if m0 < 0.0 else 1.0 if m0 > 1.0 else m0)
+    wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
+    wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
+    wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
+    # the plant
+    tick0 = tick = plant.tick
+    end = _loss_tick(tick, tick + steps, dt, last_setpoint_s, loss_timeout_s)
+    s = plant.state
+    air = plant.air
+    stepping = drag = False
+    wind: tuple[float, float, float, float, float, float] | None = None
+    if air is not None:
+        k_lin, c_xy, c_dz, drag = air.k_lin_per_s, air.c_xy_per_m, air.c_dz_per_m, air.drag.active
+        stepping = air.stepping
+        if drag:
+            wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)
+    att_every, rate_every = ch.att_every, ch.rate_every
+    next_att = tick + (-tick) % att_every
+    next_rate = tick + (-tick) % rate_every
+    u1 = u2 = u3 = u4 = 0.0
+    touched = False
+    while tick < end:
+        phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy = s
+        if tick == next_att:
+            next_att += att_every
+            # px4_attitude(p, attitude_ned(s), q_sp), inlined: quat_from_euler(phi, -theta, -psi)
+            hr, hp, hy = phi * 0.5, -th * 0.5, -psi * 0.5
+            cr, sr, cp, sp_, cy, sy_ = cos(hr), sin(hr), cos(hp), sin(hp), cos(hy), sin(hy)
+            aw = cr * cp * cy + sr * sp_ * sy_
+            ax = sr * cp * cy - cr * sp_ * sy_
+            ay = cr * sp_ * cy + sr * cp * sy_
+            az = cr * cp * sy_ - sr * sp_ * cy
+            ex, ey, ez = 2.0 * (aw * ay + ax * az), 2.0 * (ay * az - aw * ax), aw * aw - ax * ax - ay * ay + az * az
+            cx, cy_, cz = ey * ddz - ez * ddy, ez * ddx - ex * ddz, ex * ddy - ey * ddx
+            rw = ex * ddx + ey * ddy + ez * ddz + sqrt((ex * ex + ey * ey + ez * ez) * dd)
+            nn = sqrt(rw * rw + cx * cx + cy_ * cy_ + cz * cz)
+            ok = nn > 1e-6
+            ns = nn if ok else 1.0
+            e0, e1, e2, e3 = rw / ns, cx / ns, cy_ / ns, cz / ns
+            ok = ok & (abs(e1) <= 1.0 - 1e-5) & (abs(e2) <= 1.0 - 1e-5)
+            if ok:  # red = q_mul(red, q)
+                e0, e1, e2, e3 = (e0 * aw - e1 * ax - e2 * ay - e3 * az,
+                                  e0 * ax + e1 * aw + e2 * az - e3 * ay,
+                                  e0 * ay - e1 * az + e2 * aw + e3 * ax,
+                                  e0 * az + e1 * ay - e2 * ax + e3 * aw)
+            else:
+                e0, e1, e2, e3 = dw, dx_, dy_, dz_
+            # mix = canonical(q_mul(conj(red), qd))
+            f0, f1, f2, f3 = -e1, -e2, -e3, e0  # conj(red) as (w, x, y, z) = (e0, -e1, -e2, -e3)
+            g0 = e0 * dw - f0 * dx_ - f1 * dy_ - f2 * dz_
+            g1 = e0 * dx_ + f0 * dw + f1 * dz_ - f2 * dy_
+            g2 = e0 * dy_ - f0 * dz_ + f1 * dw + f2 * dx_
+            g3 = e0 * dz_ + f0 * dy_ - f1 * dx_ + f2 * dw
+            if _negative_lead(g0, g1, g2, g3, eps):
+                g0, g3 = g0 * -1.0, g3 * -1.0
+            h0 = -1.0 if g0 < -1.0 else 1.0 if g0 > 1.0 else g0
+            h3 = -1.0 if g3 < -1.0 else 1.0 if g3 > 1.0 else g3
+            yw, yz = cos(w_yaw * acos(h0)), sin(w_yaw * asin(h3))
+            # qd = q_mul(red, (yw, 0, 0, yz))
+            k0 = e0 * yw - e1 * 0.0 - e2 * 0.0 - e3 * yz
+            k1 = e0 * 0.0 + e1 * yw + e2 * yz - e3 * 0.0
+            k2 = e0 * 0.0 - e1 * yz + e2 * yw + e3 * 0.0
+            k3 = e0 * yz + e1 * 0.0 - e2 * 0.0 + e3 * yw
+            # qe = canonical(q_mul(conj(q), qd))
+            bx_, by_, bz_ = -ax, -ay, -az
+            l0 = aw * k0 - bx_ * k1 - by_ * k2 - bz_ * k3
+            l1 = aw * k1 + bx_ * k0 + by_ * k3 - bz_ * k2
+            l2 = aw * k2 - bx_ * k3 + by_ * k0 + bz_ * k1
+            l3 = aw * k3 + bx_ * k2 - by_ * k1 + bz_ * k0
+            if _negative_lead(l0, l1, l2, l3, eps):
+                l1, l2, l3 = l1 * -1.0, l2 * -1.0, l3 * -1.0
+            rx, ry, rz = 2.0 * l1 * roll_p, 2.0 * l2 * pitch_p, 2.0 * l3 * k_yaw
+            # + the (zero) yaw-rate feedforward about world z: q_dcm_z(conj(q)) * 0
+            zx, zy, zz = 2.0 * (aw * by_ + bx_ * bz_), 2.0 * (by_ * bz_ - aw * bx_), aw * aw - bx_ * bx_ - by_ * by_ + bz_ * bz_
+            rx, ry, rz = rx + zx * 0.0, ry + zy * 0.0, rz + zz * 0.0
+            rsx = -lim_r if rx < -lim_r else lim_r if rx > lim_r else rx
+            rsy = -lim_p if ry < -lim_p else lim_p if ry > lim_p else ry
+            rsz = -lim_y if rz < -lim_y else lim_y if rz > lim_y else rz
+        if tick == next_rate:
+            next_rate += rate_every
+            # px4_gyro_step: the rate and angular-acceleration low-passes per axis
+            gx, gy, gz = pr, -qr, -rr
+            d0 = gx - r0a * ra1 - r0b * ra2
+            fx = d0 * rb0 + r0a * rb1 + r0b * rb2
+            r0a, r0b = d0, r0a
+            d0 = (gx - pgx) * rate_hz - c0a * aa1 - c0b * aa2
+            ox = d0 * ab0 + c0a * ab1 + c0b * ab2
+            c0a, c0b = d0, c0a
+            d0 = gy - r1a * ra1 - r1b * ra2
+            fy = d0 * rb0 + r1a * rb1 + r1b * rb2
+            r1a, r1b = d0, r1a
+            d0 = (gy - pgy) * rate_hz - c1a * aa1 - c1b * aa2
+            oy = d0 * ab0 + c1a * ab1 + c1b * ab2
+            c1a, c1b = d0, c1a
+            d0 = gz - r2a * ra1 - r2b * ra2
+            fz = d0 * rb0 + r2a * rb1 + r2b * rb2
+            r2a, r2b = d0, r2a
+            d0 = (gz - pgz) * rate_hz - c2a * aa1 - c2b * aa2
+            oz = d0 * ab0 + c2a * ab1 + c2b * ab2
+            c2a, c2b = d0, c2a
+            pgx, pgy, pgz = gx, gy, gz
+            # px4_rate_step: P + I - D + FF per axis; the integrator after the output (not while landed: the
+            # fused path flies in the air only)
+            e = rsx - fx
+            t0 = kp0 * e + ig0 - kd0 * ox + kff0 * rsx
+            ei = (0.0 if 0.0 < e else e) if spx else e
+            ei = (0.0 if 0.0 > ei else ei) if snx else ei
+            fi = ei / I_FACTOR_RATE_RADPS
+            fi = 1.0 - fi * fi
+            new = ig0 + (fi if fi > 0.0 else 0.0) * ki0 * ei * rate_dt
+            ig0 = -il0 if new < -il0 else il0 if new > il0 else new
+            e = rsy - fy
+            t1 = kp1 * e + ig1 - kd1 * oy + kff1 * rsy
+            ei = (0.0 if 0.0 < e else e) if spy else e
+            ei = (0.0 if 0.0 > ei else ei) if sny else ei
+            fi = ei / I_FACTOR_RATE_RADPS
+            fi = 1.0 - fi * fi
+            new = ig1 + (fi if fi > 0.0 else 0.0) * ki1 * ei * rate_dt
+            ig1 = -il1 if new < -il1 else il1 if new > il1 else new
+            e = rsz - fz
+            t2 = kp2 * e + ig2 - kd2 * oz + kff2 * rsz
+            ei = (0.0 if 0.0 < e else e) if spz else e
+            ei = (0.0 if 0.0 > ei else ei) if snz else ei
+            fi = ei / I_FACTOR_RATE_RADPS
+            fi = 1.0 - fi * fi
+            new = ig2 + (fi if fi > 0.0 else 0.0) * ki2 * ei * rate_dt
+            ig2 = -il2 if new < -il2 else il2 if new > il2 else new
+            ytq = ytq + yaw_alpha * (t2 - ytq) if yaw_alpha is not None else t2 + 0.0 * ytq
+            # px4_motor_commands: the mix; inside (0, 1) everywhere the desaturation passes change nothing
+            u_0 = c_thr + t0 * sx[0] + t1 * sy[0]
+            u_1 = c_thr + t0 * sx[1] + t1 * sy[1]
+            u_2 = c_thr + t0 * sx[2] + t1 * sy[2]
+            u_3 = c_thr + t0 * sx[3] + t1 * sy[3]
+            fast = airmode == 0 and 0.0 < u_0 < 1.0 and 0.0 < u_1 < 1.0 and 0.0 < u_2 < 1.0 and 0.0 < u_3 < 1.0
+            if fast:
+                u_0, u_1, u_2, u_3 = u_0 + ytq * 1.0, u_1 + ytq * 1.0, u_2 + ytq * -1.0, u_3 + ytq * -1.0
+                fast = 0.0 < u_0 < 1.0 and 0.0 < u_1 < 1.0 and 0.0 < u_2 < 1.0 and 0.0 < u_3 < 1.0
+            if fast:
+                spx = spy = spz = snx = sny = snz = False  # unallocated torque: rounding only (<< FLT_EPSILON)
+                if thr_mdl == 0.0:
+                    m0, m1, m2, m3 = u_0, u_1, u_2, u_3
+                else:
+                    m0, m1, m2, m3 = (px4_thrust_to_command(u_0, thr_mdl), px4_thrust_to_command(u_1, thr_mdl),
+                                      px4_thrust_to_command(u_2, thr_mdl), px4_thrust_to_command(u_3, thr_mdl))
+            else:
+                (m0, m1, m2, m3), unallocated = px4_motor_commands(p, thrust, (t0, t1, ytq))
+                (spx, spy, spz), (snx, sny, snz) = saturation(unallocated)
+            n_rate += 1
+            if (m0 <= AT_BOUND or m0 >= 1.0 - AT_BOUND or m1 <= AT_BOUND or m1 >= 1.0 - AT_BOUND
+                    or m2 <= AT_BOUND or m2 >= 1.0 - AT_BOUND or m3 <= AT_BOUND or m3 >= 1.0 - AT_BOUND):
+                n_sat += 1
+            wc0 = w_min + w_span * (0.0 if m0 < 0.0 else 1.0 if m0 > 1.0 else m0)
+            wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
+            wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
+            wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
+        # rotor_inputs: the wrench of the speeds at the start of the step
+        q0, q1, q2, q3 = k_t * w0 * w0, k_t * w1 * w1, k_t * w2 * w2, k_t * w3 * w3
+        u1 = q0 + q1 + q2 + q3
+        u2 = d_arm * (-q0 + q1 + q2 - q3) / arm_m
+        u3 = -(d_arm * (q0 - q1 + q2 - q3)) / arm_m
+        u4 = -(k_m * (w0 * w0 + w1 * w1 - w2 * w2 - w3 * w3))
+        # motor_step: the exact first-order lag toward the held speed commands
+        w0 = a_up * w0 + na_up * wc0 if wc0 > w0 else a_down * w0 + na_down * wc0
+        w1 = a_up * w1 + na_up * wc1 if wc1 > w1 else a_down * w1 + na_down * wc1
+        w2 = a_up * w2 + na_up * wc2 if wc2 > w2 else a_down * w2 + na_down * wc2
+        w3 = a_up * w3 + na_up * wc3 if wc3 > w3 else a_down * w3 + na_down * wc3
+        # Plant.step
+        if stepping:
+            air.advance(tick * dt, dt, s)  # type: ignore[union-attr]
+            stepping = air.stepping  # type: ignore[union-attr]
+            if drag:
+                wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)  # type: ignore[union-attr]
+        s = rk4(phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, b1 * u2, b2 * u3, b3 * u4,
+                u1 * inv_m, g, dt, wind)
+        tick += 1
+        if s[iz] <= 0.0:
+            touched = True
+            break
+    # the state back where the generic path keeps it
+    ch.omega, ch.cmd, ch.rate_sp = (w0, w1, w2, w3), (m0, m1, m2, m3), (rsx, rsy, rsz)
+    ch.sat_pos, ch.sat_neg = (spx, spy, spz), (snx, sny, snz)
+    ch.gyro = Px4GyroState(((r0a, r0b), (r1a, r1b), (r2a, r2b)), ((c0a, c0b), (c1a, c1b), (c2a, c2b)),
+                           (pgx, pgy, pgz))
+    ch.rates = Px4RateState((ig0, ig1, ig2), ytq)
+    ch.rate_steps, ch.saturated_steps = n_rate, n_sat
+    if tick > tick0:
+        plant.inputs = (u1, u2, u3, u4)
+    if touched:
+        plant.landed = True
+        plant.landed_since_s = (tick - 1) * dt
+        s = dynamics.on_ground(s)
+    plant.state = s
+    plant.tick = tick
+    return tick - tick0
+
+
+def _negative_lead(w: float, x: float, y: float, z: float, eps: float) -> bool:
+    """q_canonical's sign: is the first component larger than FLT_EPSILON in magnitude negative?"""
+    for c in (w, x, y, z):
+        if c > eps:
+            return False
+        if c < -eps:
+            return True
+    return False
+
+
+# ------------------------------------------------------------------ ArduCopter
+class ApRotorcraft:
+    """ArduCopter's attitude and rate loops, mixer and thrust linearization, and four rotors behind ArduPilot
+    SITL's command slew, of one vehicle."""
+
+    def __init__(self, params: ApParams, rotors: Rotors, airframe: Airframe, physics_rate_hz: float) -> None:
+        self.dt = 1.0 / physics_rate_hz
+        self.every = max(1, round(physics_rate_hz / LOOP_HZ))
+        self.loop_dt = self.every * self.dt
+        self.active = False
+        self.slewed: Quad = (0.0, 0.0, 0.0, 0.0)  # the SITL motors' slewed commands; the speeds follow them
+        self.omega: Quad = (0.0, 0.0, 0.0, 0.0)
+        self.cmd: Quad = (0.0, 0.0, 0.0, 0.0)  # actuator outputs, held between loop steps
+        self.target: Vec3 = (0.0, 0.0, 0.0)  # the rate target of the last attitude step
+        self.limit: tuple[Any, Any, Any] = (False, False, False)
+        self.thrust_angle = 0.0
+        self.pid = ApPidState()
+        self.rate_steps = 0
+        self.saturated_steps = 0
+        self.configure(params, rotors, airframe)
+        self.gyro = ap_gyro_init(params, (0.0, 0.0, 0.0), self.loop_dt)
+        self.att = ap_attitude_init((1.0, 0.0, 0.0, 0.0))
+
+    def configure(self, params: ApParams, rotors: Rotors, airframe: Airframe) -> None:
+        """New parameters; the loops' state is kept."""
+        self.p, self.rotors, self.airframe = params, rotors, airframe
+        self.hover_actuator = command_for_omega(rotors, hover_omega_radps(rotors, airframe.mass_kg, airframe.g_mps2))
+        self.hover = ap_hover_thrust(self.hover_actuator, params)  # MOT_THST_HOVER, as ArduCopter learns it
+
+    def arm(self, plant: Plant) -> None:
+        """Reset on arming (relax_attitude_controllers, fresh PIDs): the motors at their arming command."""
+        p, s = self.p, plant.state
+        a = p.MOT_SPIN_MIN if plant.landed else min(max(self.hover_actuator, 0.0), 1.0)
+        self.slewed = self.cmd = (a, a, a, a)
+        w = omega_command(self.rotors, a)
+        self.omega = (w, w, w, w)
+        gyro = gyro_frd(s)
+        self.gyro = ap_gyro_init(p, gyro, self.loop_dt)
+        self.att = ap_attitude_init(attitude_ned(s), gyro)
+        self.pid = ApPidState()
+        self.target, self.limit, self.thrust_angle = (0.0, 0.0, 0.0), (False, False, False), 0.0
+        self.active = True
+
+    def step(self, plant: Plant, q_sp: Quat, throttle: float, boost: bool) -> Inputs:
+        """One physics tick: the loops due at the plant's tick, U1..U4 of the speeds at the start of the step, the
+        slew. `throttle` in thrust space (hover = MOT_THST_HOVER); `boost`: ArduCopter's angle boost applies (a
+        GUIDED thrust setpoint, set_throttle_out(thrust, true)); the vehicle's own loops pass a thrust already
+        divided by the tilt."""
+        p, s = self.p, plant.state
+        if plant.tick % self.every == 0:
+            self.gyro, gyro = ap_gyro_step(p, self.gyro, gyro_frd(s), self.loop_dt)
+            self.pid, out = ap_rate_step(p, self.pid, self.target, gyro, self.limit, self.loop_dt)  # rate loop first
+            thr = min(max(throttle, 0.0), 1.0)
+            if boost:
+                thr_out = ap_throttle_boosted(p, thr, math.cos(s[PHI]) * math.cos(s[THETA]), self.thrust_angle)
+            else:
+                thr_out = thr
+            avg_max = ap_throttle_avg_max(max(thr_out, thr), self.hover, p.ATC_THR_MIX_MAX)
+            thrusts, lims = ap_mix(out[0], out[1], out[2], thr_out, avg_max, p.MOT_YAW_HEADROOM)
+            self.limit = (lims[0], lims[1], lims[2])
+            self.cmd = tuple(ap_thrust_to_actuator(t, p.MOT_THST_EXPO, p.MOT_SPIN_MIN, p.MOT_SPIN_MAX)  # type: ignore
+                             for t in thrusts)
+            self.rate_steps += 1
+            self.saturated_steps += saturated(thrusts)
+            self.att, _, self.target, self.thrust_angle = ap_input_quaternion(
+                p, self.att, q_sp, (0.0, 0.0, 0.0), attitude_ned(s), gyro[2], self.loop_dt)
+        inputs = rotor_inputs(self.rotors, self.airframe.arm_m, self.omega)
+        self.slewed = slew_step(self.slewed, self.cmd, self.dt, self.rotors.slew_per_s)
+        rot = self.rotors
+        self.omega = (omega_command(rot, self.slewed[0]), omega_command(rot, self.slewed[1]),
+                      omega_command(rot, self.slewed[2]), omega_command(rot, self.slewed[3]))
+        return inputs
+
+
+InnerLoop = Px4Rotorcraft | ApRotorcraft
+
+
+def level_attitude_ned(psi_rad: float) -> Quat:
+    """The level attitude with heading `psi_rad` (paper frame) as a quaternion FRD -> NED."""
+    return quat_from_euler(*euler_nwu_to_ned(0.0, 0.0, psi_rad))
+
+
+def attitude_of(phi_rad: float, theta_rad: float, psi_rad: float) -> Quat:
+    """Paper-frame Euler angles (a hold or land command) as the quaternion FRD -> NED the loops track."""
+    return quat_from_euler(*euler_nwu_to_ned(phi_rad, theta_rad, psi_rad))
+
+
+__all__ = ["AT_BOUND", "ApRotorcraft", "InnerLoop", "Px4Rotorcraft", "attitude_ned", "attitude_of", "gyro_frd",
+           "level_attitude_ned", "px4_thrust_to_command", "rotor_inputs", "saturated"]
