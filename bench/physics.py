@@ -1,7 +1,10 @@
 """Physics throughput of the simulator: RK4 steps per second for 1 and 10 vehicles (not a test).
 
 Each vehicle flies OFFBOARD at hover thrust, so every step runs the supervisor, the 500 Hz attitude loop and
-the RK4 model exactly as in `rendezvous sitl`; telemetry packing is measured separately.
+the RK4 model exactly as in `rendezvous sitl`; telemetry packing is measured separately. The same world on PX4's
+own inner loop (`inner_loop="px4"`: its 250 Hz attitude and 500 Hz rate loops, allocator and rotors, the fused
+path of simlink/physics/rotorcraft.py) is measured beside it, and its generic path (every tick through the pure
+functions, as ArduCopter's loop always flies) for scale.
 Run: .venv/bin/python bench/physics.py
 """
 
@@ -17,16 +20,18 @@ from simlink.physics.dynamics import Airframe, Model
 from simlink.world import ClockConfig, World
 
 
-def flying_vehicles(n: int) -> list[VehicleCore]:
-    """n vehicles airborne in OFFBOARD with a slightly tilted hover setpoint."""
+def flying_vehicles(n: int, inner_loop: str = "ideal") -> list[VehicleCore]:
+    """n vehicles airborne in OFFBOARD with a slightly tilted hover setpoint (the ideal loop's 0.52, PX4's own
+    loop its airframe's hover command 0.653 plus the same 4 %)."""
     gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     out = []
+    thrust = 0.52 if inner_loop == "ideal" else 0.68
     for k in range(n):
         i = k % 250  # MAVLink system ids are one byte
-        v = VehicleCore(VehicleConfig(instance=i, spawn_pos_nwu_m=(0.0, 2.0 * k, 10.0)))
+        v = VehicleCore(VehicleConfig(instance=i, spawn_pos_nwu_m=(0.0, 2.0 * k, 10.0), inner_loop=inner_loop))
         q = quat_from_euler(0.05, -0.03, 0.1)
         for msg in (
-            gcs.set_attitude_target_encode(0, i + 1, 1, 0x07, q, 0, 0, 0, 0.52),
+            gcs.set_attitude_target_encode(0, i + 1, 1, 0x07, q, 0, 0, 0, thrust),
             gcs.command_long_encode(i + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
             gcs.command_long_encode(i + 1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0),
         ):
@@ -35,9 +40,13 @@ def flying_vehicles(n: int) -> list[VehicleCore]:
     return out
 
 
-def bench_world(n: int, sim_seconds: float) -> tuple[float, float]:
-    """(vehicle physics steps per wall second, simulated s per wall s) for a world of n vehicles."""
-    w = World(flying_vehicles(n), ClockConfig(mode="lockstep", period_s=0.02))
+def bench_world(n: int, sim_seconds: float, inner_loop: str = "ideal", generic: bool = False) -> tuple[float, float]:
+    """(vehicle physics steps per wall second, simulated s per wall s) for a world of n vehicles (`generic`: the
+    fused path off, every tick through the personality's `control`)."""
+    w = World(flying_vehicles(n, inner_loop), ClockConfig(mode="lockstep", period_s=0.02))
+    if generic:
+        for v in w.vehicles:
+            v.personality.offboard_flying = lambda *a, **k: False  # type: ignore[method-assign]
     period = w.clock.period_s
     ticks = round(sim_seconds / period)
     t = time.perf_counter()
@@ -78,6 +87,11 @@ def main() -> None:
             f"{n:2d} vehicle(s), full step: {sps:10.0f} vehicle-steps/s  ({sps / n:8.0f} per vehicle; "
             f"{rtf:5.1f}x real time at 1 kHz)"
         )
+    ideal = max(bench_world(1, 5.0)[0] for _ in range(5))
+    px4 = max(bench_world(1, 5.0, "px4")[0] for _ in range(5))
+    generic = max(bench_world(1, 1.0, "px4", generic=True)[0] for _ in range(3))
+    print(f"per vehicle-step, 1 vehicle: ideal {1e6 / ideal:.2f} us, PX4's own inner loop {1e6 / px4:.2f} us "
+          f"({ideal / px4:.2f}x the ideal's), its generic path {1e6 / generic:.2f} us")
     tel = max(bench_telemetry(2000) for _ in range(3))
     print(f"telemetry packing:      {tel:10.0f} samples/s  ({1e6 / tel:.0f} us per 50 Hz sample)")
 

@@ -20,7 +20,8 @@ After the run, over the hold (from `--settle-s` after the last arrival to the fi
 - growth: the least-squares slope of RSS against simulation time, MiB per simulated hour, per process;
 - descriptors: their range over the hold (constant: one value);
 - tlog bytes per simulated second of each process's tlogs over the first and the last `--window-s` of the hold,
-  and their ratio;
+  their ratio and what changed (frames per second and bytes per record of the message ids that moved most), from
+  the records' own wall-clock stamps (exact: no flush or sampling noise);
 - lost: setpoints (SET_ATTITUDE_TARGET the companion logged as sent, while the simulator was receiving, that the
   simulator never logged; frames matched by their bytes), telemetry (LOCAL_POSITION_NED the simulator sent, while
   the companion was receiving, that the companion never logged), peer silences (metrics.json `peers_lost`);
@@ -38,6 +39,7 @@ bench/soak.json (or --json) and exits 1 if a target is missed.
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import os
@@ -66,13 +68,16 @@ _STAMP = struct.Struct(">Q")
 LAND_MARGIN_S = 20.0  # simulated s after the last UAV's hold: every UAV has landed (from <= 5.5 m)
 LAG_CAP_S = 0.1  # a sample's simulation time is extrapolated from the newest flushed record by at most this (wall)
 MIB = 1024 * 1024
+STOP_WAIT_S = 600.0  # a launcher stopped at the timeout still reads the logs for metrics.json (N = 10, 1 h: ~3 min)
+NO_ARRIVAL_FROM_S = 120.0  # a run where not every UAV arrived: growth and descriptors from here to its end
 
-# Targets: RSS growth per simulated hour (simulator, companions; the launcher during the flight),
-# descriptors constant, tlog bytes per second constant within 1 %, nothing lost, hold error <= 1 cm.
+# The issue's targets: RSS growth per simulated hour <= 1 MiB (simulator, companions, and the launcher while the
+# flight runs), descriptors constant, tlog bytes per second constant within 1 %, nothing lost, hold error <= 1 cm.
 TARGETS = {"rss_mib_per_h": 1.0, "fd_range": 0, "tlog_ratio_dev": 0.01, "lost": 0, "hold_error_m": 0.01}
-# --quick (what tests/test_soak.py runs): 2 simulated minutes extrapolated to an hour multiply RSS noise by 30
-# (a page-sized step or an allocator arena is 0.1-0.2 MiB/h there... and 2-6 MiB/h here, measured); 30 s windows
-# of 6 s wall see the 50 ms tlog flush as 1 %; descriptors, losses and the hold error keep the full targets.
+# --quick (tests/test_soak.py): 2 simulated minutes extrapolated to an hour multiply a single allocator step
+# (0.03-0.2 MiB, measured) by 30, so 0-6 MiB/h measured and a bound of 16; the tlog windows are 30 s and the
+# share of ticks answered moves with the machine's load (5 %); descriptors, losses and the hold error: the full
+# targets.
 QUICK_TARGETS = {"rss_mib_per_h": 16.0, "fd_range": 0, "tlog_ratio_dev": 0.05, "lost": 0, "hold_error_m": 0.01}
 PACED_SPEEDUP = 0.97  # a real-time run whose hold ran slower than this x the asked speedup did not keep pace
 PACED_TICKS = 0.9  # ... or whose companions answered fewer control ticks than this
@@ -209,8 +214,8 @@ def soak_run(n: int, args: argparse.Namespace, tmp: Path, log) -> dict:
     samples: list[dict] = []
     known: dict[str, int] = {}  # every pid seen, to stop what is left by pid at the end
     timed_out = False
-    timeout_s = args.timeout or 120.0 + 3.0 * (args.hold_s + 180.0) / (args.speedup if args.clock == "realtime"
-                                                                      else 10.0)
+    pace = args.speedup if args.clock == "realtime" else 2.0  # lockstep: N = 10 flies at 2-3x on 2 loaded cores
+    timeout_s = args.timeout or 120.0 + 3.0 * (args.hold_s + 180.0) / pace
     next_t = t0
     try:
         while p.poll() is None:
@@ -225,17 +230,26 @@ def soak_run(n: int, args: argparse.Namespace, tmp: Path, log) -> dict:
     finally:
         _stop(p, known)
     wall = time.monotonic() - t0
+    (out / "samples.json").write_text(json.dumps(samples))  # `--analyse DIR` reads them again
     log(f" {wall:.0f} s wall, {len(samples)} samples" + (" TIMEOUT" if timed_out else "")
         + (f" exit {p.returncode}" if p.returncode else "") + "\n")
     return {"n": n, "out": out, "samples": samples, "wall_s": wall, "code": p.returncode, "timed_out": timed_out}
 
 
+def reload_run(out: Path) -> dict:
+    """A kept run directory's run as `soak_run` returned it (`--analyse DIR`: the analysis again, no flight)."""
+    samples = json.loads((out / "samples.json").read_text())
+    n = len(json.loads((out / "ports.json").read_text())["vehicles"])
+    wall = samples[-1]["wall_s"] - samples[0]["wall_s"] if samples else 0.0
+    return {"n": n, "out": out, "samples": samples, "wall_s": wall, "code": None, "timed_out": False}
+
+
 def _stop(p: subprocess.Popen, known: dict[str, int]) -> None:
     """The launcher (SIGTERM: it stops its children), then any child of it still alive, by pid."""
     if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(signal.SIGTERM)  # it stops its children, then writes metrics.json from the logs
         try:
-            p.wait(15)
+            p.wait(STOP_WAIT_S)
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait(5)
@@ -327,7 +341,8 @@ def vehicle_links(out: Path, m: Mission, hold: tuple[float, float], window_s: fl
         window = [f for t, f in comp_tx if rx_at and rx_at[0] <= t <= rx_at[-1]]
         got = set(comp_rx)
         ts = [sim_tx[f] for f in comp_rx]
-        twin = [f for f, t in sim_tx.items() if ts and min(ts) <= t <= max(ts)]
+        t_lo, t_hi = (min(ts), max(ts)) if ts else (1, 0)
+        twin = [f for f, t in sim_tx.items() if t_lo <= t <= t_hi]
         row = {"setpoints_sent": len(window), "setpoints_lost": sum(1 for f in window if f not in sim_rx),
                "telemetry_sent": len(twin), "telemetry_lost": sum(1 for f in twin if f not in got),
                "hold_ticks": ticks, "hold_answered": len(answered), "hold_xy_m": xy, "hold_z_m": z}
@@ -384,17 +399,65 @@ def _owner(tlog: str, writer: dict[str, str]) -> str:
     return writer.get(base, base)
 
 
-def _rate(samples: list[dict], name: str, writer: dict[str, str], a: float, b: float) -> float | None:
-    """Bytes per simulated second of `name`'s tlogs between the samples nearest to simulation times a and b."""
-    sa = min(samples, key=lambda s: abs(s["sim_s"] - a))
-    sb = min(samples, key=lambda s: abs(s["sim_s"] - b))
-    if sb["sim_s"] <= sa["sim_s"]:
-        return None
+def _sim_to_wall(out: Path) -> tuple[list[int], list[int]]:
+    """(simulation ms, wall-clock stamp us) of every LOCAL_POSITION_NED sample in sitl_v1.tlog: where each
+    simulated instant happened on the wall clock every tlog is stamped with."""
+    sim_ms, wall_us = [], []
+    for us, f in _records(out / "sitl_v1.tlog"):
+        if f[7] == LOCAL_POSITION_NED and not f[8] and not f[9] and f[5] == 1:
+            t = wire.first_u32(f)
+            if not sim_ms or t > sim_ms[-1]:
+                sim_ms.append(t)
+                wall_us.append(us)
+    return sim_ms, wall_us
 
-    def size(s: dict) -> int:
-        return sum(v for k, v in s["tlog_bytes"].items() if _owner(k, writer) == name)
 
-    return (size(sb) - size(sa)) / (sb["sim_s"] - sa["sim_s"])
+def tlog_rates(out: Path, writer: dict[str, str], windows: dict[str, tuple[float, float]]) -> dict[str, dict]:
+    """Per process, for each window (simulation s): the bytes its tlogs recorded (stamp + frame, i.e. file bytes)
+    per simulated second, and per message id the frames and bytes, from the records' own wall-clock stamps (exact:
+    no flush or sampling in it)."""
+    sim_ms, wall_us = _sim_to_wall(out)
+    if not sim_ms:
+        return {}
+
+    def wall_at(t_s: float) -> int:
+        i = min(bisect.bisect_left(sim_ms, round(t_s * 1000)), len(sim_ms) - 1)
+        return wall_us[i]
+
+    edges = {k: (wall_at(a), wall_at(b), b - a) for k, (a, b) in windows.items()}
+    res: dict[str, dict] = {}
+    for path in sorted(out.glob("*.tlog")):
+        proc = res.setdefault(_owner(path.name, writer), {k: {"bytes": 0, "by_msg": {}} for k in windows})
+        for us, f in _records(path):
+            for k, (lo, hi, _) in edges.items():
+                if lo <= us < hi:
+                    w = proc[k]
+                    w["bytes"] += 8 + len(f)
+                    mid = f[7] | f[8] << 8 | f[9] << 16
+                    c = w["by_msg"].setdefault(mid, [0, 0])
+                    c[0] += 1
+                    c[1] += 8 + len(f)
+    for proc in res.values():
+        for k, w in proc.items():
+            w["bps"] = w["bytes"] / edges[k][2]
+    return res
+
+
+def rate_change(r: dict, top: int = 3) -> str:
+    """What changed between the first and the last window of a process's tlogs: the message ids whose bytes per
+    second changed most, with their frames per second and bytes per record (stamp + frame)."""
+    a, b = r["first"], r["last"]
+    wa, wb = r["first_s"], r["last_s"]
+    mids = set(a["by_msg"]) | set(b["by_msg"])
+    delta = sorted(mids, key=lambda m: -abs(b["by_msg"].get(m, [0, 0])[1] / wb - a["by_msg"].get(m, [0, 0])[1] / wa))
+    parts = []
+    for m in delta[:top]:
+        (na, ba), (nb, bb) = a["by_msg"].get(m, [0, 0]), b["by_msg"].get(m, [0, 0])
+        if abs(bb / wb - ba / wa) < 1e-3 * a["bps"]:
+            break
+        parts.append(f"msg {m}: {na / wa:.2f} -> {nb / wb:.2f} frames/s, {ba / max(na, 1):.2f} -> "
+                     f"{bb / max(nb, 1):.2f} B/record")
+    return "; ".join(parts) or "-"
 
 
 def analyse(run: dict, args: argparse.Namespace) -> dict:
@@ -418,17 +481,26 @@ def analyse(run: dict, args: argparse.Namespace) -> dict:
     res["sim_time_s"] = metrics.get("sim_time_s")
     res["events"] = _event_lines(out)
     res["peers_lost"] = len(metrics.get("peers_lost") or [])
-    if not arrivals or None in arrivals.values() or len(arrivals) != run["n"]:
+    sims = [s["sim_s"] for s in run["samples"] if s["sim_s"] is not None and "sitl" in s["rss_kib"]]
+    if arrivals and None not in arrivals.values() and len(arrivals) == run["n"]:
+        last_arrival = start + max(arrivals.values())
+        first_landing = start + min(arrivals.values()) + args.hold_s
+        hold = (last_arrival + args.settle_s, min(first_landing, max(sims, default=first_landing)))
+        if hold[1] - hold[0] < args.settle_s:
+            res["error"] = (f"no hold: the last UAV arrived at {last_arrival:.0f} s, the flight ended at "
+                            f"{max(sims, default=0.0):.0f} s")
+            hold = (NO_ARRIVAL_FROM_S, max(sims, default=0.0))
+    else:  # still measured (memory, descriptors, logs) from NO_ARRIVAL_FROM_S to the end, and a miss
         res["error"] = "not every UAV arrived"
-        return res
-    last_arrival = start + max(arrivals.values())
-    first_landing = start + min(arrivals.values()) + args.hold_s
-    hold = (last_arrival + args.settle_s, first_landing)
+        hold = (NO_ARRIVAL_FROM_S, max(sims, default=0.0))
     res["hold_window_s"] = hold
-    samples = [s for s in run["samples"] if s["sim_s"] is not None and hold[0] <= s["sim_s"] <= hold[1]]
+    # while the simulator runs: after it, the launcher reads the logs (reported apart, `launcher_after`)
+    samples = [s for s in run["samples"] if s["sim_s"] is not None and hold[0] <= s["sim_s"] <= hold[1]
+               and "sitl" in s["rss_kib"]]
     res["hold_samples"] = len(samples)
     if len(samples) < 3:
-        res["error"] = f"{len(samples)} samples over the hold"
+        res["error"] = f"{len(samples)} samples over the hold" + (f" ({res['error']})" if res.get("error") else "")
+        res["processes"] = {}
         return res
     res["achieved_speedup"] = ((samples[-1]["sim_s"] - samples[0]["sim_s"])
                                / (samples[-1]["wall_s"] - samples[0]["wall_s"]))
@@ -450,12 +522,16 @@ def analyse(run: dict, args: argparse.Namespace) -> dict:
         cs = [s for s in samples if name in s["cpu_s"]]
         if len(cs) >= 2 and cs[-1]["wall_s"] > cs[0]["wall_s"]:
             row["cpu_frac"] = (cs[-1]["cpu_s"][name] - cs[0]["cpu_s"][name]) / (cs[-1]["wall_s"] - cs[0]["wall_s"])
-        if name != "launcher":
-            first = _rate(samples, name, writer, hold[0], hold[0] + w)
-            last = _rate(samples, name, writer, hold[1] - w, hold[1])
-            row.update({"tlog_bps_first": first, "tlog_bps_last": last,
-                        "tlog_ratio": last / first if first and last else None})
         rows[name] = row
+    windows = {"first": (hold[0], hold[0] + w), "last": (hold[1] - w, hold[1])}
+    for name, r in tlog_rates(out, writer, windows).items():
+        row = rows.get(name)
+        if row is None or row.get("error"):
+            continue
+        first, last = r["first"]["bps"], r["last"]["bps"]
+        r["first_s"] = r["last_s"] = w
+        row.update({"tlog_bps_first": first, "tlog_bps_last": last,
+                    "tlog_ratio": last / first if first and last else None, "tlog_change": rate_change(r)})
     res["processes"] = rows
     res["links"] = vehicle_links(out, m, hold, w)
     try:
@@ -496,9 +572,9 @@ def paced(res: dict) -> list[str]:
 
 def check(res: dict, targets: dict) -> list[str]:
     """The targets this run misses (empty: every one holds)."""
-    if res.get("error"):
+    if res.get("error") and not res.get("processes"):
         return [res["error"] + (f" ({'; '.join(res['failures'])})" if res["failures"] else "")]
-    miss = []
+    miss = [res["error"]] if res.get("error") else []
     if res["failures"]:
         miss.append("failures: " + "; ".join(res["failures"]))
     for name, r in res["processes"].items():
@@ -512,7 +588,8 @@ def check(res: dict, targets: dict) -> list[str]:
             miss.append(f"{name}: descriptors {r['fds_start']} -> {r['fds_end']} (range {r['fd_range']})")
         ratio = r.get("tlog_ratio")
         if name != "launcher" and (ratio is None or abs(ratio - 1.0) > targets["tlog_ratio_dev"]):
-            miss.append(f"{name}: tlog rate last/first {fmt(ratio, '.4f')} (not within {targets['tlog_ratio_dev']:.0%})")
+            miss.append(f"{name}: tlog rate last/first {fmt(ratio, '.4f')} "
+                        f"(not within {targets['tlog_ratio_dev']:.0%})")
     lk = res["links"]
     if lk["setpoints_lost"] + lk["telemetry_lost"] + res["peers_lost"] > targets["lost"]:
         miss.append(f"lost: {lk['setpoints_lost']} setpoints, {lk['telemetry_lost']} telemetry, "
@@ -537,11 +614,12 @@ def _label(res: dict) -> str:
 
 def table(res: dict) -> list[str]:
     head = f"{_label(res)}: hold {res['hold_s']:g} s"
-    if res.get("error"):
+    if res.get("error") and not res.get("processes"):
         return [head, f"  {res['error']}" + (f" ({'; '.join(res['failures'])})" if res["failures"] else ""),
                 f"  events: {res['events']}, peer silences {res['peers_lost']}"]
     a, b = res["hold_window_s"]
-    lines = [head + f", fitted over simulated {a:.0f}-{b:.0f} s ({res['hold_samples']} samples, windows of "
+    lines = [head + (f" ({res['error']}; measured from {NO_ARRIVAL_FROM_S:g} s to the end)" if res.get("error")
+                     else "") + f", fitted over simulated {a:.0f}-{b:.0f} s ({res['hold_samples']} samples, windows of "
              f"{res['window_s']:.0f} s); {res['wall_s']:.0f} s wall, load average {res.get('load_avg')}",
              f"{'process':15s} {'RSS start':>9s} {'RSS end':>8s} {'MiB/h':>7s} {'fds':>7s} "
              f"{'tlog B/s first':>14s} {'last':>9s} {'ratio':>7s} {'CPU':>5s}"]
@@ -553,6 +631,9 @@ def table(res: dict) -> list[str]:
                      f"{fmt(r['rss_growth_mib_per_h'], '+.3f'):>7s} {r['fds_start']:>3d}/{r['fds_end']:<3d} "
                      f"{fmt(r.get('tlog_bps_first'), '.0f'):>14s} {fmt(r.get('tlog_bps_last'), '.0f'):>9s} "
                      f"{fmt(r.get('tlog_ratio'), '.4f'):>7s} {fmt(r.get('cpu_frac'), '.0%'):>5s}")
+    for name, r in res["processes"].items():
+        if r.get("tlog_ratio") is not None and abs(r["tlog_ratio"] - 1.0) > 0.001:
+            lines.append(f"  {name} tlog change: {r['tlog_change']}")
     lk = res["links"]
     lines.append(f"lost: setpoints {lk['setpoints_lost']}/{lk['setpoints_sent']}, telemetry "
                  f"{lk['telemetry_lost']}/{lk['telemetry_sent']}, peer silences {res['peers_lost']}; hold error "
@@ -575,7 +656,7 @@ def markdown(runs: list[dict]) -> list[str]:
     lines = ["| run | process | RSS start -> end [MiB] | growth [MiB/h] | fds | tlog [B/s] first -> last | ratio |",
              "|---|---|---|---|---|---|---|"]
     for res in runs:
-        if res.get("error"):
+        if res.get("error") and not res.get("processes"):
             lines.append(f"| {_label(res)} | - | {res['error']} | | | | |")
             continue
         procs = res["processes"]
@@ -620,6 +701,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock bound per run [s]")
     ap.add_argument("--json", type=Path, default=None, help="results file (default bench/soak.json; quick: none)")
     ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
+    ap.add_argument("--analyse", type=Path, action="append", default=[], metavar="DIR",
+                    help="analyse a kept run directory again (with the options it was flown with), no flight")
     ap.add_argument("--child", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -646,10 +729,13 @@ def main(argv: list[str] | None = None) -> int:
                  "seed": args.seed, "targets": targets, "load_avg_start": os.getloadavg(), "runs": []}
     ok = True
     try:
-        for n in ns:
-            log(f"soak N={n}: {args.clock} x{args.speedup:g}, hold {args.hold_s:g} s ...")
+        for n in args.analyse or ns:
             load0 = os.getloadavg()
-            res = analyse(soak_run(n, args, tmp, log), args)
+            if args.analyse:
+                res = analyse(reload_run(n), args)
+            else:
+                log(f"soak N={n}: {args.clock} x{args.speedup:g}, hold {args.hold_s:g} s ...")
+                res = analyse(soak_run(n, args, tmp, log), args)
             res["load_avg"] = "/".join(f"{a:.1f}-{b:.1f}" for a, b in zip(load0, os.getloadavg(), strict=True))
             res["misses"] = check(res, targets)
             ok = ok and not res["misses"]

@@ -231,8 +231,13 @@ class CompanionApp:
         if refusal is not None:  # two systems with one id before the flight: refuse to start
             self.refused = refusal
             self.stop()  # a hosted app: its host sees `refused` and takes it off the loop
-        if self.echo and len(self.core.events) > self._echoed:
-            self._echo_events()
+        if len(self.core.events) > self._echoed:
+            if self.echo:
+                self._echo_events()
+            # printed (or not asked for): kept no longer, or peers that come and go would keep every event of a
+            # long flight in memory (bench/soak.py: 34 000 per companion in an hour, 5.5 MiB)
+            self.core.events.clear()
+            self._echoed = 0
         self.signing.tick(now_s)
         # no flush here: the tlog writers' background flusher bounds what a kill can lose (50 ms)
         return self.core.next_wake(now_s)

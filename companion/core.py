@@ -17,6 +17,8 @@ The parts, each pure (time comes in as arguments), each in its own module:
   gate.py       `gate`: lockstep's tick gate (one answer per tick, the bounded wait for the peers)
   progress.py   `progress`: our distance to the goal, the radii crossed, the arrival, peers lost and back
   control/flight.py  `flight`: the rendezvous flight's control tick, a pure function
+  control/hover.py  `hover`: the hover thrust it flies: the vehicle's parameter, learned in flight (the thrust
+                model of `_law`)
   outbox.py     `out`: every frame we send, encoded in one place (the setpoint among them), in sending order
   conflicts.py  `conflicts`: duplicate system ids on the links, logged, and refusing the start
 The phases are in `phase.py`.
@@ -32,6 +34,7 @@ from companion.acquire import Acquirer
 from companion.clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, wire_ms
 from companion.conflicts import ConflictLog
 from companion.control import flight
+from companion.control import hover as hv
 from companion.control import rendezvous as rv
 from companion.control.translation import AttitudeThrust, TranslationGains, VehicleModel
 from companion.gate import TickGate
@@ -52,6 +55,9 @@ COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 CONTROL_RATE_MESSAGES = (MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                          MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET)
 GROUND_STATION_HZ = {MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0, MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0}
+HOVER_NAME = b"hover"  # the hover thrust on the monitor link (NAMED_VALUE_FLOAT; mission/analysis/metrics.py reads it)
+HOVER_REPORT_MS = 1000  # ... at most this often in vehicle time (and when it converges or is engaged)
+HOVER_LEARNING = (Phase.READY, Phase.FLYING, Phase.ARRIVED)  # phases whose intervals the estimator may fuse
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,7 @@ class CompanionConfig:
     signing_first_stamp: int = 0  # a fleet stream signed before this stamp is a replay (the launcher's run start)
     command_retry_s: float = 0.5
     request_intervals: bool = True  # ask the vehicle for CONTROL_RATE_MESSAGES / GROUND_STATION_HZ
+    hover_estimator: str = "auto"  # "auto" | "on" | "off": when the learned hover thrust is flown (control/hover.py)
 
     def message_intervals_us(self) -> dict[int, int]:
         """The SET_MESSAGE_INTERVAL requests: message id -> interval [us]."""
@@ -132,7 +139,11 @@ class Companion:
         self.flight: flight.Flight | None = None  # the rendezvous flight, from the mission start on
         self.progress = Progress(cfg.goal_xy_m, cfg.rho_filter_pole_radps, cfg.report_radii_m, cfg.arrival_radius_m)
         self.session_id = session_id
-        self.dialect: dialect.Dialect = dialect.Px4()  # how to speak to the vehicle: from its HEARTBEAT
+        self.dialect: dialect.Dialect = dialect.Px4(cfg.command_retry_s)  # how to speak to it: from its HEARTBEAT
+        m = cfg.model
+        self.hover = hv.start(cfg.hover_estimator, hv.model_hover(m.mass_kg, m.g_mps2, m.max_thrust_n))
+        self._hover_flown: float | None = None  # what `hover.in_use` gave for the thrust model (None: the prior)
+        self._hover_report_ms = -HOVER_REPORT_MS
         self.peer_link = PeerLink(cfg.vehicle_id)  # peer heartbeats (vehicle time), who speaks for which id
         self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
         self.conflicts = ConflictLog(self.vehicle_claims, self.peer_link.claims)
@@ -204,12 +215,16 @@ class Companion:
                 continue
             used.append(bytes(m.get_msgbuf()))
             mid = m.get_msgId()
-            if self.dialect.on_message(m):
-                self._law = replace(self._law, model=self.dialect.model(self.cfg.model))  # MOT_THST_HOVER
+            if self.dialect.on_message(m):  # MPC_THR_HOVER, MOT_THST_HOVER: the prior of the hover thrust
+                base = self.dialect.model(self.cfg.model)
+                self.hover = hv.with_prior(self.hover, hv.model_hover(base.mass_kg, base.g_mps2, base.max_thrust_n))
+                self._set_model(self._hover_flown)
             if mid in READ_TELEMETRY:
                 self._on_telemetry(mid, wire_fields(m), now_wall)
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
                 self._on_heartbeat(m, pos, now_wall)
+            elif mid == MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:  # on the ground or not: the hover estimator's gate
+                self.tel.read_extended_sys_state(m)
             elif mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
                 self._to(self.acq.on_ack(m, self.phase, self.tel, vid))
             elif mid in (MAV.MAVLINK_MSG_ID_SYSTEM_TIME, MAV.MAVLINK_MSG_ID_TIMESYNC):  # the time base (clock.py)
@@ -291,6 +306,9 @@ class Companion:
             self.tel.forget()
             self.dialect = dialect.for_autopilot(self.dialect.autopilot, self.cfg.control_rate_hz,
                                                  self.cfg.command_retry_s)  # its parameters are set again
+            m = self.cfg.model
+            self.hover = hv.start(self.cfg.hover_estimator, hv.model_hover(m.mass_kg, m.g_mps2, m.max_thrust_n))
+            self._set_model(None)
         self._to(Phase.STREAMING)
 
     def _to(self, phase: Phase | None) -> None:
@@ -365,12 +383,53 @@ class Companion:
                 self._to(Phase.INTERRUPTED)  # someone else changed the mode: do not fight them
         if self.phase == Phase.LANDING and not t.armed:
             self._to(Phase.DONE)
+        self._learn_hover(now_ms)
         att = self._fly(now_ms) if self.phase.flying else self.acq.hold(self._law, t, now_ms)
         if not self.out.setpoint(now_ms, att):  # SET_ATTITUDE_TARGET stamped with the tick; never NaN/inf
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
             return
+        self.hover = hv.sent(self.hover, now_ms, att.thrust_norm)
         self.gate.answered(now_ms)
         self.acq.sent(now_ms)
+
+    def _learn_hover(self, now_ms: int) -> None:
+        """The hover thrust estimator on this tick's sample (control/hover.py): fused while the vehicle flies our
+        setpoints (armed, in control; holding or flying, not landing) in the air (not on the ground by its
+        EXTENDED_SYS_STATE); the thrust model follows what it says to
+        fly (only once it is engaged: until then the model stays exactly as it was). Events when it converges and
+        when it is engaged; its value to the monitor link ("hover", at most every HOVER_REPORT_MS of vehicle time,
+        stamped in UTC as "kr")."""
+        t = self.tel
+        ln = self.hover
+        if ln.mode == "off":
+            return
+        gated = t.actuated and t.airborne and self.phase in HOVER_LEARNING
+        new = hv.sample(ln, now_ms, t.vel_mps, math.cos(t.phi_rad) * math.cos(t.theta_rad), gated,
+                        self._law.model.g_mps2)
+        if new is ln:
+            return
+        self.hover = new
+        news = False
+        if new.converged and not ln.converged:
+            self.events.append((now_ms / 1000.0, f"hover thrust estimate {new.current:.3f} "
+                                                 f"(+-{new.sigma:.3f}; prior {new.prior:.3f})"))
+            news = True
+        if new.engaged_ms is not None and ln.engaged_ms is None:
+            self.events.append((now_ms / 1000.0, f"hover thrust {new.current:.3f} learned in flight, not "
+                                                 f"{new.prior:.3f}: flying it"))
+            news = True
+        flown = new.in_use(now_ms)
+        if flown != self._hover_flown:
+            self._set_model(flown)
+        if new.ekf is not None and (news or now_ms - self._hover_report_ms >= HOVER_REPORT_MS):
+            self._hover_report_ms = now_ms
+            self.out.value(HOVER_NAME, self.utc_ms or now_ms, new.current)
+
+    def _set_model(self, flown: float | None) -> None:
+        """The flight's thrust model: the dialect's (the mission's, or through the vehicle's hover parameter), or
+        linear through the hover thrust `flown` (None: the dialect's, as is)."""
+        self._hover_flown = flown
+        self._law = replace(self._law, model=dialect.hover_model(self.dialect.model(self.cfg.model), flown))
 
     def _note_peers(self, now_ms: int) -> None:
         """Events when a peer's distance goes stale or fresh again (progress.py); a note of each to the monitor

@@ -2,7 +2,10 @@
 
 - PX4 (any autopilot that is not ArduPilot; docs/mavlink.md): stream setpoints first, then
   DO_SET_MODE OFFBOARD (main mode 6 in param2), then arm; OFFBOARD is custom_mode main 6 (<< 16); normalized
-  thrust as sent; the mission's thrust model.
+  thrust as sent. While streaming it reads MPC_THR_HOVER (PARAM_REQUEST_READ, at once, then every retry_s, at
+  most 3 times, never waited for: a vehicle without it, like our simulator's ideal loop, never answers); the
+  thrust model is the mission's, or, once MPC_THR_HOVER is known, linear through it: max thrust = m g /
+  MPC_THR_HOVER (PX4's position controller's own thrust model, linear in the command, THR_MDL_FAC aside).
 - ArduCopter (HEARTBEAT autopilot ARDUPILOTMEGA; docs/ardupilot.md): before the mode switch,
   in order, each retried until answered: SET_MESSAGE_INTERVAL of LOCAL_POSITION_NED and ATTITUDE at the control
   rate (ArduCopter's stream groups default to 0 Hz), read GUID_OPTIONS and set bit 3 (thrust is a throttle, not
@@ -10,7 +13,8 @@
   which needs no setpoint stream first, then arm. The hover throttle gives the thrust model: with thrust linear
   in the throttle, max thrust = m g / MOT_THST_HOVER (the mission's mass and g).
 PARAM_VALUEs are taken whenever they come (a fact, asked for or not), so replaying the logs (`verify`) learns
-the same values in the same order whatever the replay's wall clock.
+the same values in the same order whatever the replay's wall clock. Either hover parameter is the prior of the
+companion's hover thrust estimator (companion/control/hover.py), which learns the rest in flight.
 """
 
 from __future__ import annotations
@@ -36,10 +40,17 @@ def param_name(raw: Any) -> str:
 
 
 class Px4:
-    """PX4's terms: OFFBOARD after a short setpoint stream; the mission's thrust model."""
+    """PX4's terms: OFFBOARD after a short setpoint stream; MPC_THR_HOVER read, if the vehicle has it."""
 
     name = "PX4"
     autopilot = MAV.MAV_AUTOPILOT_PX4
+    hover_requests = 3  # PARAM_REQUEST_READs of MPC_THR_HOVER before the vehicle is taken not to have it
+
+    def __init__(self, retry_s: float = 0.5) -> None:
+        self.retry_s = retry_s
+        self.hover_thrust: float | None = None  # MPC_THR_HOVER, once the vehicle reported it
+        self.asked = 0  # PARAM_REQUEST_READs of it sent
+        self._next_wall = -math.inf
 
     def speaks(self, autopilot: int) -> bool:
         """Is this the dialect of a HEARTBEAT's autopilot field? (PX4's: every autopilot but ArduPilot)"""
@@ -50,7 +61,7 @@ class Px4:
         return (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
 
     def ready_for_mode(self, setpoints_sent: int, setpoints_before_offboard: int) -> bool:
-        """May the mode switch be asked for now? PX4 wants a setpoint stream first."""
+        """May the mode switch be asked for now? PX4 wants a setpoint stream first (MPC_THR_HOVER not awaited)."""
         return setpoints_sent >= setpoints_before_offboard
 
     def mode_params(self, armed: bool) -> tuple[float, float, float]:
@@ -59,19 +70,41 @@ class Px4:
         return float(base), float(PX4_MAIN_OFFBOARD), 0.0
 
     def model(self, mission_model: VehicleModel) -> VehicleModel:
-        """The thrust model the flight uses."""
-        return mission_model
+        """The thrust model the flight uses: the mission's, linear through MPC_THR_HOVER once known."""
+        return hover_model(mission_model, self.hover_thrust)
 
     def on_message(self, msg: MAVLinkMessage) -> bool:
-        """Take a vehicle message; True when the thrust model changed."""
+        """Take a vehicle message; True when the thrust model changed (MPC_THR_HOVER, new)."""
+        if msg.get_msgId() != MAV.MAVLINK_MSG_ID_PARAM_VALUE:
+            return False
+        value = float(msg.param_value)
+        if param_name(msg.param_id) == "MPC_THR_HOVER" and 0.0 < value < 1.0 and value != self.hover_thrust:
+            self.hover_thrust = value
+            return True
         return False
 
+    def _due(self) -> bool:
+        return self.hover_thrust is None and self.asked < self.hover_requests
+
     def poll(self, now_wall: float, mav: Any, vehicle_id: int) -> list[MAVLinkMessage]:
-        """The set-up messages due now."""
-        return []
+        """MPC_THR_HOVER's PARAM_REQUEST_READ when due."""
+        if not self._due() or now_wall < self._next_wall:
+            return []
+        self.asked += 1
+        self._next_wall = now_wall + self.retry_s
+        return [mav.param_request_read_encode(vehicle_id, 1, b"MPC_THR_HOVER", -1)]
 
     def next_wake(self) -> float:
-        return math.inf
+        return self._next_wall if self._due() else math.inf
+
+
+def hover_model(mission_model: VehicleModel, hover_thrust: float | None) -> VehicleModel:
+    """The mission's mass and g with the thrust at command 1 that a hover thrust implies (thrust linear in the
+    command): max thrust = m g / hover; the mission's model itself without one."""
+    if hover_thrust is None:
+        return mission_model
+    m = mission_model
+    return replace(m, max_thrust_n=m.mass_kg * m.g_mps2 / hover_thrust)
 
 
 class ArduCopter:
@@ -108,10 +141,7 @@ class ArduCopter:
 
     def model(self, mission_model: VehicleModel) -> VehicleModel:
         """The mission's mass and g with the thrust at throttle 1 that MOT_THST_HOVER implies."""
-        if self.hover_thrust is None:
-            return mission_model
-        m = mission_model
-        return replace(m, max_thrust_n=m.mass_kg * m.g_mps2 / self.hover_thrust)
+        return hover_model(mission_model, self.hover_thrust)
 
     def on_message(self, msg: MAVLinkMessage) -> bool:
         mid = msg.get_msgId()
@@ -167,4 +197,4 @@ def for_autopilot(autopilot: int, control_rate_hz: float, retry_s: float) -> Dia
     """The dialect of a HEARTBEAT's autopilot field: ArduPilot's, or PX4's for everything else."""
     if autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA:
         return ArduCopter(control_rate_hz, retry_s)
-    return Px4()
+    return Px4(retry_s)

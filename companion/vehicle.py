@@ -60,6 +60,7 @@ class VehicleView:
     sub_mode: int = 0
     failsafe: bool = False  # HEARTBEAT system_status CRITICAL: the vehicle's own failsafe is active
     in_control: bool = False  # the vehicle's mode flies our setpoints (PX4 OFFBOARD, ArduCopter GUIDED_NOGPS)
+    landed_state: int = MAV.MAV_LANDED_STATE_UNDEFINED  # EXTENDED_SYS_STATE's, as last reported
     heartbeat_wall: float = -math.inf
     rx_wall: float = -math.inf
 
@@ -70,6 +71,11 @@ class VehicleView:
     def actuated(self) -> bool:
         """The vehicle flies our setpoints (armed, OFFBOARD): the disturbance observer's model holds."""
         return self.armed and self.in_control
+
+    @property
+    def airborne(self) -> bool:
+        """Not on the ground nor landing, as far as the vehicle says (EXTENDED_SYS_STATE; never said: airborne)."""
+        return self.landed_state not in (MAV.MAV_LANDED_STATE_ON_GROUND, MAV.MAV_LANDED_STATE_LANDING)
 
     # ------------------------------------------------------ one reader per message (fields in wire order)
     def restarted(self, local_position: tuple[Any, ...]) -> bool:
@@ -94,6 +100,10 @@ class VehicleView:
         self.sub_mode = (m.custom_mode >> 24) & 0xFF
         self.failsafe = m.system_status == MAV.MAV_STATE_CRITICAL
 
+    def read_extended_sys_state(self, m: MAVLinkMessage) -> None:
+        """EXTENDED_SYS_STATE: the landed state (the vehicle's land detector)."""
+        self.landed_state = int(m.landed_state)
+
     def read_accepted(self, command: int) -> None:
         """COMMAND_ACK accepted our DO_SET_MODE (in control) or arming (armed), before a heartbeat says so."""
         if command == MAV.MAV_CMD_DO_SET_MODE:
@@ -108,3 +118,4 @@ class VehicleView:
         self.main_mode = 0
         self.in_control = False
         self.armed = False
+        self.landed_state = MAV.MAV_LANDED_STATE_UNDEFINED

@@ -323,11 +323,13 @@ def test_mixed_mission_arrives_as_the_all_px4_one(thrust_ratio: float) -> None:
 def test_arducopter_companion_uses_the_vehicles_hover_thrust() -> None:
     """The simulated vehicle 2 is 10 % stronger than the mission says (SIM_THRUST_MAX 2.2 m g, not 2 m g).
 
-    A PX4 companion flies the mission's model, so every thrust is 10 % high: at the assigned altitude the loop
-    (altitude poles 2, 3: K_p = 6) balances 0.1 (g - K_p e) = K_p e, e = 0.1 g / (1.1 K_p) = 0.149 m too high.
-    An ArduCopter companion reads MOT_THST_HOVER = 1 / 2.2 and flies as the nominal run: its model is off only by
-    the float32 rounding of the hover, eps = 3.0e-8, which moves an arrival at t by at most eps t and the altitude
-    by eps g / K_p = 4.9e-8 m (measured 4.7e-8; bound doubled for the nominal run's own 1.2e-8 residual)."""
+    A PX4 companion starts from the mission's model (our PX4 has no MPC_THR_HOVER), every thrust 10 % high: the
+    loop alone (altitude poles 2, 3: K_p = 6) would balance 0.1 (g - K_p e) = K_p e, e = 0.1 g / (1.1 K_p) = 0.149
+    m too high; its hover thrust estimator learns 1 / 2.2 in the hold (companion/control/hover.py), so it ends at
+    the nominal altitude (measured 1.2e-5 m from it; tests/test_hover.py). An ArduCopter companion reads
+    MOT_THST_HOVER = 1 / 2.2 and flies as the nominal run: its model is off only by the float32 rounding of the
+    hover, eps = 3.0e-8, which moves an arrival at t by at most eps t and the altitude by eps g / K_p = 4.9e-8 m
+    (measured 4.7e-8; bound doubled for the nominal run's own 1.2e-8 residual)."""
     m = load(None)
     nominal = Batch(_with(m, "px4", "px4")).run()
     results = {}
@@ -342,7 +344,8 @@ def test_arducopter_companion_uses_the_vehicles_hover_thrust() -> None:
         assert abs(_arrivals(results["ardupilot"])[key] - t) <= eps * (t + m.start_s), key
     nominal_alt = nominal["final_altitude_m"]["2"]
     assert abs(results["ardupilot"]["final_altitude_m"]["2"] - nominal_alt) <= 2 * eps * G / 6.0
-    assert results["px4"]["final_altitude_m"]["2"] - nominal_alt == pytest.approx(0.1 * G / 6.6, abs=1e-3)
+    assert abs(results["px4"]["final_altitude_m"]["2"] - nominal_alt) < 1e-3
+    assert results["px4"]["hover_thrust"]["2"]["companion"] == pytest.approx(hover, rel=2e-3)
 
 
 # --------------------------------------------------------------------------------- mission key, sitl flag

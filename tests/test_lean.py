@@ -347,7 +347,10 @@ def _replay(inputs: list[tuple[str, bytes, float]], fast: bool) -> tuple[list[An
 
 
 def _mutate(data: bytes, how: str, at: int, older: bytes) -> bytes:
-    """One kind of damage or oddity on a vehicle datagram."""
+    """One kind of damage or oddity on a vehicle datagram (one already emptied or broken by an earlier mutation of
+    the same datagram is left as it is)."""
+    if not data or (how in ("foreign", "component") and not wire.split(data)):
+        return data
     if how == "flip":
         i = at % len(data)
         return data[:i] + bytes([data[i] ^ 0x55]) + data[i + 1:]

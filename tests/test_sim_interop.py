@@ -197,7 +197,11 @@ async def mavsdk_set_rates(port: int, listener: socket.socket, report: dict[str,
         report["before"] = await asyncio.to_thread(_stamps_by_kind, listener, 1.0)
         await tel.set_rate_position_velocity_ned(5.0)  # raises unless the vehicle ACKs ACCEPTED
         await tel.set_rate_position(5.0)
-        report["after"] = await asyncio.to_thread(_stamps_by_kind, listener, 3.0)
+        after = await asyncio.to_thread(_stamps_by_kind, listener, 3.0)
+        # what was queued or in flight before the vehicle took the new intervals (a loaded machine: tens of ms)
+        # is not the new stream: judged from 300 ms of simulation time after the first stamp on
+        t0 = min(t for stamps in after.values() for t in stamps)
+        report["after"] = {k: [t for t in stamps if t >= t0 + 300] for k, stamps in after.items()}
         pv = await until(tel.position_velocity_ned, lambda p: True, 2.0, "position_velocity_ned at 5 Hz")
         report["down_m"] = pv.position.down_m
 

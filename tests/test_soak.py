@@ -12,11 +12,14 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import struct
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from companion.link import frame as wire
 
 REPO = Path(__file__).resolve().parent.parent
 SOAK = REPO / "bench" / "soak.py"
@@ -87,13 +90,35 @@ def test_processes_and_tlog_owners_hosted() -> None:
     assert soak._owner("companion_v10_monitor.tlog", writer) == "companion_v10"
 
 
-def test_rate_and_check_on_a_synthetic_run() -> None:
-    """tlog bytes per simulated second between the samples nearest the window ends; a grown RSS, a new descriptor
-    and a lost frame are each a missed target."""
-    samples = [{"sim_s": float(t), "tlog_bytes": {"sitl_v1.tlog": 100 * t, "companion_v1_vehicle.tlog": 50 * t}}
-               for t in range(0, 101, 10)]
-    assert soak._rate(samples, "sitl", {}, 0.0, 30.0) == pytest.approx(100.0)
-    assert soak._rate(samples, "companion_v1", {"companion_v1": "companion_v1"}, 69.0, 101.0) == pytest.approx(50.0)
+def _tlog(path: Path, records: list[tuple[int, bytes]]) -> None:
+    path.write_bytes(b"".join(struct.pack(">Q", us) + f for us, f in records))
+
+
+def test_tlog_rates_from_the_records(tmp_path: Path) -> None:
+    """Bytes per simulated second of each process's tlogs over two windows, from the records' stamps (the wall
+    instant of each simulated instant: sitl_v1.tlog's LOCAL_POSITION_NED), with what changed by message."""
+    lpn = [(1_000_000 + 10_000 * k, wire.build_v2(k % 256, 1, 1, 32, struct.pack("<I3f", 20 * k, 1.0, 2.0, -1.0),
+                                                 185)) for k in range(1000)]  # 50 Hz at x2: 10 ms apart
+    _tlog(tmp_path / "sitl_v1.tlog", lpn)
+    beat = wire.build_v2(0, 1, 191, 0, bytes(9), 50)
+    # the companion's log: one heartbeat per simulated second in [0, 10) s, two per second in [10, 20) s
+    _tlog(tmp_path / "companion_v1_vehicle.tlog", [(1_000_000 + 500_000 * k, beat) for k in range(10)]
+          + [(6_000_000 + 250_000 * k, beat) for k in range(20)])
+    windows = {"first": (0.0, 10.0), "last": (10.0, 19.98)}
+    rates = soak.tlog_rates(tmp_path, {"companion_v1": "companion_v1"}, windows)
+    size = 8 + len(lpn[0][1])
+    assert rates["sitl"]["first"]["bps"] == pytest.approx(50 * size)
+    assert rates["sitl"]["first"]["by_msg"] == {32: [500, 500 * size]}
+    comp = rates["companion_v1"]
+    assert comp["first"]["bps"] == pytest.approx(8 + len(beat))
+    assert comp["last"]["by_msg"][0][0] == 20
+    comp["first_s"] = comp["last_s"] = 10.0
+    rec = 8 + len(beat)  # a record: stamp + frame
+    assert soak.rate_change(comp) == f"msg 0: 1.00 -> 2.00 frames/s, {rec:.2f} -> {rec:.2f} B/record"
+
+
+def test_check_on_a_synthetic_run() -> None:
+    """A grown RSS, a new descriptor and a lost frame are each a missed target."""
     flat = {"rss_start_mib": 28.0, "rss_end_mib": 28.0, "rss_growth_mib_per_h": 0.0, "fds_start": 9, "fds_end": 9,
             "fd_range": 0, "tlog_bps_first": 1000.0, "tlog_bps_last": 1000.0, "tlog_ratio": 1.0}
     res = {"n": 3, "clock": "lockstep", "speedup": 1.0, "failures": [], "peers_lost": 0,

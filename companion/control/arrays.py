@@ -20,6 +20,7 @@ functions may differ from libm by an ulp, so the fleet agrees with the scalar pa
 from __future__ import annotations
 
 import math
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -44,16 +45,6 @@ def _sign(x: Any) -> Any:
     return 1.0 if x > 0 else -1.0 if x < 0 else 0.0
 
 
-class Namespace:
-    """The scalar namespace: numpy's names as instance attributes (the fastest attribute lookup for a call)."""
-
-    def __init__(self, **functions: Any) -> None:
-        self.__dict__.update(functions)
-
-    def __repr__(self) -> str:
-        return "SCALAR"
-
-
 def piecewise(xp: Any, cond: Any, if_true: Callable[[Any], tuple], if_false: Callable[[Any], tuple], x: Any
               ) -> tuple:
     """The results (a tuple) of `if_true(x)` where `cond` holds and of `if_false(x)` elsewhere, each evaluated
@@ -73,7 +64,8 @@ def piecewise(xp: Any, cond: Any, if_true: Callable[[Any], tuple], if_false: Cal
     return tuple(out)
 
 
-SCALAR: Any = Namespace(
+SCALAR: Any = types.ModuleType("SCALAR", "numpy's names on floats (a module object: the fastest attribute lookup)")
+SCALAR.__dict__.update(
     pi=math.pi, sqrt=math.sqrt, sin=math.sin, cos=math.cos, tan=math.tan, arctan2=math.atan2, arcsin=math.asin,
     arccos=math.acos, hypot=math.hypot, exp=math.exp, expm1=math.expm1, log=math.log, abs=abs,
     isfinite=math.isfinite, isnan=math.isnan, where=_where, clip=_clip, minimum=_minimum,

@@ -22,6 +22,15 @@ metrics.json (a documented interface, see README):
   min_separation {m, t_s, uavs}, and when the companions' distances are estimates (sensor errors or a distance
   filter) estimates {arrival_s, spread_s}: the same arrivals from each companion's own distance (the "rho" its
   monitor tlog records), beside the truth's.
+  The inner loop, over the flight (`flight_window`: the mission start to the last UAV's arrival at the smallest
+  radius, or to the end of the samples if not every UAV arrived): attitude_error_rms_deg {id: deg | null} (the
+  angle between the setpoint flown, ATTITUDE_TARGET, and the true attitude, ATTITUDE of the truth log or of the
+  exact link, RMS over the samples of both), max_tilt_deg {id: deg | null} (the largest true tilt), hover_thrust
+  {id: {"vehicle": v | null, "companion": c | null}} (the vehicle's true hover command at the end of the flight:
+  its inner loop's record, else the MPC_THR_HOVER / MOT_THST_HOVER it last reported; the companion's estimate: the
+  "hover" NAMED_VALUE_FLOAT of its monitor link, if it sends one), and with an autopilot's own inner loop
+  (the truth log's DEBUG_VECT "motors": rate-loop steps with a motor at 0 or 1, rate-loop steps, true hover)
+  motor_saturation_fraction {id: share of the rate-loop steps over the flight with a motor at 0 or 1}.
 """
 
 from __future__ import annotations
@@ -33,12 +42,15 @@ from typing import Any
 
 from companion.arrival import first_crossing
 from companion.clock import SIM_EPOCH_UTC_MS, ClockEstimator, unwrap_ms
-from companion.frames import euler_from_quat, ned_to_nwu
+from companion.frames import euler_from_quat, ned_to_nwu, quat_from_euler
 from companion.link.codec import MAV, Codec
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT, PEER_WAIT_TIMEOUT_TEXT
 from companion.link.tlog import read_tlog
 
 WIND_NAME = "wind_ned"  # the truth log's DEBUG_VECT (simlink/endpoint/telemetry.py WIND_NAME; tests keep them equal)
+MOTORS_NAME = "motors"  # the truth log's inner-loop record (simlink/endpoint/vehicle.py MOTORS_NAME; tests keep them)
+HOVER_NAME = "hover"  # a companion's hover-thrust estimate on its monitor link (NAMED_VALUE_FLOAT), when it sends one
+HOVER_PARAMS = ("MPC_THR_HOVER", "MOT_THST_HOVER")  # what a vehicle reports its hover command as (PARAM_VALUE)
 TILT_LIMIT_RAD = math.radians(30.0)  # the reference parameter set's per-angle clip
 
 
@@ -68,6 +80,12 @@ class Trace:
     est_rho_m: list[float] = field(default_factory=list)
     wind_t_s: list[float] = field(default_factory=list)  # the wind at the vehicle (the truth log's DEBUG_VECT)
     wind_ned_mps: list[tuple[float, float, float]] = field(default_factory=list)
+    att_rpy: list[tuple[float, float, float]] = field(default_factory=list)  # roll, pitch, yaw (NED) at tilt_t_s
+    sp_q: list[tuple[float, float, float, float]] = field(default_factory=list)  # setpoint quaternion at limit_t_s
+    motor_t_s: list[float] = field(default_factory=list)  # the inner loop's record (truth log's DEBUG_VECT "motors")
+    motor: list[tuple[float, float, float]] = field(default_factory=list)  # (saturated steps, steps, true hover)
+    hover_param: float | None = None  # the hover command the vehicle last reported (PARAM_VALUE)
+    hover_companion: float | None = None  # the companion's estimate (its monitor link's "hover")
 
 
 PEER_EVENTS = {"peer_lost": "lost", "peer_back": "back"}  # the monitor link's names (companion.autopilot)
@@ -146,18 +164,27 @@ def add_positions(records: Records, system_id: int, goal_xy_m: tuple[float, floa
                 last_att_ms = m.time_boot_ms
                 trace.tilt_t_s.append(m.time_boot_ms / 1000.0)
                 trace.tilt_deg.append(tilt_deg(m.roll, m.pitch))
+                trace.att_rpy.append((m.roll, m.pitch, m.yaw))
                 continue
-            if mid == MAV.MAVLINK_MSG_ID_DEBUG_VECT and _name(m) == WIND_NAME:
-                t_s = m.time_usec / 1e6
-                if not trace.wind_t_s or t_s > trace.wind_t_s[-1]:
+            if mid == MAV.MAVLINK_MSG_ID_DEBUG_VECT:
+                name, t_s = _name(m), m.time_usec / 1e6
+                if name == WIND_NAME and (not trace.wind_t_s or t_s > trace.wind_t_s[-1]):
                     trace.wind_t_s.append(t_s)
                     trace.wind_ned_mps.append((m.x, m.y, m.z))
+                elif name == MOTORS_NAME and (not trace.motor_t_s or t_s > trace.motor_t_s[-1]):
+                    trace.motor_t_s.append(t_s)
+                    trace.motor.append((m.x, m.y, m.z))
                 continue
             if mid == MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET and m.time_boot_ms > last_tgt_ms:
                 last_tgt_ms = m.time_boot_ms
                 roll, pitch, _ = euler_from_quat(m.q)
                 trace.limit_t_s.append(m.time_boot_ms / 1000.0)
                 trace.at_limit.append(max(abs(roll), abs(pitch)) >= TILT_LIMIT_RAD - 1e-4)
+                trace.sp_q.append(tuple(m.q))
+                continue
+            if mid == MAV.MAVLINK_MSG_ID_PARAM_VALUE:
+                if _param_name(m) in HOVER_PARAMS:
+                    trace.hover_param = float(m.param_value)
                 continue
             if mid != MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 continue
@@ -204,6 +231,8 @@ def add_gains(records: Records, system_id: int, trace: Trace, epoch_utc_ms: int 
                 trace.kr.append(float(m.value))
             elif name == "rho":
                 add_estimate(trace, t_ms, float(m.value))
+            elif name == HOVER_NAME:
+                trace.hover_companion = float(m.value)
             else:
                 note_peer_event(trace, name, t_ms, m.value)
 
@@ -226,6 +255,12 @@ def _name(m: Any) -> str:
     """A NAMED_VALUE_FLOAT's name as str, without its NUL padding."""
     n = m.name
     return (n.decode("ascii", "replace") if isinstance(n, bytes) else str(n)).rstrip("\x00")
+
+
+def _param_name(m: Any) -> str:
+    """A PARAM_VALUE's param_id as str."""
+    n = m.param_id
+    return (n.decode("ascii", "replace") if isinstance(n, bytes) else str(n)).rstrip("\x00").strip()
 
 
 def arrivals(series: dict[int, tuple[list[float], list[float]]], radii_m: tuple[float, ...], start_s: float
@@ -283,7 +318,75 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
                               "peer_wait": sum(tr.peer_wait_timeouts for tr in traces.values())},
         "min_separation": min_separation(traces, start_s),
         "peers_lost": peers_lost(traces, start_s),
-    } | ({"estimates": _estimates(traces, radii_m, start_s)} if estimates else {})
+    } | ({"estimates": _estimates(traces, radii_m, start_s)} if estimates else {}) | inner_loop_metrics(
+        traces, flight_window(arrival[smallest], start_s, sim_end))
+
+
+def flight_window(arrival: dict[str, float | None], start_s: float, end_s: float) -> tuple[float, float]:
+    """[from, to] of the inner-loop metrics (mission time): the start to the last UAV's arrival at the smallest
+    radius (where every run of a mission ends the same: the stack stops some ticks later than batch), or to the
+    end of the samples if one never arrived."""
+    times = list(arrival.values())
+    if times and all(t is not None for t in times):
+        return start_s, start_s + max(t for t in times if t is not None)
+    return start_s, end_s
+
+
+def attitude_error_deg(q_true: tuple[float, float, float, float], q_sp: tuple[float, float, float, float]) -> float:
+    """The rotation angle between two attitude quaternions [deg] (either sign of either)."""
+    d = abs(q_true[0] * q_sp[0] + q_true[1] * q_sp[1] + q_true[2] * q_sp[2] + q_true[3] * q_sp[3])
+    n = math.sqrt((q_true[0] ** 2 + q_true[1] ** 2 + q_true[2] ** 2 + q_true[3] ** 2)
+                  * (q_sp[0] ** 2 + q_sp[1] ** 2 + q_sp[2] ** 2 + q_sp[3] ** 2))
+    return math.degrees(2.0 * math.acos(min(1.0, d / n)))
+
+
+def _attitude_error_rms(tr: Trace, window: tuple[float, float]) -> float | None:
+    """RMS of the setpoint's angle from the true attitude over the samples of both in the window."""
+    lo, hi = window
+    sp = {round(t * 1000): q for t, q in zip(tr.limit_t_s, tr.sp_q) if lo <= t <= hi}
+    errs = [attitude_error_deg(quat_from_euler(*rpy), sp[ms]) for t, rpy in zip(tr.tilt_t_s, tr.att_rpy)
+            if (ms := round(t * 1000)) in sp]
+    return math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else None
+
+
+def _max_tilt(tr: Trace, window: tuple[float, float]) -> float | None:
+    vals = [d for t, d in zip(tr.tilt_t_s, tr.tilt_deg) if window[0] <= t <= window[1]]
+    return max(vals) if vals else None
+
+
+def _saturation(tr: Trace, window: tuple[float, float]) -> float | None:
+    """The share of the rate-loop steps in the window with a motor at 0 or 1, from the cumulative counters of
+    the records at (or just before) its ends."""
+    lo, hi = window
+    first = last = None
+    for t, rec in zip(tr.motor_t_s, tr.motor):
+        if t <= lo or first is None:
+            first = rec
+        if t <= hi:
+            last = rec
+    if first is None or last is None or last[1] <= first[1]:
+        return None
+    return (last[0] - first[0]) / (last[1] - first[1])
+
+
+def _hover(tr: Trace) -> dict[str, float | None]:
+    vehicle = tr.motor[-1][2] if tr.motor else tr.hover_param
+    rnd = lambda x: None if x is None else round(x, 4)  # noqa: E731 (float32 on the wire: 4 decimals)
+    return {"vehicle": rnd(vehicle), "companion": rnd(tr.hover_companion)}
+
+
+def inner_loop_metrics(traces: dict[int, Trace], window: tuple[float, float]) -> dict:
+    """What the inner loop did over the flight (the module docstring); motor_saturation_fraction only when some
+    vehicle flies an autopilot's own inner loop (its records are in the truth log)."""
+    ids = sorted(traces)
+    out: dict[str, Any] = {
+        "attitude_error_rms_deg": {str(v): _attitude_error_rms(traces[v], window) for v in ids},
+        "max_tilt_deg": {str(v): _max_tilt(traces[v], window) for v in ids},
+        "hover_thrust": {str(v): _hover(traces[v]) for v in ids},
+    }
+    if any(traces[v].motor for v in ids):
+        out["motor_saturation_fraction"] = {str(v): _saturation(traces[v], window) for v in ids}
+    return out
 
 
 def _estimates(traces: dict[int, Trace], radii_m: tuple[float, ...], start_s: float) -> dict:
@@ -357,11 +460,34 @@ def table(metrics: dict) -> str:
         a, b = sep["uavs"]
         lines.append(f"min separation {sep['m']:.3f} m (UAVs {a} and {b}, t={sep['t_s']:.2f} s)")
     lines += [peer_silence_text(e) for e in metrics.get("peers_lost", [])]
+    if "motor_saturation_fraction" in metrics:
+        lines.append(inner_loop_line(metrics))
     if metrics.get("wall_time_s") is not None:
         lines.append(f"sim {metrics['sim_time_s']:.1f} s in {metrics['wall_time_s']:.1f} s wall")
     for f in metrics.get("failures", []):
         lines.append(f"FAILURE: {f}")
     return "\n".join(lines)
+
+
+def inner_loop_line(metrics: dict) -> str:
+    """One line of the inner loop's numbers over the flight, the worst UAV of each: "inner loop: attitude error rms
+    0.84 deg (UAV 1), max tilt 40.8 deg (UAV 2), motor saturation 0.27 % (UAV 1), hover 0.653 (companion -)"."""
+    def worst(key: str) -> tuple[Any, str] | None:
+        vals = [(v, k) for k, v in metrics.get(key, {}).items() if v is not None]
+        return max(vals, key=lambda x: x[0]) if vals else None
+
+    parts = []
+    for key, label, fmt in (("attitude_error_rms_deg", "attitude error rms", "{:.2f} deg"),
+                            ("max_tilt_deg", "max tilt", "{:.1f} deg"),
+                            ("motor_saturation_fraction", "motor saturation", "{:.2%}")):
+        w = worst(key)
+        parts.append(f"{label} " + ("-" if w is None else fmt.format(w[0]).replace("%", " %") + f" (UAV {w[1]})"))
+    hovers = metrics.get("hover_thrust", {}).values()
+    veh = sorted({h["vehicle"] for h in hovers if h["vehicle"] is not None})
+    comp = sorted({h["companion"] for h in hovers if h["companion"] is not None})
+    show = lambda xs: "/".join(f"{x:.3f}" for x in xs) if xs else "-"  # noqa: E731
+    parts.append(f"hover {show(veh)} (companion {show(comp)})")
+    return "inner loop: " + ", ".join(parts)
 
 
 def _arrival_rows(uavs: list[int], radii: list[str], arrival: dict, spread: dict) -> list[str]:

@@ -3,7 +3,8 @@
 report  RUN_DIR_OR_TLOGS   recompute metrics.json and the plots from tlogs, no simulator. Positions from
                            `sitl_v{id}.tlog` (else `companion_v{id}_vehicle.tlog`, else any given tlog holding the
                            vehicle's LOCAL_POSITION_NED), positions and tilt from `sitl_v{id}_truth.tlog` instead
-                           when there is one (weather: the link carries an estimate, the metrics use the truth),
+                           when there is one (weather: the link carries an estimate, the metrics use the
+                           truth; an autopilot's own inner loop: its record, DEBUG_VECT "motors"),
                            K_r from `companion_v{id}_monitor.tlog`: `read_logs` and
                            `metrics_from_logs` are what `rendezvous run` calls, so on a run directory the numbers
                            are identical.
@@ -155,8 +156,9 @@ def _use_truth(tr: mx.Trace, path: Path, vehicle_id: int, m: Mission, logs: RunL
     mx.add_positions(scan.records, vehicle_id, m.goal_xy_m, truth, m.epoch_utc_ms, tr.utc_minus_boot_us)
     if truth.t_s:
         tr.t_s, tr.pos_m, tr.rho_m = truth.t_s, truth.pos_m, truth.rho_m
-        tr.tilt_t_s, tr.tilt_deg = truth.tilt_t_s, truth.tilt_deg
+        tr.tilt_t_s, tr.tilt_deg, tr.att_rpy = truth.tilt_t_s, truth.tilt_deg, truth.att_rpy
         tr.wind_t_s, tr.wind_ned_mps = truth.wind_t_s, truth.wind_ned_mps
+        tr.motor_t_s, tr.motor = truth.motor_t_s, truth.motor  # an autopilot's own inner loop's record
 
 
 def mission_start_s(m: Mission, traces: dict[int, mx.Trace]) -> float:

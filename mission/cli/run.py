@@ -11,7 +11,7 @@ from pathlib import Path
 from mission.cli.companion import mission_of
 from mission.net.impair import Impairment, parse_impairment
 from mission.spec import overrides
-from mission.spec.schema import SENSOR_PRESETS, TURBULENCE_LEVELS, Mission, MissionError
+from mission.spec.schema import INNER_LOOPS, SENSOR_PRESETS, TURBULENCE_LEVELS, Mission, MissionError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -31,6 +31,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="steady wind [environment]: m/s blowing FROM DIR deg clockwise from north, e.g. 6@270")
     r.add_argument("--turbulence", metavar="LEVEL", help=f"Dryden turbulence: {', '.join(TURBULENCE_LEVELS)}")
     r.add_argument("--sensors", metavar="PRESET", help=f"what the telemetry carries: {', '.join(SENSOR_PRESETS)}")
+    r.add_argument("--inner-loop", choices=INNER_LOOPS,
+                   help="every vehicle's inner loop: ideal (the paper's attitude loop, default), px4 or ardupilot "
+                        "(that autopilot's own attitude and rate loops, mixer and rotors; for vehicles of that "
+                        "autopilot)")
     r.add_argument("--impair", action="append", default=[], metavar="LINK:k=v,...",
                    help="impair a link, e.g. peers:loss=0.3,delay=100ms,jitter=5ms,dup=0.01,reorder=0.05,seed=1")
     r.add_argument("--out", type=Path, help="output directory (default: the mission's out_dir)")
@@ -54,11 +58,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _run_mission(args: argparse.Namespace) -> Mission:
     """The mission `run` flies: the file (or the paper's), --uavs/--seed, then --clock, --law, --speedup,
-    --time-limit, --wind, --turbulence, --sensors (mission/spec/overrides.py). Raises MissionError with one line."""
+    --time-limit, --wind, --turbulence, --sensors, --inner-loop (mission/spec/overrides.py). Raises MissionError with
+    one line."""
     return overrides.apply(mission_of(args), flags=True, uavs=args.uavs, seed=args.seed, clock=args.clock,
                            law=args.law, speedup=args.speedup, time_limit_s=args.time_limit,
                            wind=getattr(args, "wind", None), turbulence=getattr(args, "turbulence", None),
-                           sensors=getattr(args, "sensors", None))
+                           sensors=getattr(args, "sensors", None), inner_loop=getattr(args, "inner_loop", None))
 
 
 def _kills(texts: list[str], m: Mission, per_process: int = 1) -> list[tuple[str, float]]:

@@ -84,6 +84,10 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
                         "(`run` passes the run's first stamp)")
     p.add_argument("--autopilot", choices=["px4", "ardupilot"],
                    help="every vehicle's personality: PX4 or ArduCopter (default px4; or the mission's per vehicle)")
+    p.add_argument("--inner-loop", choices=["ideal", "px4", "ardupilot"],
+                   help="every vehicle's inner loop: ideal (the paper's attitude loop; default, or the mission's), "
+                        "px4 or ardupilot: that autopilot's own attitude and rate loops, mixer and rotors, their "
+                        "parameters by the autopilot's names over PARAM_* (a vehicle of that autopilot only)")
     p.add_argument("--mission", type=Path,
                    help="take the vehicles (starts), airframe, rates, clock, ports and key from a mission file")
     p.add_argument("--radio-members", metavar="ID=HOST:PORT,...",
@@ -152,7 +156,8 @@ def _sitl_standalone(args: argparse.Namespace) -> SitlSetup:
     key = load_key(args.key) if args.key else None
     cfgs = [VehicleConfig(instance=i, spawn_pos_nwu_m=spawns[i], telemetry_rate_hz=rate, signing_key=key,
                           signing_stamp_file=_stamp_file(args.key, i) if args.key else None,
-                          autopilot=args.autopilot or "px4") for i in range(n)]
+                          autopilot=args.autopilot or "px4", inner_loop=_given(args, "inner_loop", "ideal"))
+            for i in range(n)]
     clock = ClockConfig(mode=_given(args, "clock", d["clock"]), speedup=_given(args, "speedup", d["speedup"]),
                         period_s=1.0 / rate, expect=args.expect,
                         lockstep_timeout_s=_given(args, "lockstep_timeout", d["lockstep_timeout"]))
@@ -178,8 +183,9 @@ def _sitl_from_mission(args: argparse.Namespace) -> SitlSetup:
     cfgs = vehicle_configs(m)
     if args.spawn:
         cfgs = [replace(c, spawn_pos_nwu_m=s) for c, s in zip(cfgs, args.spawn, strict=True)]
-    if args.autopilot:
-        cfgs = [replace(c, autopilot=args.autopilot) for c in cfgs]
+    if args.autopilot or args.inner_loop:  # one replace: the pair is checked together (VehicleConfig)
+        cfgs = [replace(c, autopilot=args.autopilot or c.autopilot, inner_loop=args.inner_loop or c.inner_loop)
+                for c in cfgs]
     clock = clock_config(m, expect=args.expect)
     if args.telemetry_rate is not None:
         cfgs = [replace(c, telemetry_rate_hz=args.telemetry_rate) for c in cfgs]

@@ -15,7 +15,7 @@ from companion.arrival import ArrivalWatch
 from companion.clock import unwrap_ms
 from companion.core import Companion
 from companion.link import frame as wire
-from companion.link.codec import named_value_float
+from companion.link.codec import MAV, Codec, named_value_float
 from mission.analysis import metrics as mx
 from mission.net.impair import Impairment
 from mission.net.memnet import MemoryNet
@@ -92,17 +92,28 @@ class Batch:
             if tr.t_s and t <= tr.t_s[-1]:
                 continue
             x, y, z = dyn.position_m(vs.state)
-            phi, theta, _ = dyn.euler_rad(vs.state)
+            phi, theta, psi = dyn.euler_rad(vs.state)
             tr.t_s.append(round(t * 1000) / 1000.0)
             tr.pos_m.append((x, y, z))
             tr.rho_m.append(math.hypot(x - gx, y - gy))
             tr.tilt_t_s.append(tr.t_s[-1])
             tr.tilt_deg.append(mx.tilt_deg(phi, theta))
+            tr.att_rpy.append((phi, -theta, -psi))  # as ATTITUDE carries it (NED/FRD)
             sp = vs.setpoint
             tr.limit_t_s.append(tr.t_s[-1])
             tr.at_limit.append(max(abs(sp.phi_rad), abs(sp.theta_rad)) >= mx.TILT_LIMIT_RAD - 1e-4)
+            tr.sp_q.append(sp.q_wxyz)
+            rec = vs.personality.motor_record  # the truth log's DEBUG_VECT "motors" of the stack
+            if rec is not None:
+                tr.motor_t_s.append(tr.t_s[-1])
+                tr.motor.append((float(rec[0]), float(rec[1]), rec[2]))
             if self.velocities is not None:
                 self.velocities[v.id].append(dyn.velocity_mps(vs.state))
+
+    def _hover_param(self, i: int, data: bytes) -> None:
+        for msg in Codec(255, 0).parse(data):
+            if msg.get_msgId() == MAV.MAVLINK_MSG_ID_PARAM_VALUE and mx._param_name(msg) in mx.HOVER_PARAMS:
+                self.traces[self.m.vehicles[i].id].hover_param = float(msg.param_value)
 
     def _on_monitor(self, i: int, frame: bytes) -> None:
         """K_r and the companion's own distance as the stack's monitor log records them, with their own stamp."""
@@ -117,6 +128,8 @@ class Batch:
             tr.kr.append(nvf[2])
         elif nvf[0] == "rho":
             mx.add_estimate(tr, t_ms, nvf[2])
+        elif nvf[0] == mx.HOVER_NAME:
+            tr.hover_companion = nvf[2]
         else:
             mx.note_peer_event(tr, nvf[0], t_ms, nvf[2])
 
@@ -145,6 +158,8 @@ class Batch:
             out, wake = self.world.service(self.wall)
             for i, data, _ in out:
                 self.net.send(("vehicle", i), ("companion", i), data, self.world.time_s)
+                if b"_HOVER" in data:  # a hover command the vehicle reports (PARAM_VALUE), as the stack's log has it
+                    self._hover_param(i, data)
             if any(wire.is_v2(data) for _, data, _ in out):
                 self._record()
             busy = False

@@ -5,7 +5,9 @@ Two kinds, applied in this order:
 - the flags of `rendezvous run` (`RUN_OPTIONS`), with their meaning there: `uavs` (N seeded random vehicles, placed
   by `seed`, default 1), `seed` (also seeds the weather, [environment] seed, as a sweep job's seed does), `clock`
   ([clock] mode), `law`, `protocol`, `speedup`, `time_limit_s`, `wind` ("SPEED@DIR": [environment] wind_mps and
-  wind_dir_deg), `turbulence`, `sensors` (the [sensors] preset);
+  wind_dir_deg), `turbulence`, `sensors` (the [sensors] preset), `inner_loop` ([airframe] inner_loop for every
+  vehicle: "ideal", "px4" or "ardupilot", each vehicle's own cleared; a vehicle whose autopilot does not fly it is
+  one line);
 - any other mission-file key by its name in the file (every key name is unique across the tables: `radii_m`,
   `start_s`, `goal_xy_m`, `wind_mps`, `k1`, `logn_c`, `mass_kg`, `peer_timeout_s`, ...; `vehicles` = a list of
   [[vehicles]] tables), written into the mission's TOML and read back, so each is checked by the rule the file
@@ -20,11 +22,14 @@ from dataclasses import replace
 from typing import Any
 
 from mission.spec.schema import (
+    INNER_LOOPS,
+    PARAM_TABLES,
     SENSOR_PRESETS,
     TABLES,
     TURBULENCE_LEVELS,
     Mission,
     MissionError,
+    check_inner_loops,
     parse,
     random_mission,
     table_keys,
@@ -34,7 +39,7 @@ from mission.spec.schema import (
 # the `rendezvous run` flag of each run option (its name in error lines from the command line)
 RUN_OPTIONS = {"uavs": "--uavs", "seed": "--seed", "clock": "--clock", "law": "--law", "protocol": "--no-protocol",
                "speedup": "--speedup", "time_limit_s": "--time-limit", "wind": "--wind",
-               "turbulence": "--turbulence", "sensors": "--sensors"}
+               "turbulence": "--turbulence", "sensors": "--sensors", "inner_loop": "--inner-loop"}
 CLOCKS = ("lockstep", "realtime")
 LAWS = ("paper", "logn")
 
@@ -55,7 +60,7 @@ def parse_wind(text: str, label: str = "--wind") -> tuple[float, float]:
 
 def mission_keys() -> dict[str, str]:
     """Every mission-file key name -> its table ("vehicles" -> the [[vehicles]] list)."""
-    out = {k.name: t for t in TABLES for k in table_keys(t)}
+    out = {k.name: t for t in (*TABLES, *PARAM_TABLES) for k in table_keys(t)}
     out["vehicles"] = "vehicles"
     return out
 
@@ -63,7 +68,8 @@ def mission_keys() -> dict[str, str]:
 def apply(m: Mission, *, flags: bool = False, uavs: int | None = None, seed: int | None = None,
           clock: str | None = None, law: str | None = None, protocol: bool | None = None,
           speedup: float | None = None, time_limit_s: float | None = None, wind: str | None = None,
-          turbulence: str | None = None, sensors: str | None = None, **keys: Any) -> Mission:
+          turbulence: str | None = None, sensors: str | None = None, inner_loop: str | None = None,
+          **keys: Any) -> Mission:
     """`m` with the run options (None: unchanged) and then the mission-file `keys` applied. `flags`: name the
     command-line flag in errors (`--time-limit`), else the keyword (`time_limit_s`). Raises MissionError."""
     def name(option: str) -> str:
@@ -109,7 +115,23 @@ def apply(m: Mission, *, flags: bool = False, uavs: int | None = None, seed: int
             raise MissionError(f"{name('sensors')}: must be one of {', '.join(SENSOR_PRESETS)}, got {sensors!r}")
         sens = replace(sens, preset=sensors)
     m = replace(m, environment=env, sensors=sens)
+    if inner_loop is not None:
+        m = with_inner_loop(m, inner_loop, name("inner_loop"))
     return apply_keys(m, keys) if keys else m
+
+
+def with_inner_loop(m: Mission, loop: str, label: str = "inner_loop") -> Mission:
+    """`m` with every vehicle flying inner loop `loop` (the [airframe] key set, each vehicle's own cleared).
+    Raises MissionError with one line: an unknown loop, or a vehicle whose autopilot does not fly it."""
+    if loop not in INNER_LOOPS:
+        raise MissionError(f"{label}: must be one of {', '.join(INNER_LOOPS)}, got {loop!r}")
+    for v in m.vehicles:
+        if loop != "ideal" and v.autopilot != loop:
+            raise MissionError(f"{label} {loop}: vehicle {v.id} flies autopilot {v.autopilot!r}, whose personality "
+                               f"does not run {loop}'s inner loop (use ideal, or {v.autopilot} for it)")
+    m = replace(m, inner_loop=loop, vehicles=tuple(replace(v, inner_loop=None) for v in m.vehicles))
+    check_inner_loops(m)
+    return m
 
 
 def apply_keys(m: Mission, keys: dict[str, Any]) -> Mission:

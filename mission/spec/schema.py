@@ -27,10 +27,12 @@ from mission.spec.tomlkeys import (
     MissionError,
     Num,
     Optional,
+    Params,
     Radii,
     Rule,
     SecondsOrNever,
     Str,
+    SubTable,
     TableList,
     Unset,
     UtcInstant,
@@ -42,6 +44,11 @@ from mission.spec.tomlkeys import (
 
 DEFAULT_MISSION = "paper.toml"
 AUTOPILOTS = ("px4", "ardupilot")
+# The simulated vehicle's inner loop ([airframe] inner_loop, per vehicle too): "ideal" the paper's attitude feedback
+# linearization on U1..U4 (the default); "px4" / "ardupilot" that autopilot's own attitude and rate loops, mixer and
+# thrust curve in front of the rotors of [airframe.rotors] (simlink/physics/rotorcraft.py), for a vehicle with that
+# autopilot only. simlink.config.INNER_LOOPS has the same names (tests/test_inner_loop_flights.py keeps them equal).
+INNER_LOOPS = ("ideal", "px4", "ardupilot")
 
 
 # ------------------------------------------------------------------------------------ the mission
@@ -56,6 +63,7 @@ class VehicleSpec:
     heading_deg: float | None  # None: pointing at the goal
     autopilot: str = "px4"  # the simulated vehicle's personality: "px4" or "ardupilot" (ArduCopter)
     boot_offset_s: float = 0.0
+    inner_loop: str | None = None  # None: the mission's ([airframe] inner_loop)
 
 
 _AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
@@ -147,6 +155,57 @@ class Sensors:
 
 
 _AUTO_DRAG = "auto, the reference airframe's value in wind, 0 in still air"
+
+
+@dataclass(frozen=True)
+class RotorsSpec:
+    """[airframe.rotors]: the four rotors behind an autopilot's own inner loop (simlink.physics.motors.Rotors, whose
+    defaults these are: the paper's OS4 with real rotors, T/W 2.01, PX4 hover command 0.653; tests keep them equal):
+    speed range for motor commands 0..1 [rad/s], thrust and drag factors (T = k w^2, Q = k_m w^2), the speed lag's
+    time constants (up, down) and ArduPilot SITL's command slew [1/s]."""
+
+    omega_min_radps: float = 48.0
+    omega_max_radps: float = 320.0
+    k_thrust: float = 3.13e-5
+    k_moment: float = 7.5e-7
+    tau_up_s: float = 0.0125
+    tau_down_s: float = 0.025
+    slew_per_s: float = 150.0
+
+
+ROTOR_RULES = (("omega_min_radps", Num(0.0)), ("omega_max_radps", Num(0.0, strict_lo=True)),
+               ("k_thrust", Num(0.0, strict_lo=True)), ("k_moment", Num(0.0, strict_lo=True)),
+               ("tau_up_s", Num(0.0, strict_lo=True)), ("tau_down_s", Num(0.0, strict_lo=True)),
+               ("slew_per_s", Num(0.0, strict_lo=True)))
+
+
+def _param_rules(names: str, special: dict[str, Rule]) -> tuple[tuple[str, Rule], ...]:
+    """Each parameter's rule: a finite number unless `special` has its range."""
+    return tuple((n, special.get(n, Num())) for n in names.split())
+
+
+# The autopilots' inner-loop parameters by their own names, with the ranges they refuse outside (the names are
+# simlink.autopilot.px4_loops.Px4Params's and ardupilot_loops.ApParams's fields: the mission may not import simlink,
+# tests/test_inner_loop_flights.py keeps them equal). MPC_THR_HOVER defaults to the plant's true hover command;
+# MOT_THST_HOVER is learned in flight (the plant's), not set.
+PX4_PARAMS = _param_rules(
+    "MC_ROLL_P MC_PITCH_P MC_YAW_P MC_YAW_WEIGHT MC_ROLLRATE_MAX MC_PITCHRATE_MAX MC_YAWRATE_MAX MC_ROLLRATE_P "
+    "MC_ROLLRATE_I MC_ROLLRATE_D MC_ROLLRATE_FF MC_ROLLRATE_K MC_PITCHRATE_P MC_PITCHRATE_I MC_PITCHRATE_D "
+    "MC_PITCHRATE_FF MC_PITCHRATE_K MC_YAWRATE_P MC_YAWRATE_I MC_YAWRATE_D MC_YAWRATE_FF MC_YAWRATE_K MC_RR_INT_LIM "
+    "MC_PR_INT_LIM MC_YR_INT_LIM MC_YAW_TQ_CUTOFF MC_AIRMODE IMU_GYRO_CUTOFF IMU_DGYRO_CUTOFF MPC_THR_HOVER "
+    "THR_MDL_FAC",
+    {"MC_AIRMODE": Int(0, 2), "THR_MDL_FAC": Num(0.0, 1.0), "MPC_THR_HOVER": Num(0.0, 1.0, strict_lo=True)})
+AP_PARAMS = _param_rules(
+    "ATC_INPUT_TC ATC_ACCEL_R_MAX ATC_ACCEL_P_MAX ATC_ACCEL_Y_MAX ATC_ANG_RLL_P ATC_ANG_PIT_P ATC_ANG_YAW_P "
+    "ATC_RATE_R_MAX ATC_RATE_P_MAX ATC_RATE_Y_MAX ATC_RATE_FF_ENAB ATC_ANGLE_BOOST ATC_THR_MIX_MAX ATC_RAT_RLL_P "
+    "ATC_RAT_RLL_I ATC_RAT_RLL_D ATC_RAT_RLL_FF ATC_RAT_RLL_IMAX ATC_RAT_RLL_FLTT ATC_RAT_RLL_FLTE ATC_RAT_RLL_FLTD "
+    "ATC_RAT_PIT_P ATC_RAT_PIT_I ATC_RAT_PIT_D ATC_RAT_PIT_FF ATC_RAT_PIT_IMAX ATC_RAT_PIT_FLTT ATC_RAT_PIT_FLTE "
+    "ATC_RAT_PIT_FLTD ATC_RAT_YAW_P ATC_RAT_YAW_I ATC_RAT_YAW_D ATC_RAT_YAW_FF ATC_RAT_YAW_IMAX ATC_RAT_YAW_FLTT "
+    "ATC_RAT_YAW_FLTE ATC_RAT_YAW_FLTD INS_GYRO_FILTER MOT_THST_EXPO MOT_SPIN_MIN MOT_SPIN_MAX MOT_YAW_HEADROOM",
+    {"ATC_RATE_FF_ENAB": Int(0, 1), "ATC_ANGLE_BOOST": Int(0, 1), "MOT_YAW_HEADROOM": Int(0, 1000),
+     "MOT_THST_EXPO": Num(-1.0, 1.0), "MOT_SPIN_MIN": Num(0.0, 1.0), "MOT_SPIN_MAX": Num(0.0, 1.0)})
+AP_REFUSED = (("MOT_THST_HOVER", "learned in flight (the vehicle reports the plant's true hover throttle), "
+                                  "not set here"),)
 _ZERO_ALLOWED = {"jr_kgm2", "omega_r_radps", "max_thrust_n"}  # Jr, Omega_r may be 0; max_thrust_n 0 means 2 m g
 
 
@@ -184,6 +243,12 @@ class Mission:
     drag_k_lin_per_s: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
     drag_quad_xy_n_per_mps2: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
     drag_quad_z_n_per_mps2: float | None = toml_key("airframe", Unset(Num(0.0, 100.0), _AUTO_DRAG), default=None)
+    # the inner loop (INNER_LOOPS) and the rotors behind the autopilots' own ones; their parameters by name
+    inner_loop: str = toml_key("airframe", Str(INNER_LOOPS), default="ideal")
+    rotors: RotorsSpec = toml_key("airframe", SubTable(RotorsSpec, ROTOR_RULES), default_factory=RotorsSpec)
+    px4_params: tuple[tuple[str, float], ...] = toml_key("inner_loop", Params(PX4_PARAMS, "PX4"), "px4", default=())
+    ap_params: tuple[tuple[str, float], ...] = toml_key("inner_loop", Params(AP_PARAMS, "ArduCopter", AP_REFUSED),
+                                                        "ardupilot", default=())
     gains: Gains = toml_key("gains", default_factory=Gains)
     environment: Environment = toml_key("environment", default_factory=Environment)
     sensors: Sensors = toml_key("sensors", default_factory=Sensors)
@@ -211,6 +276,9 @@ class Mission:
 
 TABLES = ("mission", "clock", "rates", "airframe", "gains", "environment", "sensors", "rendezvous", "ports",
           "security")
+# [inner_loop.px4] / [inner_loop.ardupilot]: the autopilots' parameters by name; written only when some are set (a
+# mission that sets none reads as it did before the table existed)
+PARAM_TABLES = ("inner_loop",)
 
 
 @dataclass(frozen=True)
@@ -320,7 +388,8 @@ def _vehicle(v: Any, path: str) -> VehicleSpec:
     boot = Num(0.0, 1e6).read(v, "boot_offset_s", path, 0.0)
     if abs(boot * 1000 - round(boot * 1000)) > 1e-6:
         raise MissionError(f"{path}.boot_offset_s: must be a whole number of milliseconds, got {boot!r}")
-    return VehicleSpec(vid, start, alt, heading, autopilot, boot)
+    inner = Str(choices=INNER_LOOPS).read(v, "inner_loop", path, None)
+    return VehicleSpec(vid, start, alt, heading, autopilot, boot, inner)
 
 
 def _vehicles(raw: Any) -> tuple[VehicleSpec, ...]:
@@ -338,10 +407,10 @@ def _vehicles(raw: Any) -> tuple[VehicleSpec, ...]:
 # ----------------------------------------------------------------------------------- parse, write
 def parse(doc: dict, source: str = "mission") -> Mission:
     """Validate a TOML document and build the Mission."""
-    _table(doc, source, {*TABLES, "vehicles"})
-    raw = {t: _table(doc.get(t, {}), t, {k.name for k in table_keys(t)}) for t in TABLES}
+    _table(doc, source, {*TABLES, *PARAM_TABLES, "vehicles"})
+    raw = {t: _table(doc.get(t, {}), t, {k.name for k in table_keys(t)}) for t in (*TABLES, *PARAM_TABLES)}
     values: dict[str, Any] = {}
-    for t in TABLES:
+    for t in (*TABLES, *PARAM_TABLES):
         keys = table_keys(t)
         read = {k.attr: k.rule.read(raw[t], k.name, t, k.default) for k in keys}
         if t in _CHECKS:
@@ -352,13 +421,49 @@ def parse(doc: dict, source: str = "mission") -> Mission:
         values.update({k.attr: read[k.attr] for k in keys if not k.nested})
     vehicles = _vehicles(doc.get("vehicles"))
     _check_ports(values["vehicle_base_port"], values["peer_base_port"], len(vehicles))
-    return Mission(vehicles=vehicles, **values)
+    m = Mission(vehicles=vehicles, **values)
+    check_inner_loops(m)
+    return m
+
+
+def inner_loop_of(m: Mission, v: VehicleSpec) -> str:
+    """The inner loop vehicle `v` flies: its own, else the mission's."""
+    return v.inner_loop if v.inner_loop is not None else m.inner_loop
+
+
+def check_inner_loops(m: Mission) -> None:
+    """Each vehicle's inner loop fits its autopilot (PX4's loops on the PX4 personality, ArduCopter's on
+    ArduCopter's; "ideal" on either), the rotors can hover the airframe when any vehicle flies on them, and
+    ArduCopter's spin range is an interval. Raises MissionError with one line naming the field."""
+    for i, v in enumerate(m.vehicles):
+        loop = inner_loop_of(m, v)
+        if loop != "ideal" and loop != v.autopilot:
+            where = f"vehicles[{i}].inner_loop" if v.inner_loop is not None else "airframe.inner_loop"
+            raise MissionError(f"{where}: {loop!r} is {_AUTOPILOT_NAMES[loop]}'s inner loop, but vehicle {v.id} flies "
+                               f"autopilot {v.autopilot!r}; give it inner_loop = {v.autopilot!r} or \"ideal\"")
+    r = m.rotors
+    if not r.omega_min_radps < r.omega_max_radps:
+        raise MissionError(f"airframe.rotors.omega_min_radps: must be < omega_max_radps ({r.omega_max_radps}), got "
+                           f"{r.omega_min_radps}")
+    if any(inner_loop_of(m, v) != "ideal" for v in m.vehicles):
+        a = m.airframe
+        full_n, weight_n = 4.0 * r.k_thrust * r.omega_max_radps ** 2, a.mass_kg * a.g_mps2
+        if full_n <= weight_n:
+            raise MissionError(f"airframe.rotors: full thrust 4 k w_max^2 = {full_n:.3g} N cannot carry the weight "
+                               f"m g = {weight_n:.3g} N")
+    spin = dict(m.ap_params)
+    lo, hi = spin.get("MOT_SPIN_MIN", 0.15), spin.get("MOT_SPIN_MAX", 0.95)
+    if not lo < hi:
+        raise MissionError(f"inner_loop.ardupilot.MOT_SPIN_MIN: must be < MOT_SPIN_MAX ({hi}), got {lo}")
+
+
+_AUTOPILOT_NAMES = {"px4": "PX4", "ardupilot": "ArduCopter"}
 
 
 def to_toml(m: Mission) -> str:
     """Serialise a Mission back to TOML (so companions read exactly what the launcher used)."""
     sections = []
-    for t in TABLES:
+    for t in (*TABLES, *PARAM_TABLES):
         nested = _nested(t)
         holder = getattr(m, nested.name) if nested is not None else m
         lines = [f"{k.name} = {text}" for k in table_keys(t)
@@ -371,7 +476,8 @@ def to_toml(m: Mission) -> str:
                                    f"altitude_m = {toml_value(v.altitude_m)}",
                                    f"heading_deg = {toml_value(heading)}"]
                                   + ([f"autopilot = {toml_value(v.autopilot)}"] if v.autopilot != "px4" else [])
-                                  + ([f"boot_offset_s = {toml_value(v.boot_offset_s)}"] if v.boot_offset_s else [])))
+                                  + ([f"boot_offset_s = {toml_value(v.boot_offset_s)}"] if v.boot_offset_s else [])
+                                  + ([f"inner_loop = {toml_value(v.inner_loop)}"] if v.inner_loop else [])))
     return "\n\n".join(sections) + "\n"
 
 

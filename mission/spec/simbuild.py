@@ -11,12 +11,13 @@ import math
 from dataclasses import replace
 
 from mission.spec.build import signing_key, stamp_file
-from mission.spec.schema import Mission
+from mission.spec.schema import Mission, inner_loop_of
 from simlink.endpoint.vehicle import VehicleConfig
 from simlink.environment.sensors import SensorSpec, sensor_spec
 from simlink.environment.weather import Gust, WindSpec
 from simlink.physics.attitude import AttitudeGains
 from simlink.physics.drag import Drag
+from simlink.physics.motors import Rotors
 from simlink.world import ClockConfig
 
 
@@ -48,19 +49,29 @@ def sensor_model(m: Mission) -> SensorSpec:
     return replace(sensor_spec(s.preset), **changes)
 
 
+def rotors(m: Mission) -> Rotors:
+    """The rotors of [airframe.rotors] (the mission's spec of simlink.physics.motors.Rotors, field for field)."""
+    r = m.rotors
+    return Rotors(r.omega_min_radps, r.omega_max_radps, r.k_thrust, r.k_moment, r.tau_up_s, r.tau_down_s,
+                  r.slew_per_s)
+
+
 def vehicle_configs(m: Mission) -> list[VehicleConfig]:
-    """One simulated vehicle per mission vehicle, instance = id - 1 (system id = id), spawned at its start."""
+    """One simulated vehicle per mission vehicle, instance = id - 1 (system id = id), spawned at its start, with
+    its inner loop ([airframe] inner_loop or its own), the rotors and the autopilots' parameters set by name."""
     af = m.airframe
     key = signing_key(m)
     gains = AttitudeGains(*m.gains.attitude_poles)
     wind, drag, sensors = wind_spec(m), drag_model(m), sensor_model(m)
+    rot = rotors(m)
     return [
         VehicleConfig(instance=v.id - 1, airframe=af, attitude_gains=gains, spawn_pos_nwu_m=v.start_m,
                       physics_rate_hz=m.rates.physics_hz, attitude_rate_hz=m.rates.attitude_hz,
                       telemetry_rate_hz=m.rates.control_hz, signing_key=key,
                       signing_stamp_file=stamp_file(m, f"sitl-v{v.id}"), wind=wind, drag=drag, sensors=sensors,
                       weather_seed=m.environment.seed, weather_from_s=m.start_s, autopilot=v.autopilot,
-                      boot_offset_s=v.boot_offset_s, utc_epoch_us=m.epoch_utc_ms * 1000)
+                      boot_offset_s=v.boot_offset_s, utc_epoch_us=m.epoch_utc_ms * 1000,
+                      inner_loop=inner_loop_of(m, v), rotors=rot, px4_set=m.px4_params, ap_set=m.ap_params)
         for v in m.vehicles
     ]
 

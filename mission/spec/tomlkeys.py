@@ -273,6 +273,65 @@ class Optional(Rule):
         return None if value is None else self.inner.write(value)
 
 
+@dataclass(frozen=True)
+class SubTable(Rule):
+    """A table of its own inside a table (`[airframe.rotors]`, or `rotors = {...}` inline), read into `cls`: the
+    keys of `rules`, each optional (the dataclass's default), checked by its rule; written inline, every key."""
+
+    cls: type
+    rules: tuple[tuple[str, Rule], ...]
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        if key not in d:
+            return default
+        sub, where = d[key], f"{path}.{key}"
+        names = [n for n, _ in self.rules]
+        if not isinstance(sub, dict):
+            raise MissionError(f"{where}: must be a table of {', '.join(names)}, got {sub!r}")
+        unknown = sorted(set(sub) - set(names), key=str)
+        if unknown:
+            raise MissionError(f"{where}.{_quoted(unknown[0])}: unknown key (allowed: {', '.join(names)})")
+        base = self.cls()
+        return self.cls(**{n: rule.read(sub, n, where, getattr(base, n)) for n, rule in self.rules})
+
+    def write(self, value: Any) -> str | None:
+        return "{" + ", ".join(f"{n} = {rule.write(getattr(value, n))}" for n, rule in self.rules) + "}"
+
+
+@dataclass(frozen=True)
+class Params(Rule):
+    """A table of named parameters (`[inner_loop.px4] MC_ROLL_P = 6.5`), each one of `rules` (an unknown name is one
+    line naming it and `who`'s parameter list): a tuple of (name, float) in `rules`' order, () when absent;
+    written inline, not at all when empty."""
+
+    rules: tuple[tuple[str, Rule], ...]
+    who: str
+    refused: tuple[tuple[str, str], ...] = ()  # (name, why): a parameter of theirs not set here
+
+    def read(self, d: dict, key: str, path: str, default: Any) -> Any:
+        if key not in d:
+            return default
+        sub, where = d[key], f"{path}.{key}"
+        if not isinstance(sub, dict):
+            raise MissionError(f"{where}: must be a table of {self.who} parameters by name, got {sub!r}")
+        rules = dict(self.rules)
+        why = dict(self.refused)
+        for name in sub:
+            if name in why:
+                raise MissionError(f"{where}.{_quoted(name)}: {why[name]}")
+            if name not in rules:
+                raise MissionError(f"{where}.{_quoted(name)}: not a {self.who} inner-loop parameter (known: "
+                                   f"{', '.join(n for n, _ in self.rules)})")
+        return tuple((n, float(rules[n].read(sub, n, where, None))) for n, _ in self.rules if n in sub)
+
+    def write(self, value: Any) -> str | None:
+        if not value:
+            return None
+        rules = dict(self.rules)
+        return "{" + ", ".join(f"{n} = {toml_value(int(v) if isinstance(rules[n], Int) else float(v))}"
+                               for n, v in value) + "}"
+
+
 def toml_key(table: str | None, rule: Rule | None = None, name: str | None = None, **kw: Any) -> Any:
     """A dataclass field declared as TOML key `name` (default: the field's name) of `table` read by `rule`; a
     field with a dataclass value and no rule is the whole `table`."""

@@ -103,8 +103,11 @@ class Progress:
         elif name == "kr":
             self.kr[sid] = float(msg.value)
         else:
-            mx.note_peer_event(self.peer_events.setdefault(sid, mx.Trace()), name, self.mission_ms(msg.time_boot_ms),
-                               msg.value)
+            tr = self.peer_events.setdefault(sid, mx.Trace())
+            if mx.note_peer_event(tr, name, self.mission_ms(msg.time_boot_ms), msg.value) \
+                    and tr.peer_events[-1][1] == "lost":  # the line shows each peer's latest silence: only it is kept
+                peer = tr.peer_events[-1][2]  # (a long flight whose peers come and go would keep every event)
+                tr.peer_events[:-1] = [e for e in tr.peer_events[:-1] if e[2] != peer]
 
 
 def impairment_arg(spec: Impairment) -> str:

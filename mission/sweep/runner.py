@@ -45,7 +45,16 @@ from mission.sweep.spec import (
     resolved,
     wind_params,
 )
-from mission.sweep.table import FIELDS, ProgressBar, TableWriter, make_row, read_done, summarize, summary_tables
+from mission.sweep.table import (
+    FIELDS,
+    ProgressBar,
+    TableWriter,
+    fields,
+    make_row,
+    read_done,
+    summarize,
+    summary_tables,
+)
 
 DASK_MISSING = ("rendezvous sweep runs on Dask, which is not installed: pip install -e '.[sweep]' "
                 "(or pip install 'dask[distributed]')")
@@ -73,6 +82,11 @@ class SweepPlan:
         """Every job's radii: the base mission's (no sweep parameter changes them)."""
         return self.sweep.base.radii_m
 
+    @property
+    def inner_loop(self) -> bool:
+        """The rows have the inner loop's column and metrics (the axis, or a base mission on an autopilot's loop)."""
+        return any("inner_loop" in r for r in self.rows.values())
+
 
 def _list(text: str, flag: str, name: str, conv: type = str) -> list[Any]:
     """A comma-separated axis, each value checked as parameter `name`."""
@@ -86,13 +100,14 @@ def _list(text: str, flag: str, name: str, conv: type = str) -> list[Any]:
     return out
 
 
-AXIS_FLAGS = ("uavs", "seeds", "wind", "turbulence", "sensors", "impair", "compare", "no_protocol", "law")
+AXIS_FLAGS = ("uavs", "seeds", "wind", "turbulence", "sensors", "impair", "compare", "no_protocol", "law",
+              "inner_loop")
 
 
 def sweep_of_args(args: argparse.Namespace) -> SweepDef:
     """The sweep of the command line: a sweep file, or the base mission and the axis flags."""
     if args.mission is not None and is_sweep_file(args.mission):
-        given = [f for f in AXIS_FLAGS if getattr(args, f)]
+        given = [f for f in AXIS_FLAGS if getattr(args, f, None)]  # (mission/api.py's namespace may lack new ones)
         if given:
             raise MissionError(f"--{given[0].replace('_', '-')}: a sweep file gives its own axes ([grid], "
                                "[random]); drop the flag or the file")
@@ -105,9 +120,9 @@ def sweep_of_args(args: argparse.Namespace) -> SweepDef:
             grid.append(("uavs", _list(args.uavs, "--uavs", "uavs", int)))
         if args.wind is not None:
             grid.append(("wind", [wind_params(w.strip(), "--wind") for w in args.wind.split(",")]))
-        for flag in ("turbulence", "sensors"):
-            if getattr(args, flag) is not None:
-                grid.append((flag, _list(getattr(args, flag), f"--{flag}", flag)))
+        for flag in ("turbulence", "sensors", "inner_loop"):
+            if getattr(args, flag, None) is not None:
+                grid.append((flag, _list(getattr(args, flag), f"--{flag.replace('_', '-')}", flag)))
         if args.impair:
             grid.append(("impair", [check_param("impair", s, "--impair") for s in args.impair]))
         if args.seeds:
@@ -127,6 +142,11 @@ def plan_sweep(args: argparse.Namespace) -> SweepPlan:
         raise MissionError(f"{where}: expected one of {', '.join(ENGINES)}, got {engine!r}")
     if args.workers is not None and args.workers < 1:
         raise MissionError(f"--workers: must be >= 1, got {args.workers}")
+    if engine == "fleet":  # its vehicles fly the ideal loop only, as arrays (mission/engines/fleet)
+        loops = {resolved(d.base, j.params).get("inner_loop", "ideal") for j in expand(d)}
+        if loops - {"ideal"}:
+            raise MissionError(f"--engine fleet: flies the ideal inner loop only, got inner_loop "
+                               f"{sorted(loops - {'ideal'})[0]}; use --engine batch or stack")
     out = args.out or Path("runs") / "sweep"
     base_toml = to_toml(d.base)
     keep_dirs = engine == "stack" or args.keep
@@ -176,7 +196,7 @@ def run_sweep(plan: SweepPlan, client: Any, bar_stream: Any = sys.stderr) -> tup
 
     plan.out.mkdir(parents=True, exist_ok=True)
     done = read_done(plan.out, plan.rows) if plan.resume else []
-    writer = TableWriter(plan.out, done, plan.radii_m)
+    writer = TableWriter(plan.out, done, plan.radii_m, plan.inner_loop)
     todo = [j for j in plan.jobs if j.job not in writer.rows]
     if plan.resume:
         print(f"resume: {len(done)} of {len(plan.jobs)} jobs already in {writer.jsonl_path}", file=sys.stderr)
@@ -241,7 +261,7 @@ def execute(plan: SweepPlan, bar_stream: Any = sys.stderr) -> SweepResult:
     doc = {"radius_m": radius, "radii_m": [radius_key(r) for r in plan.radii_m], "engine": plan.engine,
            "scheduler": plan.scheduler, "workers": plan.workers, "wall_s": wall_s, "cells": cells,
            "summary": by_radius[radius], "summary_by_radius": by_radius,
-           "runs": [{k: r.get(k) for k in FIELDS} for r in rows]}
+           "runs": [{k: r.get(k) for k in (fields((), True) if plan.inner_loop else FIELDS)} for r in rows]}
     (plan.out / "sweep.json").write_text(json.dumps(doc, indent=2))
     return SweepResult(rows, by_radius, radius, wall_s, interrupted)
 
@@ -289,6 +309,8 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--wind", metavar="S@D,...", help="steady winds, m/s @ deg they blow FROM, e.g. 0@0,6@270")
     s.add_argument("--turbulence", metavar="LEVEL,...", help="Dryden turbulence levels, e.g. none,light")
     s.add_argument("--sensors", metavar="PRESET,...", help="sensor presets, e.g. perfect,rtk")
+    s.add_argument("--inner-loop", metavar="LOOP,...",
+                   help="inner loops, e.g. ideal,px4 (px4 / ardupilot: that autopilot's own loops and rotors)")
     s.add_argument("--impair", action="append", default=[], metavar="k=v,...",
                    help="a peer-link impairment (repeat for an axis; 'none' = ideal), e.g. loss=0.3,delay=100ms")
     s.add_argument("--engine", help=f"how each job flies: {' | '.join(ENGINES)} (default: the file's, else stack)")

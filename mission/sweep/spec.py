@@ -1,10 +1,12 @@
 """What a sweep flies: a base mission and its axes, from a sweep file (TOML) or the command line, as a list of jobs.
 
 A job is a plain function of its parameters (`PARAMS`: law, protocol, uavs, seed, wind, turbulence, sensors, peer
-link impairment, time limit; None = the base mission's own value) and of the base mission, which travels with
-it as TOML text, so a worker on another host needs no file. Jobs are numbered in a fixed order (the grid's
-product in the order its axes are written, the random draws innermost); random draws come from the sweep's
-seed and the draw's index alone, never from a worker: the same sweep is the same list of jobs everywhere.
+link impairment, time limit; None = the base mission's own value; and `OPTIONAL_PARAMS`, the inner loop, only in a
+sweep that has that axis or whose base mission flies an autopilot's own loop, so other sweeps' tables are as
+before) and of the base mission, which travels with it as TOML text, so a worker on another host needs no file.
+Jobs are numbered in a fixed order (the grid's product in the order its axes are written, the random draws
+innermost); random draws come from the sweep's seed and the draw's index alone, never from a worker: the same sweep
+is the same list of jobs everywhere.
 
     [sweep]
     mission = "mission.toml"   # the base mission, relative to this file (default: the paper scenario)
@@ -25,6 +27,9 @@ seed and the draw's index alone, never from a worker: the same sweep is the same
     wind_dir_deg = { uniform = [0.0, 360.0] }
     turbulence = ["none", "light"]     # a list: one of these, equally likely
     uavs = { int = [2, 6] }            # an integer in [lo, hi]
+
+`inner_loop` (grid or random: "ideal", "px4", "ardupilot") sets every vehicle's inner loop, as `run --inner-loop`
+does (a vehicle whose autopilot does not fly it makes that job an error row).
 """
 
 from __future__ import annotations
@@ -39,9 +44,10 @@ from pathlib import Path
 from typing import Any
 
 from mission.net.impair import Impairment, parse_impairment
-from mission.spec.overrides import parse_wind
+from mission.spec.overrides import parse_wind, with_inner_loop
 from mission.spec.schema import (
     DEFAULT_MISSION,
+    INNER_LOOPS,
     SENSOR_PRESETS,
     TURBULENCE_LEVELS,
     Mission,
@@ -52,6 +58,7 @@ from mission.spec.schema import (
 
 PARAMS = ("law", "protocol", "uavs", "seed", "wind_mps", "wind_dir_deg", "turbulence", "sensors", "impair",
           "time_limit_s")
+OPTIONAL_PARAMS = ("inner_loop",)  # a job's and a row's only when the sweep has them (`uses_inner_loop`)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -115,13 +122,14 @@ CHECKS: dict[str, Callable[[Any], Any]] = {
     "law": _one_of("paper", "logn"), "protocol": _one_of(True, False), "uavs": _integer(2, 250),
     "seed": _integer(0, 2**31 - 1), "wind_mps": _number(0.0, 100.0), "wind_dir_deg": _number(-360.0, 360.0),
     "turbulence": _one_of(*TURBULENCE_LEVELS), "sensors": _one_of(*SENSOR_PRESETS), "impair": _impair,
-    "time_limit_s": _number(0.0, 86400.0, strict_lo=True)}
+    "time_limit_s": _number(0.0, 86400.0, strict_lo=True), "inner_loop": _one_of(*INNER_LOOPS)}
 
 
 def check_param(name: str, value: Any, where: str) -> Any:
     """One parameter value, checked and normalised; a MissionError naming `where` otherwise."""
     if name not in CHECKS:
-        raise MissionError(f"{where}: unknown parameter (known: {', '.join(PARAMS)}, and wind = 'SPEED@DIR')")
+        raise MissionError(f"{where}: unknown parameter (known: {', '.join(PARAMS + OPTIONAL_PARAMS)}, and wind = "
+                           "'SPEED@DIR')")
     try:
         return CHECKS[name](value)
     except ValueError as exc:
@@ -198,12 +206,26 @@ def expand(d: SweepDef) -> list[Job]:
 
 
 def resolved(base: Mission, params: dict[str, Any]) -> dict[str, Any]:
-    """A job's parameters as its row shows them: None replaced by the base mission's value (seed stays None)."""
+    """A job's parameters as its row shows them: None replaced by the base mission's value (seed stays None); the
+    inner loop too when the sweep has it (`uses_inner_loop`)."""
     env = base.environment
     own = {"law": base.law, "protocol": base.protocol, "uavs": len(base.vehicles), "wind_mps": env.wind_mps,
            "wind_dir_deg": env.wind_dir_deg, "turbulence": env.turbulence, "sensors": base.sensors.preset,
-           "impair": "", "time_limit_s": base.time_limit_s, "seed": None}
-    return {p: own[p] if params[p] is None else params[p] for p in PARAMS}
+           "impair": "", "time_limit_s": base.time_limit_s, "seed": None, "inner_loop": _base_inner_loop(base)}
+    names = PARAMS + OPTIONAL_PARAMS if uses_inner_loop(base, params) else PARAMS
+    return {p: own[p] if params.get(p) is None else params[p] for p in names}
+
+
+def uses_inner_loop(base: Mission, params: dict[str, Any]) -> bool:
+    """Does a job's row show the inner loop (its column, its metrics)? With the axis, or a base mission that flies
+    anything but the ideal loop."""
+    return "inner_loop" in params or _base_inner_loop(base) != "ideal"
+
+
+def _base_inner_loop(base: Mission) -> str:
+    """The base mission's inner loop as a row shows it: the [airframe] one, or "mixed" when vehicles set their own."""
+    loops = {v.inner_loop or base.inner_loop for v in base.vehicles}
+    return loops.pop() if len(loops) == 1 else "mixed"
 
 
 def job_mission(base_toml: str, params: dict[str, Any]) -> Mission:
@@ -224,6 +246,8 @@ def job_mission(base_toml: str, params: dict[str, Any]) -> Mission:
     m = replace(m, clock="lockstep", environment=env, sensors=sensors, law=p["law"] or m.law,
                 protocol=m.protocol if p["protocol"] is None else p["protocol"],
                 time_limit_s=p["time_limit_s"] or m.time_limit_s)
+    if p.get("inner_loop") is not None:
+        m = with_inner_loop(m, p["inner_loop"])
     return m
 
 

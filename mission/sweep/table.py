@@ -5,8 +5,10 @@ A row: `job` (its number, the key), `name`, every parameter (mission/sweep/spec.
 mission), the metrics (`arrived_all`, `spread_s` and `mean_arrival_s` at the smallest radius, then both at every
 radius of the mission, in its order: `spread_s@1`, `mean_arrival_s@1`, `spread_s@0.5`, ... (the radius as
 metrics.json's key; the smallest radius's pair repeats `spread_s` and `mean_arrival_s`), `sim_time_s`,
-`flight_wall_s` the flight loop's own wall time, `failures` the mission's), `error` (the job raised: its
-exception, metrics empty), `wall_s` (the job's wall time on its worker), `worker` (Dask worker address), `pid`.
+`flight_wall_s` the flight loop's own wall time, `failures` the mission's, and the inner loop's over the flight,
+the worst UAV's: `attitude_error_rms_deg`, `max_tilt_deg`, `motor_saturation_fraction` (empty for the ideal
+loop)), `error` (the job raised: its exception, metrics empty), `wall_s` (the job's wall time on its worker),
+`worker` (Dask worker address), `pid`.
 Every job of a sweep has the base mission's radii (no sweep parameter changes them), so the columns are the same
 for every row.
 """
@@ -25,9 +27,12 @@ from typing import Any, TextIO
 
 from mission.analysis.metrics import radius_key
 from mission.spec.schema import MissionError
-from mission.sweep.spec import PARAMS
+from mission.sweep.spec import OPTIONAL_PARAMS, PARAMS
 
 METRICS = ("arrived_all", "spread_s", "mean_arrival_s", "sim_time_s", "flight_wall_s", "failures")
+# a sweep with the inner-loop axis (mission/sweep/spec.py uses_inner_loop): the loop's numbers over the flight,
+# per UAV in metrics.json, the row the worst UAV's; after `failures`
+INNER_LOOP_METRICS = ("attitude_error_rms_deg", "max_tilt_deg", "motor_saturation_fraction")
 WHERE = ("error", "wall_s", "worker", "pid")
 FIELDS = ["job", "name", *PARAMS, *METRICS, *WHERE]  # the columns without the per-radius ones (sweep.json's runs)
 RUN_DEPENDENT = ("flight_wall_s", "wall_s", "worker", "pid")  # what differs between two runs of one sweep
@@ -48,18 +53,23 @@ def radius_columns(radii: tuple[float, ...] | list[float]) -> list[str]:
     return [c for r in radii for c in (spread_column(r), arrival_column(r))]
 
 
-def fields(radii: tuple[float, ...] | list[float] = ()) -> list[str]:
-    """The table's columns for a sweep whose missions have these radii."""
-    return ["job", "name", *PARAMS, *METRICS[:3], *radius_columns(radii), *METRICS[3:], *WHERE]
+def fields(radii: tuple[float, ...] | list[float] = (), inner_loop: bool = False) -> list[str]:
+    """The table's columns for a sweep whose missions have these radii (`inner_loop`: with the inner-loop axis)."""
+    inner = (OPTIONAL_PARAMS, INNER_LOOP_METRICS) if inner_loop else ((), ())
+    return ["job", "name", *PARAMS, *inner[0], *METRICS[:3], *radius_columns(radii), *METRICS[3:], *inner[1],
+            *WHERE]
 
 
-def metric_values(metrics: dict | None, radii: tuple[float, ...] | list[float] = ()) -> dict[str, Any]:
+def metric_values(metrics: dict | None, radii: tuple[float, ...] | list[float] = (),
+                  inner_loop: bool = False) -> dict[str, Any]:
     """The row's metrics from a run's metrics (None: the job failed, nothing measured); `radii`: the sweep's, one
-    spread and one mean arrival column each."""
+    spread and one mean arrival column each; `inner_loop`: the inner loop's, the worst UAV's."""
     keys = [radius_key(r) for r in radii]
+    inner = INNER_LOOP_METRICS if inner_loop else ()
     if metrics is None:
         return {"arrived_all": False, "spread_s": None, "mean_arrival_s": None,
-                **dict.fromkeys(radius_columns(keys)), "sim_time_s": None, "flight_wall_s": None, "failures": ""}
+                **dict.fromkeys(radius_columns(keys)), "sim_time_s": None, "flight_wall_s": None, "failures": "",
+                **dict.fromkeys(inner)}
     own = metrics.get("radii_m") or []
     key = radius_key(min(own)) if own else None
     spread, mean = metrics.get("spread_s") or {}, metrics.get("mean_arrival_s") or {}
@@ -70,14 +80,23 @@ def metric_values(metrics: dict | None, radii: tuple[float, ...] | list[float] =
             "spread_s": spread.get(key) if key else None,
             "mean_arrival_s": mean.get(key) if key else None, **at_radii,
             "sim_time_s": metrics.get("sim_time_s"), "flight_wall_s": metrics.get("wall_time_s"),
-            "failures": "; ".join(metrics.get("failures") or [])}
+            "failures": "; ".join(metrics.get("failures") or []),
+            **{k: _worst(metrics.get(k)) for k in inner}}
+
+
+def _worst(per_uav: dict | None) -> float | None:
+    """The largest of a per-UAV metric (None when absent or never measured)."""
+    vals = [v for v in (per_uav or {}).values() if v is not None]
+    return max(vals) if vals else None
 
 
 def make_row(job: int, name: str, params: dict[str, Any], outcome: dict[str, Any],
              radii: tuple[float, ...] | list[float] = ()) -> dict[str, Any]:
     """One row from a job's resolved parameters and what its worker returned (mission/sweep/engine.run_chunk),
-    with the spread and mean arrival at each of `radii`."""
-    row = {"job": job, "name": name, **params, **metric_values(outcome["metrics"], radii)}
+    with the spread and mean arrival at each of `radii` (and the inner loop's metrics when its parameters have
+    the inner loop)."""
+    row = {"job": job, "name": name, **params,
+           **metric_values(outcome["metrics"], radii, "inner_loop" in params)}
     row.update({k: outcome[k] for k in WHERE})
     return row
 
@@ -87,10 +106,11 @@ class TableWriter:
     written); `finish` rewrites both sorted by job. `radii`: the sweep's, whose columns the CSV has (a row
     read back from an older table without them shows them empty)."""
 
-    def __init__(self, out: Path, rows: list[dict[str, Any]], radii: tuple[float, ...] | list[float] = ()) -> None:
+    def __init__(self, out: Path, rows: list[dict[str, Any]], radii: tuple[float, ...] | list[float] = (),
+                 inner_loop: bool = False) -> None:
         self.out = out
         self.csv_path, self.jsonl_path = out / "sweep.csv", out / "sweep.jsonl"
-        self.fields = fields(radii)
+        self.fields = fields(radii, inner_loop)
         self.rows = {r["job"]: r for r in rows}
         self._rewrite()
         self._csv_fh = open(self.csv_path, "a", newline="")

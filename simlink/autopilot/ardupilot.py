@@ -17,6 +17,12 @@ mode_guided.cpp; where this file and a real ArduCopter disagree, ArduCopter wins
   its yaw and holds its climb rate at zero; the mode does not change (no failsafe, as mode_guided.cpp).
 - Arming by MAV_CMD_COMPONENT_ARM_DISARM, refused in LAND/RTL (not armable modes); disarming in the air only
   with param2 = 21196; LAND/RTL disarm 1 s after touchdown.
+- Inner loop (`VehicleConfig.inner_loop`): "ideal", the plant's attitude feedback linearization on the thrust in
+  newtons; "ardupilot", ArduCopter's own (simlink/physics/rotorcraft.py `ApRotorcraft`): the setpoint quaternion
+  through input shaping, the angle and rate controllers, the thrust as a throttle in thrust space with ArduCopter's
+  angle boost (mode_guided's set_throttle_out(thrust, true)), the mixer, MOT_THST_EXPO and the SITL motors; the
+  vehicle's own loops (climb rate, hold, land) give a thrust already divided by the tilt, scaled to a throttle by
+  MOT_THST_HOVER (the plant's true hover throttle, as ArduCopter learns it) without the boost. Generic path only.
 Pure: time and the vehicle's facts are arguments.
 """
 
@@ -33,6 +39,7 @@ from simlink.config import GUID_OPTIONS_THRUST as GUID_OPTIONS_THRUST  # its val
 from simlink.config import ArduParams
 from simlink.physics.dynamics import euler_rad, velocity_mps
 from simlink.physics.plant import NO_INPUTS
+from simlink.physics.rotorcraft import ApRotorcraft, attitude_of, level_attitude_ned
 
 if TYPE_CHECKING:
     from companion.link.codec import MAVLinkMessage
@@ -112,16 +119,24 @@ class ArduCopter(ModeMachine[CopterMode]):
     air_disarm_refusal = MAV.MAV_RESULT_FAILED  # Copter refuses a GCS disarm while flying unless forced
     failsafe = False  # no failsafe is modelled (GUID_TIMEOUT levels the vehicle without changing the mode)
 
-    def __init__(self, params: ArduParams, disarm_after_landing_s: float = 1.0) -> None:
+    def __init__(self, params: ArduParams, disarm_after_landing_s: float = 1.0,
+                 rotorcraft: ApRotorcraft | None = None) -> None:
         super().__init__(CopterMode(STABILIZE), disarm_after_landing_s)
         self.params = params
         self.guided_since_s = math.inf  # when GUIDED/GUIDED_NOGPS was entered (setpoints before are not flown)
         self.landed = True  # as the last supervised step saw it (HEARTBEAT system_status)
         self.stream_group_us: dict[int, int] = {}  # the intervals REQUEST_DATA_STREAM set, per message
+        self.rotorcraft = rotorcraft  # ArduCopter's own inner loops and the rotors (inner_loop "ardupilot")
+        self._inner_params: tuple[str, ...] = ()
 
     @classmethod
     def from_config(cls, cfg: VehicleConfig) -> ArduCopter:
-        return cls(cfg.ardupilot)
+        rc = None
+        if cfg.inner_loop == "ardupilot":
+            rc = ApRotorcraft(cfg.ap_params, cfg.rotors, cfg.airframe, cfg.physics_rate_hz)
+        c = cls(cfg.ardupilot, rotorcraft=rc)
+        c._inner_params = cfg.inner_param_names
+        return c
 
     @property
     def default_identity(self) -> Identity:
@@ -129,10 +144,23 @@ class ArduCopter(ModeMachine[CopterMode]):
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        return PARAM_NAMES
+        return PARAM_NAMES + self._inner_params  # the inner loop's by ArduPilot's names (inner_loop "ardupilot")
 
     def configure(self, cfg: VehicleConfig) -> None:
         self.params = cfg.ardupilot
+        if self.rotorcraft is not None:
+            self.rotorcraft.configure(cfg.ap_params, cfg.rotors, cfg.airframe)
+
+    @property
+    def motor_record(self) -> tuple[int, int, float] | None:
+        """(loop steps with a motor thrust at 0 or 1, loop steps, MOT_THST_HOVER) of ArduCopter's own inner loop,
+        None with the ideal one."""
+        rc = self.rotorcraft
+        return None if rc is None else (rc.saturated_steps, rc.rate_steps, rc.hover)
+
+    def _disarmed(self) -> None:
+        if self.rotorcraft is not None:
+            self.rotorcraft.active = False  # motors stop; arming resets the loops
 
     @property
     def offboard_loss_timeout_s(self) -> float:  # type: ignore[override]
@@ -186,7 +214,7 @@ class ArduCopter(ModeMachine[CopterMode]):
     def offboard_flying(self, pinned: bool, landed: bool, now_s: float = 0.0,
                         last_setpoint_s: float = -math.inf) -> bool:
         """Flying a live GUIDED setpoint as a throttle (the fused hot path, exactly PX4's OFFBOARD physics)."""
-        return (self.armed and not pinned and not landed and self.params.thrust_mode
+        return (self.armed and not pinned and not landed and self.params.thrust_mode and self.rotorcraft is None
                 and self.setpoint_live(now_s, last_setpoint_s))
 
     @property
@@ -232,6 +260,8 @@ class ArduCopter(ModeMachine[CopterMode]):
         yaw kept and zero climb (GUID_TIMEOUT, or no setpoint yet), LAND/RTL descend, the rest hold."""
         if not self.armed or plant.pinned:
             return NO_INPUTS
+        if self.rotorcraft is not None:
+            return self._control_rotors(self.rotorcraft, plant, sp, last_setpoint_s, holdland, airframe)
         s = plant.state
         n = self.mode.number
         if n in GUIDED_MODES:
@@ -253,6 +283,40 @@ class ArduCopter(ModeMachine[CopterMode]):
         cmd = holdland.land(s) if n in LANDING_MODES else holdland.hold(s)
         return plant.attitude_inputs(cmd.thrust_norm * airframe.max_thrust_n, cmd.phi_rad, cmd.theta_rad,
                                      cmd.psi_rad)
+
+    def _control_rotors(self, rc: ApRotorcraft, plant: PlantView, sp: Setpoint, last_setpoint_s: float,
+                        holdland: HoldLand, airframe: Airframe) -> Inputs:
+        """`control` with ArduCopter's own loops: one tick of the rotorcraft, for the same modes as the ideal
+        loop's (a thrust in newtons from the vehicle's own loops becomes a throttle: hover = MOT_THST_HOVER)."""
+        s = plant.state
+        n = self.mode.number
+        to_throttle = rc.hover / (airframe.mass_kg * airframe.g_mps2)
+        if n in GUIDED_MODES:
+            phi, theta, psi = euler_rad(s)
+            if self.setpoint_live(plant.time_s, last_setpoint_s):
+                if self.params.thrust_mode:
+                    if not rc.active:
+                        rc.arm(plant)  # type: ignore[arg-type]
+                    return rc.step(plant, sp.q_wxyz, sp.thrust_norm, True)  # type: ignore[arg-type]
+                q, climb = sp.q_wxyz, climb_rate_mps(sp.thrust_norm, self.params)
+            else:
+                q, climb = level_attitude_ned(psi), 0.0
+            if plant.landed and climb <= 0.0:
+                rc.active = False
+                return NO_INPUTS  # idle on the ground
+            u1 = climb_thrust_n(climb, velocity_mps(s)[2], phi, theta, airframe.mass_kg, airframe.g_mps2,
+                                airframe.max_thrust_n)
+            if not rc.active:
+                rc.arm(plant)  # type: ignore[arg-type]
+            return rc.step(plant, q, u1 * to_throttle, False)  # type: ignore[arg-type]
+        if plant.landed:
+            rc.active = False
+            return NO_INPUTS
+        cmd = holdland.land(s) if n in LANDING_MODES else holdland.hold(s)
+        if not rc.active:
+            rc.arm(plant)  # type: ignore[arg-type]
+        return rc.step(plant, attitude_of(cmd.phi_rad, cmd.theta_rad, cmd.psi_rad),  # type: ignore[arg-type]
+                       cmd.thrust_norm * airframe.max_thrust_n * to_throttle, False)
 
 
 def stream_messages(stream_id: int) -> tuple[int, ...]:

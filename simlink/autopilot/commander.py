@@ -8,7 +8,11 @@ what changed as `Transition`s, which the vehicle drains (`take_transitions`) to 
 command is idempotent (MAVSDK retries with confirmation 0), OFFBOARD needs a live setpoint stream, disarming in
 the air needs the force magic, the offboard-loss failsafe holds, then lands, then disarms on the ground.
 Control: OFFBOARD flies the attitude setpoint with its normalized thrust; HOLD/POSCTL and LAND fly the vehicle's
-own position loops (holdland.py); on the ground, disarmed or on the crane, nothing.
+own position loops (holdland.py); on the ground, disarmed or on the crane, nothing. With the "ideal" inner loop the
+plant's attitude feedback linearization turns those into U1..U4; with "px4" (`VehicleConfig.inner_loop`) PX4's own
+attitude and rate loops, allocator and thrust model drive the rotors (simlink/physics/rotorcraft.py): the setpoint's
+quaternion and thrust (a collective, as PX4 passes it on), and for the vehicle's own loops their thrust scaled as
+PX4's position controller scales it, hover = MPC_THR_HOVER.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from simlink.autopilot import px4
 from simlink.autopilot.personality import ModeMachine, Transition
 from simlink.autopilot.px4 import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, MODE_POSCTL, Mode
 from simlink.physics.plant import NO_INPUTS
+from simlink.physics.rotorcraft import Px4Rotorcraft, attitude_of
 
 if TYPE_CHECKING:
     from simlink.autopilot.holdland import HoldLand
@@ -42,16 +47,23 @@ class Commander(ModeMachine[Mode]):
     air_disarm_refusal = MAV.MAV_RESULT_DENIED  # PX4 refuses to disarm in the air unless forced
 
     def __init__(self, offboard_loss_timeout_s: float, failsafe_hold_s: float,
-                 disarm_after_landing_s: float = 1.0) -> None:
+                 disarm_after_landing_s: float = 1.0, rotorcraft: Px4Rotorcraft | None = None) -> None:
         super().__init__(MODE_HOLD, disarm_after_landing_s)
         self.offboard_loss_timeout_s = offboard_loss_timeout_s  # COM_OF_LOSS_T
         self.failsafe_hold_s = failsafe_hold_s
         self.failsafe = False
         self.failsafe_since_s = 0.0
+        self.rotorcraft = rotorcraft  # PX4's own inner loops and the rotors (inner_loop "px4"), else None: ideal
+        self._inner_params: tuple[str, ...] = ()
 
     @classmethod
     def from_config(cls, cfg: VehicleConfig) -> Commander:
-        return cls(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s)
+        rc = None
+        if cfg.inner_loop == "px4":
+            rc = Px4Rotorcraft(cfg.px4_params, cfg.rotors, cfg.airframe, cfg.physics_rate_hz)
+        c = cls(cfg.offboard_loss_timeout_s, cfg.failsafe_hold_s, rotorcraft=rc)
+        c._inner_params = cfg.inner_param_names
+        return c
 
     @property
     def default_identity(self) -> Identity:
@@ -59,10 +71,19 @@ class Commander(ModeMachine[Mode]):
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        return px4.PARAM_NAMES
+        return px4.PARAM_NAMES + self._inner_params  # the inner loop's by PX4's names (inner_loop "px4")
 
     def configure(self, cfg: VehicleConfig) -> None:
         self.offboard_loss_timeout_s = cfg.offboard_loss_timeout_s
+        if self.rotorcraft is not None:
+            self.rotorcraft.configure(cfg.px4_params, cfg.rotors, cfg.airframe)
+
+    @property
+    def motor_record(self) -> tuple[int, int, float] | None:
+        """(rate-loop steps with a motor at 0 or 1, rate-loop steps, the true hover command) of PX4's own inner
+        loop, None with the ideal one."""
+        rc = self.rotorcraft
+        return None if rc is None else (rc.saturated_steps, rc.rate_steps, rc.hover)
 
     # ------------------------------------------------------------------ commands
     def command(self, command: int, p: tuple[float, ...], now_s: float, last_setpoint_s: float,
@@ -81,6 +102,8 @@ class Commander(ModeMachine[Mode]):
 
     def _disarmed(self) -> None:
         self.failsafe = False
+        if self.rotorcraft is not None:
+            self.rotorcraft.active = False  # motors stop; arming resets the loops
         if self.mode == MODE_OFFBOARD or self.mode == MODE_LAND:
             self.mode = MODE_HOLD  # silently: disarmed, the mode only says what arming would fly
 
@@ -147,11 +170,24 @@ class Commander(ModeMachine[Mode]):
         return MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | self._armed_flag()
 
     # ---------------------------------------------------------------- control
+    def fly(self, plant: PlantView, sp: Setpoint, steps: int, last_setpoint_s: float, airframe: Airframe) -> int:
+        """The fused OFFBOARD path: the plant's attitude loop (ideal), or PX4's loops and rotors fused
+        (Px4Rotorcraft.fly), until the setpoint is COM_OF_LOSS_T old."""
+        rc = self.rotorcraft
+        if rc is None:
+            return super().fly(plant, sp, steps, last_setpoint_s, airframe)
+        if not rc.active:
+            rc.arm(plant)  # type: ignore[arg-type]
+        return rc.fly(plant, sp.q_wxyz, sp.thrust_norm, steps, last_setpoint_s,  # type: ignore[arg-type]
+                      self.offboard_loss_timeout_s)
+
     def control(self, plant: PlantView, sp: Setpoint, last_setpoint_s: float, holdland: HoldLand,
                 airframe: Airframe) -> Inputs:
         """U1..U4 for the current mode: OFFBOARD tracks the setpoint, HOLD/POSCTL/LAND the vehicle's own loops."""
         if not self.armed or plant.pinned:
             return NO_INPUTS
+        if self.rotorcraft is not None:
+            return self._control_rotors(self.rotorcraft, plant, sp, holdland, airframe)
         max_thrust_n = airframe.max_thrust_n
         if self.mode == MODE_OFFBOARD:
             return plant.attitude_inputs(sp.thrust_norm * max_thrust_n, sp.phi_rad, sp.theta_rad, sp.psi_rad)
@@ -160,3 +196,19 @@ class Commander(ModeMachine[Mode]):
         s = plant.state
         cmd = holdland.land(s) if self.mode == MODE_LAND else holdland.hold(s)
         return plant.attitude_inputs(cmd.thrust_norm * max_thrust_n, cmd.phi_rad, cmd.theta_rad, cmd.psi_rad)
+
+    def _control_rotors(self, rc: Px4Rotorcraft, plant: PlantView, sp: Setpoint, holdland: HoldLand,
+                        airframe: Airframe) -> Inputs:
+        """`control` with PX4's own loops: one tick of the chain (every tick: the rotors' wrench changes)."""
+        if not rc.active:
+            rc.arm(plant)  # type: ignore[arg-type]
+        if self.mode == MODE_OFFBOARD:
+            return rc.step(plant, sp.q_wxyz, sp.thrust_norm)  # type: ignore[arg-type]
+        if plant.landed:
+            rc.active = False  # idle on the ground (the next flight starts from a reset)
+            return NO_INPUTS
+        s = plant.state
+        cmd = holdland.land(s) if self.mode == MODE_LAND else holdland.hold(s)
+        # PX4's position controller: the thrust that holds the weight is MPC_THR_HOVER
+        thrust = cmd.thrust_norm * airframe.max_thrust_n / (airframe.mass_kg * airframe.g_mps2) * rc.p.MPC_THR_HOVER
+        return rc.step(plant, attitude_of(cmd.phi_rad, cmd.theta_rad, cmd.psi_rad), thrust)  # type: ignore[arg-type]

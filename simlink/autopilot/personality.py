@@ -16,10 +16,14 @@ supplies the differences through small hooks (`_arming_refused`, `_disarmed`, `_
 
 The seam for the autopilots' own controllers: `control` (every inner-loop step of the generic path) and `fly`
 (the fused OFFBOARD/GUIDED hot path, when `offboard_flying`) are the only places where a setpoint becomes U1..U4.
-Today both end in the plant's attitude loop (`PlantView.attitude_inputs`, `PlantView.fly`: the paper's attitude
-feedback linearisation); a personality with its own attitude and rate controllers (simlink/autopilot/*_loops.py)
-computes the command in `control` instead and answers False from `offboard_flying`, since the fused loop
-hard-wires the plant's attitude law.
+With the "ideal" inner loop (`VehicleConfig.inner_loop`) both end in the plant's attitude loop
+(`PlantView.attitude_inputs`, `PlantView.fly`: the paper's attitude feedback linearisation). With the autopilot's
+own loops ("px4", "ardupilot") the personality keeps a rotorcraft (simlink/physics/rotorcraft.py: its attitude and
+rate controllers, mixer, thrust curve and rotors) and `control` runs one tick of it: the plant then recomputes
+U1..U4 every physics tick (`VehicleConfig.plant_input_rate_hz`), since the rotor speeds change every tick. PX4's
+`fly` runs the rotorcraft's own fused loop (`Px4Rotorcraft.fly`, the same arithmetic as its ticks); ArduCopter's
+answers False from `offboard_flying` and flies the generic path. `motor_record` is what the rotorcraft counts for
+the metrics (None with the ideal loop).
 
 The views (`PlantView`, `StreamRates`, `FlightMode`) list exactly what a personality reads or calls of the rest, so
 this package imports nothing of the endpoint (tests/test_architecture.py: no import circles).
@@ -87,6 +91,12 @@ class PlantView(Protocol):
 
     def fly(self, u1: float, phi_d: float, theta_d: float, psi_d: float, steps: int, last_setpoint_s: float,
             loss_timeout_s: float) -> int: ...
+
+    # what a rotorcraft (simlink/physics/rotorcraft.py) reads and, in its fused loop, advances of the plant
+    tick: int
+    dt: float
+    inputs: Inputs
+    landed_since_s: float
 
 
 class Personality(Protocol):
@@ -159,6 +169,13 @@ class Personality(Protocol):
     def control(self, plant: PlantView, sp: Setpoint, last_setpoint_s: float, holdland: HoldLand,
                 airframe: Airframe) -> Inputs:
         """U1..U4 of the generic path's inner-loop step for the current mode."""
+        ...
+
+    @property
+    def motor_record(self) -> tuple[int, int, float] | None:
+        """The autopilot's own inner loop, for the truth log and the metrics: (rate-loop steps with a motor at 0
+        or 1, rate-loop steps, the plant's true hover command), counted since the vehicle was made; None with the
+        ideal loop."""
         ...
 
 
@@ -260,6 +277,11 @@ class ModeMachine(Generic[M]):
         return False
 
     # ------------------------------------------------------------ control law
+    @property
+    def motor_record(self) -> tuple[int, int, float] | None:
+        """None: the ideal inner loop (a personality with a rotorcraft says what it counted)."""
+        return None
+
     def fly(self, plant: PlantView, sp: Setpoint, steps: int, last_setpoint_s: float, airframe: Airframe) -> int:
         """The fused hot path: the setpoint's attitude and normalized thrust through the plant's attitude loop,
         until the setpoint is `offboard_loss_timeout_s` old (the failsafe's instant: the generic path takes it)."""

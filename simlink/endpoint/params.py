@@ -6,7 +6,10 @@ only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scal
 MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in, new configs
 and message fields out. Which parameters a vehicle has, in which index order, is its personality's
 (`Personality.param_names`: simlink/autopilot/px4.py's and ardupilot.py's PARAM_NAMES); this module knows what
-each name means (its value, its range) and how the PARAM protocol carries it.
+each name means (its value, its range) and how the PARAM protocol carries it. With the autopilot's own inner loop
+(`VehicleConfig.inner_loop` "px4" or "ardupilot") the vehicle also has that loop's parameters by the autopilot's
+names (MC_ROLL_P, MPC_THR_HOVER, ...; ATC_ANG_RLL_P, MOT_THST_EXPO, ...), typed as the autopilot types them:
+VehicleConfig.inner_param / with_inner_param.
 """
 
 from __future__ import annotations
@@ -45,13 +48,19 @@ def index_of(msg: MAVLinkMessage, table: tuple[str, ...]) -> int:
 
 
 def hover_thrust(cfg: VehicleConfig) -> float:
-    """MOT_THST_HOVER: the normalized thrust that holds the airframe's weight (derived; the thrust is linear)."""
+    """MOT_THST_HOVER: the normalized thrust that holds the airframe's weight (derived; the thrust is linear), or
+    with ArduCopter's own inner loop the plant's true hover throttle (VehicleConfig.ap_params)."""
+    if cfg.inner_loop == "ardupilot":
+        return cfg.ap_params.MOT_THST_HOVER
     af = cfg.airframe
     return af.mass_kg * af.g_mps2 / af.max_thrust_n
 
 
 def value(cfg: VehicleConfig, name: str) -> float:
     """The current value of parameter `name`."""
+    inner = cfg.inner_param(name)  # the autopilot's own inner loop's (MC_ROLL_P, ATC_ANG_RLL_P, ...)
+    if inner is not None:
+        return inner[0]
     ap = cfg.ardupilot
     values = {"COM_OF_LOSS_T": lambda: cfg.offboard_loss_timeout_s, "SIM_MASS": lambda: cfg.airframe.mass_kg,
               "SIM_THRUST_MAX": lambda: cfg.airframe.max_thrust_n, "GUID_OPTIONS": lambda: float(ap.guid_options),
@@ -79,6 +88,8 @@ def with_value(cfg: VehicleConfig, table: tuple[str, ...], name: str, v: float) 
     value out of range (PX4's and the SIM_ parameters: positive)."""
     if name not in table or not math.isfinite(v):
         return None
+    if name in cfg.inner_param_names:  # the inner loop's: its autopilot's own ranges (VehicleConfig)
+        return cfg.with_inner_param(name, v)
     if name not in POSITIVE_PARAMS:  # ArduCopter's, each with its range
         return _ardupilot_value(cfg, name, v)
     if v <= 0:
@@ -87,13 +98,18 @@ def with_value(cfg: VehicleConfig, table: tuple[str, ...], name: str, v: float) 
         return replace(cfg, offboard_loss_timeout_s=float(v))
     af = cfg.airframe
     af = replace(af, mass_kg=float(v)) if name == "SIM_MASS" else replace(af, max_thrust_n=float(v))
-    return replace(cfg, airframe=af)
+    try:
+        return replace(cfg, airframe=af)
+    except ValueError:
+        return None  # e.g. a mass the rotors of an inner loop cannot hover
 
 
 def param_value(mav: Any, cfg: VehicleConfig, table: tuple[str, ...], idx: int) -> MAVLinkMessage:
     """PARAM_VALUE of parameter `idx` of `table`."""
     name = table[idx]
-    ptype = MAV.MAV_PARAM_TYPE_INT32 if name in INT32_PARAMS else MAV.MAV_PARAM_TYPE_REAL32
+    inner = cfg.inner_param(name)
+    ptype = inner[1] if inner is not None else MAV.MAV_PARAM_TYPE_INT32 if name in INT32_PARAMS \
+        else MAV.MAV_PARAM_TYPE_REAL32
     return mav.param_value_encode(name.encode(), value(cfg, name), ptype, len(table), idx)
 
 

@@ -31,7 +31,7 @@ from simlink.autopilot.px4 import MODE_HOLD, MODE_LAND, MODE_NAMES, MODE_OFFBOAR
 from simlink.autopilot.setpoint import ATTITUDE_MODE_MASK, Setpoint
 from simlink.config import VehicleConfig
 from simlink.endpoint import identity, params
-from simlink.endpoint.telemetry import Telemetry
+from simlink.endpoint.telemetry import DEBUG_VECT, Telemetry
 from simlink.environment.sensors import Sensors
 from simlink.environment.weather import STREAM_SENSORS, Vec3, vehicle_rng
 from simlink.physics.dynamics import State
@@ -41,6 +41,7 @@ __all__ = ["LOCKSTEP_TIMEOUT_TEXT", "MODE_HOLD", "MODE_LAND", "MODE_NAMES", "MOD
            "ATTITUDE_MODE_MASK", "Setpoint", "VehicleConfig", "VehicleCore"]
 
 AUTOPILOT_COMPONENT = 1
+MOTORS_NAME = b"motors"  # the truth log's DEBUG_VECT of an autopilot's own inner loop (`take_truth`)
 # VehicleConfig.autopilot -> its personality (any other name: PX4's, as before)
 PERSONALITIES: dict[str, Callable[[VehicleConfig], Personality]] = {"px4": Commander.from_config,
                                                                     "ardupilot": ArduCopter.from_config}
@@ -61,7 +62,7 @@ class VehicleCore:
             air = Air(cfg.wind.at_vehicle(cfg.weather_seed, cfg.instance), cfg.drag, cfg.airframe.mass_kg,
                       cfg.weather_from_s)
         self.plant = Plant(cfg.airframe, cfg.attitude_gains, cfg.spawn_pos_nwu_m, cfg.spawn_yaw_rad,
-                           cfg.physics_rate_hz, cfg.attitude_rate_hz, air)
+                           cfg.physics_rate_hz, cfg.plant_input_rate_hz, air)  # rotors: U1..U4 every tick
         self.holdland = HoldLand.for_airframe(cfg.airframe, cfg.max_tilt_internal_rad, cfg.land_speed_mps,
                                               cfg.spawn_pos_nwu_m[2])
         sensors = None if cfg.sensors.perfect else Sensors(
@@ -82,6 +83,7 @@ class VehicleCore:
         self._rx_clock_s = 0.0  # the simulation clock at the datagram being handled (receive's clock_s)
         self._period_end_tick = -1  # the physics tick the period `advance_until` began ends at (-1: none begun)
         self._ack_param2 = 0  # the COMMAND_ACK's result_param2 of the command being handled (a capped interval)
+        self._motors_seq = _Sequence(cfg.system_id, AUTOPILOT_COMPONENT)  # the inner loop's truth records
 
     # ------------------------------------------------------------------ inputs
     def receive(self, data: bytes, addr: Any, now_s: float, *, clock_s: float | None = None,
@@ -412,8 +414,16 @@ class VehicleCore:
 
     def take_truth(self) -> list[bytes]:
         """The ground-truth frames (true ATTITUDE, LOCAL_POSITION_NED, the wind) of the samples since the last
-        call, for the shell's truth log; recorded only while `telemetry.record_truth` is set."""
-        return self.telemetry.take_truth()
+        call, for the shell's truth log; recorded only while `telemetry.record_truth` is set. With the autopilot's
+        own inner loop one more follows them: DEBUG_VECT "motors" (time_usec the simulation time; x the rate-loop
+        steps with a motor at 0 or 1, y the rate-loop steps, both counted since the vehicle was made; z the plant's
+        true hover command), on a sequence of its own."""
+        out = self.telemetry.take_truth()
+        rec = self.personality.motor_record
+        if out and rec is not None:
+            out.append(DEBUG_VECT.frame(self._motors_seq, round(self.time_s * 1e6), float(rec[0]), float(rec[1]),
+                                        rec[2], MOTORS_NAME))
+        return out
 
     @property
     def _last_landed_reported(self) -> int | None:
@@ -461,3 +471,12 @@ class VehicleCore:
             return False
         st = self.setpoint.stamp_ms
         return st == 0 or st >= tick_ms + self.cfg.boot_offset_ms  # the companion stamps our boot clock
+
+
+class _Sequence:
+    """A MAVLink sequence of its own, with the vehicle's ids (the truth log's inner-loop records)."""
+
+    __slots__ = ("seq", "srcSystem", "srcComponent")
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        self.seq, self.srcSystem, self.srcComponent = 0, system_id, component_id

@@ -132,8 +132,9 @@ def dryden_coefficients(dt_s: float, tau_uv_s: float, tau_w_s: float, xp: Any = 
 
 def stale(value: float, key: float, xp: Any = SCALAR) -> bool:
     """Has `value` moved by more than REUSE_REL from `key`, the value the cached scales or coefficients were
-    computed at (a key of -1: never computed)?"""
-    return xp.abs(value - key) > REUSE_REL * key
+    computed at (a key of -1: never computed)? |value - key| > REUSE_REL key, written without a call."""
+    d, tol = value - key, REUSE_REL * key
+    return (d > tol) | (-d > tol)
 
 
 def dryden_advance(state: Sequence, c: Sequence, n: Sequence) -> tuple:

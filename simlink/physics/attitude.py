@@ -13,13 +13,26 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from companion.control.arrays import SCALAR
 from simlink.physics.dynamics import PHI, PSI, THETA, Model, P, Q, R, State, Z, _rk4
 
-if TYPE_CHECKING:
-    from simlink.physics.plant import Air
+
+class Air(Protocol):
+    """What the fused loop needs of the air around a vehicle (simlink.physics.plant.Air, which imports this
+    module: named here by its members, not imported)."""
+
+    k_lin_per_s: float
+    c_xy_per_m: float
+    c_dz_per_m: float
+    drag: Any  # .active: any drag at all
+    wind_nwu_mps: tuple[float, float, float]
+
+    @property
+    def stepping(self) -> bool: ...
+
+    def advance(self, time_s: float, dt_s: float, s: State) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -111,7 +124,8 @@ def fly_attitude(
         k_lin, c_xy, c_dz, drag = air.k_lin_per_s, air.c_xy_per_m, air.c_dz_per_m, air.drag.active
         stepping = air.stepping
         if drag:
-            wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)
+            wx, wy, wz = air.wind_nwu_mps
+            wind = (wx, wy, wz, k_lin, c_xy, c_dz)
     inner = tick + (-tick) % inner_every  # the next tick divisible by inner_every: the inner loop runs there
     while tick < end:
         phi, p, th, q, psi, r, z, vz, x, vx, y, vy = s
@@ -122,12 +136,16 @@ def fly_attitude(
             u3 = (na3 * p * r - a4 * p * om - k1 * (th - theta_d) - k2 * q) / b2
             u4 = (na5 * p * q - k1 * ((psi - psi_d + pi) % two_pi - pi) - k2 * r) / b3
             u1_ = u1
-            bu2, bu3, bu4, f = b1 * u2, b2 * u3, b3 * u4, f_sp
+            bu2 = b1 * u2
+            bu3 = b2 * u3
+            bu4 = b3 * u4
+            f = f_sp
         if stepping:
             air.advance(tick * dt, dt, s)  # type: ignore[union-attr]
             stepping = air.stepping  # type: ignore[union-attr]
             if drag:
-                wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)  # type: ignore[union-attr]
+                wx, wy, wz = air.wind_nwu_mps  # type: ignore[union-attr]
+                wind = (wx, wy, wz, k_lin, c_xy, c_dz)
         s = rk4(phi, p, th, q, psi, r, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt, wind)
         tick += 1
         if s[iz] <= 0.0:

@@ -153,57 +153,92 @@ def _rk4(phi: float, p: float, th: float, q: float, psi: float, r: float, z: flo
     """RK4 of eq 2 on scalars: bu2..bu4 = b1 U2, b2 U3, b3 U4 and f = U1 / m (held over the step); `air`
     (wind x, y, z in the paper frame, k_lin, c_xy, c_dz; held over the step): each stage's translational
     derivative plus the drag of that stage's air-relative velocity and thrust axis (`drag_accel`). `cos` and
-    `sin` are math's, bound once (arguments: no lookup per call)."""
+    `sin` are math's, bound once (arguments: no lookup per call); one assignment per name where more than three
+    would be assigned together (CPython builds and unpacks a tuple for those: 5 % of the step)."""
     h = 0.5 * dt
     if air:
         wx, wy, wz, k_lin, c_xy, c_dz = air
+        drag = drag_accel
     # k1 = derivative(s)
-    cphi, sphi, cth, sth, cpsi, spsi = cos(phi), sin(phi), cos(th), sin(th), cos(psi), sin(psi)
+    cphi = cos(phi)
+    sphi = sin(phi)
+    cth = cos(th)
+    sth = sin(th)
+    cpsi = cos(psi)
+    spsi = sin(psi)
     bx, by, bz = cphi * sth * cpsi + sphi * spsi, cphi * sth * spsi - sphi * cpsi, cphi * cth
     k1p = a1 * q * r - a2 * q * om + bu2
     k1q = a3 * p * r + a4 * p * om + bu3
     k1r = a5 * p * q + bu4
     k1vz, k1vx, k1vy = -g + bz * f, bx * f, by * f
     if air:
-        ex, ey, ez = drag_accel(vx - wx, vy - wy, vz - wz, bx, by, bz, k_lin, c_xy, c_dz)
+        ex, ey, ez = drag(vx - wx, vy - wy, vz - wz, bx, by, bz, k_lin, c_xy, c_dz)
         k1vz, k1vx, k1vy = k1vz + ez, k1vx + ex, k1vy + ey
     # k2 = derivative(s + h k1)
-    phi2, p2, th2, q2, psi2, r2 = phi + h * p, p + h * k1p, th + h * q, q + h * k1q, psi + h * r, r + h * k1r
+    phi2 = phi + h * p
+    p2 = p + h * k1p
+    th2 = th + h * q
+    q2 = q + h * k1q
+    psi2 = psi + h * r
+    r2 = r + h * k1r
     vz2, vx2, vy2 = vz + h * k1vz, vx + h * k1vx, vy + h * k1vy
-    cphi, sphi, cth, sth, cpsi, spsi = cos(phi2), sin(phi2), cos(th2), sin(th2), cos(psi2), sin(psi2)
+    cphi = cos(phi2)
+    sphi = sin(phi2)
+    cth = cos(th2)
+    sth = sin(th2)
+    cpsi = cos(psi2)
+    spsi = sin(psi2)
     bx, by, bz = cphi * sth * cpsi + sphi * spsi, cphi * sth * spsi - sphi * cpsi, cphi * cth
     k2p = a1 * q2 * r2 - a2 * q2 * om + bu2
     k2q = a3 * p2 * r2 + a4 * p2 * om + bu3
     k2r = a5 * p2 * q2 + bu4
     k2vz, k2vx, k2vy = -g + bz * f, bx * f, by * f
     if air:
-        ex, ey, ez = drag_accel(vx2 - wx, vy2 - wy, vz2 - wz, bx, by, bz, k_lin, c_xy, c_dz)
+        ex, ey, ez = drag(vx2 - wx, vy2 - wy, vz2 - wz, bx, by, bz, k_lin, c_xy, c_dz)
         k2vz, k2vx, k2vy = k2vz + ez, k2vx + ex, k2vy + ey
     # k3 = derivative(s + h k2)
-    phi3, p3, th3, q3, psi3, r3 = (phi + h * p2, p + h * k2p, th + h * q2, q + h * k2q, psi + h * r2,
-                                   r + h * k2r)
+    phi3 = phi + h * p2
+    p3 = p + h * k2p
+    th3 = th + h * q2
+    q3 = q + h * k2q
+    psi3 = psi + h * r2
+    r3 = r + h * k2r
     vz3, vx3, vy3 = vz + h * k2vz, vx + h * k2vx, vy + h * k2vy
-    cphi, sphi, cth, sth, cpsi, spsi = cos(phi3), sin(phi3), cos(th3), sin(th3), cos(psi3), sin(psi3)
+    cphi = cos(phi3)
+    sphi = sin(phi3)
+    cth = cos(th3)
+    sth = sin(th3)
+    cpsi = cos(psi3)
+    spsi = sin(psi3)
     bx, by, bz = cphi * sth * cpsi + sphi * spsi, cphi * sth * spsi - sphi * cpsi, cphi * cth
     k3p = a1 * q3 * r3 - a2 * q3 * om + bu2
     k3q = a3 * p3 * r3 + a4 * p3 * om + bu3
     k3r = a5 * p3 * q3 + bu4
     k3vz, k3vx, k3vy = -g + bz * f, bx * f, by * f
     if air:
-        ex, ey, ez = drag_accel(vx3 - wx, vy3 - wy, vz3 - wz, bx, by, bz, k_lin, c_xy, c_dz)
+        ex, ey, ez = drag(vx3 - wx, vy3 - wy, vz3 - wz, bx, by, bz, k_lin, c_xy, c_dz)
         k3vz, k3vx, k3vy = k3vz + ez, k3vx + ex, k3vy + ey
     # k4 = derivative(s + dt k3)
-    phi4, p4, th4, q4, psi4, r4 = (phi + dt * p3, p + dt * k3p, th + dt * q3, q + dt * k3q, psi + dt * r3,
-                                   r + dt * k3r)
+    phi4 = phi + dt * p3
+    p4 = p + dt * k3p
+    th4 = th + dt * q3
+    q4 = q + dt * k3q
+    psi4 = psi + dt * r3
+    r4 = r + dt * k3r
     vz4, vx4, vy4 = vz + dt * k3vz, vx + dt * k3vx, vy + dt * k3vy
-    cphi, sphi, cth, sth, cpsi, spsi = cos(phi4), sin(phi4), cos(th4), sin(th4), cos(psi4), sin(psi4)
+    cphi = cos(phi4)
+    sphi = sin(phi4)
+    cth = cos(th4)
+    sth = sin(th4)
+    cpsi = cos(psi4)
+    spsi = sin(psi4)
     bx, by, bz = cphi * sth * cpsi + sphi * spsi, cphi * sth * spsi - sphi * cpsi, cphi * cth
     k4p = a1 * q4 * r4 - a2 * q4 * om + bu2
     k4q = a3 * p4 * r4 + a4 * p4 * om + bu3
     k4r = a5 * p4 * q4 + bu4
     k4vz, k4vx, k4vy = -g + bz * f, bx * f, by * f
     if air:
-        ex, ey, ez = drag_accel(vx4 - wx, vy4 - wy, vz4 - wz, bx, by, bz, k_lin, c_xy, c_dz)
+        ex, ey, ez = drag(vx4 - wx, vy4 - wy, vz4 - wz, bx, by, bz, k_lin, c_xy, c_dz)
         k4vz, k4vx, k4vy = k4vz + ez, k4vx + ex, k4vy + ey
     c = dt / 6.0
     # (phi, p, th, q, psi, r, z, vz, x, vx, y, vy)' = (p, k.p, q, k.q, r, k.r, vz, k.vz, vx, k.vx, vy, k.vy)

@@ -22,11 +22,15 @@ FRD, (phi', -theta', -psi') (the model integrates Euler rates: body rates to fir
 
 The loops are the pure functions of simlink.autopilot.px4_loops, ardupilot_loops and allocation, called once per
 tick by `step` (the generic path: every tick the vehicle does not fly a live setpoint, and the reference).
-`Px4Rotorcraft.fly` is the OFFBOARD hot path: the same per-tick arithmetic inlined on local floats, the same
-operations in the same order (tests/test_inner_loop_flights.py checks it against `step` bit for bit), with the
-attitude quaternion of the setpoint normalized once, the unsaturated allocation (every output inside (0, 1) after
-the mix: PX4's desaturation passes then add exact zeros) taken without its passes, and everything else (a
-saturated mix, a nonlinear thrust model) through the general functions.
+`Px4Rotorcraft.fly` is the OFFBOARD hot path, the same per-tick arithmetic inlined on local floats, equal to `step`
+to rounding (tests/test_inner_loop_flights.py: 1e-12 over 1.2 s of random flight, measured 3e-15), to stay within
+1.5x the ideal loop's cost: the setpoint quaternion normalized once per call; the attitude controller written in
+the body frame (the error E = q^-1 q_sp, the desired thrust axis dcm_z(E), the reduced rotation (1 + d_z, -d_y,
+d_x, 0) / n: PX4's reduced attitude and yaw blend, reassociated), with PX4's fallback (nearly opposite thrust
+axes) through `px4_attitude`; the Butterworth outputs as b0 (d0 + 2 d1 + d2); the integrator's and the wrench's
+constants folded; the unsaturated allocation (every output strictly inside (0, 1) after the mix, airmode 0, linear
+thrust model: PX4's desaturation passes then add exact zeros) without its passes, every other mix through
+`px4_motor_commands`. The choice of path is the same in the stack and batch, so both fly the same bits.
 
 State per vehicle: rotor speeds, held motor commands, held rate setpoint / rate target, saturation or limit flags,
 the filters' and integrators' states; reset when the vehicle arms (`arm`): the rotors at the hover speed when the
@@ -43,10 +47,9 @@ from typing import TYPE_CHECKING, Any
 from companion.frames import euler_nwu_to_ned, quat_from_euler
 from simlink.autopilot.allocation import (
     PX4_PITCH,
-    PX4_ROLL,
     ap_mix,
-    ap_thrust_to_actuator,
     ap_throttle_avg_max,
+    ap_thrust_to_actuator,
     px4_thrust_to_command,
     saturation,
 )
@@ -79,7 +82,7 @@ from simlink.autopilot.px4_loops import (
 )
 from simlink.physics import dynamics
 from simlink.physics.attitude import _loss_tick
-from simlink.physics.dynamics import PHI, PSI, THETA, Z, Airframe, P, Q, R, _rk4
+from simlink.physics.dynamics import PHI, PSI, THETA, Airframe, P, Q, R, Z, _rk4
 from simlink.physics.motors import (
     SQRT1_2,
     Rotors,
@@ -231,27 +234,30 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
     (f_rate, f_acc, w_yaw, k_yaw, gains, yaw_alpha, (lim_r, lim_p, lim_y), a_up, a_down, w_min, w_span, k_t, k_m,
      d_arm) = ch._fused
     (kp0, ki0, kd0, kff0, il0, kp1, ki1, kd1, kff1, il1, kp2, ki2, kd2, kff2, il2) = gains
-    rb0, rb1, rb2, ra1, ra2 = f_rate.b0, f_rate.b1, f_rate.b2, f_rate.a1, f_rate.a2
-    ab0, ab1, ab2, aa1, aa2 = f_acc.b0, f_acc.b1, f_acc.b2, f_acc.a1, f_acc.a2
+    kidt0, kidt1, kidt2 = ki0 * ch.rate_dt, ki1 * ch.rate_dt, ki2 * ch.rate_dt
+    ff = kff0 != 0.0 or kff1 != 0.0 or kff2 != 0.0
+    inv_ifac = 1.0 / I_FACTOR_RATE_RADPS
+    butter = all(f.b1 == 2.0 * f.b0 and f.b2 == f.b0 for f in (f_rate, f_acc))
+    rb0, ra1, ra2 = f_rate.b0, f_rate.a1, f_rate.a2
+    ab0, aa1, aa2 = f_acc.b0, f_acc.a1, f_acc.a2
     roll_p, pitch_p, airmode, thr_mdl = p.MC_ROLL_P, p.MC_PITCH_P, p.MC_AIRMODE, p.THR_MDL_FAC
     na_up, na_down = 1.0 - a_up, 1.0 - a_down
-    arm_m = ch.airframe.arm_m
     model = plant.model
     a1, a2, a3, a4, a5 = model.a1, model.a2, model.a3, model.a4, model.a5
-    b1, b2, b3 = model.b1, model.b2, model.b3
-    om, inv_m, g = model.omega_r, model.inv_m, model.g
+    om, g = model.omega_r, model.g
+    # U1..U4 (rotor_inputs) of the squared speeds, times b1, b2, b3 and 1/m as the RK4 takes them
+    c_roll, c_pitch = model.b1 * k_t * SQRT1_2, -model.b2 * k_t * SQRT1_2
+    c_yaw, c_f = -model.b3 * k_m, k_t * model.inv_m
     dt, rate_dt = ch.dt, ch.rate_dt
     rate_hz = 1.0 / rate_dt
     sqrt, cos, sin, acos, asin = math.sqrt, math.cos, math.sin, math.acos, math.asin
     eps = FLT_EPSILON
     rk4, iz = _rk4, Z
-    sx, sy = PX4_ROLL, PX4_PITCH
+    sq2 = PX4_PITCH[0]  # sqrt(1/2)
     # the setpoint, normalized once (px4_attitude's first step, the same every tick)
     qw, qx, qy, qz = q_sp
     n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     dw, dx_, dy_, dz_ = qw / n, qx / n, qy / n, qz / n
-    ddx, ddy, ddz = 2.0 * (dw * dy_ + dx_ * dz_), 2.0 * (dy_ * dz_ - dw * dx_), dw * dw - dx_ * dx_ - dy_ * dy_ + dz_ * dz_
-    dd = ddx * ddx + ddy * ddy + ddz * ddz
     c_thr = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust  # xp.clip(thrust, 0, 1)
     # the chain's state as locals
     w0, w1, w2, w3 = ch.omega
@@ -270,6 +276,11 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
     wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
     wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
     wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
+    uw0, uw1, uw2, uw3 = na_up * wc0, na_up * wc1, na_up * wc2, na_up * wc3
+    dw0, dw1, dw2, dw3 = na_down * wc0, na_down * wc1, na_down * wc2, na_down * wc3
+    # the unsaturated mix without PX4's desaturation passes: airmode 0 and a linear thrust model only
+    fast_mix = airmode == 0 and thr_mdl == 0.0
+    lo_b, hi_b = AT_BOUND, 1.0 - AT_BOUND
     # the plant
     tick0 = tick = plant.tick
     end = _loss_tick(tick, tick + steps, dt, last_setpoint_s, loss_timeout_s)
@@ -285,161 +296,145 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
     att_every, rate_every = ch.att_every, ch.rate_every
     next_att = tick + (-tick) % att_every
     next_rate = tick + (-tick) % rate_every
-    u1 = u2 = u3 = u4 = 0.0
     touched = False
     while tick < end:
         phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy = s
         if tick == next_att:
             next_att += att_every
-            # px4_attitude(p, attitude_ned(s), q_sp), inlined: quat_from_euler(phi, -theta, -psi)
+            # px4_attitude(p, attitude_ned(s), q_sp) in the body frame (module docstring): q of the Euler angles,
+            # the full error E = q^-1 qd, the desired thrust axis in the body frame d = dcm_z(E); the reduced
+            # rotation is then (1 + d_z, -d_y, d_x, 0) / n, the yaw part blended in as PX4 blends it
             hr, hp, hy = phi * 0.5, -th * 0.5, -psi * 0.5
             cr, sr, cp, sp_, cy, sy_ = cos(hr), sin(hr), cos(hp), sin(hp), cos(hy), sin(hy)
             aw = cr * cp * cy + sr * sp_ * sy_
             ax = sr * cp * cy - cr * sp_ * sy_
             ay = cr * sp_ * cy + sr * cp * sy_
             az = cr * cp * sy_ - sr * sp_ * cy
-            ex, ey, ez = 2.0 * (aw * ay + ax * az), 2.0 * (ay * az - aw * ax), aw * aw - ax * ax - ay * ay + az * az
-            cx, cy_, cz = ey * ddz - ez * ddy, ez * ddx - ex * ddz, ex * ddy - ey * ddx
-            rw = ex * ddx + ey * ddy + ez * ddz + sqrt((ex * ex + ey * ey + ez * ez) * dd)
-            nn = sqrt(rw * rw + cx * cx + cy_ * cy_ + cz * cz)
-            ok = nn > 1e-6
-            ns = nn if ok else 1.0
-            e0, e1, e2, e3 = rw / ns, cx / ns, cy_ / ns, cz / ns
-            ok = ok & (abs(e1) <= 1.0 - 1e-5) & (abs(e2) <= 1.0 - 1e-5)
-            if ok:  # red = q_mul(red, q)
-                e0, e1, e2, e3 = (e0 * aw - e1 * ax - e2 * ay - e3 * az,
-                                  e0 * ax + e1 * aw + e2 * az - e3 * ay,
-                                  e0 * ay - e1 * az + e2 * aw + e3 * ax,
-                                  e0 * az + e1 * ay - e2 * ax + e3 * aw)
-            else:
-                e0, e1, e2, e3 = dw, dx_, dy_, dz_
-            # mix = canonical(q_mul(conj(red), qd))
-            f0, f1, f2, f3 = -e1, -e2, -e3, e0  # conj(red) as (w, x, y, z) = (e0, -e1, -e2, -e3)
-            g0 = e0 * dw - f0 * dx_ - f1 * dy_ - f2 * dz_
-            g1 = e0 * dx_ + f0 * dw + f1 * dz_ - f2 * dy_
-            g2 = e0 * dy_ - f0 * dz_ + f1 * dw + f2 * dx_
-            g3 = e0 * dz_ + f0 * dy_ - f1 * dx_ + f2 * dw
-            if _negative_lead(g0, g1, g2, g3, eps):
-                g0, g3 = g0 * -1.0, g3 * -1.0
-            h0 = -1.0 if g0 < -1.0 else 1.0 if g0 > 1.0 else g0
-            h3 = -1.0 if g3 < -1.0 else 1.0 if g3 > 1.0 else g3
-            yw, yz = cos(w_yaw * acos(h0)), sin(w_yaw * asin(h3))
-            # qd = q_mul(red, (yw, 0, 0, yz))
-            k0 = e0 * yw - e1 * 0.0 - e2 * 0.0 - e3 * yz
-            k1 = e0 * 0.0 + e1 * yw + e2 * yz - e3 * 0.0
-            k2 = e0 * 0.0 - e1 * yz + e2 * yw + e3 * 0.0
-            k3 = e0 * yz + e1 * 0.0 - e2 * 0.0 + e3 * yw
-            # qe = canonical(q_mul(conj(q), qd))
-            bx_, by_, bz_ = -ax, -ay, -az
-            l0 = aw * k0 - bx_ * k1 - by_ * k2 - bz_ * k3
-            l1 = aw * k1 + bx_ * k0 + by_ * k3 - bz_ * k2
-            l2 = aw * k2 - bx_ * k3 + by_ * k0 + bz_ * k1
-            l3 = aw * k3 + bx_ * k2 - by_ * k1 + bz_ * k0
-            if _negative_lead(l0, l1, l2, l3, eps):
-                l1, l2, l3 = l1 * -1.0, l2 * -1.0, l3 * -1.0
-            rx, ry, rz = 2.0 * l1 * roll_p, 2.0 * l2 * pitch_p, 2.0 * l3 * k_yaw
-            # + the (zero) yaw-rate feedforward about world z: q_dcm_z(conj(q)) * 0
-            zx, zy, zz = 2.0 * (aw * by_ + bx_ * bz_), 2.0 * (by_ * bz_ - aw * bx_), aw * aw - bx_ * bx_ - by_ * by_ + bz_ * bz_
-            rx, ry, rz = rx + zx * 0.0, ry + zy * 0.0, rz + zz * 0.0
+            ew = aw * dw + ax * dx_ + ay * dy_ + az * dz_  # E = conj(q) qd
+            ex = aw * dx_ - ax * dw - ay * dz_ + az * dy_
+            ey = aw * dy_ + ax * dz_ - ay * dw - az * dx_
+            ez = aw * dz_ - ax * dy_ + ay * dx_ - az * dw
+            bx_, by_ = 2.0 * (ew * ey + ex * ez), 2.0 * (ey * ez - ew * ex)
+            ra = 1.0 + (ew * ew - ex * ex - ey * ey + ez * ez)
+            rb, rc = -by_, bx_
+            nn = sqrt(ra * ra + rb * rb + rc * rc)
+            if ra > 0.01 * nn:  # far from opposite thrust axes: PX4's reduced attitude is well defined
+                mw = (ra * ew + rb * ex + rc * ey) / nn  # mix = conj(reduced) E: its w and z
+                mz = (ra * ez - rb * ey + rc * ex) / nn
+                if mw < -eps or (mw <= eps and _negative_lead(0.0, (ra * ex - rb * ew - rc * ez) / nn,
+                                                              (ra * ey + rb * ez - rc * ew) / nn, mz, eps)):
+                    mw, mz = -mw, -mz
+                h0 = -1.0 if mw < -1.0 else 1.0 if mw > 1.0 else mw
+                h3 = -1.0 if mz < -1.0 else 1.0 if mz > 1.0 else mz
+                yw, yz = cos(w_yaw * acos(h0)), sin(w_yaw * asin(h3))
+                # qe = reduced (yw, 0, 0, yz): (ra yw, rb yw + rc yz, rc yw - rb yz, ra yz) / n, w > 0 already
+                k2n = 2.0 / nn
+                rx = (rb * yw + rc * yz) * k2n * roll_p
+                ry = (rc * yw - rb * yz) * k2n * pitch_p
+                rz = ra * yz * k2n * k_yaw
+            else:  # nearly opposite: the general function (PX4's fallback to the full attitude)
+                rx, ry, rz = px4_attitude(p, (aw, ax, ay, az), q_sp)
             rsx = -lim_r if rx < -lim_r else lim_r if rx > lim_r else rx
             rsy = -lim_p if ry < -lim_p else lim_p if ry > lim_p else ry
             rsz = -lim_y if rz < -lim_y else lim_y if rz > lim_y else rz
         if tick == next_rate:
             next_rate += rate_every
-            # px4_gyro_step: the rate and angular-acceleration low-passes per axis
+            # px4_gyro_step: the rate and angular-acceleration low-passes per axis (Butterworth: b1 = 2 b0 = 2 b2)
             gx, gy, gz = pr, -qr, -rr
-            d0 = gx - r0a * ra1 - r0b * ra2
-            fx = d0 * rb0 + r0a * rb1 + r0b * rb2
-            r0a, r0b = d0, r0a
-            d0 = (gx - pgx) * rate_hz - c0a * aa1 - c0b * aa2
-            ox = d0 * ab0 + c0a * ab1 + c0b * ab2
-            c0a, c0b = d0, c0a
-            d0 = gy - r1a * ra1 - r1b * ra2
-            fy = d0 * rb0 + r1a * rb1 + r1b * rb2
-            r1a, r1b = d0, r1a
-            d0 = (gy - pgy) * rate_hz - c1a * aa1 - c1b * aa2
-            oy = d0 * ab0 + c1a * ab1 + c1b * ab2
-            c1a, c1b = d0, c1a
-            d0 = gz - r2a * ra1 - r2b * ra2
-            fz = d0 * rb0 + r2a * rb1 + r2b * rb2
-            r2a, r2b = d0, r2a
-            d0 = (gz - pgz) * rate_hz - c2a * aa1 - c2b * aa2
-            oz = d0 * ab0 + c2a * ab1 + c2b * ab2
-            c2a, c2b = d0, c2a
+            if butter:
+                d0 = gx - r0a * ra1 - r0b * ra2
+                fx = rb0 * (d0 + r0a + r0a + r0b)
+                r0a, r0b = d0, r0a
+                d0 = (gx - pgx) * rate_hz - c0a * aa1 - c0b * aa2
+                ox = ab0 * (d0 + c0a + c0a + c0b)
+                c0a, c0b = d0, c0a
+                d0 = gy - r1a * ra1 - r1b * ra2
+                fy = rb0 * (d0 + r1a + r1a + r1b)
+                r1a, r1b = d0, r1a
+                d0 = (gy - pgy) * rate_hz - c1a * aa1 - c1b * aa2
+                oy = ab0 * (d0 + c1a + c1a + c1b)
+                c1a, c1b = d0, c1a
+                d0 = gz - r2a * ra1 - r2b * ra2
+                fz = rb0 * (d0 + r2a + r2a + r2b)
+                r2a, r2b = d0, r2a
+                d0 = (gz - pgz) * rate_hz - c2a * aa1 - c2b * aa2
+                oz = ab0 * (d0 + c2a + c2a + c2b)
+                c2a, c2b = d0, c2a
+            else:  # a filter switched off (the identity): the general function
+                gs, (fx, fy, fz), (ox, oy, oz) = px4_gyro_step(p, Px4GyroState(
+                    ((r0a, r0b), (r1a, r1b), (r2a, r2b)), ((c0a, c0b), (c1a, c1b), (c2a, c2b)), (pgx, pgy, pgz)),
+                    (gx, gy, gz), rate_dt)
+                (r0a, r0b), (r1a, r1b), (r2a, r2b) = gs.rate_lpf
+                (c0a, c0b), (c1a, c1b), (c2a, c2b) = gs.accel_lpf
             pgx, pgy, pgz = gx, gy, gz
-            # px4_rate_step: P + I - D + FF per axis; the integrator after the output (not while landed: the
+            # px4_rate_step: P + I - D (+ FF) per axis; the integrator after the output (not while landed: the
             # fused path flies in the air only)
             e = rsx - fx
-            t0 = kp0 * e + ig0 - kd0 * ox + kff0 * rsx
+            t0 = kp0 * e + ig0 - kd0 * ox + kff0 * rsx if ff else kp0 * e + ig0 - kd0 * ox
             ei = (0.0 if 0.0 < e else e) if spx else e
             ei = (0.0 if 0.0 > ei else ei) if snx else ei
-            fi = ei / I_FACTOR_RATE_RADPS
+            fi = ei * inv_ifac
             fi = 1.0 - fi * fi
-            new = ig0 + (fi if fi > 0.0 else 0.0) * ki0 * ei * rate_dt
+            new = ig0 + (fi if fi > 0.0 else 0.0) * kidt0 * ei
             ig0 = -il0 if new < -il0 else il0 if new > il0 else new
             e = rsy - fy
-            t1 = kp1 * e + ig1 - kd1 * oy + kff1 * rsy
+            t1 = kp1 * e + ig1 - kd1 * oy + kff1 * rsy if ff else kp1 * e + ig1 - kd1 * oy
             ei = (0.0 if 0.0 < e else e) if spy else e
             ei = (0.0 if 0.0 > ei else ei) if sny else ei
-            fi = ei / I_FACTOR_RATE_RADPS
+            fi = ei * inv_ifac
             fi = 1.0 - fi * fi
-            new = ig1 + (fi if fi > 0.0 else 0.0) * ki1 * ei * rate_dt
+            new = ig1 + (fi if fi > 0.0 else 0.0) * kidt1 * ei
             ig1 = -il1 if new < -il1 else il1 if new > il1 else new
             e = rsz - fz
-            t2 = kp2 * e + ig2 - kd2 * oz + kff2 * rsz
+            t2 = kp2 * e + ig2 - kd2 * oz + kff2 * rsz if ff else kp2 * e + ig2 - kd2 * oz
             ei = (0.0 if 0.0 < e else e) if spz else e
             ei = (0.0 if 0.0 > ei else ei) if snz else ei
-            fi = ei / I_FACTOR_RATE_RADPS
+            fi = ei * inv_ifac
             fi = 1.0 - fi * fi
-            new = ig2 + (fi if fi > 0.0 else 0.0) * ki2 * ei * rate_dt
+            new = ig2 + (fi if fi > 0.0 else 0.0) * kidt2 * ei
             ig2 = -il2 if new < -il2 else il2 if new > il2 else new
             ytq = ytq + yaw_alpha * (t2 - ytq) if yaw_alpha is not None else t2 + 0.0 * ytq
             # px4_motor_commands: the mix; inside (0, 1) everywhere the desaturation passes change nothing
-            u_0 = c_thr + t0 * sx[0] + t1 * sy[0]
-            u_1 = c_thr + t0 * sx[1] + t1 * sy[1]
-            u_2 = c_thr + t0 * sx[2] + t1 * sy[2]
-            u_3 = c_thr + t0 * sx[3] + t1 * sy[3]
-            fast = airmode == 0 and 0.0 < u_0 < 1.0 and 0.0 < u_1 < 1.0 and 0.0 < u_2 < 1.0 and 0.0 < u_3 < 1.0
-            if fast:
-                u_0, u_1, u_2, u_3 = u_0 + ytq * 1.0, u_1 + ytq * 1.0, u_2 + ytq * -1.0, u_3 + ytq * -1.0
-                fast = 0.0 < u_0 < 1.0 and 0.0 < u_1 < 1.0 and 0.0 < u_2 < 1.0 and 0.0 < u_3 < 1.0
-            if fast:
+            ra_, pa_ = t0 * sq2, t1 * sq2  # PX4_ROLL = (-S, S, S, -S), PX4_PITCH = (S, -S, S, -S), S = sqrt(1/2)
+            u_0, u_1, u_2, u_3 = c_thr - ra_ + pa_, c_thr + ra_ - pa_, c_thr + ra_ + pa_, c_thr - ra_ - pa_
+            n_rate += 1
+            if fast_mix and lo_b < u_0 < hi_b and lo_b < u_1 < hi_b and lo_b < u_2 < hi_b and lo_b < u_3 < hi_b:
+                u_0, u_1, u_2, u_3 = u_0 + ytq, u_1 + ytq, u_2 - ytq, u_3 - ytq  # + tau_y * (1, 1, -1, -1)
+                fast = lo_b < u_0 < hi_b and lo_b < u_1 < hi_b and lo_b < u_2 < hi_b and lo_b < u_3 < hi_b
+            else:
+                fast = False
+            if fast:  # inside (0, 1) by more than AT_BOUND: not saturated, and no clip
                 spx = spy = spz = snx = sny = snz = False  # unallocated torque: rounding only (<< FLT_EPSILON)
-                if thr_mdl == 0.0:
-                    m0, m1, m2, m3 = u_0, u_1, u_2, u_3
-                else:
-                    m0, m1, m2, m3 = (px4_thrust_to_command(u_0, thr_mdl), px4_thrust_to_command(u_1, thr_mdl),
-                                      px4_thrust_to_command(u_2, thr_mdl), px4_thrust_to_command(u_3, thr_mdl))
+                m0, m1, m2, m3 = u_0, u_1, u_2, u_3
+                wc0, wc1, wc2, wc3 = w_min + w_span * m0, w_min + w_span * m1, w_min + w_span * m2, w_min + w_span * m3
             else:
                 (m0, m1, m2, m3), unallocated = px4_motor_commands(p, thrust, (t0, t1, ytq))
                 (spx, spy, spz), (snx, sny, snz) = saturation(unallocated)
-            n_rate += 1
-            if (m0 <= AT_BOUND or m0 >= 1.0 - AT_BOUND or m1 <= AT_BOUND or m1 >= 1.0 - AT_BOUND
-                    or m2 <= AT_BOUND or m2 >= 1.0 - AT_BOUND or m3 <= AT_BOUND or m3 >= 1.0 - AT_BOUND):
-                n_sat += 1
-            wc0 = w_min + w_span * (0.0 if m0 < 0.0 else 1.0 if m0 > 1.0 else m0)
-            wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
-            wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
-            wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
-        # rotor_inputs: the wrench of the speeds at the start of the step
-        q0, q1, q2, q3 = k_t * w0 * w0, k_t * w1 * w1, k_t * w2 * w2, k_t * w3 * w3
-        u1 = q0 + q1 + q2 + q3
-        u2 = d_arm * (-q0 + q1 + q2 - q3) / arm_m
-        u3 = -(d_arm * (q0 - q1 + q2 - q3)) / arm_m
-        u4 = -(k_m * (w0 * w0 + w1 * w1 - w2 * w2 - w3 * w3))
+                if (m0 <= AT_BOUND or m0 >= hi_b or m1 <= AT_BOUND or m1 >= hi_b or m2 <= AT_BOUND or m2 >= hi_b
+                        or m3 <= AT_BOUND or m3 >= hi_b):
+                    n_sat += 1
+                wc0 = w_min + w_span * (0.0 if m0 < 0.0 else 1.0 if m0 > 1.0 else m0)
+                wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
+                wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
+                wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
+            uw0, uw1, uw2, uw3 = na_up * wc0, na_up * wc1, na_up * wc2, na_up * wc3
+            dw0, dw1, dw2, dw3 = na_down * wc0, na_down * wc1, na_down * wc2, na_down * wc3
+        # rotor_inputs of the speeds at the start of the step, times the model's b1..b3 and 1/m (constants folded)
+        q0, q1, q2, q3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
+        sa, sb, da, db = q0 + q1, q2 + q3, q1 - q0, q2 - q3
+        bu2, bu3, bu4, f = c_roll * (da + db), c_pitch * (db - da), c_yaw * (sa - sb), c_f * (sa + sb)
         # motor_step: the exact first-order lag toward the held speed commands
-        w0 = a_up * w0 + na_up * wc0 if wc0 > w0 else a_down * w0 + na_down * wc0
-        w1 = a_up * w1 + na_up * wc1 if wc1 > w1 else a_down * w1 + na_down * wc1
-        w2 = a_up * w2 + na_up * wc2 if wc2 > w2 else a_down * w2 + na_down * wc2
-        w3 = a_up * w3 + na_up * wc3 if wc3 > w3 else a_down * w3 + na_down * wc3
+        w0 = a_up * w0 + uw0 if wc0 > w0 else a_down * w0 + dw0
+        w1 = a_up * w1 + uw1 if wc1 > w1 else a_down * w1 + dw1
+        w2 = a_up * w2 + uw2 if wc2 > w2 else a_down * w2 + dw2
+        w3 = a_up * w3 + uw3 if wc3 > w3 else a_down * w3 + dw3
         # Plant.step
         if stepping:
             air.advance(tick * dt, dt, s)  # type: ignore[union-attr]
             stepping = air.stepping  # type: ignore[union-attr]
             if drag:
                 wind = (*air.wind_nwu_mps, k_lin, c_xy, c_dz)  # type: ignore[union-attr]
-        s = rk4(phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, b1 * u2, b2 * u3, b3 * u4,
-                u1 * inv_m, g, dt, wind)
+        s = rk4(phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy, a1, a2, a3, a4, a5, om, bu2, bu3, bu4, f, g, dt, wind)
         tick += 1
         if s[iz] <= 0.0:
             touched = True
@@ -451,8 +446,7 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
                            (pgx, pgy, pgz))
     ch.rates = Px4RateState((ig0, ig1, ig2), ytq)
     ch.rate_steps, ch.saturated_steps = n_rate, n_sat
-    if tick > tick0:
-        plant.inputs = (u1, u2, u3, u4)
+    plant.inputs = rotor_inputs(ch.rotors, ch.airframe.arm_m, ch.omega)  # (the next tick's: read by nobody)
     if touched:
         plant.landed = True
         plant.landed_since_s = (tick - 1) * dt
