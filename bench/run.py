@@ -141,6 +141,16 @@ def bench_physics(ns: list[int], budget_steps: int, repeats: int) -> list[dict]:
                     v.last_setpoint_s = v.time_s
                     v.advance(0.02)
             sim_us.append((time.perf_counter() - t) / (ticks * 20 * n) * 1e6)
+        # the same on PX4's own inner loop (simlink/physics/rotorcraft.py's fused path: its loops and rotors)
+        vs_px4 = flying_vehicles(n, "px4")
+        px4_us = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            for _ in range(ticks):
+                for v in vs_px4:
+                    v.last_setpoint_s = v.time_s
+                    v.advance(0.02)
+            px4_us.append((time.perf_counter() - t) / (ticks * 20 * n) * 1e6)
         # textbook RK4 alone (what the simulator did per step before, without the inner loop)
         s0 = (0.05, 0.0, -0.03, 0.0, 0.1, 0.0, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         old_us = []
@@ -174,6 +184,7 @@ def bench_physics(ns: list[int], budget_steps: int, repeats: int) -> list[dict]:
             {
                 "n": n,
                 "simulator_us": med(sim_us),
+                "simulator_px4_us": med(px4_us),
                 "rk4_textbook_us": med(old_us),
                 "rk4_inlined_us": med(new_us),
                 "numpy_fleet_us": med(np_us),
@@ -429,12 +440,13 @@ def table(res: dict) -> str:
         )
     lines += ["", "physics per vehicle-step (1 kHz RK4 + 500 Hz inner loop, OFFBOARD), microseconds"]
     lines.append(
-        f"{'N':>5s} {'simulator':>10s} {'numpy fleet':>12s} {'bare RK4 inlined':>17s} "
+        f"{'N':>5s} {'simulator':>10s} {'px4 loop':>9s} {'numpy fleet':>12s} {'bare RK4 inlined':>17s} "
         f"{'bare RK4 textbook':>18s}"
     )
     for r in res["physics"]:
         lines.append(
-            f"{r['n']:5d} {fmt(r['simulator_us'], '.2f'):>10s} {fmt(r['numpy_fleet_us'], '.2f'):>12s} "
+            f"{r['n']:5d} {fmt(r['simulator_us'], '.2f'):>10s} {fmt(r.get('simulator_px4_us'), '.2f'):>9s} "
+            f"{fmt(r['numpy_fleet_us'], '.2f'):>12s} "
             f"{fmt(r['rk4_inlined_us'], '.2f'):>17s} {fmt(r['rk4_textbook_us'], '.2f'):>18s}"
         )
     t = res["telemetry"]

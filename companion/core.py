@@ -344,7 +344,10 @@ class Companion:
             # or not the simulator has stepped since the ACK or HEARTBEAT that prompted it (else a one-tick wobble)
             if (due := self.acq.command.due(now_wall)) is not None:
                 self.out.command(*due)
-        if self.phase == Phase.STREAMING:  # the autopilot's own set-up before the mode switch (ArduCopter)
+        # the autopilot's own set-up before the mode switch (ArduCopter's; PX4's MPC_THR_HOVER read, which in
+        # lockstep goes out only with a tick's setpoint, as a command does)
+        if self.phase == Phase.STREAMING and (late is not None or not self.cfg.lockstep
+                                              or not getattr(self.dialect, "tick_aligned", False)):
             self.out.vehicle(*self.dialect.poll(now_wall, self.codec.mav, self.cfg.vehicle_id))
         return self.out.take()  # commands before the setpoint (outbox.py)
 

@@ -45,6 +45,7 @@ class Px4:
     name = "PX4"
     autopilot = MAV.MAV_AUTOPILOT_PX4
     hover_requests = 3  # PARAM_REQUEST_READs of MPC_THR_HOVER before the vehicle is taken not to have it
+    tick_aligned = True  # lockstep: its requests go out with a tick's setpoint only (companion/core.py poll)
 
     def __init__(self, retry_s: float = 0.5) -> None:
         self.retry_s = retry_s

@@ -178,7 +178,9 @@ def sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
 
 # metrics.json keys that depend on where the launcher stopped the processes (a race by design): the same run's
 # metrics agree on everything else
-TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots", "min_separation")
+# (the inner loop's metrics only when no UAV arrived: their window then ends with the samples)
+TAIL_DEPENDENT = ("wall_time_s", "sim_time_s", "final_altitude_m", "time_at_tilt_limit_s", "plots", "min_separation",
+                  "attitude_error_rms_deg", "max_tilt_deg", "motor_saturation_fraction")
 
 
 def assert_clean_lockstep(metrics: dict) -> None:

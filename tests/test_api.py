@@ -78,7 +78,7 @@ def test_fleet_is_the_fleet_engine_and_within_its_bound_of_batch(paper_batch: Fl
 
 def test_stack_is_the_same_run_as_batch(paper_batch: FlightResult, tmp_path: Path) -> None:
     """engine="stack" is `rendezvous run` (processes, UDP, tlogs in `out`); against batch with
-    tests/test_promises.py's bounds (float32 telemetry in the tlogs against float64 states in memory)."""
+    tests/test_cli_runs.py's bounds (float32 telemetry in the tlogs against float64 states in memory)."""
     ours = fly("paper", law="paper", engine="stack", out=tmp_path / "run")
     stack, batch = ours.metrics, paper_batch.metrics
     assert_clean_lockstep(stack)

@@ -69,7 +69,8 @@ def _plant_pair(cfg: VehicleConfig, s0: tuple[float, ...], air: bool) -> list[tu
 def test_fused_px4_path_equals_its_reference_ticks():
     """Px4Rotorcraft.fly (the OFFBOARD hot path) against `step` + Plant.step (the pure functions, tick by tick):
     random attitudes, rates, setpoints (to 46 deg and any yaw), thrusts that saturate, PX4's thrust model and
-    airmode, wind and drag, flown in uneven chunks: the state, rotor speeds, commands, filters and integrators
+    airmode, yaw D and feedforward gains, filters off, wind and drag, flown in uneven chunks: the state, rotor
+    speeds, commands, filters and integrators
     agree to 1e-12 (measured: 3.4e-15; the fused path reassociates the attitude controller, the Butterworth
     outputs and the integrator's constants, and folds the wrench's), the filters' delay elements to 1e-9 (measured
     1.2e-12), the saturation counts exactly."""
@@ -78,6 +79,9 @@ def test_fused_px4_path_equals_its_reference_ticks():
     saturated = 0
     for trial in range(24):
         px4_set = (("THR_MDL_FAC", rng.choice([0.0, 0.0, 0.45])), ("MC_AIRMODE", float(rng.choice([0, 0, 1]))))
+        if trial % 3 == 2:  # the fused loop's other branches: yaw D, feedforward, no yaw low-pass, a filter off
+            px4_set += (("MC_YAWRATE_D", 0.002), ("MC_ROLLRATE_FF", 0.05), ("MC_YAW_TQ_CUTOFF", 0.0),
+                        ("IMU_DGYRO_CUTOFF", rng.choice([20.0, 0.0])))
         cfg = VehicleConfig(inner_loop="px4", px4_set=px4_set)
         q = quat_from_euler(rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-3.1, 3.1))
         s0 = (rng.uniform(-0.3, 0.3), rng.uniform(-1, 1), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1),
@@ -177,7 +181,7 @@ def test_the_ideal_loop_adds_no_saturation_and_keeps_its_table(flights: dict[str
 
 def test_the_ideal_mission_builds_the_vehicles_it_built():
     """The embedded mission's vehicles: ideal loop, the plant's attitude loop every 2nd tick, no rotorcraft, no
-    inner-loop parameters, no truth log (no weather): the paper's run, bit for bit (tests/test_promises.py and the
+    inner-loop parameters, no truth log (no weather): the paper's run, bit for bit (tests/test_cli_runs.py and the
     reference tests pin its numbers)."""
     for cfg in vehicle_configs(load(None)):
         assert cfg.inner_loop == "ideal" and not cfg.weather and cfg.plant_input_rate_hz == cfg.attitude_rate_hz

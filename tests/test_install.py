@@ -96,7 +96,7 @@ def test_the_fresh_venv_imports_the_project_from_itself_not_the_checkout(install
 
 def test_rendezvous_run_stack_and_batch_from_another_directory(installed: dict) -> None:
     """The console script of the fresh venv flies the paper scenario, whole stack then batch: every UAV arrives,
-    tlogs, metrics and plots are written where asked, and both runs agree (tests/test_promises.py's bound)."""
+    tlogs, metrics and plots are written where asked, and both runs agree (tests/test_cli_runs.py's bound)."""
     exe, work, env = str(installed["venv"] / "bin" / "rendezvous"), installed["work"], installed["env"]
     _ok(_run([exe, "run", "--quiet", "--out", "stack"], work, 240, env))
     stack = json.loads((work / "stack" / "metrics.json").read_text())

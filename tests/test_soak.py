@@ -3,8 +3,9 @@
 `python bench/soak.py` is the benchmark (N = 3 and 10, real time x20, one simulated hour at the goal; its table is
 in README's reliability section). Here `--quick` flies N = 3 at x5 for 150 simulated s at the goal (about 45 s of
 wall time) and the bounds are the quick run's: descriptors and losses exact, the hold error the full target, RSS
-growth loose but finite (2 simulated minutes extrapolated to an hour: measured 0-6 MiB/h, bound 16). Only what a
-loaded 2-core machine cannot move is asserted; pacing (ticks answered, the speedup kept) is reported, not tested.
+growth loose but finite (2 simulated minutes extrapolated to an hour: measured 0-6 MiB/h, bound 16). What a loaded
+2-core machine cannot move is asserted always; the hold error and peer silences only when the run kept real time
+(no offboard failsafe, the speedup kept: else skipped, saying so); the share of ticks answered is reported only.
 """
 
 from __future__ import annotations
@@ -61,12 +62,17 @@ def test_quick_soak_stays_flat(quick: tuple[dict, str, int]) -> None:
             assert r["tlog_bps_first"] > 1000.0 and r["tlog_bps_last"] > 1000.0, (name, r)  # its logs are written
     lk = run["links"]
     assert lk["setpoints_sent"] > 1000 and lk["telemetry_sent"] > 1000, lk
-    assert lk["setpoints_lost"] == 0 and lk["telemetry_lost"] == 0, lk
-    assert max(lk["hold_xy_m"], lk["hold_z_m"]) <= soak.QUICK_TARGETS["hold_error_m"], (lk, text)
-    # it held and then landed: land_after_s ran out after the hold
-    assert all(abs(z) < 0.05 for z in run["final_altitude_m"].values()), run["final_altitude_m"]
+    assert lk["setpoints_lost"] == 0 and lk["telemetry_lost"] == 0, lk  # loopback, 4 MiB buffers: none, ever
     assert run["hold_samples"] >= 20, run["hold_samples"]
     assert "| run | process |" in text  # the markdown summary
+    # it held, then landed: land_after_s ran out after the hold
+    assert all(abs(z) < 0.05 for z in run["final_altitude_m"].values()), run["final_altitude_m"]
+    if run["events"]["failsafes"] or run["achieved_speedup"] < soak.PACED_SPEEDUP * run["speedup"]:
+        # the machine did not give the processes the time real time needs (1 s of simulation without a setpoint
+        # is 0.2 s of wall time at x5: the vehicle's offboard failsafe): the flight is then not the one measured
+        pytest.skip(f"real time not kept: x{run['achieved_speedup']:.2f}, {run['events']['failsafes']} failsafes")
+    assert run["peers_lost"] == 0, text
+    assert max(lk["hold_xy_m"], lk["hold_z_m"]) <= soak.QUICK_TARGETS["hold_error_m"], (lk, text)
 
 
 def test_fit_is_least_squares() -> None:

@@ -22,8 +22,8 @@ metrics.json (a documented interface, see README):
   min_separation {m, t_s, uavs}, and when the companions' distances are estimates (sensor errors or a distance
   filter) estimates {arrival_s, spread_s}: the same arrivals from each companion's own distance (the "rho" its
   monitor tlog records), beside the truth's.
-  The inner loop, over the flight (`flight_window`: the mission start to the last UAV's arrival at the smallest
-  radius, or to the end of the samples if not every UAV arrived): attitude_error_rms_deg {id: deg | null} (the
+  The inner loop, over the flight (`flight_window`: the mission start to the last arrival at the smallest
+  radius, or to the end of the samples if no UAV arrived): attitude_error_rms_deg {id: deg | null} (the
   angle between the setpoint flown, ATTITUDE_TARGET, and the true attitude, ATTITUDE of the truth log or of the
   exact link, RMS over the samples of both), max_tilt_deg {id: deg | null} (the largest true tilt), hover_thrust
   {id: {"vehicle": v | null, "companion": c | null}} (the vehicle's true hover command at the end of the flight:
@@ -324,11 +324,11 @@ def compute(traces: dict[int, Trace], *, start_s: float, radii_m: tuple[float, .
 
 def flight_window(arrival: dict[str, float | None], start_s: float, end_s: float) -> tuple[float, float]:
     """[from, to] of the inner-loop metrics (mission time): the start to the last UAV's arrival at the smallest
-    radius (where every run of a mission ends the same: the stack stops some ticks later than batch), or to the
-    end of the samples if one never arrived."""
-    times = list(arrival.values())
-    if times and all(t is not None for t in times):
-        return start_s, start_s + max(t for t in times if t is not None)
+    radius among those that arrived (where every run of a mission ends the same: the stack stops some ticks later
+    than batch, a race by design), or to the end of the samples if none arrived."""
+    times = [t for t in arrival.values() if t is not None]
+    if times:
+        return start_s, start_s + max(times)
     return start_s, end_s
 
 
@@ -483,10 +483,11 @@ def inner_loop_line(metrics: dict) -> str:
         w = worst(key)
         parts.append(f"{label} " + ("-" if w is None else fmt.format(w[0]).replace("%", " %") + f" (UAV {w[1]})"))
     hovers = metrics.get("hover_thrust", {}).values()
-    veh = sorted({h["vehicle"] for h in hovers if h["vehicle"] is not None})
-    comp = sorted({h["companion"] for h in hovers if h["companion"] is not None})
-    show = lambda xs: "/".join(f"{x:.3f}" for x in xs) if xs else "-"  # noqa: E731
-    parts.append(f"hover {show(veh)} (companion {show(comp)})")
+    def show(side: str) -> str:  # each distinct value, to 3 decimals
+        vals = sorted({f"{h[side]:.3f}" for h in hovers if h[side] is not None})
+        return "/".join(vals) if vals else "-"
+
+    parts.append(f"hover {show('vehicle')} (companion {show('companion')})")
     return "inner loop: " + ", ".join(parts)
 
 

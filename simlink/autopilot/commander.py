@@ -83,7 +83,7 @@ class Commander(ModeMachine[Mode]):
         """(rate-loop steps with a motor at 0 or 1, rate-loop steps, the true hover command) of PX4's own inner
         loop, None with the ideal one."""
         rc = self.rotorcraft
-        return None if rc is None else (rc.saturated_steps, rc.rate_steps, rc.hover)
+        return None if rc is None else (*rc.counters, rc.hover)
 
     # ------------------------------------------------------------------ commands
     def command(self, command: int, p: tuple[float, ...], now_s: float, last_setpoint_s: float,

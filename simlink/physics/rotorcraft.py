@@ -82,7 +82,7 @@ from simlink.autopilot.px4_loops import (
 )
 from simlink.physics import dynamics
 from simlink.physics.attitude import _loss_tick
-from simlink.physics.dynamics import PHI, PSI, THETA, Airframe, P, Q, R, Z, _rk4
+from simlink.physics.dynamics import PHI, PSI, THETA, Airframe, Model, P, Q, R, Z, _rk4
 from simlink.physics.motors import (
     SQRT1_2,
     Rotors,
@@ -143,7 +143,15 @@ def _arming_speed(rotors: Rotors, airframe: Airframe, landed: bool) -> float:
 
 # ------------------------------------------------------------------ PX4
 class Px4Rotorcraft:
-    """PX4's attitude and rate loops, allocator and thrust model, and the four rotors, of one vehicle."""
+    """PX4's attitude and rate loops, allocator and thrust model, and the four rotors, of one vehicle.
+
+    The loops' state is kept in two forms: the attributes (`omega`, `cmd`, `rate_sp`, `sat_pos`, `sat_neg`, `gyro`,
+    `rates`, the counters), which `step` and every reader use, or after the fused loop one flat tuple of floats
+    (`_hot`: what `fly` unpacks into locals and packs back, with no dataclass built per call), turned back into
+    the attributes the first time anything reads them."""
+
+    _STATE = ("_omega", "_cmd", "_rate_sp", "_sat_pos", "_sat_neg", "_gyro", "_rates", "_rate_steps",
+              "_saturated_steps")
 
     def __init__(self, params: Px4Params, rotors: Rotors, airframe: Airframe, physics_rate_hz: float) -> None:
         self.dt = 1.0 / physics_rate_hz
@@ -151,6 +159,7 @@ class Px4Rotorcraft:
         self.att_every = max(1, round(physics_rate_hz / ATTITUDE_LOOP_HZ))
         self.rate_dt = self.rate_every * self.dt
         self.active = False  # armed and reset (`arm`); the personality resets it when it arms again
+        self._hot: tuple[Any, ...] | None = None
         self.omega: Quad = (0.0, 0.0, 0.0, 0.0)
         self.cmd: Quad = (0.0, 0.0, 0.0, 0.0)  # motor commands, held between rate-loop steps
         self.rate_sp: Vec3 = (0.0, 0.0, 0.0)  # held between attitude-loop steps
@@ -169,8 +178,38 @@ class Px4Rotorcraft:
         self.hover = hover_command(rotors, airframe.mass_kg, airframe.g_mps2, params.THR_MDL_FAC)
         self._fused = _px4_constants(params, rotors, airframe, self.dt, self.rate_dt)
 
+    def _unpack(self) -> None:
+        """The attributes from the fused loop's tuple."""
+        h, self._hot = self._hot, None
+        assert h is not None
+        (w0, w1, w2, w3, m0, m1, m2, m3, rsx, rsy, rsz, spx, spy, spz, snx, sny, snz, r0a, r0b, r1a, r1b, r2a, r2b,
+         c0a, c0b, c1a, c1b, c2a, c2b, pgx, pgy, pgz, ig0, ig1, ig2, ytq, n_rate, n_sat) = h
+        self._omega, self._cmd, self._rate_sp = (w0, w1, w2, w3), (m0, m1, m2, m3), (rsx, rsy, rsz)
+        self._sat_pos, self._sat_neg = (spx, spy, spz), (snx, sny, snz)
+        self._gyro = Px4GyroState(((r0a, r0b), (r1a, r1b), (r2a, r2b)), ((c0a, c0b), (c1a, c1b), (c2a, c2b)),
+                                  (pgx, pgy, pgz))
+        self._rates = Px4RateState((ig0, ig1, ig2), ytq)
+        self._rate_steps, self._saturated_steps = n_rate, n_sat
+
+    def _packed(self) -> tuple[Any, ...]:
+        """The fused loop's tuple of the state."""
+        if self._hot is not None:
+            return self._hot
+        g, r = self.gyro, self.rates
+        return (*self.omega, *self.cmd, *self.rate_sp, *self.sat_pos, *self.sat_neg, *g.rate_lpf[0], *g.rate_lpf[1],
+                *g.rate_lpf[2], *g.accel_lpf[0], *g.accel_lpf[1], *g.accel_lpf[2], *g.prev, *r.integral,
+                r.yaw_torque, self.rate_steps, self.saturated_steps)
+
+    @property
+    def counters(self) -> tuple[int, int]:
+        """(rate-loop steps with a motor at 0 or 1, rate-loop steps), read without unpacking the fused state."""
+        h = self._hot
+        return (h[-1], h[-2]) if h is not None else (self._saturated_steps, self._rate_steps)
+
     def arm(self, plant: Plant) -> None:
         """Reset on arming: rotors at the arming speed, commands holding it, filters at the current gyro."""
+        if self._hot is not None:
+            self._unpack()
         w = _arming_speed(self.rotors, self.airframe, plant.landed)
         self.omega = (w, w, w, w)
         c = command_for_omega(self.rotors, w)
@@ -184,31 +223,56 @@ class Px4Rotorcraft:
     def step(self, plant: Plant, q_sp: Quat, thrust: float) -> Inputs:
         """One physics tick of the chain (the generic path, the reference of `fly`): the loops due at the plant's
         tick, then U1..U4 of the rotor speeds at the start of the step; the speeds advance over the step."""
+        if self._hot is not None:
+            self._unpack()
         p, s, tick = self.p, plant.state, plant.tick
         if tick % self.att_every == 0:
-            self.rate_sp = px4_attitude(p, attitude_ned(s), q_sp)
+            self._rate_sp = px4_attitude(p, attitude_ned(s), q_sp)
         if tick % self.rate_every == 0:
-            self.gyro, rate, acc = px4_gyro_step(p, self.gyro, gyro_frd(s), self.rate_dt)
-            self.rates, torque = px4_rate_step(p, self.rates, self.rate_sp, rate, acc, self.rate_dt, self.sat_pos,
-                                               self.sat_neg, plant.landed)
-            self.cmd, unallocated = px4_motor_commands(p, thrust, torque)
-            self.sat_pos, self.sat_neg = saturation(unallocated)
-            self.rate_steps += 1
-            self.saturated_steps += saturated(self.cmd)
-        inputs = rotor_inputs(self.rotors, self.airframe.arm_m, self.omega)
-        self.omega = motor_step(self.rotors, self.omega, self.cmd, self.dt)
+            self._gyro, rate, acc = px4_gyro_step(p, self._gyro, gyro_frd(s), self.rate_dt)
+            self._rates, torque = px4_rate_step(p, self._rates, self._rate_sp, rate, acc, self.rate_dt,
+                                                self._sat_pos, self._sat_neg, plant.landed)
+            self._cmd, unallocated = px4_motor_commands(p, thrust, torque)
+            self._sat_pos, self._sat_neg = saturation(unallocated)
+            self._rate_steps += 1
+            self._saturated_steps += saturated(self._cmd)
+        inputs = rotor_inputs(self.rotors, self.airframe.arm_m, self._omega)
+        self._omega = motor_step(self.rotors, self._omega, self._cmd, self.dt)
         return inputs
 
     def fly(self, plant: Plant, q_sp: Quat, thrust: float, steps: int, last_setpoint_s: float,
             loss_timeout_s: float) -> int:
         """Up to `steps` fused OFFBOARD ticks (`step` inlined, then the plant's step); returns the ticks done.
         Stops before the tick where the offboard-loss failsafe would act and after touching the ground, as
-        Plant.fly does (the caller's generic path takes both)."""
+        Plant.fly does (the caller's generic path takes both). None at an attitude schedule that is not a
+        multiple of the rate loop's (a physics rate other than 1 kHz's multiples: the generic path flies it)."""
+        if self.att_every % self.rate_every:
+            return 0
         return _px4_fly(self, plant, q_sp, thrust, steps, last_setpoint_s, loss_timeout_s)
 
 
+def _state_property(name: str) -> property:
+    """An attribute of the loops' state, turned back from the fused loop's tuple when read after it."""
+    def get(self: Px4Rotorcraft) -> Any:
+        if self._hot is not None:
+            self._unpack()
+        return getattr(self, name)
+
+    def put(self: Px4Rotorcraft, value: Any) -> None:
+        if self._hot is not None:
+            self._unpack()
+        setattr(self, name, value)
+
+    return property(get, put)
+
+
+for _name in Px4Rotorcraft._STATE:
+    setattr(Px4Rotorcraft, _name[1:], _state_property(_name))
+
+
 def _px4_constants(p: Px4Params, rot: Rotors, af: Airframe, dt: float, rate_dt: float) -> tuple[Any, ...]:
-    """What the fused loop needs of the parameters, computed as the general functions compute it."""
+    """What the fused loop needs of the parameters and the airframe's model (its a1..a5, b1..b3, 1/m, g, Omega_r:
+    `Model(airframe)`, the plant's own), computed once per configuration, as one flat tuple."""
     f_rate = biquad_lowpass(1.0 / rate_dt, p.IMU_GYRO_CUTOFF)
     f_acc = biquad_lowpass(1.0 / rate_dt, p.IMU_DGYRO_CUTOFF)
     w_yaw = min(max(p.MC_YAW_WEIGHT, 0.0), 1.0)
@@ -217,70 +281,62 @@ def _px4_constants(p: Px4Params, rot: Rotors, af: Airframe, dt: float, rate_dt: 
             (p.MC_PITCHRATE_P, p.MC_PITCHRATE_I, p.MC_PITCHRATE_D, p.MC_PITCHRATE_FF, p.MC_PITCHRATE_K,
              p.MC_PR_INT_LIM),
             (p.MC_YAWRATE_P, p.MC_YAWRATE_I, p.MC_YAWRATE_D, p.MC_YAWRATE_FF, p.MC_YAWRATE_K, p.MC_YR_INT_LIM))
-    gains = tuple(x for kp, ki, kd, kff, k, lim in axes for x in (k * kp, k * ki, k * kd, kff, lim))
+    gains = tuple(x for kp, ki, kd, kff, k, lim in axes for x in (k * kp, k * ki * rate_dt, k * kd, kff, lim))
     yaw_alpha = (rate_dt / (1.0 / (2.0 * math.pi * p.MC_YAW_TQ_CUTOFF) + rate_dt)
-                 if p.MC_YAW_TQ_CUTOFF > FLT_EPSILON else None)
+                 if p.MC_YAW_TQ_CUTOFF > FLT_EPSILON else 1.0)  # off: y + 1 (t - y), t to rounding
     a_up, a_down = lag_coefficients(rot, dt)
-    return (f_rate, f_acc, w_yaw, k_yaw, gains, yaw_alpha,
-            (math.radians(p.MC_ROLLRATE_MAX), math.radians(p.MC_PITCHRATE_MAX), math.radians(p.MC_YAWRATE_MAX)),
-            a_up, a_down, rot.omega_min_radps, rot.omega_max_radps - rot.omega_min_radps, rot.k_thrust,
-            rot.k_moment, af.arm_m * SQRT1_2)
+    butter = all(f.b1 == 2.0 * f.b0 and f.b2 == f.b0 for f in (f_rate, f_acc))
+    ff = any(kff != 0.0 for _, _, _, kff, _, _ in axes)
+    m = Model(af)
+    k_t, k_m = rot.k_thrust, rot.k_moment
+    return (f_rate.b0, f_rate.a1, f_rate.a2, f_acc.b0, f_acc.a1, f_acc.a2, butter, w_yaw, k_yaw, p.MC_ROLL_P,
+            p.MC_PITCH_P, math.radians(p.MC_ROLLRATE_MAX), math.radians(p.MC_PITCHRATE_MAX),
+            math.radians(p.MC_YAWRATE_MAX), *gains, ff, 1.0 / I_FACTOR_RATE_RADPS, yaw_alpha, a_up, a_down,
+            1.0 - a_up, 1.0 - a_down, rot.omega_min_radps, rot.omega_max_radps - rot.omega_min_radps,
+            p.MC_AIRMODE == 0 and p.THR_MDL_FAC == 0.0,
+            # U1..U4 (rotor_inputs) of the squared speeds, times b1, b2, b3 and 1/m as the RK4 takes them
+            m.b1 * k_t * SQRT1_2, -m.b2 * k_t * SQRT1_2, -m.b3 * k_m, k_t * m.inv_m,
+            m.a1, m.a2, m.a3, m.a4, m.a5, m.omega_r, m.g, dt, rate_dt, 1.0 / rate_dt, PX4_PITCH[0])
 
 
 def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: int, last_setpoint_s: float,
              loss_timeout_s: float) -> int:
     """`Px4Rotorcraft.step` and `Plant.step` inlined over up to `steps` ticks (see the module docstring)."""
     p = ch.p
-    (f_rate, f_acc, w_yaw, k_yaw, gains, yaw_alpha, (lim_r, lim_p, lim_y), a_up, a_down, w_min, w_span, k_t, k_m,
-     d_arm) = ch._fused
-    (kp0, ki0, kd0, kff0, il0, kp1, ki1, kd1, kff1, il1, kp2, ki2, kd2, kff2, il2) = gains
-    kidt0, kidt1, kidt2 = ki0 * ch.rate_dt, ki1 * ch.rate_dt, ki2 * ch.rate_dt
-    ff = kff0 != 0.0 or kff1 != 0.0 or kff2 != 0.0
-    inv_ifac = 1.0 / I_FACTOR_RATE_RADPS
-    butter = all(f.b1 == 2.0 * f.b0 and f.b2 == f.b0 for f in (f_rate, f_acc))
-    rb0, ra1, ra2 = f_rate.b0, f_rate.a1, f_rate.a2
-    ab0, aa1, aa2 = f_acc.b0, f_acc.a1, f_acc.a2
-    roll_p, pitch_p, airmode, thr_mdl = p.MC_ROLL_P, p.MC_PITCH_P, p.MC_AIRMODE, p.THR_MDL_FAC
-    na_up, na_down = 1.0 - a_up, 1.0 - a_down
-    model = plant.model
-    a1, a2, a3, a4, a5 = model.a1, model.a2, model.a3, model.a4, model.a5
-    om, g = model.omega_r, model.g
-    # U1..U4 (rotor_inputs) of the squared speeds, times b1, b2, b3 and 1/m as the RK4 takes them
-    c_roll, c_pitch = model.b1 * k_t * SQRT1_2, -model.b2 * k_t * SQRT1_2
-    c_yaw, c_f = -model.b3 * k_m, k_t * model.inv_m
-    dt, rate_dt = ch.dt, ch.rate_dt
-    rate_hz = 1.0 / rate_dt
+    (rb0, ra1, ra2, ab0, aa1, aa2, butter, w_yaw, k_yaw, roll_p, pitch_p, lim_r, lim_p, lim_y,
+     kp0, kidt0, kd0, kff0, il0, kp1, kidt1, kd1, kff1, il1, kp2, kidt2, kd2, kff2, il2, ff, inv_ifac, yaw_alpha,
+     a_up, a_down, na_up, na_down, w_min, w_span, fast_mix, c_roll, c_pitch, c_yaw, c_f,
+     a1, a2, a3, a4, a5, om, g, dt, rate_dt, rate_hz, sq2) = ch._fused
+    dt_rate = rate_dt
     sqrt, cos, sin, acos, asin = math.sqrt, math.cos, math.sin, math.acos, math.asin
     eps = FLT_EPSILON
     rk4, iz = _rk4, Z
-    sq2 = PX4_PITCH[0]  # sqrt(1/2)
+    lo_b, hi_b = AT_BOUND, 1.0 - AT_BOUND
     # the setpoint, normalized once (px4_attitude's first step, the same every tick)
     qw, qx, qy, qz = q_sp
     n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     dw, dx_, dy_, dz_ = qw / n, qx / n, qy / n, qz / n
     c_thr = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust  # xp.clip(thrust, 0, 1)
-    # the chain's state as locals
-    w0, w1, w2, w3 = ch.omega
-    m0, m1, m2, m3 = ch.cmd
-    rsx, rsy, rsz = ch.rate_sp
-    spx, spy, spz = ch.sat_pos
-    snx, sny, snz = ch.sat_neg
-    gs = ch.gyro
-    (r0a, r0b), (r1a, r1b), (r2a, r2b) = gs.rate_lpf
-    (c0a, c0b), (c1a, c1b), (c2a, c2b) = gs.accel_lpf
-    pgx, pgy, pgz = gs.prev
-    (ig0, ig1, ig2), ytq = ch.rates.integral, ch.rates.yaw_torque
-    n_rate, n_sat = ch.rate_steps, ch.saturated_steps
+    # the chain's state as locals; the derivative filter's delay elements per unit of the sample rate (the filter
+    # then runs on the raw gyro difference, its output scaled by the rate: ab0_hz)
+    (w0, w1, w2, w3, m0, m1, m2, m3, rsx, rsy, rsz, spx, spy, spz, snx, sny, snz, r0a, r0b, r1a, r1b, r2a, r2b,
+     c0a, c0b, c1a, c1b, c2a, c2b, pgx, pgy, pgz, ig0, ig1, ig2, ytq, n_rate, n_sat) = ch._packed()
+    if butter:  # (the general function of a filter switched off keeps them as they are)
+        c0a, c0b, c1a, c1b = c0a * dt_rate, c0b * dt_rate, c1a * dt_rate, c1b * dt_rate
+        c2a, c2b = c2a * dt_rate, c2b * dt_rate
+    sat_any = spx or spy or spz or snx or sny or snz
+    nil0, nil1, nil2 = -il0, -il1, -il2
+    ab0_hz = ab0 * rate_hz
+    dyaw = kd2 != 0.0
     # speed commands of the held motor commands (omega_command), recomputed at each rate-loop step
     wc0 = w_min + w_span * (0.0 if m0 < 0.0 else 1.0 if m0 > 1.0 else m0)
     wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
     wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
     wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
-    uw0, uw1, uw2, uw3 = na_up * wc0, na_up * wc1, na_up * wc2, na_up * wc3
-    dw0, dw1, dw2, dw3 = na_down * wc0, na_down * wc1, na_down * wc2, na_down * wc3
-    # the unsaturated mix without PX4's desaturation passes: airmode 0 and a linear thrust model only
-    fast_mix = airmode == 0 and thr_mdl == 0.0
-    lo_b, hi_b = AT_BOUND, 1.0 - AT_BOUND
+    ka0, kb0 = (a_up, na_up * wc0) if wc0 > w0 else (a_down, na_down * wc0)
+    ka1, kb1 = (a_up, na_up * wc1) if wc1 > w1 else (a_down, na_down * wc1)
+    ka2, kb2 = (a_up, na_up * wc2) if wc2 > w2 else (a_down, na_down * wc2)
+    ka3, kb3 = (a_up, na_up * wc3) if wc3 > w3 else (a_down, na_down * wc3)
     # the plant
     tick0 = tick = plant.tick
     end = _loss_tick(tick, tick + steps, dt, last_setpoint_s, loss_timeout_s)
@@ -299,66 +355,81 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
     touched = False
     while tick < end:
         phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy = s
-        if tick == next_att:
-            next_att += att_every
-            # px4_attitude(p, attitude_ned(s), q_sp) in the body frame (module docstring): q of the Euler angles,
-            # the full error E = q^-1 qd, the desired thrust axis in the body frame d = dcm_z(E); the reduced
-            # rotation is then (1 + d_z, -d_y, d_x, 0) / n, the yaw part blended in as PX4 blends it
-            hr, hp, hy = phi * 0.5, -th * 0.5, -psi * 0.5
-            cr, sr, cp, sp_, cy, sy_ = cos(hr), sin(hr), cos(hp), sin(hp), cos(hy), sin(hy)
-            aw = cr * cp * cy + sr * sp_ * sy_
-            ax = sr * cp * cy - cr * sp_ * sy_
-            ay = cr * sp_ * cy + sr * cp * sy_
-            az = cr * cp * sy_ - sr * sp_ * cy
-            ew = aw * dw + ax * dx_ + ay * dy_ + az * dz_  # E = conj(q) qd
-            ex = aw * dx_ - ax * dw - ay * dz_ + az * dy_
-            ey = aw * dy_ + ax * dz_ - ay * dw - az * dx_
-            ez = aw * dz_ - ax * dy_ + ay * dx_ - az * dw
-            bx_, by_ = 2.0 * (ew * ey + ex * ez), 2.0 * (ey * ez - ew * ex)
-            ra = 1.0 + (ew * ew - ex * ex - ey * ey + ez * ez)
-            rb, rc = -by_, bx_
-            nn = sqrt(ra * ra + rb * rb + rc * rc)
-            if ra > 0.01 * nn:  # far from opposite thrust axes: PX4's reduced attitude is well defined
-                mw = (ra * ew + rb * ex + rc * ey) / nn  # mix = conj(reduced) E: its w and z
-                mz = (ra * ez - rb * ey + rc * ex) / nn
-                if mw < -eps or (mw <= eps and _negative_lead(0.0, (ra * ex - rb * ew - rc * ez) / nn,
-                                                              (ra * ey + rb * ez - rc * ew) / nn, mz, eps)):
-                    mw, mz = -mw, -mz
-                h0 = -1.0 if mw < -1.0 else 1.0 if mw > 1.0 else mw
-                h3 = -1.0 if mz < -1.0 else 1.0 if mz > 1.0 else mz
-                yw, yz = cos(w_yaw * acos(h0)), sin(w_yaw * asin(h3))
-                # qe = reduced (yw, 0, 0, yz): (ra yw, rb yw + rc yz, rc yw - rb yz, ra yz) / n, w > 0 already
-                k2n = 2.0 / nn
-                rx = (rb * yw + rc * yz) * k2n * roll_p
-                ry = (rc * yw - rb * yz) * k2n * pitch_p
-                rz = ra * yz * k2n * k_yaw
-            else:  # nearly opposite: the general function (PX4's fallback to the full attitude)
-                rx, ry, rz = px4_attitude(p, (aw, ax, ay, az), q_sp)
-            rsx = -lim_r if rx < -lim_r else lim_r if rx > lim_r else rx
-            rsy = -lim_p if ry < -lim_p else lim_p if ry > lim_p else ry
-            rsz = -lim_y if rz < -lim_y else lim_y if rz > lim_y else rz
-        if tick == next_rate:
+        if tick == next_rate:  # (the attitude loop's ticks are rate-loop ticks: att_every is a multiple)
             next_rate += rate_every
+            if tick == next_att:
+                next_att += att_every
+                # px4_attitude(p, attitude_ned(s), q_sp) in the body frame (module docstring): the full error
+                # E = q^-1 qd, q = qz(yaw) qy(pitch) qx(roll) of the NED Euler angles (phi, -theta, -psi), so
+                # E = qx(-roll) (qy(-pitch) (qz(-yaw) qd)), one elementary rotation at a time; the desired thrust axis
+                # in the body frame d = dcm_z(E); the reduced rotation is then (1 + d_z, -d_y, d_x, 0) / n, the yaw
+                # part blended in as PX4 blends it
+                hr = phi * 0.5
+                hp = -th * 0.5
+                hy = -psi * 0.5
+                cr = cos(hr)
+                sr = sin(hr)
+                cp = cos(hp)
+                sp_ = sin(hp)
+                cy = cos(hy)
+                sy_ = sin(hy)
+                ew = cy * dw + sy_ * dz_  # qz(-yaw) qd: (cy, 0, 0, -sy)
+                ex = cy * dx_ + sy_ * dy_
+                ey = cy * dy_ - sy_ * dx_
+                ez = cy * dz_ - sy_ * dw
+                bw = cp * ew + sp_ * ey  # qy(-pitch) ...: (cp, 0, -sp, 0)
+                bx = cp * ex - sp_ * ez
+                by = cp * ey - sp_ * ew
+                bz = cp * ez + sp_ * ex
+                ew = cr * bw + sr * bx  # qx(-roll) ...: (cr, -sr, 0, 0)
+                ex = cr * bx - sr * bw
+                ey = cr * by + sr * bz
+                ez = cr * bz - sr * by
+                bx_, by_ = 2.0 * (ew * ey + ex * ez), 2.0 * (ey * ez - ew * ex)
+                ra = 1.0 + (ew * ew - ex * ex - ey * ey + ez * ez)
+                rb, rc = -by_, bx_
+                nn = sqrt(ra * ra + rb * rb + rc * rc)
+                if ra > 0.01 * nn:  # far from opposite thrust axes: PX4's reduced attitude is well defined
+                    mw = (ra * ew + rb * ex + rc * ey) / nn  # mix = conj(reduced) E: its w and z
+                    mz = (ra * ez - rb * ey + rc * ex) / nn
+                    if mw < -eps or (mw <= eps and _negative_lead(0.0, (ra * ex - rb * ew - rc * ez) / nn,
+                                                                  (ra * ey + rb * ez - rc * ew) / nn, mz, eps)):
+                        mw, mz = -mw, -mz
+                    h0 = -1.0 if mw < -1.0 else 1.0 if mw > 1.0 else mw
+                    h3 = -1.0 if mz < -1.0 else 1.0 if mz > 1.0 else mz
+                    yw, yz = cos(w_yaw * acos(h0)), sin(w_yaw * asin(h3))
+                    # qe = reduced (yw, 0, 0, yz): (ra yw, rb yw + rc yz, rc yw - rb yz, ra yz) / n, w > 0 already
+                    k2n = 2.0 / nn
+                    rx = (rb * yw + rc * yz) * k2n * roll_p
+                    ry = (rc * yw - rb * yz) * k2n * pitch_p
+                    rz = ra * yz * k2n * k_yaw
+                else:  # nearly opposite: the general function (PX4's fallback to the full attitude)
+                    rx, ry, rz = px4_attitude(p, attitude_ned(s), q_sp)
+                rsx = -lim_r if rx < -lim_r else lim_r if rx > lim_r else rx
+                rsy = -lim_p if ry < -lim_p else lim_p if ry > lim_p else ry
+                rsz = -lim_y if rz < -lim_y else lim_y if rz > lim_y else rz
             # px4_gyro_step: the rate and angular-acceleration low-passes per axis (Butterworth: b1 = 2 b0 = 2 b2)
-            gx, gy, gz = pr, -qr, -rr
+            gx = pr
+            gy = -qr
+            gz = -rr
             if butter:
                 d0 = gx - r0a * ra1 - r0b * ra2
                 fx = rb0 * (d0 + r0a + r0a + r0b)
                 r0a, r0b = d0, r0a
-                d0 = (gx - pgx) * rate_hz - c0a * aa1 - c0b * aa2
-                ox = ab0 * (d0 + c0a + c0a + c0b)
+                d0 = gx - pgx - c0a * aa1 - c0b * aa2
+                ox = ab0_hz * (d0 + c0a + c0a + c0b)
                 c0a, c0b = d0, c0a
                 d0 = gy - r1a * ra1 - r1b * ra2
                 fy = rb0 * (d0 + r1a + r1a + r1b)
                 r1a, r1b = d0, r1a
-                d0 = (gy - pgy) * rate_hz - c1a * aa1 - c1b * aa2
-                oy = ab0 * (d0 + c1a + c1a + c1b)
+                d0 = gy - pgy - c1a * aa1 - c1b * aa2
+                oy = ab0_hz * (d0 + c1a + c1a + c1b)
                 c1a, c1b = d0, c1a
                 d0 = gz - r2a * ra1 - r2b * ra2
                 fz = rb0 * (d0 + r2a + r2a + r2b)
                 r2a, r2b = d0, r2a
-                d0 = (gz - pgz) * rate_hz - c2a * aa1 - c2b * aa2
-                oz = ab0 * (d0 + c2a + c2a + c2b)
+                d0 = gz - pgz - c2a * aa1 - c2b * aa2
+                oz = ab0_hz * (d0 + c2a + c2a + c2b) if dyaw else 0.0  # (the output only if the yaw D gain uses it)
                 c2a, c2b = d0, c2a
             else:  # a filter switched off (the identity): the general function
                 gs, (fx, fy, fz), (ox, oy, oz) = px4_gyro_step(p, Px4GyroState(
@@ -366,50 +437,83 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
                     (gx, gy, gz), rate_dt)
                 (r0a, r0b), (r1a, r1b), (r2a, r2b) = gs.rate_lpf
                 (c0a, c0b), (c1a, c1b), (c2a, c2b) = gs.accel_lpf
-            pgx, pgy, pgz = gx, gy, gz
+            pgx = gx
+            pgy = gy
+            pgz = gz
             # px4_rate_step: P + I - D (+ FF) per axis; the integrator after the output (not while landed: the
             # fused path flies in the air only)
             e = rsx - fx
             t0 = kp0 * e + ig0 - kd0 * ox + kff0 * rsx if ff else kp0 * e + ig0 - kd0 * ox
-            ei = (0.0 if 0.0 < e else e) if spx else e
-            ei = (0.0 if 0.0 > ei else ei) if snx else ei
+            if sat_any:
+                ei = (0.0 if 0.0 < e else e) if spx else e
+                ei = (0.0 if 0.0 > ei else ei) if snx else ei
+            else:
+                ei = e
             fi = ei * inv_ifac
             fi = 1.0 - fi * fi
             new = ig0 + (fi if fi > 0.0 else 0.0) * kidt0 * ei
-            ig0 = -il0 if new < -il0 else il0 if new > il0 else new
+            ig0 = nil0 if new < nil0 else il0 if new > il0 else new
             e = rsy - fy
             t1 = kp1 * e + ig1 - kd1 * oy + kff1 * rsy if ff else kp1 * e + ig1 - kd1 * oy
-            ei = (0.0 if 0.0 < e else e) if spy else e
-            ei = (0.0 if 0.0 > ei else ei) if sny else ei
+            if sat_any:
+                ei = (0.0 if 0.0 < e else e) if spy else e
+                ei = (0.0 if 0.0 > ei else ei) if sny else ei
+            else:
+                ei = e
             fi = ei * inv_ifac
             fi = 1.0 - fi * fi
             new = ig1 + (fi if fi > 0.0 else 0.0) * kidt1 * ei
-            ig1 = -il1 if new < -il1 else il1 if new > il1 else new
+            ig1 = nil1 if new < nil1 else il1 if new > il1 else new
             e = rsz - fz
-            t2 = kp2 * e + ig2 - kd2 * oz + kff2 * rsz if ff else kp2 * e + ig2 - kd2 * oz
-            ei = (0.0 if 0.0 < e else e) if spz else e
-            ei = (0.0 if 0.0 > ei else ei) if snz else ei
+            t2 = kp2 * e + ig2 - kd2 * oz + kff2 * rsz if ff else kp2 * e + ig2 - kd2 * oz if dyaw else kp2 * e + ig2
+            if sat_any:
+                ei = (0.0 if 0.0 < e else e) if spz else e
+                ei = (0.0 if 0.0 > ei else ei) if snz else ei
+            else:
+                ei = e
             fi = ei * inv_ifac
             fi = 1.0 - fi * fi
             new = ig2 + (fi if fi > 0.0 else 0.0) * kidt2 * ei
-            ig2 = -il2 if new < -il2 else il2 if new > il2 else new
-            ytq = ytq + yaw_alpha * (t2 - ytq) if yaw_alpha is not None else t2 + 0.0 * ytq
+            ig2 = nil2 if new < nil2 else il2 if new > il2 else new
+            ytq = ytq + yaw_alpha * (t2 - ytq)
             # px4_motor_commands: the mix; inside (0, 1) everywhere the desaturation passes change nothing
             ra_, pa_ = t0 * sq2, t1 * sq2  # PX4_ROLL = (-S, S, S, -S), PX4_PITCH = (S, -S, S, -S), S = sqrt(1/2)
-            u_0, u_1, u_2, u_3 = c_thr - ra_ + pa_, c_thr + ra_ - pa_, c_thr + ra_ + pa_, c_thr - ra_ - pa_
+            cm_ = c_thr - ra_
+            cp_ = c_thr + ra_
+            u_0 = cm_ + pa_
+            u_1 = cp_ - pa_
+            u_2 = cp_ + pa_
+            u_3 = cm_ - pa_
             n_rate += 1
-            if fast_mix and lo_b < u_0 < hi_b and lo_b < u_1 < hi_b and lo_b < u_2 < hi_b and lo_b < u_3 < hi_b:
-                u_0, u_1, u_2, u_3 = u_0 + ytq, u_1 + ytq, u_2 - ytq, u_3 - ytq  # + tau_y * (1, 1, -1, -1)
-                fast = lo_b < u_0 < hi_b and lo_b < u_1 < hi_b and lo_b < u_2 < hi_b and lo_b < u_3 < hi_b
+            # inside (0, 1) by more than AT_BOUND before yaw (the extremes c -+ (|a| + |b|)) and after it (c + y -+
+            # |a - b|, c - y -+ |a + b|): the checks' own rounding is far below that margin
+            rp = (ra_ if ra_ > 0.0 else -ra_) + (pa_ if pa_ > 0.0 else -pa_)
+            if fast_mix and c_thr - rp > lo_b and c_thr + rp < hi_b:
+                u_0 += ytq  # + tau_y * (1, 1, -1, -1)
+                u_1 += ytq
+                u_2 -= ytq
+                u_3 -= ytq
+                dab, sab = ra_ - pa_, ra_ + pa_
+                dab, sab = dab if dab > 0.0 else -dab, sab if sab > 0.0 else -sab
+                cy0, cy1 = c_thr + ytq, c_thr - ytq
+                fast = cy0 - dab > lo_b and cy0 + dab < hi_b and cy1 - sab > lo_b and cy1 + sab < hi_b
             else:
                 fast = False
             if fast:  # inside (0, 1) by more than AT_BOUND: not saturated, and no clip
-                spx = spy = spz = snx = sny = snz = False  # unallocated torque: rounding only (<< FLT_EPSILON)
-                m0, m1, m2, m3 = u_0, u_1, u_2, u_3
-                wc0, wc1, wc2, wc3 = w_min + w_span * m0, w_min + w_span * m1, w_min + w_span * m2, w_min + w_span * m3
+                if sat_any:  # unallocated torque: rounding only (<< FLT_EPSILON), no axis saturated
+                    spx = spy = spz = snx = sny = snz = sat_any = False
+                m0 = u_0
+                m1 = u_1
+                m2 = u_2
+                m3 = u_3
+                wc0 = w_min + w_span * m0
+                wc1 = w_min + w_span * m1
+                wc2 = w_min + w_span * m2
+                wc3 = w_min + w_span * m3
             else:
                 (m0, m1, m2, m3), unallocated = px4_motor_commands(p, thrust, (t0, t1, ytq))
                 (spx, spy, spz), (snx, sny, snz) = saturation(unallocated)
+                sat_any = spx or spy or spz or snx or sny or snz
                 if (m0 <= AT_BOUND or m0 >= hi_b or m1 <= AT_BOUND or m1 >= hi_b or m2 <= AT_BOUND or m2 >= hi_b
                         or m3 <= AT_BOUND or m3 >= hi_b):
                     n_sat += 1
@@ -417,17 +521,42 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
                 wc1 = w_min + w_span * (0.0 if m1 < 0.0 else 1.0 if m1 > 1.0 else m1)
                 wc2 = w_min + w_span * (0.0 if m2 < 0.0 else 1.0 if m2 > 1.0 else m2)
                 wc3 = w_min + w_span * (0.0 if m3 < 0.0 else 1.0 if m3 > 1.0 else m3)
-            uw0, uw1, uw2, uw3 = na_up * wc0, na_up * wc1, na_up * wc2, na_up * wc3
-            dw0, dw1, dw2, dw3 = na_down * wc0, na_down * wc1, na_down * wc2, na_down * wc3
+            # motor_step's lag per motor for the held command: up or down, decided where the command changes (the
+            # speed moves toward it and does not cross it)
+            if wc0 > w0:
+                ka0, kb0 = a_up, na_up * wc0
+            else:
+                ka0, kb0 = a_down, na_down * wc0
+            if wc1 > w1:
+                ka1, kb1 = a_up, na_up * wc1
+            else:
+                ka1, kb1 = a_down, na_down * wc1
+            if wc2 > w2:
+                ka2, kb2 = a_up, na_up * wc2
+            else:
+                ka2, kb2 = a_down, na_down * wc2
+            if wc3 > w3:
+                ka3, kb3 = a_up, na_up * wc3
+            else:
+                ka3, kb3 = a_down, na_down * wc3
         # rotor_inputs of the speeds at the start of the step, times the model's b1..b3 and 1/m (constants folded)
-        q0, q1, q2, q3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
-        sa, sb, da, db = q0 + q1, q2 + q3, q1 - q0, q2 - q3
-        bu2, bu3, bu4, f = c_roll * (da + db), c_pitch * (db - da), c_yaw * (sa - sb), c_f * (sa + sb)
+        q0 = w0 * w0
+        q1 = w1 * w1
+        q2 = w2 * w2
+        q3 = w3 * w3
+        sa = q0 + q1
+        sb = q2 + q3
+        da = q1 - q0
+        db = q2 - q3
+        bu2 = c_roll * (da + db)
+        bu3 = c_pitch * (db - da)
+        bu4 = c_yaw * (sa - sb)
+        f = c_f * (sa + sb)
         # motor_step: the exact first-order lag toward the held speed commands
-        w0 = a_up * w0 + uw0 if wc0 > w0 else a_down * w0 + dw0
-        w1 = a_up * w1 + uw1 if wc1 > w1 else a_down * w1 + dw1
-        w2 = a_up * w2 + uw2 if wc2 > w2 else a_down * w2 + dw2
-        w3 = a_up * w3 + uw3 if wc3 > w3 else a_down * w3 + dw3
+        w0 = ka0 * w0 + kb0
+        w1 = ka1 * w1 + kb1
+        w2 = ka2 * w2 + kb2
+        w3 = ka3 * w3 + kb3
         # Plant.step
         if stepping:
             air.advance(tick * dt, dt, s)  # type: ignore[union-attr]
@@ -439,14 +568,11 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
         if s[iz] <= 0.0:
             touched = True
             break
-    # the state back where the generic path keeps it
-    ch.omega, ch.cmd, ch.rate_sp = (w0, w1, w2, w3), (m0, m1, m2, m3), (rsx, rsy, rsz)
-    ch.sat_pos, ch.sat_neg = (spx, spy, spz), (snx, sny, snz)
-    ch.gyro = Px4GyroState(((r0a, r0b), (r1a, r1b), (r2a, r2b)), ((c0a, c0b), (c1a, c1b), (c2a, c2b)),
-                           (pgx, pgy, pgz))
-    ch.rates = Px4RateState((ig0, ig1, ig2), ytq)
-    ch.rate_steps, ch.saturated_steps = n_rate, n_sat
-    plant.inputs = rotor_inputs(ch.rotors, ch.airframe.arm_m, ch.omega)  # (the next tick's: read by nobody)
+    # the state back, as one tuple (Px4Rotorcraft._unpack turns it into the attributes when they are read)
+    k = rate_hz if butter else 1.0
+    ch._hot = (w0, w1, w2, w3, m0, m1, m2, m3, rsx, rsy, rsz, spx, spy, spz, snx, sny, snz, r0a, r0b, r1a, r1b,
+               r2a, r2b, c0a * k, c0b * k, c1a * k, c1b * k, c2a * k, c2b * k, pgx, pgy, pgz, ig0, ig1, ig2, ytq,
+               n_rate, n_sat)
     if touched:
         plant.landed = True
         plant.landed_since_s = (tick - 1) * dt

@@ -11,20 +11,20 @@ tick's). Modules: `plant` (the state and the integrator of many vehicles), `laws
 mission), `control` (the observer's and the filter's state), `weather` (wind bookkeeping and sensors), `setup`
 (the configs, from mission/spec/build.py and mission/spec/simbuild.py), `engine` (the loop, traces, metrics).
 
-One implementation. Every law, the translational controller, the observer, the filters, eq 2, eqs 25-27 and
-the wind's formulas are written once, against an array namespace (companion/control/arrays.py): the flight
-code and the simulator call them with `SCALAR` on floats (the same bits as before, and the same cost: a
-companion tick measured 13.3-14.1 us against 13.6-14.0 us before, side by side), the fleet with numpy on its
-arrays; the fleet adopts the simulator's state layout and the companion's parameter types (floats, or one value
-per vehicle). The simulator keeps its hand-inlined RK4 and inner loop as the measured hot path
-(simlink/physics/attitude.py `fly_attitude`), the only second writing of eqs 2 and 25-27. What this package
-adds is structure: the vehicles of a mission as contiguous groups (the peers' means), which vehicles recompute
-their cached Dryden terms, the fleet's RK4 over (12, N) arrays, its traces and metrics. Still restated here:
-the sensor model (simlink/environment/sensors.py is written on floats; `weather.FleetSensors`).
+One implementation. Every law, the translational controller, the observer, the filters, eq 2, eqs 25-27 and the
+wind's formulas are written once, against an array namespace (companion/control/arrays.py): the flight code and the
+simulator call them with `SCALAR` on floats (the same bits as before, and no dearer: a companion tick runs 4.5 %
+fewer instructions than the separate scalar code did with logn and the observer, 7.5 % fewer with the paper law,
+callgrind), the fleet with numpy on its arrays; the fleet adopts the simulator's state layout and the companion's
+parameter types (floats, or one value per vehicle). The simulator keeps its hand-inlined RK4 and inner loop as the
+measured hot path (simlink/physics/attitude.py `fly_attitude`), the only second writing of eqs 2 and 25-27. What
+this package adds is structure: the vehicles of a mission as contiguous groups (the peers' means), which vehicles
+recompute their cached Dryden terms, the fleet's RK4 over (12, N) arrays, its traces and metrics. Still restated
+here: the sensor model (simlink/environment/sensors.py is written on floats; `weather.FleetSensors`).
 tests/test_fleet_laws.py runs each shared function with numpy and with SCALAR on random inputs reaching every
-branch (it pins the namespace and the fleet's structure), and tests/test_fleet.py flies the same missions in
-fleet and batch (arrival within 1 ms, positions within 1 cm; measured: at most 4.7e-7 s and 2.4e-6 m, the
-float32 rounding of the MAVLink fields batch has and the fleet has not).
+branch (it pins the namespace and the fleet's structure), and tests/test_fleet.py flies the same missions in fleet
+and batch (arrival within 1 ms, positions within 1 cm; measured: at most 4.7e-7 s and 2.4e-6 m, the float32
+rounding of the MAVLink fields batch has and the fleet has not).
 """
 
 from __future__ import annotations
