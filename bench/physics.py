@@ -10,6 +10,7 @@ Run: .venv/bin/python bench/physics.py
 
 from __future__ import annotations
 
+import statistics
 import time
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -59,6 +60,22 @@ def bench_world(n: int, sim_seconds: float, inner_loop: str = "ideal", generic: 
     return steps / wall, sim_seconds / wall
 
 
+def inner_loop_cost(rounds: int = 25, ticks: int = 400) -> tuple[float, float, float]:
+    """(ideal, PX4's own loop: CPU us per vehicle-step, the median of their per-round ratios): one vehicle each,
+    measured in alternation, in process CPU time (a shared machine's other load moves wall-clock ratios by 30 %)."""
+    def cost(loop: str) -> float:
+        (v,) = flying_vehicles(1, loop)
+        t = time.process_time()
+        for _ in range(ticks):
+            v.last_setpoint_s = v.time_s
+            v.advance(0.02)
+        return (time.process_time() - t) / (ticks * 20) * 1e6
+
+    pairs = [(cost("ideal"), cost("px4")) for _ in range(rounds)]
+    return (statistics.median(a for a, _ in pairs), statistics.median(b for _, b in pairs),
+            statistics.median(b / a for a, b in pairs))
+
+
 def bench_model(steps: int) -> float:
     """Bare RK4 steps of the 12-state model per second."""
     m = Model(Airframe())
@@ -87,11 +104,10 @@ def main() -> None:
             f"{n:2d} vehicle(s), full step: {sps:10.0f} vehicle-steps/s  ({sps / n:8.0f} per vehicle; "
             f"{rtf:5.1f}x real time at 1 kHz)"
         )
-    ideal = max(bench_world(1, 5.0)[0] for _ in range(5))
-    px4 = max(bench_world(1, 5.0, "px4")[0] for _ in range(5))
+    ideal_us, px4_us, ratio = inner_loop_cost()
     generic = max(bench_world(1, 1.0, "px4", generic=True)[0] for _ in range(3))
-    print(f"per vehicle-step, 1 vehicle: ideal {1e6 / ideal:.2f} us, PX4's own inner loop {1e6 / px4:.2f} us "
-          f"({ideal / px4:.2f}x the ideal's), its generic path {1e6 / generic:.2f} us")
+    print(f"per vehicle-step, 1 vehicle (CPU time, interleaved): ideal {ideal_us:.2f} us, PX4's own inner loop "
+          f"{px4_us:.2f} us ({ratio:.2f}x the ideal's); PX4's generic path {1e6 / generic:.2f} us (wall)")
     tel = max(bench_telemetry(2000) for _ in range(3))
     print(f"telemetry packing:      {tel:10.0f} samples/s  ({1e6 / tel:.0f} us per 50 Hz sample)")
 

@@ -363,7 +363,8 @@ def _mutate(data: bytes, how: str, at: int, older: bytes) -> bytes:
         h = wire.header(f)
         sysid, compid = (7, h.component_id) if how == "foreign" else (h.system_id, 5)
         extra = wire.crc_extra(h.msg_id)
-        assert extra is not None
+        if extra is None:  # an earlier mutation made it a message nobody knows: it cannot be re-framed
+            return data
         return wire.build_v2(h.seq, sysid, compid, h.msg_id, wire.payload(f), extra) + data[len(f):]
     return data
 
