@@ -69,6 +69,7 @@ LAND_MARGIN_S = 20.0  # simulated s after the last UAV's hold: every UAV has lan
 LAG_CAP_S = 0.1  # a sample's simulation time is extrapolated from the newest flushed record by at most this (wall)
 MIB = 1024 * 1024
 STOP_WAIT_S = 600.0  # a launcher stopped at the timeout still reads the logs for metrics.json (N = 10, 1 h: ~3 min)
+SERIES_POINTS = 60  # samples kept per run in the results file (every k-th)
 NO_ARRIVAL_FROM_S = 120.0  # a run where not every UAV arrived: growth and descriptors from here to its end
 
 # The issue's targets: RSS growth per simulated hour <= 1 MiB (simulator, companions, and the launcher while the
@@ -79,8 +80,9 @@ TARGETS = {"rss_mib_per_h": 1.0, "fd_range": 0, "tlog_ratio_dev": 0.01, "lost": 
 # share of ticks answered moves with the machine's load (5 %); descriptors, losses and the hold error: the full
 # targets.
 QUICK_TARGETS = {"rss_mib_per_h": 16.0, "fd_range": 0, "tlog_ratio_dev": 0.05, "lost": 0, "hold_error_m": 0.01}
-PACED_SPEEDUP = 0.97  # a real-time run whose hold ran slower than this x the asked speedup did not keep pace
-PACED_TICKS = 0.9  # ... or whose companions answered fewer control ticks than this
+PACED_SPEEDUP = 0.97  # a real-time run whose hold ran slower than this x the asked speedup did not keep pace (nor
+# one with an offboard failsafe or a vehicle-link loss); the share of control ticks answered is reported only (on a
+# quiet machine N = 3 at x20 answers 90 % and holds to 0.6 um)
 
 
 # ------------------------------------------------------------------ the mission and the launcher child
@@ -209,6 +211,7 @@ def soak_run(n: int, args: argparse.Namespace, tmp: Path, log) -> dict:
             str(args.seed), "--speedup", str(args.speedup), "--hold-s", str(args.hold_s), "--clock", args.clock,
             "--companions-per-process", str(args.companions_per_process)]
     t0 = time.monotonic()
+    load0 = os.getloadavg()
     with open(out / "launcher.log", "wb") as lf:
         p = subprocess.Popen(argv, cwd=ROOT, stdout=lf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     samples: list[dict] = []
@@ -230,18 +233,31 @@ def soak_run(n: int, args: argparse.Namespace, tmp: Path, log) -> dict:
     finally:
         _stop(p, known)
     wall = time.monotonic() - t0
+    load = "/".join(f"{a:.1f}-{b:.1f}" for a, b in zip(load0, os.getloadavg(), strict=True))
+    run = {"n": n, "clock": args.clock, "speedup": args.speedup, "hold_s": args.hold_s,
+           "companions_per_process": args.companions_per_process, "wall_s": wall, "code": p.returncode,
+           "timed_out": timed_out, "load_avg": load}
     (out / "samples.json").write_text(json.dumps(samples))  # `--analyse DIR` reads them again
+    (out / "soak_run.json").write_text(json.dumps(run))
     log(f" {wall:.0f} s wall, {len(samples)} samples" + (" TIMEOUT" if timed_out else "")
         + (f" exit {p.returncode}" if p.returncode else "") + "\n")
-    return {"n": n, "out": out, "samples": samples, "wall_s": wall, "code": p.returncode, "timed_out": timed_out}
+    return {**run, "out": out, "samples": samples}
 
 
 def reload_run(out: Path) -> dict:
     """A kept run directory's run as `soak_run` returned it (`--analyse DIR`: the analysis again, no flight)."""
     samples = json.loads((out / "samples.json").read_text())
-    n = len(json.loads((out / "ports.json").read_text())["vehicles"])
-    wall = samples[-1]["wall_s"] - samples[0]["wall_s"] if samples else 0.0
-    return {"n": n, "out": out, "samples": samples, "wall_s": wall, "code": None, "timed_out": False}
+    try:
+        run = json.loads((out / "soak_run.json").read_text())
+    except (OSError, ValueError):
+        wall = samples[-1]["wall_s"] - samples[0]["wall_s"] if samples else 0.0
+        run = {"wall_s": wall, "code": None, "timed_out": False, "load_avg": None}
+    m = load(out / "mission.toml")  # the mission as flown: its clock, speedup and hold
+    hosts = {name for s in samples for name in s["pids"] if name.startswith("companion_host")}
+    k = math.ceil(len(m.vehicles) / len(hosts)) if hosts else 1
+    run = {"n": len(m.vehicles), "clock": m.clock, "speedup": m.speedup, "hold_s": m.land_after_s,
+           "companions_per_process": k, **run}
+    return {**run, "out": out, "samples": samples}
 
 
 def _stop(p: subprocess.Popen, known: dict[str, int]) -> None:
@@ -463,11 +479,12 @@ def rate_change(r: dict, top: int = 3) -> str:
 def analyse(run: dict, args: argparse.Namespace) -> dict:
     """Growth, descriptors, tlog rates, losses, pacing and hold error of one soak run."""
     out: Path = run["out"]
-    m = soak_mission(run["n"], args.seed, args.speedup, args.hold_s, args.clock)
-    res: dict = {"n": run["n"], "speedup": args.speedup, "clock": args.clock, "hold_s": args.hold_s,
-                 "companions_per_process": args.companions_per_process, "wall_s": run["wall_s"],
+    hold_s = run["hold_s"]
+    m = soak_mission(run["n"], args.seed, run["speedup"], hold_s, run["clock"])
+    res: dict = {"n": run["n"], "speedup": run["speedup"], "clock": run["clock"], "hold_s": hold_s,
+                 "companions_per_process": run["companions_per_process"], "wall_s": run["wall_s"],
                  "code": run["code"], "timed_out": run["timed_out"], "samples": len(run["samples"]),
-                 "run_dir": str(out)}
+                 "run_dir": str(out), "load_avg": run.get("load_avg")}
     try:
         metrics = json.loads((out / "metrics.json").read_text())
     except (OSError, ValueError):
@@ -484,7 +501,7 @@ def analyse(run: dict, args: argparse.Namespace) -> dict:
     sims = [s["sim_s"] for s in run["samples"] if s["sim_s"] is not None and "sitl" in s["rss_kib"]]
     if arrivals and None not in arrivals.values() and len(arrivals) == run["n"]:
         last_arrival = start + max(arrivals.values())
-        first_landing = start + min(arrivals.values()) + args.hold_s
+        first_landing = start + min(arrivals.values()) + hold_s
         hold = (last_arrival + args.settle_s, min(first_landing, max(sims, default=first_landing)))
         if hold[1] - hold[0] < args.settle_s:
             res["error"] = (f"no hold: the last UAV arrived at {last_arrival:.0f} s, the flight ended at "
@@ -546,11 +563,12 @@ def analyse(run: dict, args: argparse.Namespace) -> dict:
                                  "bytes_per_sample": extra / ns if ns else None}
     except (OSError, ValueError, KeyError, TypeError):
         res["launcher_after"] = None
-    res["series"] = [{"sim_s": s["sim_s"], "wall_s": s["wall_s"] - run["samples"][0]["wall_s"],
-                      "rss_kib": {k: s["rss_kib"][k] for k in names if k in s["rss_kib"]},
-                      "fds": {k: s["fds"][k] for k in names if k in s["fds"]},
-                      "cpu_s": {k: s["cpu_s"][k] for k in names if k in s["cpu_s"]},
-                      "tlog_bytes": sum(s["tlog_bytes"].values())} for s in run["samples"]]
+    every = max(1, math.ceil(len(run["samples"]) / SERIES_POINTS))
+    res["series"] = {"columns": ["sim_s", "wall_s", "tlog_bytes", "{process: [rss_kib, fds, cpu_s]}"],
+                     "rows": [[s["sim_s"], round(s["wall_s"] - run["samples"][0]["wall_s"], 2),
+                               sum(s["tlog_bytes"].values()),
+                               {k: [s["rss_kib"][k], s["fds"][k], round(s["cpu_s"][k], 2)] for k in names
+                                if k in s["rss_kib"]}] for s in run["samples"][::every]]}
     return res
 
 
@@ -562,9 +580,6 @@ def paced(res: dict) -> list[str]:
     got = res.get("achieved_speedup")
     if got is not None and got < PACED_SPEEDUP * res["speedup"]:
         why.append(f"the hold ran at x{got:.2f} of x{res['speedup']:g}")
-    ticks = res["links"]["ticks_answered"]
-    if ticks is not None and ticks < PACED_TICKS:
-        why.append(f"{ticks:.0%} of the control ticks answered")
     if res["events"]["failsafes"] or res["events"]["link_lost"]:
         why.append(f"{res['events']['failsafes']} offboard failsafes, {res['events']['link_lost']} link losses")
     return why
@@ -682,6 +697,24 @@ def markdown(runs: list[dict]) -> list[str]:
     return lines
 
 
+def dump(doc: dict) -> str:
+    """The results file: indented, but each sample of a run's series on one line."""
+    marks = {}
+    for i, r in enumerate(doc["runs"]):
+        if isinstance(r.get("series"), dict):
+            marks[i] = r["series"]["rows"]
+            r["series"]["rows"] = f"@rows{i}@"
+    try:
+        text = json.dumps(doc, indent=1, default=str)
+    finally:
+        for i, rows in marks.items():
+            doc["runs"][i]["series"]["rows"] = rows
+    for i, rows in marks.items():
+        text = text.replace(f'"@rows{i}@"', "[\n" + ",\n".join(json.dumps(x, separators=(",", ":"), default=str)
+                                                             for x in rows) + "\n  ]")
+    return text + "\n"
+
+
 # ------------------------------------------------------------------ main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -702,7 +735,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="results file (default bench/soak.json; quick: none)")
     ap.add_argument("--keep", action="store_true", help="keep the run directories (printed)")
     ap.add_argument("--analyse", type=Path, action="append", default=[], metavar="DIR",
-                    help="analyse a kept run directory again (with the options it was flown with), no flight")
+                    help="analyse a kept run directory again (its mission.toml says how it flew), no flight")
     ap.add_argument("--child", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -730,13 +763,11 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     try:
         for n in args.analyse or ns:
-            load0 = os.getloadavg()
             if args.analyse:
                 res = analyse(reload_run(n), args)
             else:
                 log(f"soak N={n}: {args.clock} x{args.speedup:g}, hold {args.hold_s:g} s ...")
                 res = analyse(soak_run(n, args, tmp, log), args)
-            res["load_avg"] = "/".join(f"{a:.1f}-{b:.1f}" for a, b in zip(load0, os.getloadavg(), strict=True))
             res["misses"] = check(res, targets)
             ok = ok and not res["misses"]
             doc["runs"].append(res)
@@ -747,7 +778,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         doc["load_avg_end"] = os.getloadavg()
         if args.json:
-            args.json.write_text(json.dumps(doc, indent=1, default=str))
+            args.json.write_text(dump(doc))
             print(f"wrote {args.json}")
         if args.keep:
             print(f"runs in {tmp}")
