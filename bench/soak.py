@@ -20,6 +20,8 @@ After the run, over the hold (from `--settle-s` after the last arrival to the fi
 - growth: the least-squares slope of RSS against simulation time, MiB per simulated hour, per process;
 - descriptors: their range over the hold (constant: one value);
 - tlog bytes per simulated second of each process's tlogs over the first and the last `--window-s` of the hold,
+  counted untrimmed (MAVLink 2 trims a payload's trailing zeros, so a vehicle at rest logs shorter frames: the
+  values change, not the log; the recorded bytes are kept beside them),
   their ratio and what changed (frames per second and bytes per record of the message ids that moved most), from
   the records' own wall-clock stamps (exact: no flush or sampling noise);
 - lost: setpoints (SET_ATTITUDE_TARGET the companion logged as sent, while the simulator was receiving, that the
@@ -428,6 +430,16 @@ def _sim_to_wall(out: Path) -> tuple[list[int], list[int]]:
     return sim_ms, wall_us
 
 
+def untrimmed_len(frame: bytes) -> int:
+    """A tlog record's bytes (stamp + frame) had its payload not been trimmed: MAVLink 2 drops a payload's trailing
+    zero bytes, so a frame's length follows its values (a vehicle at rest sends zero rates: a shorter ATTITUDE),
+    not the log's growth. v1 frames and messages the dialect does not know count as recorded."""
+    if frame[0] != wire.STX_V2:
+        return 8 + len(frame)
+    full = wire.payload_len(wire.msg_id(frame))
+    return 8 + len(frame) if full is None else 8 + len(frame) - frame[1] + max(full, frame[1])
+
+
 def tlog_rates(out: Path, writer: dict[str, str], windows: dict[str, tuple[float, float]]) -> dict[str, dict]:
     """Per process, for each window (simulation s): the bytes its tlogs recorded (stamp + frame, i.e. file bytes)
     per simulated second, and per message id the frames and bytes, from the records' own wall-clock stamps (exact:
@@ -443,12 +455,14 @@ def tlog_rates(out: Path, writer: dict[str, str], windows: dict[str, tuple[float
     edges = {k: (wall_at(a), wall_at(b), b - a) for k, (a, b) in windows.items()}
     res: dict[str, dict] = {}
     for path in sorted(out.glob("*.tlog")):
-        proc = res.setdefault(_owner(path.name, writer), {k: {"bytes": 0, "by_msg": {}} for k in windows})
+        proc = res.setdefault(_owner(path.name, writer), {k: {"bytes": 0, "untrimmed": 0, "by_msg": {}}
+                                                            for k in windows})
         for us, f in _records(path):
             for k, (lo, hi, _) in edges.items():
                 if lo <= us < hi:
                     w = proc[k]
                     w["bytes"] += 8 + len(f)
+                    w["untrimmed"] += untrimmed_len(f)
                     mid = f[7] | f[8] << 8 | f[9] << 16
                     c = w["by_msg"].setdefault(mid, [0, 0])
                     c[0] += 1
@@ -456,6 +470,7 @@ def tlog_rates(out: Path, writer: dict[str, str], windows: dict[str, tuple[float
     for proc in res.values():
         for k, w in proc.items():
             w["bps"] = w["bytes"] / edges[k][2]
+            w["untrimmed_bps"] = w["untrimmed"] / edges[k][2]
     return res
 
 
@@ -546,9 +561,14 @@ def analyse(run: dict, args: argparse.Namespace) -> dict:
         if row is None or row.get("error"):
             continue
         first, last = r["first"]["bps"], r["last"]["bps"]
+        full_first, full_last = r["first"]["untrimmed_bps"], r["last"]["untrimmed_bps"]
         r["first_s"] = r["last_s"] = w
-        row.update({"tlog_bps_first": first, "tlog_bps_last": last,
-                    "tlog_ratio": last / first if first and last else None, "tlog_change": rate_change(r)})
+        # the target is judged on the untrimmed bytes (what the log would hold were no payload trimmed); the bytes
+        # as recorded are kept beside them
+        row.update({"tlog_bps_first": full_first, "tlog_bps_last": full_last,
+                    "tlog_ratio": full_last / full_first if full_first and full_last else None,
+                    "tlog_recorded_bps_first": first, "tlog_recorded_bps_last": last,
+                    "tlog_recorded_ratio": last / first if first and last else None, "tlog_change": rate_change(r)})
     res["processes"] = rows
     res["links"] = vehicle_links(out, m, hold, w)
     try:

@@ -138,3 +138,12 @@ def test_check_on_a_synthetic_run() -> None:
     misses = soak.check(res, soak.TARGETS)
     assert len(misses) == 3 and "sitl: RSS grows 1.50" in misses[0] and "descriptors 9 -> 10" in misses[1], misses
     assert "1 telemetry" in misses[2], misses
+
+
+def test_untrimmed_length_counts_the_trimmed_zeros() -> None:
+    """A MAVLink 2 ATTITUDE whose trailing rates are zero is sent short; counted untrimmed it is the full 28-byte
+    payload (+ 8 stamp + 10 header + 2 CRC), as its untrimmed twin."""
+    full = wire.build_v2(0, 1, 1, 30, struct.pack("<I6f", 1000, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03), 39)
+    short = wire.build_v2(0, 1, 1, 30, struct.pack("<I6f", 1000, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), 39)
+    assert len(short) < len(full)
+    assert soak.untrimmed_len(short) == soak.untrimmed_len(full) == 8 + 10 + 28 + 2

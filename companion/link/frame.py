@@ -195,6 +195,13 @@ def crc_extra(message_id: int) -> int | None:
     return None if cls is None else cls.crc_extra
 
 
+def payload_len(message_id: int) -> int | None:
+    """The common dialect's full payload length of a message id (extensions included; MAVLink 2 may send fewer
+    bytes, its trailing zeros trimmed), or None when the dialect does not know it."""
+    cls = _dialect.mavlink_map.get(message_id)
+    return None if cls is None else cls.unpacker.size
+
+
 def crc_of(frame: bytes) -> int:
     """The CRC carried by a frame."""
     end = (HEADER_LEN_V2 if frame[0] == STX_V2 else HEADER_LEN_V1) + frame[1]
