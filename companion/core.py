@@ -29,8 +29,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from companion import dialect
-from companion.acquire import Acquirer
 from companion.clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, wire_ms
 from companion.conflicts import ConflictLog
 from companion.control import flight
@@ -45,7 +43,9 @@ from companion.outbox import Destination, Outbox
 from companion.peers import PeerLink, PeerTable, admit_datagram, encode_distance
 from companion.phase import Phase
 from companion.progress import Progress
-from companion.vehicle import READ_TELEMETRY, VehicleView, from_autopilot, wire_fields
+from companion.vehicle import dialect
+from companion.vehicle.acquire import Acquirer
+from companion.vehicle.view import READ_TELEMETRY, VehicleView, from_autopilot, wire_fields
 
 COMPANION_COMPONENT = MAV.MAV_COMP_ID_ONBOARD_COMPUTER
 

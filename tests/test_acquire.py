@@ -1,4 +1,4 @@
-"""companion/acquire.py: the vehicle stream's 8-bit sequence ordering and the retried command, alone."""
+"""companion/vehicle/acquire.py: the vehicle stream's 8-bit sequence ordering and the retried command, alone."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.acquire import PendingCommand, StreamOrder
+from companion.vehicle.acquire import PendingCommand, StreamOrder
 
 
 @settings(max_examples=200, derandomize=True)

@@ -16,9 +16,9 @@ WIRE_OWNER = "companion/link/frame.py"
 PURE = ("companion/control/rendezvous.py", "companion/control/translation.py", "companion/frames.py",
         "companion/core.py", "companion/control/flight.py", "companion/phase.py", "companion/arrival.py",
         "companion/peers.py", "companion/control/filters.py", "companion/control/airframe.py",
-        "companion/control/hover.py", "companion/vehicle.py", "companion/acquire.py", "companion/gate.py",
+        "companion/control/hover.py", "companion/vehicle/view.py", "companion/vehicle/acquire.py", "companion/gate.py",
         "companion/progress.py",
-        "companion/outbox.py", "companion/conflicts.py", "companion/clock.py", "companion/dialect.py",
+        "companion/outbox.py", "companion/conflicts.py", "companion/clock.py", "companion/vehicle/dialect.py",
         "companion/link/codec.py", "companion/link/signing.py", "companion/link/frame.py",
         "simlink/physics/dynamics.py", "simlink/physics/attitude.py", "simlink/endpoint/vehicle.py",
         "simlink/endpoint/wire.py", "simlink/world.py")

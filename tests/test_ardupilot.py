@@ -14,10 +14,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 from test_sim_protocol import ack, heartbeat, out_msgs, send
 
-from companion import dialect
 from companion.control.translation import VehicleModel
 from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
+from companion.vehicle import dialect
 from mission.engines.batch import Batch
 from mission.spec.schema import Mission, load
 from simlink.autopilot import ardupilot as ap

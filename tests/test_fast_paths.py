@@ -274,7 +274,7 @@ def test_telemetry_frames_defer_anything_unusual_to_the_codec():
 def test_the_dialects_read_none_of_the_telemetry_messages():
     """The fast path skips `dialect.on_message` for telemetry: both dialects ignore these messages (they read
     COMMAND_ACK and PARAM_VALUE), changing nothing."""
-    from companion.dialect import ArduCopter, Px4
+    from companion.vehicle.dialect import ArduCopter, Px4
 
     for d in (Px4(), ArduCopter(50.0)):
         before = copy.deepcopy(vars(d))

@@ -17,12 +17,12 @@ from typing import Any
 
 import pytest
 
-from companion import dialect
 from companion.clock import unwrap_ms
 from companion.control import hover as hv
 from companion.control.translation import VehicleModel
 from companion.core import HOVER_NAME
 from companion.link.codec import MAV, Codec
+from companion.vehicle import dialect
 from mission.analysis import metrics as mx
 from mission.engines.batch import Batch
 from mission.spec.schema import load

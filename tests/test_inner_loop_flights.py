@@ -425,7 +425,7 @@ def test_a_mission_file_sets_the_inner_loop_its_rotors_and_parameters(tmp_path: 
     assert (p.MC_ROLL_P, p.MC_AIRMODE, p.MPC_THR_HOVER, p.MC_PITCH_P) == (5.0, 1, 0.66, 6.5)
     v = VehicleCore(c1)
     assert v.personality.rotorcraft.p.MC_ROLL_P == 5.0  # type: ignore[attr-defined]
-    assert params_value(v, "MPC_THR_HOVER") == pytest.approx(0.66)  # what the companion reads (companion/dialect.py)
+    assert params_value(v, "MPC_THR_HOVER") == pytest.approx(0.66)  # what companion/vehicle/dialect.py reads
 
 
 @pytest.mark.parametrize(("text", "error"), [

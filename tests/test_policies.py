@@ -17,10 +17,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from test_control import _exchange, _pair
 
 from companion.core import Companion
-from companion.dialect import PX4_MAIN_OFFBOARD
 from companion.link import frame as wire
 from companion.link.codec import MAV, Codec
 from companion.peers import PeerTable, encode_distance
+from companion.vehicle.dialect import PX4_MAIN_OFFBOARD
 from mission.engines.batch import Batch
 from mission.spec.schema import load
 from simlink.endpoint.vehicle import MODE_HOLD, VehicleConfig, VehicleCore

@@ -42,7 +42,7 @@ def _vehicle_msgs(out: list[tuple[str, bytes]]) -> list:
 
 def _kinds(out: list[tuple[str, bytes]]) -> list[str]:
     """What went to the vehicle, TIMESYNC and PARAM_REQUEST_READ aside: the clock's link-level exchange
-    (companion/clock.py) and the hover parameter's read (companion/dialect.py) command nothing."""
+    (companion/clock.py) and the hover parameter's read (companion/vehicle/dialect.py) command nothing."""
     return [f"CMD{m.command}" if m.get_type() == "COMMAND_LONG" else m.get_type() for m in _vehicle_msgs(out)
             if m.get_type() not in ("TIMESYNC", "PARAM_REQUEST_READ")]
 

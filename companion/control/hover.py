@@ -7,7 +7,7 @@ thrust 2 m g); another vehicle does not, and with the wrong h the altitude loop,
 (h_true / h - 1) g / K1 below its altitude for good ((sqrt 2 - 1) g / K1 = 0.677 m for thrust quadratic in the
 command at thrust-to-weight 2, hover 1 / sqrt 2, flown as linear through 0.5; 0.39 m for a vehicle hovering at
 0.62). Two sources of h, as PX4's own position controller has them: the vehicle's hover parameter when it offers
-one (MPC_THR_HOVER, MOT_THST_HOVER: companion/dialect.py), and this estimator, which learns h from the vehicle's
+one (MPC_THR_HOVER, MOT_THST_HOVER: companion/vehicle/dialect.py), and this estimator, which learns h from the vehicle's
 response to our own setpoints. Near hover a linear model through h is exact whatever the thrust curve (PX4 with
 THR_MDL_FAC 0 is linear in the command, its rotors quadratic): the estimator absorbs the mismatch there.
 

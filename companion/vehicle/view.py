@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.control import flight
-from companion.dialect import PX4_MAIN_OFFBOARD
 from companion.frames import euler_ned_to_nwu, ned_to_nwu
 from companion.link.claims import SystemClaims, addr_text
 from companion.link.codec import MAV, MAVLinkMessage
+from companion.vehicle.dialect import PX4_MAIN_OFFBOARD
 
 READ_TELEMETRY = (MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MAV.MAVLINK_MSG_ID_ATTITUDE,
                   MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET)  # the telemetry the companion reads (the last: the gate's)

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 
 from companion.control import flight
 from companion.control.translation import AttitudeThrust, Observer
-from companion.dialect import Dialect
 from companion.link.codec import MAV, MAVLinkMessage
 from companion.phase import Phase
-from companion.vehicle import VehicleView
+from companion.vehicle.dialect import Dialect
+from companion.vehicle.view import VehicleView
 
 
 @dataclass
