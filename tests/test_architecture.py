@@ -16,9 +16,8 @@ WIRE_OWNER = "companion/link/frame.py"
 PURE = ("companion/control/rendezvous.py", "companion/control/translation.py", "companion/frames.py",
         "companion/core.py", "companion/control/flight.py", "companion/phase.py", "companion/arrival.py",
         "companion/peers.py", "companion/control/filters.py", "companion/control/airframe.py",
-        "companion/control/hover.py", "companion/vehicle/view.py", "companion/vehicle/acquire.py", "companion/gate.py",
-        "companion/progress.py",
-        "companion/outbox.py", "companion/conflicts.py", "companion/clock.py", "companion/vehicle/dialect.py",
+        "companion/control/hover.py", "companion/vehicle/view.py", "companion/vehicle/acquire.py",
+        "companion/gate.py", "companion/progress.py", "companion/outbox.py", "companion/conflicts.py", "companion/clock.py", "companion/vehicle/dialect.py",
         "companion/link/codec.py", "companion/link/signing.py", "companion/link/frame.py",
         "simlink/physics/dynamics.py", "simlink/physics/attitude.py", "simlink/endpoint/vehicle.py",
         "simlink/endpoint/wire.py", "simlink/world.py")
@@ -236,6 +235,21 @@ def test_the_circle_finder_finds_circles(tmp_path):
     real = _module_files()
     world = {t for t, _ in _import_edges("simlink.world", real["simlink.world"], real)}
     assert {"simlink.endpoint.vehicle", "companion.link.codec"} <= world
+
+
+MAX_MODULES_PER_FOLDER = 15  # a folder is one concept: a sixteenth module asks for a subfolder
+
+
+def test_no_folder_holds_more_than_15_modules():
+    """Every folder of the code (companion/, simlink/, mission/, bench/ and their subfolders) holds at most 15
+    modules, so the folder tree stays the architecture docs/architecture.md draws."""
+    crowded = {}
+    for pkg in (*PACKAGES, "bench"):
+        for folder in [ROOT / pkg, *(d for d in (ROOT / pkg).rglob("*") if d.is_dir())]:
+            n = len(list(folder.glob("*.py")))
+            if n > MAX_MODULES_PER_FOLDER:
+                crowded[str(folder.relative_to(ROOT))] = n
+    assert not crowded, crowded
 
 
 def test_no_import_circles():
