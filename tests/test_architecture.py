@@ -17,7 +17,8 @@ PURE = ("companion/control/rendezvous.py", "companion/control/translation.py", "
         "companion/core.py", "companion/control/flight.py", "companion/phase.py", "companion/arrival.py",
         "companion/peers.py", "companion/control/filters.py", "companion/control/airframe.py",
         "companion/control/hover.py", "companion/vehicle/view.py", "companion/vehicle/acquire.py",
-        "companion/gate.py", "companion/progress.py", "companion/outbox.py", "companion/conflicts.py", "companion/clock.py", "companion/vehicle/dialect.py",
+        "companion/gate.py", "companion/progress.py", "companion/outbox.py", "companion/conflicts.py",
+        "companion/clock.py", "companion/vehicle/dialect.py",
         "companion/link/codec.py", "companion/link/signing.py", "companion/link/frame.py",
         "simlink/physics/dynamics.py", "simlink/physics/attitude.py", "simlink/endpoint/vehicle.py",
         "simlink/endpoint/wire.py", "simlink/world.py")
