@@ -190,18 +190,22 @@ def test_the_ideal_mission_builds_the_vehicles_it_built():
         assert getattr(v.personality, "rotorcraft", None) is None and v.personality.param_names[-1] == "SIM_THRUST_MAX"
 
 
-def test_the_stack_records_what_batch_measures(tmp_path: Path):
-    """`rendezvous run --inner-loop px4`: the truth log carries the inner loop's record (DEBUG_VECT "motors"), so
-    the metrics from the logs alone are batch's (saturation exactly, the rest to float32 telemetry)."""
+@pytest.mark.parametrize("loop", ["px4", "ardupilot"])
+def test_the_stack_records_what_batch_measures(tmp_path: Path, loop: str):
+    """`rendezvous run` on each autopilot's loop (the full stack: simulator and companions over UDP): the truth log
+    carries the inner loop's record (DEBUG_VECT "motors"), so the metrics from the logs alone are batch's
+    (saturation exactly, the rest to float32 telemetry)."""
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--inner-loop", "px4", "--quiet", "--out",
+    mission_file = tmp_path / "mission.toml"
+    mission_file.write_text(schema.to_toml(paper(loop)))
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", str(mission_file), "--quiet", "--out",
                            str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "inner loop: attitude error rms" in proc.stdout
     stack = json.loads((out / "metrics.json").read_text())
     assert_clean_lockstep(stack)
     assert (out / "sitl_v1_truth.tlog").exists()
-    batch = Batch(paper("px4")).run()
+    batch = Batch(paper(loop)).run()
     assert stack["motor_saturation_fraction"] == batch["motor_saturation_fraction"]
     assert stack["hover_thrust"] == batch["hover_thrust"]
     for key in ("attitude_error_rms_deg", "max_tilt_deg"):
