@@ -9,7 +9,8 @@
   (mission/engines/fleet, numpy) with one vehicle (why the flight code passes floats, not 1-element arrays) and
   per vehicle at 1000;
 - throughput: vehicle-simulated seconds per wall second of fleets of random N = 2 missions, 2 to 2048 vehicles,
-  still air and in weather (6 m/s, light turbulence, rtk sensors), with batch (one mission in memory) beside it;
+  on each inner loop (`--inner-loop ideal px4 ardupilot`, side by side per size), still air and (ideal) in
+  weather (6 m/s, light turbulence, rtk sensors), with batch (one mission in memory) beside it;
 - sweep: `fly_fleet` over the jobs of `rendezvous sweep --uavs 2 --seeds 1-1000` (2000 missions: paper and logn),
   flown to the end, in this process and split over every core (the rows must not change).
 Writes bench/fleet.json (or --json).
@@ -35,6 +36,7 @@ from mission.engines.batch import Batch  # noqa: E402
 from mission.engines.fleet import fly_fleet  # noqa: E402
 from mission.engines.fleet.engine import Fleet  # noqa: E402
 from mission.engines.fleet.setup import build  # noqa: E402
+from mission.spec import overrides  # noqa: E402
 from mission.spec.build import companion_config  # noqa: E402
 from mission.spec.schema import Environment, Sensors, load, random_mission  # noqa: E402
 from mission.sweep.runner import add_sweep_parser, plan_sweep  # noqa: E402
@@ -83,11 +85,18 @@ def bench_xp(ticks: int, repeats: int) -> dict:
             "array_1_over_scalar": one / s}
 
 
-def _fleet_rate(n_missions: int, sim_s: float, weather: bool) -> tuple[float, float]:
+def _on_loop(m, loop: str):  # noqa: ANN001, ANN202
+    """Mission m with every vehicle on inner loop `loop` (ArduCopter vehicles for ArduCopter's)."""
+    if loop == "ardupilot":
+        m = replace(m, vehicles=tuple(replace(v, autopilot="ardupilot") for v in m.vehicles))
+    return overrides.apply(m, inner_loop=loop)
+
+
+def _fleet_rate(n_missions: int, sim_s: float, weather: bool, loop: str = "ideal") -> tuple[float, float]:
     """Vehicle-simulated seconds per wall second and per CPU second of this process (one core: numpy's
-    element-wise functions run on one thread) of one fleet of random N = 2 missions flown `sim_s`."""
-    ms = [replace(random_mission(BASE, 2, s), law="logn", time_limit_s=sim_s, **(WEATHER if weather else {}))
-          for s in range(1, n_missions + 1)]
+    element-wise functions run on one thread) of one fleet of random N = 2 missions flown `sim_s` on `loop`."""
+    ms = [_on_loop(replace(random_mission(BASE, 2, s), law="logn", time_limit_s=sim_s,
+                           **(WEATHER if weather else {})), loop) for s in range(1, n_missions + 1)]
     t, c = time.perf_counter(), time.process_time()
     rows = Fleet(build(ms, [True] * n_missions)).run()
     wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -95,11 +104,14 @@ def _fleet_rate(n_missions: int, sim_s: float, weather: bool) -> tuple[float, fl
     return veh_s / wall, veh_s / cpu
 
 
-def bench_throughput(sizes: list[int], sim_s: float) -> list[dict]:
+def bench_throughput(sizes: list[int], sim_s: float, loops: list[str]) -> list[dict]:
+    """Per size and inner loop (measured side by side: the loops of one size one after the other)."""
     rows = []
     for veh in sizes:
-        rows.append({"vehicles": veh, "still": _fleet_rate(veh // 2, sim_s, False),
-                     "weather": _fleet_rate(veh // 2, sim_s, True) if veh in (2, 512, 2048) else None})
+        for loop in loops:
+            weather = veh in (2, 512, 2048) and loop == "ideal"
+            rows.append({"vehicles": veh, "loop": loop, "still": _fleet_rate(veh // 2, sim_s, False, loop),
+                         "weather": _fleet_rate(veh // 2, sim_s, True, loop) if weather else None})
     return rows
 
 
@@ -150,13 +162,16 @@ def table(res: dict) -> str:
              "companion tick (law + controller), us: on floats (SCALAR) "
              f"{x['scalar_us']:.1f} | on arrays (numpy), 1 vehicle {x['array_1_us']:.1f} "
              f"({x['array_1_over_scalar']:.1f}x) | per vehicle at 1000 {x['array_1000_us_per_vehicle']:.2f}",
-             "vehicle-sim-s per s (wall | CPU)  vehicles         still        weather"]
+             "vehicle-sim-s per s (wall | CPU)  vehicles  loop        still        weather"]
     pair = lambda v: "            -" if v is None else f"{v[0]:6.0f} |{v[1]:6.0f}"  # noqa: E731
     b = res["batch"]
-    lines.append(f"  batch (one mission)                    2 {pair(b['still'])} {pair(b['weather'])}")
+    lines.append(f"  batch (one mission)                    2  ideal  {pair(b['still'])} {pair(b['weather'])}")
     for r in res["throughput"]:
-        lines.append(f"  fleet                             {r['vehicles']:6d} {pair(r['still'])} {pair(r['weather'])}")
-    s = res["sweep"]
+        lines.append(f"  fleet                             {r['vehicles']:6d}  {r.get('loop', 'ideal'):9s}"
+                     f"{pair(r['still'])} {pair(r['weather'])}")
+    s = res.get("sweep")
+    if s is None:
+        return "\n".join(lines)
     med = s["spread_0.1_median_ms"]
     lines.append(f"sweep --uavs 2 --seeds {s['seeds']} (paper, logn): fly_fleet of {s['missions']} missions "
                  f"{s['wall_s']:.1f} s wall ({s['cpu_s']:.1f} s CPU) in one process, {s['wall_s_workers']:.1f} s "
@@ -166,7 +181,8 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
-def run(quick: bool, log=lambda text: None) -> dict:  # noqa: ANN001
+def run(quick: bool, log=lambda text: None, loops: list[str] | None = None,  # noqa: ANN001
+        sizes: list[int] | None = None, sweep: bool = True) -> dict:
     """Every measurement of this bench; `log` gets progress lines."""
     res: dict = {"date": time.strftime("%Y-%m-%d %H:%M"), "load_avg_start": os.getloadavg()}
     log("fleet: xp ...\n")
@@ -174,9 +190,11 @@ def run(quick: bool, log=lambda text: None) -> dict:  # noqa: ANN001
     log("fleet: batch ...\n")
     res["batch"] = bench_batch()
     log("fleet: throughput ...\n")
-    res["throughput"] = bench_throughput([2, 64, 512, 1024, 2048], 2.0 if quick else 4.0)
-    log("fleet: sweep ...\n")
-    res["sweep"] = bench_sweep("1-100" if quick else "1-1000", os.cpu_count() or 1)
+    res["throughput"] = bench_throughput(sizes or [2, 64, 512, 1024, 2048], 2.0 if quick else 4.0,
+                                         loops or ["ideal"])
+    if sweep:
+        log("fleet: sweep ...\n")
+        res["sweep"] = bench_sweep("1-100" if quick else "1-1000", os.cpu_count() or 1)
     res["load_avg_end"] = os.getloadavg()
     return res
 
@@ -192,8 +210,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter: fewer repeats, seeds 1-100 in the sweep")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "fleet.json")
+    ap.add_argument("--inner-loop", nargs="+", default=["ideal", "px4", "ardupilot"],
+                    choices=["ideal", "px4", "ardupilot"], help="the inner loops of the throughput lines")
+    ap.add_argument("--vehicles", type=int, nargs="+", default=None, help="fleet sizes (default 2 .. 2048)")
+    ap.add_argument("--no-sweep", action="store_true", help="skip the sweep line")
     args = ap.parse_args(argv)
-    res = run(args.quick, lambda text: print(text, end="", file=sys.stderr, flush=True))
+    res = run(args.quick, lambda text: print(text, end="", file=sys.stderr, flush=True), args.inner_loop,
+              args.vehicles, not args.no_sweep)
     args.json.write_text(json.dumps(res, indent=2))
     print(table(res))
     print(f"\nwrote {args.json}")

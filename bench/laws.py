@@ -2,13 +2,14 @@
 measured side by side in one run: the full MAVLink stack (`rendezvous run`, lockstep, processes + UDP), the
 in-process batch mode (same cores, no sockets) and, on ideal links, the scipy reference of tests/reference.py.
 
-Run: .venv/bin/python bench/laws.py [--seeds 5] [--quick] [--json bench/laws.json]
+Run: .venv/bin/python -m bench.laws [--seeds 5] [--quick] [--json bench/laws.json]   (or bench/laws.py)
 Prints a table: spread at 0.1 m (ms), mean arrival (s), peak tilt (deg) and time at the tilt limit (s).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import statistics
 import subprocess
@@ -16,13 +17,21 @@ import sys
 import tempfile
 from dataclasses import replace
 from pathlib import Path
+from types import ModuleType
+
+if __name__ == "__main__" and not __package__:
+    # `python bench/laws.py` is `python -m bench.laws` from the root (bench/run.py says why)
+    import runpy
+
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
+    runpy.run_module("bench.laws", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+from mission.engines.batch import Batch
+from mission.net.impair import Impairment
+from mission.spec.schema import load, random_mission
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-
-from mission.engines.batch import Batch  # noqa: E402
-from mission.net.impair import Impairment  # noqa: E402
-from mission.spec.schema import load, random_mission  # noqa: E402
 
 LOSSY = "peers:loss=0.3,delay=100ms,seed=7"
 
@@ -46,9 +55,18 @@ def batch(law: str, scenario: tuple[str, int], lossy: bool) -> dict:
     return Batch(m, peer_impairment=imp).run()
 
 
-def reference(law: str, scenario: tuple[str, int]) -> float | None:
-    import reference as ref
+def _reference_module() -> ModuleType:
+    """tests/reference.py, loaded from its file (tests/ is not a package, and sys.path stays as it is)."""
+    if (mod := sys.modules.get("reference")) is None:
+        spec = importlib.util.spec_from_file_location("reference", ROOT / "tests" / "reference.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["reference"] = mod  # before it runs: its dataclasses look their module up
+        spec.loader.exec_module(mod)
+    return mod
 
+
+def reference(law: str, scenario: tuple[str, int]) -> float | None:
+    ref = _reference_module()
     m = load() if scenario[0] == "paper" else random_mission(load(), 10, scenario[1])
     ts, rho, _ = ref.simulate([v.start_m for v in m.vehicles], [v.altitude_m for v in m.vehicles], law=law,
                               t_end=30.0)

@@ -18,9 +18,10 @@ mean is d_N sigma for N normal errors (d_2 = 2/sqrt(pi) = 1.128, d_10 = 3.078: t
 control), whatever the law: a spread within ~2x of the floor is at the floor. (Before 2026-12-15 the floor was
 sqrt(2) sigma / (k1 R) for every N: the rms of one difference, 1.25x too high for N = 2, 2.2x too low for N = 10.)
 
-Run: .venv/bin/python bench/weather.py [--seeds 5] [--uavs 10] [--scenario both|paper|uavs] [--engine batch|fleet]
+Run: .venv/bin/python -m bench.weather [--seeds 5] [--uavs 10] [--scenario both|paper|uavs] [--engine batch|fleet]
          [--cells "6,light,rtk;0,none,gps"] [--append] [--quick] [--json bench/weather.json]
-     .venv/bin/python bench/weather.py --markdown bench/weather.md   (the tables of every cell of the JSON file)
+     .venv/bin/python -m bench.weather --markdown bench/weather.md   (the tables of every cell of the JSON file)
+(`python bench/weather.py` runs the same.)
 (`--cells`: only those wind,turbulence,sensors cells; `--set KEY=VALUE`: a [gains] or mission field changed in
 every mission, e.g. `--set observer_pole=12 --set logn_c=15`; `--append`: merge the rows into the JSON file, replacing
 rows of the same scenario, law and cell, so a grid too long for one sitting is run in parts.)
@@ -37,18 +38,25 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+if __name__ == "__main__" and not __package__:
+    # `python bench/weather.py` is `python -m bench.weather` from the root (bench/run.py says why)
+    import runpy
+
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
+    runpy.run_module("bench.weather", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+import numpy as np
+
+from mission.analysis import metrics as mx
+from mission.engines.batch import Batch
+from mission.engines.fleet import CHUNK_VEHICLES
+from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.plant import X, Y
+from mission.engines.fleet.setup import FleetSetup, build
+from mission.spec.schema import Environment, Mission, Sensors, load, random_mission
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import numpy as np  # noqa: E402
-
-from mission.analysis import metrics as mx  # noqa: E402
-from mission.engines.batch import Batch  # noqa: E402
-from mission.engines.fleet import CHUNK_VEHICLES  # noqa: E402
-from mission.engines.fleet.engine import Fleet  # noqa: E402
-from mission.engines.fleet.plant import X, Y  # noqa: E402
-from mission.engines.fleet.setup import FleetSetup, build  # noqa: E402
-from mission.spec.schema import Environment, Mission, Sensors, load, random_mission  # noqa: E402
 
 WINDS = (0.0, 3.0, 6.0)
 TURBULENCE = ("none", "light", "moderate")

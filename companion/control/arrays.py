@@ -12,9 +12,10 @@ Bits. On floats every function is the `math` one (or Python's own comparison), s
 (`a * b + c`, not `c + a * b`). `minimum(a, b)` / `maximum(a, b)` are Python's `min(a, b)` / `max(a, b)` (the
 first argument unless the second is strictly smaller / larger: a NaN first argument propagates, as numpy's,
 a NaN second argument does not); `clip` is `lo if x < lo else hi if x > hi else x` (NaN propagates, as
-numpy's). `where` evaluates both of its branches (Python evaluates arguments before the call): a guarded
-branch must be finite for every input (divide by `where(ok, x, 1.0)`, not by x). numpy's transcendental
-functions may differ from libm by an ulp, so the fleet agrees with the scalar path to rounding, not bitwise.
+numpy's); `floor` is `math.floor` (an int, which converts exactly below 2^53). `where` evaluates both of its
+branches (Python evaluates arguments before the call): a guarded branch must be finite for every input (divide
+by `where(ok, x, 1.0)`, not by x). numpy's transcendental functions may differ from libm by an ulp, so the fleet
+agrees with the scalar path to rounding, not bitwise.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def piecewise(xp: Any, cond: Any, if_true: Callable[[Any], tuple], if_false: Cal
 SCALAR: Any = types.ModuleType("SCALAR", "numpy's names on floats (a module object: the fastest attribute lookup)")
 SCALAR.__dict__.update(
     pi=math.pi, sqrt=math.sqrt, sin=math.sin, cos=math.cos, tan=math.tan, arctan2=math.atan2, arcsin=math.asin,
-    arccos=math.acos, hypot=math.hypot, exp=math.exp, expm1=math.expm1, log=math.log, abs=abs,
+    arccos=math.acos, hypot=math.hypot, exp=math.exp, expm1=math.expm1, log=math.log, floor=math.floor, abs=abs,
     isfinite=math.isfinite, isnan=math.isnan, where=_where, clip=_clip, minimum=_minimum,
     maximum=_maximum, sign=_sign,
 )

@@ -55,6 +55,7 @@ PX4_PITCH = (S, -S, S, -S)
 PX4_YAW = (1.0, 1.0, -1.0, -1.0)
 PX4_THRUST = (1.0, 1.0, 1.0, 1.0)
 MINIMUM_YAW_MARGIN = 0.15  # PX4: yaw may push the top output 15 % of the range above the maximum
+SCALAR_BELOW = 24  # saturated vehicles up to this many are allocated on floats (numpy's per-call cost)
 AP_ROLL = (-0.5, 0.5, 0.5, -0.5)
 AP_PITCH = (0.5, -0.5, 0.5, -0.5)
 AP_YAW = (0.5, 0.5, -0.5, -0.5)
@@ -111,9 +112,40 @@ def px4_allocated(u: Quad) -> tuple[Any, Vec3]:
     return c, (tr, tp, ty)
 
 
-def px4_allocate(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR) -> tuple[Quad, Vec3]:
+def _px4_allocate_unsaturated(c: Any, torque: Vec3, xp: Any) -> tuple[Quad, Vec3]:
+    """`px4_allocate` (MC_AIRMODE 0) of arrays of vehicles, its bits: where every output is inside [0, 1] before
+    and after yaw is mixed in, every desaturation gain is an exact 0 (u + 0 v = u) and the clip the identity, so
+    the plain mix is the result; the general passes run only on the other vehicles."""
+    tr, tp, ty = torque
+    pre = [c + tr * r + tp * p for r, p in zip(PX4_ROLL, PX4_PITCH)]
+    u = [v + ty * y for v, y in zip(pre, PX4_YAW)]
+    ok = None
+    for v in (*pre, *u):
+        inside = (v >= 0.0) & (v <= 1.0)
+        ok = inside if ok is None else ok & inside
+    if not ok.all():
+        bad = ~ok
+        cs, trs, tps, tys = (xp.broadcast_to(x, ok.shape)[bad] for x in (c, tr, tp, ty))
+        if cs.size <= SCALAR_BELOW:  # a few vehicles: the same arithmetic on floats, cheaper than numpy's calls
+            rows = [px4_allocate(float(a), (float(b), float(d), float(e)))[0] for a, b, d, e in zip(cs, trs, tps, tys)]
+            sub = tuple(xp.array([r[i] for r in rows]) for i in range(4))
+        else:
+            sub, _ = px4_allocate(cs, (trs, tps, tys), 0, xp, shortcut=False)
+        u = [xp.where(ok, v, 0.0) for v in u]
+        for v, b in zip(u, sub):
+            v[bad] = b
+    out = (u[0], u[1], u[2], u[3])
+    _, (ar, ap, ay) = px4_allocated(out)
+    return out, (tr - ar, tp - ap, ty - ay)
+
+
+def px4_allocate(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR, shortcut: bool = True
+                 ) -> tuple[Quad, Vec3]:
     """PX4's X-quad allocation of a collective c in [0, 1] and normalized torques: (outputs in [0, 1] = relative
-    thrusts, unallocated torque = commanded - delivered, per axis). `airmode` is MC_AIRMODE (0, 1, 2)."""
+    thrusts, unallocated torque = commanded - delivered, per axis). `airmode` is MC_AIRMODE (0, 1, 2); on arrays
+    (airmode 0) the unsaturated vehicles skip the desaturation passes that change nothing of theirs (`shortcut`)."""
+    if shortcut and airmode == 0 and xp is not SCALAR:
+        return _px4_allocate_unsaturated(c, torque, xp)
     tr, tp, ty = torque
     u: Quad = tuple(c + tr * r + tp * p for r, p in zip(PX4_ROLL, PX4_PITCH))  # type: ignore[assignment]
     if airmode == 0:

@@ -8,6 +8,11 @@ sample) and held between, while the truth keeps moving: an EKF between fixes fol
 at the fixes. The whole estimate is late by `latency_s` (a FIFO in simulation time). Pure: time comes in as
 `t_s`, randomness as a seeded numpy Generator (`weather.vehicle_rng(seed, vehicle, STREAM_SENSORS)`).
 
+The error model is written once, against companion/control/arrays.py's namespace (`stationary_bias`,
+`gauss_markov`, `estimate_error`, `redraw_due`, `next_redraw_s`, `sample_due`, `latency_ticks`): `Sensors` calls it
+on floats for one vehicle, mission/engines/fleet/weather.py's `FleetSensors` with numpy for N; each keeps only
+its own delay line and its vehicles' streams.
+
 Frames: NED position [m] and velocity [m/s], attitude as roll, pitch, yaw [rad] of the NED/FRD frames (what
 LOCAL_POSITION_NED and ATTITUDE carry); the telemetry converts the plant's paper-frame state with
 `companion.frames`. White-noise sigmas are per output sample (discrete), not densities.
@@ -17,18 +22,21 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:  # numpy is loaded by the first generator made (a still-air run never needs it)
     import numpy as np
 
+from companion.control.arrays import SCALAR
 from companion.frames import wrap_pi
 from simlink.environment.weather import STREAM_SENSORS, vehicle_rng
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 LATENCY_EPS_S = 1e-9  # a sample stamped t is due at t + latency, within float rounding of tick * dt
+NORMALS_PER_DRAW = 12  # one redraw: white noise of the 9 outputs, then the 3 bias increments
 
 
 @dataclass(frozen=True)
@@ -92,6 +100,57 @@ def sensor_spec(preset: str) -> SensorSpec:
     return PRESETS[preset]
 
 
+# ---------------------------------------------------------------------------------------------- the error model
+# Written once: floats for one vehicle (xp = SCALAR), numpy arrays of N vehicles (a (3, N) bias, (N,) times).
+def stationary_bias(sigma_b: Sequence, normals: Sequence) -> tuple:
+    """The bias drawn from its stationary law, sigma_b N per axis: the estimator ran long before the simulation."""
+    return tuple(s * x for s, x in zip(sigma_b, normals))
+
+
+def gauss_markov(bias: Sequence, sigma_b: Sequence, tau_s: Any, t_s: Any, last_s: Any, normals: Sequence,
+                 xp: Any = SCALAR) -> tuple:
+    """The bias advanced exactly from its draw at last_s (NaN: none yet, dt = 0) to t_s:
+    b+ = e^{-dt/tau} b + sigma_b sqrt(1 - e^{-2 dt/tau}) N, per axis (normals: the draw's 3 bias increments)."""
+    dt = xp.where(xp.isnan(last_s), 0.0, t_s - last_s)
+    a = xp.exp(-dt / tau_s)
+    k = xp.sqrt(-xp.expm1(-2.0 * dt / tau_s))
+    return tuple(a * b + k * s * x for b, s, x in zip(bias, sigma_b, normals))
+
+
+def estimate_error(bias: Sequence, white: Sequence, normals: Sequence) -> tuple:
+    """The 9 errors of one redraw: position bias + white noise, velocity and attitude white noise (white: the 9
+    sigmas, position, velocity, attitude; normals: the draw's first 9)."""
+    return (*(b + s * x for b, s, x in zip(bias, white[0:3], normals[0:3])),
+            *(s * x for s, x in zip(white[3:9], normals[3:9])))
+
+
+def redraw_due(t_s: Any, next_redraw_s: Any, update_hz: Any) -> Any:
+    """Whether the error is redrawn at t_s: at every sample at update_hz 0, else from the next fix on."""
+    return (update_hz == 0.0) | (t_s >= next_redraw_s - LATENCY_EPS_S)
+
+
+def next_redraw_s(t_s: Any, update_hz: Any, xp: Any = SCALAR) -> Any:
+    """The fix after a redraw at t_s: the next multiple of 1 / update_hz (any value at update_hz 0, never read)."""
+    period = 1.0 / xp.where(update_hz > 0.0, update_hz, 1.0)
+    return (xp.floor(t_s / period + LATENCY_EPS_S) + 1) * period
+
+
+def sample_due(stamp_s: Any, t_s: Any, latency_s: Any) -> Any:
+    """Whether the sample stamped stamp_s has arrived at t_s, latency_s later (to float rounding of tick * dt)."""
+    return stamp_s <= t_s - latency_s + LATENCY_EPS_S
+
+
+def latency_ticks(latency_s: float, period_s: float) -> int:
+    """The latency on a fixed sample period: how many samples old the newest one that has arrived is (the least
+    m whose sample, m periods old, is due)."""
+    m = max(0, math.ceil((latency_s - LATENCY_EPS_S) / period_s))  # within one of it: settle by the predicate
+    while m > 0 and sample_due(-(m - 1) * period_s, 0.0, latency_s):
+        m -= 1
+    while not sample_due(-m * period_s, 0.0, latency_s):
+        m += 1
+    return m
+
+
 class Reading(NamedTuple):
     """An estimate as the companion receives it: the truth of `stamp_s` plus error, delivered latency later."""
 
@@ -109,14 +168,12 @@ class Sensors:
             raise ValueError("a noisy sensor needs a seeded generator (vehicle_rng(..., STREAM_SENSORS))")
         self.spec = spec
         self._rng = rng
+        self._white = (*spec.pos_white_m, *spec.vel_white_mps, *spec.att_white_rad)
         self._fifo: deque[Reading] = deque()
-        self._last_t: float | None = None
+        self._last_t = math.nan
         self._next_update_s = -math.inf
         self._error: tuple[float, ...] = (0.0,) * 9
-        if rng is not None:  # the bias starts stationary: the estimator ran long before the simulation
-            self.bias_m: Vec3 = tuple(s * n for s, n in zip(spec.pos_bias_m, rng.standard_normal(3).tolist()))
-        else:
-            self.bias_m = ZERO3
+        self.bias_m: Vec3 = ZERO3 if rng is None else stationary_bias(spec.pos_bias_m, rng.standard_normal(3).tolist())
 
     @classmethod
     def preset(cls, name: str, seed: int = 0, instance: int = 0) -> Sensors:
@@ -124,18 +181,14 @@ class Sensors:
         return cls(sensor_spec(name), vehicle_rng(seed, instance, STREAM_SENSORS))
 
     def _redraw(self, t_s: float) -> None:
-        """New white noise and the bias advanced from the previous draw (12 normals always, whatever the spec,
-        so streams stay aligned when a sigma changes)."""
+        """New white noise and the bias advanced from the previous draw (NORMALS_PER_DRAW normals always, whatever
+        the spec, so streams stay aligned when a sigma changes)."""
         sp = self.spec
-        n = self._rng.standard_normal(12).tolist() if self._rng is not None else [0.0] * 12
-        dt = 0.0 if self._last_t is None else t_s - self._last_t
-        a = math.exp(-dt / sp.bias_tau_s)
-        k = math.sqrt(-math.expm1(-2.0 * dt / sp.bias_tau_s))
-        self.bias_m = tuple(a * b + k * s * x for b, s, x in zip(self.bias_m, sp.pos_bias_m, n[9:12]))
-        self._error = (*(b + s * x for b, s, x in zip(self.bias_m, sp.pos_white_m, n[0:3])),
-                       *(s * x for s, x in zip(sp.vel_white_mps, n[3:6])),
-                       *(s * x for s, x in zip(sp.att_white_rad, n[6:9])))
+        n = self._rng.standard_normal(NORMALS_PER_DRAW).tolist() if self._rng is not None else [0.0] * NORMALS_PER_DRAW
+        self.bias_m = gauss_markov(self.bias_m, sp.pos_bias_m, sp.bias_tau_s, t_s, self._last_t, n[9:12])
+        self._error = estimate_error(self.bias_m, self._white, n)
         self._last_t = t_s
+        self._next_update_s = next_redraw_s(t_s, sp.update_hz)
 
     def measure(self, t_s: float, pos_ned_m: Vec3, vel_ned_mps: Vec3, att_rad: Vec3) -> Reading:
         """Record the truth at simulation time t_s (non-decreasing) and return the newest estimate stamped at
@@ -143,18 +196,15 @@ class Sensors:
         sp = self.spec
         if sp.perfect:
             return Reading(t_s, pos_ned_m, vel_ned_mps, att_rad)
-        if sp.update_hz == 0.0 or t_s >= self._next_update_s - LATENCY_EPS_S:
+        if redraw_due(t_s, self._next_update_s, sp.update_hz):
             self._redraw(t_s)
-            if sp.update_hz > 0.0:
-                period = 1.0 / sp.update_hz
-                self._next_update_s = (math.floor(t_s / period + LATENCY_EPS_S) + 1) * period
         e = self._error
         self._fifo.append(Reading(
             t_s,
             (pos_ned_m[0] + e[0], pos_ned_m[1] + e[1], pos_ned_m[2] + e[2]),
             (vel_ned_mps[0] + e[3], vel_ned_mps[1] + e[4], vel_ned_mps[2] + e[5]),
             (att_rad[0] + e[6], att_rad[1] + e[7], wrap_pi(att_rad[2] + e[8]))))
-        fifo, due = self._fifo, t_s - sp.latency_s + LATENCY_EPS_S
-        while len(fifo) > 1 and fifo[1].stamp_s <= due:
+        fifo = self._fifo
+        while len(fifo) > 1 and sample_due(fifo[1].stamp_s, t_s, sp.latency_s):
             fifo.popleft()
         return fifo[0]

@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
+from companion.control.arrays import SCALAR
 from companion.frames import euler_nwu_to_ned, quat_from_euler
 from simlink.autopilot.allocation import (
     PX4_PITCH,
@@ -116,9 +117,20 @@ def rotor_inputs(rotors: Rotors, arm_m: float, omega: Quad) -> Inputs:
     return thrust, fx / arm_m, fy / arm_m, fz
 
 
-def attitude_ned(s: dynamics.State) -> Quat:
-    """The attitude quaternion (FRD -> NED) of a paper-frame state."""
-    return quat_from_euler(*euler_nwu_to_ned(s[PHI], s[THETA], s[PSI]))
+def quat_ned(phi_rad: Any, theta_rad: Any, psi_rad: Any, xp: Any = SCALAR) -> Quat:
+    """The attitude quaternion (FRD -> NED) of paper-frame Euler angles: companion.frames' quat_from_euler of
+    euler_nwu_to_ned, written against `xp` in its order of operations (the same bits on floats)."""
+    roll, pitch, yaw = euler_nwu_to_ned(phi_rad, theta_rad, psi_rad)
+    cr, sr = xp.cos(roll * 0.5), xp.sin(roll * 0.5)
+    cp, sp = xp.cos(pitch * 0.5), xp.sin(pitch * 0.5)
+    cy, sy = xp.cos(yaw * 0.5), xp.sin(yaw * 0.5)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
+def attitude_ned(s: dynamics.State, xp: Any = SCALAR) -> Quat:
+    """The attitude quaternion (FRD -> NED) of a paper-frame state (a tuple, or (12, N) rows)."""
+    return quat_ned(s[PHI], s[THETA], s[PSI], xp)
 
 
 def gyro_frd(s: dynamics.State) -> Vec3:
@@ -126,10 +138,62 @@ def gyro_frd(s: dynamics.State) -> Vec3:
     return s[P], -s[Q], -s[R]
 
 
-def saturated(motors: Quad) -> bool:
-    """Any of four motor outputs in [0, 1] at a bound."""
+def saturated(motors: Quad) -> Any:
+    """Any of four motor outputs in [0, 1] at a bound (a bool, or one per vehicle)."""
     lo, hi = AT_BOUND, 1.0 - AT_BOUND
-    return any(m <= lo or m >= hi for m in motors)
+    m0, m1, m2, m3 = motors
+    return (m0 <= lo) | (m0 >= hi) | (m1 <= lo) | (m1 >= hi) | (m2 <= lo) | (m2 >= hi) | (m3 <= lo) | (m3 >= hi)
+
+
+# ------------------------------------------------------------------ one tick of each chain, against xp
+def rotor_tick(rotors: Rotors, arm_m: float, omega: Quad, cmd: Quad, dt_s: float, xp: Any = SCALAR
+               ) -> tuple[Inputs, Quad]:
+    """PX4's rotors over one physics tick: (U1..U4 of the speeds at the start of the step, the speeds after it
+    through the first-order lag toward the held commands)."""
+    return rotor_inputs(rotors, arm_m, omega), motor_step(rotors, omega, cmd, dt_s, xp)
+
+
+def px4_rate_tick(p: Px4Params, gyro: Px4GyroState, rates: Px4RateState, rate_sp: Vec3, s: dynamics.State,
+                  thrust: Any, sat_pos: Any, sat_neg: Any, landed: Any, rate_dt: float, xp: Any = SCALAR
+                  ) -> tuple[Px4GyroState, Px4RateState, Quad, Any, Any, Any]:
+    """One rate-loop step of PX4's chain: gyro filters, rate PID (with the last allocation's saturation), the
+    allocator and thrust model: (gyro, rates, motor commands, sat_pos, sat_neg, a motor at a bound)."""
+    gyro, rate, acc = px4_gyro_step(p, gyro, gyro_frd(s), rate_dt)
+    rates, torque = px4_rate_step(p, rates, rate_sp, rate, acc, rate_dt, sat_pos, sat_neg, landed, xp)
+    cmd, unallocated = px4_motor_commands(p, thrust, torque, xp)
+    sat_pos, sat_neg = saturation(unallocated)
+    return gyro, rates, cmd, sat_pos, sat_neg, saturated(cmd)
+
+
+def ap_loop_tick(p: ApParams, gyro_state: Any, pid: ApPidState, target: Vec3, limit: Any, att: Any,
+                 s: dynamics.State, q_sp: Quat, throttle: Any, boost: bool, hover: Any, thrust_angle: Any,
+                 loop_dt: float, xp: Any = SCALAR) -> tuple[Any, ...]:
+    """One 500 Hz step of ArduCopter's chain: gyro low-pass, rate PIDs on the last target, angle boost, mixer,
+    thrust linearization, then input shaping and the angle controller for the next target: (gyro state, pid,
+    actuator commands, limit flags, a motor thrust at a bound, attitude state, rate target, thrust angle)."""
+    gyro_state, gyro = ap_gyro_step(p, gyro_state, gyro_frd(s), loop_dt)
+    pid, out = ap_rate_step(p, pid, target, gyro, limit, loop_dt, xp)  # the rate loop first
+    thr = xp.clip(throttle, 0.0, 1.0)
+    if boost:
+        thr_out = ap_throttle_boosted(p, thr, xp.cos(s[PHI]) * xp.cos(s[THETA]), thrust_angle, xp)
+    else:
+        thr_out = thr
+    avg_max = ap_throttle_avg_max(xp.maximum(thr_out, thr), hover, p.ATC_THR_MIX_MAX, xp)
+    thrusts, lims = ap_mix(out[0], out[1], out[2], thr_out, avg_max, p.MOT_YAW_HEADROOM, xp)
+    cmd = tuple(ap_thrust_to_actuator(t, p.MOT_THST_EXPO, p.MOT_SPIN_MIN, p.MOT_SPIN_MAX, xp) for t in thrusts)
+    att, _, target, thrust_angle = ap_input_quaternion(p, att, q_sp, (0.0, 0.0, 0.0), attitude_ned(s, xp), gyro[2],
+                                                       loop_dt, xp)
+    return gyro_state, pid, cmd, (lims[0], lims[1], lims[2]), saturated(thrusts), att, target, thrust_angle
+
+
+def ap_rotor_tick(rotors: Rotors, arm_m: float, omega: Quad, slewed: Quad, cmd: Quad, dt_s: float,
+                  xp: Any = SCALAR) -> tuple[Inputs, Quad, Quad]:
+    """ArduPilot SITL's rotors over one tick: (U1..U4 of the speeds at the start, the slewed commands, the
+    speeds following them at once)."""
+    inputs = rotor_inputs(rotors, arm_m, omega)
+    slewed = slew_step(slewed, cmd, dt_s, rotors.slew_per_s, xp)
+    return inputs, slewed, (omega_command(rotors, slewed[0], xp), omega_command(rotors, slewed[1], xp),
+                            omega_command(rotors, slewed[2], xp), omega_command(rotors, slewed[3], xp))
 
 
 def _arming_speed(rotors: Rotors, airframe: Airframe, landed: bool) -> float:
@@ -229,15 +293,12 @@ class Px4Rotorcraft:
         if tick % self.att_every == 0:
             self._rate_sp = px4_attitude(p, attitude_ned(s), q_sp)
         if tick % self.rate_every == 0:
-            self._gyro, rate, acc = px4_gyro_step(p, self._gyro, gyro_frd(s), self.rate_dt)
-            self._rates, torque = px4_rate_step(p, self._rates, self._rate_sp, rate, acc, self.rate_dt,
-                                                self._sat_pos, self._sat_neg, plant.landed)
-            self._cmd, unallocated = px4_motor_commands(p, thrust, torque)
-            self._sat_pos, self._sat_neg = saturation(unallocated)
+            self._gyro, self._rates, self._cmd, self._sat_pos, self._sat_neg, sat = px4_rate_tick(
+                p, self._gyro, self._rates, self._rate_sp, s, thrust, self._sat_pos, self._sat_neg, plant.landed,
+                self.rate_dt)
             self._rate_steps += 1
-            self._saturated_steps += saturated(self._cmd)
-        inputs = rotor_inputs(self.rotors, self.airframe.arm_m, self._omega)
-        self._omega = motor_step(self.rotors, self._omega, self._cmd, self.dt)
+            self._saturated_steps += sat
+        inputs, self._omega = rotor_tick(self.rotors, self.airframe.arm_m, self._omega, self._cmd, self.dt)
         return inputs
 
     def fly(self, plant: Plant, q_sp: Quat, thrust: float, steps: int, last_setpoint_s: float,
@@ -640,29 +701,14 @@ class ApRotorcraft:
         slew. `throttle` in thrust space (hover = MOT_THST_HOVER); `boost`: ArduCopter's angle boost applies (a
         GUIDED thrust setpoint, set_throttle_out(thrust, true)); the vehicle's own loops pass a thrust already
         divided by the tilt."""
-        p, s = self.p, plant.state
         if plant.tick % self.every == 0:
-            self.gyro, gyro = ap_gyro_step(p, self.gyro, gyro_frd(s), self.loop_dt)
-            self.pid, out = ap_rate_step(p, self.pid, self.target, gyro, self.limit, self.loop_dt)  # rate loop first
-            thr = min(max(throttle, 0.0), 1.0)
-            if boost:
-                thr_out = ap_throttle_boosted(p, thr, math.cos(s[PHI]) * math.cos(s[THETA]), self.thrust_angle)
-            else:
-                thr_out = thr
-            avg_max = ap_throttle_avg_max(max(thr_out, thr), self.hover, p.ATC_THR_MIX_MAX)
-            thrusts, lims = ap_mix(out[0], out[1], out[2], thr_out, avg_max, p.MOT_YAW_HEADROOM)
-            self.limit = (lims[0], lims[1], lims[2])
-            self.cmd = tuple(ap_thrust_to_actuator(t, p.MOT_THST_EXPO, p.MOT_SPIN_MIN, p.MOT_SPIN_MAX)  # type: ignore
-                             for t in thrusts)
+            self.gyro, self.pid, self.cmd, self.limit, sat, self.att, self.target, self.thrust_angle = ap_loop_tick(
+                self.p, self.gyro, self.pid, self.target, self.limit, self.att, plant.state, q_sp, throttle, boost,
+                self.hover, self.thrust_angle, self.loop_dt)
             self.rate_steps += 1
-            self.saturated_steps += saturated(thrusts)
-            self.att, _, self.target, self.thrust_angle = ap_input_quaternion(
-                p, self.att, q_sp, (0.0, 0.0, 0.0), attitude_ned(s), gyro[2], self.loop_dt)
-        inputs = rotor_inputs(self.rotors, self.airframe.arm_m, self.omega)
-        self.slewed = slew_step(self.slewed, self.cmd, self.dt, self.rotors.slew_per_s)
-        rot = self.rotors
-        self.omega = (omega_command(rot, self.slewed[0]), omega_command(rot, self.slewed[1]),
-                      omega_command(rot, self.slewed[2]), omega_command(rot, self.slewed[3]))
+            self.saturated_steps += sat
+        inputs, self.slewed, self.omega = ap_rotor_tick(self.rotors, self.airframe.arm_m, self.omega, self.slewed,
+                                                        self.cmd, self.dt)
         return inputs
 
 

@@ -4,7 +4,9 @@ timing (mission/engines/batch.py, lockstep):
 - the fleet begins at the mission start tick with every vehicle armed, at rest at its spawn pose, holding it
   (what batch's vehicles do from arming, ~0.12 s, to the start): the disturbance observer and the distance
   filter carry the state the hold left them in (at rest: no disturbance, ln(rho) constant);
-- at tick k every companion measures its vehicle (the sensor model from the start on), filters its distance,
+- with late telemetry the companions' state predictors (companion/control/predict.py, on the fleet's arrays) start
+  with a full window of hold periods (batch's companions predict from arming on); at tick k every companion
+  measures its vehicle (the sensor model from the start on), predicts its state over the latency, filters its distance,
   and computes its gain from its peers' distances of the same tick k (batch's lockstep exchange: each waits for
   the peers' tick-k values; age 0), then its setpoint; the plant flies it over the control period;
 - at the start tick the unicycle starts from the measured position with K held at 1 (no step, dK/dt 0);
@@ -20,20 +22,34 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from companion.arrival import TAIL_MS
+from companion.control import predict as pred
 from companion.control import rendezvous as rv
 from companion.control.filters import log_guarded
-from companion.control.translation import attitude_thrust
+from companion.control.flight import VehicleState
+from companion.control.translation import AttitudeThrust, attitude_thrust
+from companion.frames import euler_nwu_to_ned
 from mission.analysis import metrics as mx
 from mission.engines.fleet import laws as lw
 from mission.engines.fleet.control import LogTrack, Observer, filter_rho, observe, thrust_axis
-from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, Plant, X, Y, Z, at_rest
-from mission.engines.fleet.setup import FleetSetup, heading, logn, plant_params, select, translation, unicycle
+from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, Plant, X, Y, Z, at_rest, uniform
+from mission.engines.fleet.setup import (
+    FleetSetup,
+    heading,
+    inner_loops,
+    logn,
+    plant_params,
+    select,
+    translation,
+    unicycle,
+)
 from mission.engines.fleet.weather import FleetAir, FleetSensors
 from mission.stack.logtail import distances_estimated
+from simlink.physics.rotorcraft import quat_ned
 
 
 class Fleet:
@@ -47,8 +63,8 @@ class Fleet:
         self.mission_of = np.repeat(np.arange(len(fs.missions)), fs.sizes)
         per = fs.per_vehicle
         spawn = np.array([v.spawn_pos_nwu_m for v in fs.vehicles], dtype=float).T
-        self.plant = Plant(plant_params(fs), at_rest(spawn, np.array([v.spawn_yaw_rad for v in fs.vehicles])),
-                           spawn[2] <= 0.0, fs.dt, fs.inner_every)
+        s0, landed0 = at_rest(spawn, np.array([v.spawn_yaw_rad for v in fs.vehicles])), spawn[2] <= 0.0
+        self.plant = Plant(plant_params(fs), s0, landed0, fs.dt, fs.inner_every, inner_loops(fs, s0, landed0))
         (self.tr, self.model), self.uni, self.logn = translation(fs), unicycle(fs), logn(fs)
         self.goal = (per(lambda c: c.goal_xy_m[0]), per(lambda c: c.goal_xy_m[1]))
         self.alt = per(lambda c: c.altitude_m)
@@ -67,10 +83,15 @@ class Fleet:
         self.end_col = np.full(len(fs.missions), -1)
         self.t_end = np.array([m.start_s + m.time_limit_s for m in fs.missions])  # batch's loop bound
         self.failed = np.zeros(len(fs.missions), dtype=bool)
+        self._hover = None if self.plant.loops is None else self.plant.loops.hover.copy()  # by vehicle index in fs
         # per tick from the start: x, y, z, tilt deg, at limit, the companion's own distance (float32, as monitored)
         self._traces = np.zeros((1024, 6, n))
+        # per tick, as batch's telemetry carries them (float32): the true roll, pitch, yaw (NED), the setpoint
+        # quaternion flown over the period before; with an autopilot's own loop its counters (saturated, steps)
+        self._att_traces = np.zeros((1024, 9 if self.plant.loops is not None else 7, n), dtype=np.float32)
         self.at_limit = np.zeros(n, dtype=bool)
         self._hold_state()
+        self.sp_q = np.array(quat_ned(0.0 * self.psi_d, 0.0 * self.psi_d, self.psi_d, np))  # the hold's: level
 
     # ------------------------------------------------------------------ state at the start
     def _hold_state(self) -> None:
@@ -79,9 +100,11 @@ class Fleet:
         s = self.plant.s
         n = s.shape[1]
         zeros = np.zeros(n)
-        *_, thrust = attitude_thrust((s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ]), s[PHI], s[THETA], (s[X], s[Y]),
-                                     (zeros, zeros), (zeros, zeros), s[Z], self.psi_d, self.tr, self.model,
-                                     (zeros, zeros, zeros), np)
+        hold = attitude_thrust((s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ]), s[PHI], s[THETA], (s[X], s[Y]),
+                               (zeros, zeros), (zeros, zeros), s[Z], self.psi_d, self.tr, self.model,
+                               (zeros, zeros, zeros), np)
+        thrust = hold[3]
+        self._hold_predictor(hold)
         self.obs = Observer(np.zeros((3, n)), np.zeros((3, n)), thrust * self.model.max_thrust_n,
                             thrust_axis(s[PHI], s[THETA], s[PSI]))
         rho = np.hypot(s[X] - self.goal[0], s[Y] - self.goal[1])
@@ -90,10 +113,47 @@ class Fleet:
         self.gain = np.ones(n)
         self.rho_prev = rho
 
+    def _hold_predictor(self, hold: tuple[np.ndarray, ...]) -> None:
+        """The state predictors (None: no companion has latency), their window full of periods of the hold
+        setpoint `hold` flown at rest up to the start tick's sample, as batch's companions fill it from arming on."""
+        cs, fs = self.fs.companions, self.fs
+        ticks = np.array([pred.latency_ticks(c.telemetry_latency_s, fs.period_s) for c in cs])
+        self.pred: pred.Predictor | None = None
+        if not ticks.any():
+            return
+        s, size = self.plant.s, int(ticks.max())
+        k0 = math.ceil(round(fs.start_s * 1000) / (fs.period_s * 1000) - 1e-9)  # run()'s start tick
+        p = pred.Predictor(ticks, size, uniform([c.attitude_k[0] for c in cs]), uniform([c.attitude_k[1] for c in cs]),
+                           stamp_ms=-1)
+        p = pred.restart(p, (s[PHI], s[THETA], s[PSI]), self._stamp_ms(k0 - size))
+        phi_d, th_d, psi_d, thrust = hold
+        p = pred.sent(p, AttitudeThrust(phi_d, th_d, np.broadcast_to(psi_d, thrust.shape), thrust), self.model)
+        for k in range(k0 - size + 1, k0 + 1):
+            p = pred.advance(p, self._stamp_ms(k), (s[PHI], s[THETA], s[PSI]), self.model, np)
+        self.pred = p
+
+    def _stamp_ms(self, k: int) -> int:
+        """Tick k's telemetry stamp [ms] (batch's vehicle time)."""
+        return int(round(k * self.fs.period_s * 1000.0))
+
     # ------------------------------------------------------------------ one tick
     def _measure(self, k: int) -> np.ndarray:
-        """What every companion receives at tick k: (12, N) in the plant's rows, the truth or the estimate."""
-        return self.plant.s if self.sensors is None else self.sensors.measure(k, self.plant.s)
+        """What every companion receives at tick k: (12, N) in the plant's rows, the truth or the estimate, then
+        its state as the controllers use it: predicted over the latency (companion.core's `_predict`)."""
+        s = self.plant.s if self.sensors is None else self.sensors.measure(k, self.plant.s)
+        p = self.pred
+        if p is None:
+            return s
+        att = (s[PHI], s[THETA], s[PSI])
+        if k != self._k0:  # the start tick's period is in the hold's window
+            p = self.pred = pred.advance(p, self._stamp_ms(k), att, self.model, np)
+        v = pred.predict(p, VehicleState((s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ]), *att),
+                         (self.obs.dist[0], self.obs.dist[1], self.obs.dist[2]), np)
+        out = s.copy()
+        out[X], out[Y], out[Z] = v.pos_m
+        out[VX], out[VY], out[VZ] = v.vel_mps
+        out[PHI], out[THETA], out[PSI] = v.phi_rad, v.theta_rad, v.psi_rad
+        return out
 
     def _gain(self, rho: np.ndarray, gam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """K_r of every vehicle from its mission's distances of this tick, and logn's disagreement."""
@@ -134,6 +194,8 @@ class Fleet:
                                                      self.alt, self.psi_d, self.tr, self.model, self.obs.dist, np)
         psi_d = np.broadcast_to(psi_d, thrust.shape)
         self.obs.thrust_n = thrust * self.model.max_thrust_n
+        if self.pred is not None:
+            self.pred = pred.sent(self.pred, AttitudeThrust(phi_d, th_d, psi_d, thrust), self.model)
         self.gain, self.rho_prev = k, rho
         return phi_d, th_d, psi_d, thrust
 
@@ -145,6 +207,14 @@ class Fleet:
         t[0, rows], t[1, rows], t[2, rows] = s[X], s[Y], s[Z]
         t[3, rows] = np.degrees(np.arccos(np.clip(np.cos(s[PHI]) * np.cos(s[THETA]), -1.0, 1.0)))
         t[4, rows] = self.at_limit
+        if col >= self._att_traces.shape[0]:
+            self._att_traces = np.concatenate((self._att_traces, np.zeros_like(self._att_traces)), axis=0)
+        a = self._att_traces[col]
+        a[0, rows], a[1, rows], a[2, rows] = euler_nwu_to_ned(s[PHI], s[THETA], s[PSI])
+        a[3:7, rows] = self.sp_q
+        loops = self.plant.loops
+        if loops is not None:
+            a[7, rows], a[8, rows] = loops.saturated_steps, loops.rate_steps
 
     def _finish(self, k: int, col: int) -> np.ndarray | None:
         """Missions whose stop rule holds at tick k, or whose time limit is reached, end here; returns the
@@ -175,12 +245,16 @@ class Fleet:
         self.plant.select(keep)
         self.obs.select(keep)
         self.filt.select(keep)
+        if self.pred is not None:
+            p = select(self.pred, keep)
+            self.pred = replace(p, periods=tuple(select(per, keep) for per in p.periods))
         assert self.polar is not None
         self.polar = tuple(a[keep] for a in self.polar)  # type: ignore[assignment]
         for name in ("gain", "rho_prev", "alt", "psi_d", "heading", "filter_pole", "observer_pole", "protocol",
                      "is_logn", "kdot", "r_min", "arrived_ms", "at_limit"):
             setattr(self, name, getattr(self, name)[keep])
         self.goal = (self.goal[0][keep], self.goal[1][keep])
+        self.sp_q = self.sp_q[:, keep]
         self.tr, self.model, self.uni, self.logn = (select(p, keep) for p in (self.tr, self.model, self.uni,
                                                                                 self.logn))
         if self.air is not None:
@@ -208,13 +282,15 @@ class Fleet:
             if keep is not None:  # missions ended at this tick: their columns are gone
                 phi_d, th_d, psi_d, thrust = phi_d[keep], th_d[keep], psi_d[keep], thrust[keep]
             self.at_limit = np.maximum(np.abs(phi_d), np.abs(th_d)) >= mx.TILT_LIMIT_RAD - 1e-4
+            self.sp_q = np.array(quat_ned(phi_d, th_d, psi_d, np))
             physics_tick = self.plant.fly(physics_tick, fs.steps_per_tick, thrust, phi_d, th_d, psi_d, self.air)
             k += 1
             col += 1
         return self._metrics((time.perf_counter() - wall0) / len(fs.missions))
 
-    def traces(self, i: int) -> dict[int, mx.Trace]:
-        """Mission i's traces from the start to its end, as batch records them (true state, 50 Hz)."""
+    def traces(self, i: int, attitude: bool = True) -> dict[int, mx.Trace]:
+        """Mission i's traces from the start to its end, as batch records them (true state, 50 Hz); `attitude`
+        False: without the attitude and setpoint samples (`_metrics` computes their error on arrays)."""
         fs = self.fs
         m = fs.missions[i]
         first = int(np.sum(fs.sizes[:i]))
@@ -222,12 +298,18 @@ class Fleet:
         t_s = [round((self._k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)]
         gx, gy = m.goal_xy_m
         out = {}
+        loops = self.plant.loops
         for j, v in enumerate(m.vehicles):
             x, y, z, tilt, lim, est = (self._traces[:cols, r, first + j].tolist() for r in range(6))
-            out[v.id] = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)),
-                                 rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
-                                 tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim],
-                                 est_t_s=t_s, est_rho_m=est)
+            att = [self._att_traces[:cols, r, first + j].astype(float).tolist() if attitude or r >= 7 else []
+                   for r in range(self._att_traces.shape[1])]
+            tr = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)), rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
+                          tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim],
+                          est_t_s=t_s, est_rho_m=est, att_rpy=list(zip(*att[0:3])), sp_q=list(zip(*att[3:7])))
+            if loops is not None:  # the truth log's "motors" record: (saturated steps, steps, true hover)
+                hover = float(self._hover[first + j])
+                tr.motor_t_s, tr.motor = t_s, [(a, b, hover) for a, b in zip(att[7], att[8])]
+            out[v.id] = tr
         return out
 
     def _metrics(self, wall_per_mission_s: float) -> list[dict]:
@@ -235,9 +317,29 @@ class Fleet:
         out = []
         for i, m in enumerate(fs.missions):
             failures = [f"time limit of {m.time_limit_s:g} s (simulated) reached"] if self.failed[i] else []
-            out.append(mx.compute(self.traces(i), start_s=m.start_s, radii_m=m.radii_m, protocol=fs.protocols[i],
-                                  law=m.law, clock="fleet", mission=m.name,
-                                  altitudes_m={v.id: v.altitude_m for v in m.vehicles},
-                                  wall_time_s=wall_per_mission_s, failures=failures,
-                                  estimates=distances_estimated(m)))
+            res = mx.compute(self.traces(i, attitude=False), start_s=m.start_s, radii_m=m.radii_m,
+                             protocol=fs.protocols[i], law=m.law, clock="fleet", mission=m.name,
+                             altitudes_m={v.id: v.altitude_m for v in m.vehicles}, wall_time_s=wall_per_mission_s,
+                             failures=failures, estimates=distances_estimated(m))
+            sim_end = m.start_s + res["sim_time_s"]
+            window = mx.flight_window(res["arrival_s"][mx.radius_key(min(m.radii_m))], m.start_s, sim_end)
+            res["attitude_error_rms_deg"] = self._attitude_error_rms(i, window)
+            out.append(res)
         return out
+
+    def _attitude_error_rms(self, i: int, window: tuple[float, float]) -> dict[str, float | None]:
+        """mission.analysis.metrics' attitude_error_rms_deg of mission i on its arrays: the angle between the
+        setpoint and the true attitude (float32, as batch's telemetry has them), RMS over the samples in the window."""
+        fs = self.fs
+        first, n = int(np.sum(fs.sizes[:i])), int(fs.sizes[i])
+        cols = int(self.end_col[i]) + 1
+        t_s = np.array([round((self._k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)])
+        a = self._att_traces[:cols, :7, first:first + n].astype(float)[(t_s >= window[0]) & (t_s <= window[1])]
+        q = quat_ned(a[:, 0], -a[:, 1], -a[:, 2], np)  # quat_from_euler of the NED angles
+        sp = a[:, 3:7].transpose(1, 0, 2)
+        d = np.abs(q[0] * sp[0] + q[1] * sp[1] + q[2] * sp[2] + q[3] * sp[3])
+        nq = np.sqrt((q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+                     * (sp[0] ** 2 + sp[1] ** 2 + sp[2] ** 2 + sp[3] ** 2))
+        err = np.degrees(2.0 * np.arccos(np.minimum(1.0, d / nq)))
+        rms = np.sqrt(np.sum(err * err, axis=0) / len(err)) if len(err) else [None] * n
+        return {str(v.id): None if r is None else float(r) for v, r in zip(fs.missions[i].vehicles, rms)}

@@ -9,21 +9,31 @@ rate, the inputs and the wind held over the step, drag from each stage's air-rel
 axis; the inner loop on ticks divisible by `inner_every`; a landed vehicle rests until its thrust lifts it,
 touching z <= 0 puts it on the ground. numpy's sin/cos may differ from libm by an ulp, so the fleet agrees with
 the simulator to rounding, not bitwise (tests/test_fleet.py).
+
+An autopilot's own inner loop (`Px4Loops`, `ApLoops`): every physics tick the chain's tick functions of
+simlink/physics/rotorcraft.py (`px4_rate_tick`, `rotor_tick`, `ap_loop_tick`, `ap_rotor_tick`, with px4_attitude),
+the very functions `Px4Rotorcraft.step` / `ApRotorcraft.step` call on floats, called here with numpy on one
+column per vehicle; the vehicles are armed by the simulator's own `arm` (one scalar rotorcraft per vehicle at
+the start, its state stacked into arrays). The inputs U1..U4 of the rotors' speeds are recomputed every tick.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
+from simlink.autopilot.px4_loops import px4_attitude
 from simlink.physics import dynamics
+from simlink.physics import rotorcraft as rc
 from simlink.physics.attitude import attitude_inputs
 from simlink.physics.dynamics import PHI, PSI, THETA, VX, VY, VZ, X, Y, Z, derivative
 from simlink.physics.plant import rests
 
-__all__ = ["PHI", "PSI", "THETA", "VX", "VY", "VZ", "X", "Y", "Z", "Param", "Plant", "PlantParams", "at_rest",
-           "uniform"]
+__all__ = ["PHI", "PSI", "THETA", "VX", "VY", "VZ", "X", "Y", "Z", "ApLoops", "Param", "Plant", "PlantParams",
+           "Px4Loops", "at_rest", "uniform"]
 
 Param = float | np.ndarray  # one value for the whole fleet, or one per vehicle
 
@@ -92,15 +102,122 @@ def _on_ground(s: np.ndarray) -> np.ndarray:
     return _rows(dynamics.on_ground(s), s.shape[1])  # type: ignore[arg-type]
 
 
-class Plant:
-    """The state (12, N) and held inputs of every vehicle; `fly` advances one control period."""
+# ------------------------------------------------------------------ the autopilots' own inner loops
+def _stack(values: list[Any]) -> Any:
+    """One vehicle's values (floats, bools, tuples and frozen dataclasses of them) stacked into one array per leaf."""
+    v0 = values[0]
+    if is_dataclass(v0):
+        return replace(v0, **{f.name: _stack([getattr(v, f.name) for v in values]) for f in fields(v0)})
+    if isinstance(v0, tuple):
+        return tuple(_stack([v[i] for v in values]) for i in range(len(v0)))
+    return np.array(values)
 
-    def __init__(self, prm: PlantParams, state: np.ndarray, landed: np.ndarray, dt: float, inner_every: int) -> None:
+
+def _pick(v: Any, keep: np.ndarray) -> Any:
+    """The columns `keep` of every array leaf."""
+    if is_dataclass(v):
+        return replace(v, **{f.name: _pick(getattr(v, f.name), keep) for f in fields(v)})
+    if isinstance(v, tuple):
+        return tuple(_pick(x, keep) for x in v)
+    return v[keep] if isinstance(v, np.ndarray) else v
+
+
+def _armed(loop: Any, state: np.ndarray, landed: np.ndarray) -> list[Any]:
+    """Per vehicle, `loop(i)` (a scalar rotorcraft) armed by its own `arm` at column i of the state."""
+    out = []
+    for i in range(state.shape[1]):
+        r = loop(i)
+        r.arm(SimpleNamespace(state=tuple(float(x) for x in state[:, i]), landed=bool(landed[i])))
+        out.append(r)
+    return out
+
+
+class Px4Loops:
+    """PX4's attitude and rate loops, allocator, thrust model and rotors of every vehicle (parameters shared by
+    the fleet: `Px4Rotorcraft`'s schedule and constants; arm length and hover per vehicle)."""
+
+    STATE = ("omega", "cmd", "rate_sp", "sat_pos", "sat_neg", "gyro", "rates")
+
+    def __init__(self, make: Any, state: np.ndarray, landed: np.ndarray) -> None:
+        rs = _armed(make, state, landed)
+        r0 = rs[0]
+        self.p, self.rotors, self.dt, self.rate_dt = r0.p, r0.rotors, r0.dt, r0.rate_dt
+        self.att_every, self.rate_every = r0.att_every, r0.rate_every
+        self.arm_m = uniform(np.array([r.airframe.arm_m for r in rs]))
+        self.hover = np.array([r.hover for r in rs])
+        for name in self.STATE:
+            setattr(self, name, _stack([getattr(r, name) for r in rs]))
+        self.rate_steps = 0
+        self.saturated_steps = np.zeros(len(rs), dtype=np.int64)
+
+    def select(self, keep: np.ndarray) -> None:
+        for name in (*self.STATE, "hover", "saturated_steps", "arm_m"):
+            setattr(self, name, _pick(getattr(self, name), keep))
+
+    def tick(self, tick: int, s: np.ndarray, landed: np.ndarray, q_sp: tuple, thrust: np.ndarray) -> tuple:
+        """`Px4Rotorcraft.step` of every vehicle: the loops due at `tick`, U1..U4 of the speeds at the start."""
+        if tick % self.att_every == 0:
+            self.rate_sp = px4_attitude(self.p, rc.attitude_ned(s, np), q_sp, xp=np)
+        if tick % self.rate_every == 0:
+            self.gyro, self.rates, self.cmd, self.sat_pos, self.sat_neg, sat = rc.px4_rate_tick(
+                self.p, self.gyro, self.rates, self.rate_sp, s, thrust, self.sat_pos, self.sat_neg, landed,
+                self.rate_dt, np)
+            self.rate_steps += 1
+            self.saturated_steps += sat
+        inputs, self.omega = rc.rotor_tick(self.rotors, self.arm_m, self.omega, self.cmd, self.dt, np)
+        return inputs
+
+
+class ApLoops:
+    """ArduCopter's input shaping, angle and rate loops, mixer, thrust linearization and SITL rotors of every
+    vehicle, flying a GUIDED thrust setpoint (angle boost on); parameters shared, hover per vehicle."""
+
+    STATE = ("slewed", "omega", "cmd", "target", "limit", "thrust_angle", "pid", "gyro", "att")
+
+    def __init__(self, make: Any, state: np.ndarray, landed: np.ndarray) -> None:
+        rs = _armed(make, state, landed)
+        r0 = rs[0]
+        self.p, self.rotors, self.dt, self.loop_dt, self.every = r0.p, r0.rotors, r0.dt, r0.loop_dt, r0.every
+        self.arm_m = uniform(np.array([r.airframe.arm_m for r in rs]))
+        self.hover = np.array([r.hover for r in rs])
+        for name in self.STATE:
+            setattr(self, name, _stack([getattr(r, name) for r in rs]))
+        self.pid = replace(self.pid, fresh=True)  # every vehicle fresh after arming (one flag for the fleet)
+        self.rate_steps = 0
+        self.saturated_steps = np.zeros(len(rs), dtype=np.int64)
+
+    def select(self, keep: np.ndarray) -> None:
+        for name in (*self.STATE, "hover", "saturated_steps", "arm_m"):
+            setattr(self, name, _pick(getattr(self, name), keep))
+
+    def tick(self, tick: int, s: np.ndarray, landed: np.ndarray, q_sp: tuple, thrust: np.ndarray) -> tuple:
+        """`ApRotorcraft.step` of every vehicle (boost on: a GUIDED thrust setpoint)."""
+        if tick % self.every == 0:
+            self.gyro, self.pid, self.cmd, self.limit, sat, self.att, self.target, self.thrust_angle = \
+                rc.ap_loop_tick(self.p, self.gyro, self.pid, self.target, self.limit, self.att, s, q_sp, thrust,
+                                True, self.hover, self.thrust_angle, self.loop_dt, np)
+            self.rate_steps += 1
+            self.saturated_steps += sat
+        inputs, self.slewed, self.omega = rc.ap_rotor_tick(self.rotors, self.arm_m, self.omega, self.slewed,
+                                                           self.cmd, self.dt, np)
+        return inputs
+
+
+InnerLoops = Px4Loops | ApLoops
+
+
+class Plant:
+    """The state (12, N) and held inputs of every vehicle; `fly` advances one control period. `loops`: an
+    autopilot's own inner loop for every vehicle (None: the paper's attitude loop, eqs 25-27)."""
+
+    def __init__(self, prm: PlantParams, state: np.ndarray, landed: np.ndarray, dt: float, inner_every: int,
+                 loops: InnerLoops | None = None) -> None:
         self.prm = prm
         self.s = state
         self.landed = landed
         self.dt = dt
         self.inner_every = inner_every
+        self.loops = loops
         n = state.shape[1]
         self.f = np.zeros(n)  # U1 / m
         self.bu = np.zeros((3, n))  # b1 U2, b2 U3, b3 U4
@@ -112,6 +229,8 @@ class Plant:
         self.s = self.s[:, keep]
         self.landed = self.landed[keep]
         self.f, self.bu, self.u1 = self.f[keep], self.bu[:, keep], self.u1[keep]
+        if self.loops is not None:
+            self.loops.select(keep)
         for name in ("a1", "a2", "a3", "a4", "a5", "b1", "b2", "b3", "omega_r", "inv_m", "mass_g", "g", "k1", "k2",
                      "max_thrust_n", "k_lin", "c_xy", "c_dz"):
             v = getattr(self.prm, name)
@@ -149,10 +268,19 @@ class Plant:
         """`steps` physics steps from physics tick `tick` tracking one setpoint per vehicle; returns the tick
         after. `air` (fleet.weather.FleetAir): the wind advanced at each step's start, drag in the RK4."""
         p_ = self.prm
-        u1 = np.clip(thrust_norm, 0.0, 1.0) * p_.max_thrust_n
+        loops = self.loops
+        if loops is None:
+            u1 = np.clip(thrust_norm, 0.0, 1.0) * p_.max_thrust_n
+        else:
+            q_sp = rc.quat_ned(phi_d, th_d, psi_d, np)  # the setpoint as the companion sends it
         drag = self._drag and air is not None
         for _ in range(steps):
-            if tick % self.inner_every == 0:
+            if loops is not None:
+                w1, w2, w3, w4 = loops.tick(tick, self.s, self.landed, q_sp, thrust_norm)
+                self.bu = np.array((p_.b1 * w2, p_.b2 * w3, p_.b3 * w4))
+                self.u1 = w1
+                self.f = w1 * p_.inv_m
+            elif tick % self.inner_every == 0:
                 self._inner(u1, phi_d, th_d, psi_d)
             wind = None
             if air is not None:

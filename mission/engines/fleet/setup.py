@@ -1,6 +1,14 @@
 """What the fleet flies, built from the same builders as batch and the full stack (mission/spec/build.py's companion
 configs, mission/spec/simbuild.py's vehicle configs), so a parameter cannot mean one thing here and another there:
-every per-vehicle number as an array over the fleet (one float when every vehicle shares it)."""
+every per-vehicle number as an array over the fleet (one float when every vehicle shares it).
+
+Inner loops: a fleet flies one inner loop ("ideal", "px4" or "ardupilot") with one set of the autopilot's
+parameters and rotors (the loops' functions take them as scalars; `loop_key` groups a sweep's jobs so); PX4's
+loop on PX4 vehicles, ArduCopter's on ArduCopter vehicles. The companion flies the thrust model its dialect gives
+it: through the hover parameter the vehicle reports (MPC_THR_HOVER, MOT_THST_HOVER: float32 on the wire) with an
+autopilot's own loop, the mission's model with the ideal loop (no such parameter). The fleet has no hover thrust
+estimator, so it refuses what would fly one: a hover parameter set by name away from the plant's true hover, or
+a companion whose estimator is always on."""
 
 from __future__ import annotations
 
@@ -13,11 +21,13 @@ import numpy as np
 from companion.control.rendezvous import LognParams, UnicycleGains
 from companion.control.translation import TranslationGains, VehicleModel
 from companion.core import CompanionConfig
-from mission.engines.fleet.plant import PlantParams, uniform
+from mission.engines.fleet.plant import ApLoops, InnerLoops, PlantParams, Px4Loops, uniform
 from mission.spec.build import companion_config
-from mission.spec.schema import Mission, MissionError
+from mission.spec.schema import Mission, MissionError, inner_loop_of
 from mission.spec.simbuild import vehicle_configs
 from simlink.endpoint.vehicle import VehicleConfig
+from simlink.physics.motors import hover_command
+from simlink.physics.rotorcraft import ApRotorcraft, Px4Rotorcraft
 
 MIN_START_S = 0.5  # the fleet begins at the mission start with every vehicle armed and holding (batch: ~0.12 s)
 
@@ -36,6 +46,7 @@ class FleetSetup:
     inner_every: int
     dt: float
     start_s: float
+    inner_loop: str = "ideal"  # every vehicle's ("ideal", "px4", "ardupilot")
 
     def per_vehicle(self, f) -> np.ndarray:  # noqa: ANN001 - f: CompanionConfig | VehicleConfig -> float
         return np.array([f(c) for c in self.companions], dtype=float)
@@ -45,10 +56,22 @@ def check(m: Mission) -> None:
     """What the fleet does not model; a MissionError naming the field."""
     if m.land_after_s is not None:
         raise MissionError("mission.land_after_s: the fleet engine does not land (use --engine batch)")
-    bad = [v.id for v in m.vehicles if v.autopilot != "px4"]
-    if bad:
-        raise MissionError(f"vehicles: the fleet engine flies PX4 vehicles only (UAV {bad[0]}: "
-                           f"{m.vehicles[[v.id for v in m.vehicles].index(bad[0])].autopilot}; use --engine batch)")
+    for v in m.vehicles:
+        if v.autopilot != "px4" and inner_loop_of(m, v) != v.autopilot:
+            raise MissionError(f"vehicles: the fleet engine flies PX4 vehicles only, or ArduCopter vehicles on its "
+                               f"own inner loop (UAV {v.id}: {v.autopilot} on inner loop {inner_loop_of(m, v)!r}; "
+                               f"use --engine batch)")
+    loops = {inner_loop_of(m, v) for v in m.vehicles}
+    if len(loops) > 1:
+        raise MissionError(f"vehicles: the fleet engine flies one inner loop for every vehicle, got "
+                           f"{', '.join(sorted(loops))} (use --engine batch)")
+    if "px4" in loops and "MPC_THR_HOVER" in dict(m.px4_params):
+        cfg = vehicle_configs(m)[0]
+        true = hover_command(cfg.rotors, cfg.airframe.mass_kg, cfg.airframe.g_mps2, cfg.px4_params.THR_MDL_FAC)
+        if abs(dict(m.px4_params)["MPC_THR_HOVER"] - true) > 1e-6:
+            raise MissionError(f"inner_loop.px4.MPC_THR_HOVER: the fleet engine has no hover thrust estimator, which "
+                               f"a hover parameter away from the plant's true hover ({true:.4f}) engages "
+                               f"(use --engine batch)")
     if m.start_after_ready_s is not None:  # the start_after_ready_s rule: batch flies the agreement
         raise MissionError("mission.start_after_ready_s: the fleet engine starts at start_s (use --engine batch)")
     if m.start_s < MIN_START_S:
@@ -64,15 +87,47 @@ def build(missions: list[Mission], protocols: list[bool]) -> FleetSetup:
         check(m)
         if m.rates != m0.rates or m.start_s != m0.start_s:
             raise ValueError("one fleet flies missions of one clock: same [rates] and start_s")
+        if loop_key(m) != loop_key(m0):
+            raise ValueError("one fleet flies one inner loop with one set of its parameters and rotors")
     companions, vehicles = [], []
     for m, protocol in zip(missions, protocols):
         companions += [companion_config(m, v.id, protocol=protocol, lockstep=True) for v in m.vehicles]
         vehicles += vehicle_configs(m)
+    if any(c.hover_estimator == "on" for c in companions):
+        raise MissionError("hover_estimator: the fleet engine has no hover thrust estimator (use --engine batch)")
     r = m0.rates
     steps = max(1, round(r.physics_hz / r.control_hz))
     return FleetSetup(missions, protocols, companions, vehicles, np.array([len(m.vehicles) for m in missions]),
                       1.0 / r.control_hz, steps, max(1, round(r.physics_hz / r.attitude_hz)), 1.0 / r.physics_hz,
-                      m0.start_s)
+                      m0.start_s, vehicles[0].inner_loop)
+
+
+def loop_key(m: Mission) -> tuple:
+    """What the missions of one fleet must share of their inner loop: the loop, and with an autopilot's own loop
+    its parameters set by name and the rotors."""
+    loops = tuple(sorted({inner_loop_of(m, v) for v in m.vehicles}))
+    return loops if loops == ("ideal",) else (loops, m.px4_params, m.ap_params, m.rotors)
+
+
+def inner_loops(fs: FleetSetup, state: np.ndarray, landed: np.ndarray) -> InnerLoops | None:
+    """The autopilots' own inner loops of every vehicle, armed at `state` (None: the ideal loop)."""
+    vs = fs.vehicles
+    rate = 1.0 / fs.dt
+    if fs.inner_loop == "px4":
+        return Px4Loops(lambda i: Px4Rotorcraft(vs[i].px4_params, vs[i].rotors, vs[i].airframe, rate), state, landed)
+    if fs.inner_loop == "ardupilot":
+        return ApLoops(lambda i: ApRotorcraft(vs[i].ap_params, vs[i].rotors, vs[i].airframe, rate), state, landed)
+    return None
+
+
+def hover_parameter(v: VehicleConfig) -> float | None:
+    """The hover command the vehicle reports to the companion (as its PARAM_VALUE carries it: float32), None with
+    the ideal loop (the companion flies the mission's model)."""
+    if v.inner_loop == "px4":
+        return float(np.float32(v.px4_params.MPC_THR_HOVER))
+    if v.inner_loop == "ardupilot":
+        return float(np.float32(v.ap_params.MOT_THST_HOVER))
+    return None
 
 
 def plant_params(fs: FleetSetup) -> PlantParams:
@@ -102,7 +157,10 @@ def translation(fs: FleetSetup) -> tuple[TranslationGains, VehicleModel]:
                              xy_poles=(u(lambda c: t(c).xy_poles[0]), u(lambda c: t(c).xy_poles[1])),
                              max_tilt_rad=u(lambda c: t(c).max_tilt_rad),
                              observer_pole_radps=u(lambda c: t(c).observer_pole_radps))
-    model = VehicleModel(u(lambda c: c.model.mass_kg), u(lambda c: c.model.g_mps2), u(lambda c: c.model.max_thrust_n))
+    hovers = [hover_parameter(v) for v in fs.vehicles]  # the dialects' thrust model (companion/vehicle/dialect.py)
+    max_thrust = [c.model.max_thrust_n if h is None else c.model.mass_kg * c.model.g_mps2 / h
+                  for c, h in zip(cs, hovers)]
+    model = VehicleModel(u(lambda c: c.model.mass_kg), u(lambda c: c.model.g_mps2), uniform(max_thrust))
     return gains, model
 
 

@@ -8,19 +8,30 @@ discretization with both branches of its noise factor, the filters' advance, the
 the gusts, the turbulence axes); each vehicle starts from the state its simulator `Wind` would (built here, one
 per vehicle, from the mission's spec and the vehicle's seeded stream) and draws from that stream in blocks: a
 numpy Generator gives the same numbers in one call of n as in n calls of one, so the fleet meets the same
-turbulence and the same noise as batch, draw for draw. This module keeps only the bookkeeping of many vehicles
-(which of them recompute their cached scales or coefficients at a step: the simulator's reuse rule, per
-vehicle). Wind and sensor errors begin at the mission start, where the fleet begins (simlink/physics/plant.py
+turbulence and the same noise as batch, draw for draw. The sensor model's formulas are
+simlink.environment.sensors' error model (the bias, the white noise, the redraw rate, the latency in ticks),
+called with numpy, drawing from each vehicle's sensor stream in the same order. This module keeps only the
+bookkeeping of many vehicles (which of them recompute their cached scales or coefficients at a step: the
+simulator's reuse rule, per vehicle; which redraw their sensor error at a tick; the delay line as a ring of
+ticks). Wind and sensor errors begin at the mission start, where the fleet begins (simlink/physics/plant.py
 Air's onset).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from companion.frames import wrap_pi
 from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, X, Y, Z
+from simlink.environment.sensors import (
+    NORMALS_PER_DRAW,
+    estimate_error,
+    gauss_markov,
+    latency_ticks,
+    next_redraw_s,
+    redraw_due,
+    stationary_bias,
+)
 from simlink.environment.weather import (
     STREAM_SENSORS,
     Dryden,
@@ -155,12 +166,12 @@ class FleetAir:
         return dryden_velocity(self.state, self.sigmas[0], self.sigmas[1])
 
 
-LATENCY_EPS_S = 1e-9  # simlink.sensors.LATENCY_EPS_S
-NORMAL_BLOCK = 12 * 256
+NORMAL_BLOCK = NORMALS_PER_DRAW * 256  # normals drawn per vehicle at once (the stream is the same in blocks)
 
 
 class FleetSensors:
-    """The estimate every companion receives (simlink.sensors.Sensors per vehicle, on arrays)."""
+    """The estimate every companion receives: simlink.environment.sensors' error model (the same functions, with
+    numpy) for every vehicle, each from its own stream; the delay line a ring of ticks, the latency in ticks."""
 
     def __init__(self, specs: list, rngs: list, period_s: float, tick_s) -> None:  # noqa: ANN001
         n = len(specs)
@@ -174,14 +185,13 @@ class FleetSensors:
         self.rngs = rngs
         self.bias = np.zeros((3, n))
         for i in np.flatnonzero(self.active):
-            self.bias[:, i] = self.sig_b[:, i] * rngs[i].standard_normal(3)
+            self.bias[:, i] = stationary_bias(self.sig_b[:, i], rngs[i].standard_normal(3))
         self.error = np.zeros((9, n))
         self.last_t = np.full(n, np.nan)
         self.next_update = np.full(n, -np.inf)
         self._buf = np.zeros((n, NORMAL_BLOCK))
         self._idx = np.full(n, NORMAL_BLOCK)
-        lat = col(lambda sp: sp.latency_s)
-        self.lag = np.array([next(m for m in range(10**6) if m * period_s >= x - LATENCY_EPS_S) for x in lat])
+        self.lag = np.array([latency_ticks(sp.latency_s, period_s) for sp in specs])
         self._ring = np.zeros((int(self.lag.max()) + 1, 12, n))
         self._k0: int | None = None
         self.tick_s = tick_s  # control tick -> the simulator's time (physics ticks x dt)
@@ -203,36 +213,25 @@ class FleetSensors:
         self._ring = self._ring[:, :, keep]
 
     def _normals(self, rows: np.ndarray) -> np.ndarray:
-        """12 normals for each vehicle in `rows` from its own stream: (12, len(rows))."""
+        """One draw's normals for each vehicle in `rows` from its own stream: (NORMALS_PER_DRAW, len(rows))."""
         for i in rows[self._idx[rows] >= NORMAL_BLOCK]:
             self._buf[i] = self.rngs[i].standard_normal(NORMAL_BLOCK)
             self._idx[i] = 0
-        out = self._buf[rows[:, None], self._idx[rows, None] + np.arange(12)].T
-        self._idx[rows] += 12
+        out = self._buf[rows[:, None], self._idx[rows, None] + np.arange(NORMALS_PER_DRAW)].T
+        self._idx[rows] += NORMALS_PER_DRAW
         return out
 
     def _redraw(self, t: float) -> None:
-        due = self.active & ((self.update_hz == 0.0) | (t >= self.next_update - LATENCY_EPS_S))
-        rows = np.flatnonzero(due)
+        """Sensors._redraw for the vehicles whose error is due at t."""
+        rows = np.flatnonzero(self.active & redraw_due(t, self.next_update, self.update_hz))
         if not rows.size:
             return
         x = self._normals(rows)
-        last = self.last_t[rows]
-        dt = np.where(np.isnan(last), 0.0, t - last)
-        tau = self.tau[rows]
-        a = np.exp(-dt / tau)
-        k = np.sqrt(-np.expm1(-2.0 * dt / tau))
-        b = a * self.bias[:, rows] + k * self.sig_b[:, rows] * x[9:12]
+        b = gauss_markov(self.bias[:, rows], self.sig_b[:, rows], self.tau[rows], t, self.last_t[rows], x[9:12], np)
         self.bias[:, rows] = b
-        w = self.white[:, rows]
-        self.error[0:3, rows] = b + w[0:3] * x[0:3]
-        self.error[3:9, rows] = w[3:9] * x[3:9]
+        self.error[:, rows] = estimate_error(b, self.white[:, rows], x)
         self.last_t[rows] = t
-        hz = self.update_hz[rows]
-        upd = hz > 0.0
-        if upd.any():
-            period = 1.0 / hz[upd]
-            self.next_update[rows[upd]] = (np.floor(t / period + LATENCY_EPS_S) + 1) * period
+        self.next_update[rows] = next_redraw_s(t, self.update_hz[rows], np)
 
     def measure(self, k: int, s: np.ndarray) -> np.ndarray:
         """The state every companion sees at control tick k, in the plant's rows (the truth where perfect)."""
@@ -240,10 +239,9 @@ class FleetSensors:
             self._k0 = k
         t = self.tick_s(k)
         self._redraw(t)
-        e = self.error
         truth = np.stack((s[X], -s[Y], -s[Z], s[VX], -s[VY], -s[VZ], s[PHI], -s[THETA], -s[PSI]))
-        reading = truth + e
-        reading[8] = (reading[8] + math.pi) % (2.0 * math.pi) - math.pi
+        reading = truth + self.error
+        reading[8] = wrap_pi(reading[8])
         slot = self._ring.shape[0]
         self._ring[k % slot, :9] = reading
         back = np.minimum(self.lag, k - self._k0)
