@@ -19,10 +19,13 @@ control), whatever the law: a spread within ~2x of the floor is at the floor. (B
 sqrt(2) sigma / (k1 R) for every N: the rms of one difference, 1.25x too high for N = 2, 2.2x too low for N = 10.)
 
 Run: .venv/bin/python -m bench.weather [--seeds 5] [--uavs 10] [--scenario both|paper|uavs] [--engine batch|fleet]
-         [--cells "6,light,rtk;0,none,gps"] [--append] [--quick] [--json bench/weather.json]
+         [--cells "6,light,rtk;0,none,gps"] [--inner-loops ideal,px4,ardupilot] [--latencies 0,0.02,0.05,0.1]
+         [--append] [--quick] [--json bench/weather.json]
      .venv/bin/python -m bench.weather --markdown bench/weather.md   (the tables of every cell of the JSON file)
 (`python bench/weather.py` runs the same.)
-(`--cells`: only those wind,turbulence,sensors cells; `--set KEY=VALUE`: a [gains] or mission field changed in
+(`--inner-loops`: the grid on each inner loop, ArduCopter's on ArduCopter vehicles; `--latencies`: the grid at each
+telemetry latency, replacing the presets' (the companion predicts over it: `[gains] telemetry_latency_s` auto);
+`--cells`: only those wind,turbulence,sensors cells; `--set KEY=VALUE`: a [gains] or mission field changed in
 every mission, e.g. `--set observer_pole=12 --set logn_c=15`; `--append`: merge the rows into the JSON file, replacing
 rows of the same scenario, law and cell, so a grid too long for one sitting is run in parts.)
 """
@@ -54,6 +57,7 @@ from mission.engines.fleet import CHUNK_VEHICLES
 from mission.engines.fleet.engine import Fleet
 from mission.engines.fleet.plant import X, Y
 from mission.engines.fleet.setup import FleetSetup, build
+from mission.spec import overrides
 from mission.spec.schema import Environment, Mission, Sensors, load, random_mission
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,10 +84,18 @@ class MeasuredBatch(Batch):
                 self.rho_pairs.append((tr.rho_m[-1], c.rho_m, c.polar.rho_m))
 
 
-def mission_for(base: Mission, law: str, wind: float, turb: str, sensors: str, seed: int) -> Mission:
+def mission_for(base: Mission, law: str, wind: float, turb: str, sensors: str, seed: int, loop: str = "ideal",
+                latency_s: float | None = None) -> Mission:
+    """One seeded mission of a cell: `base` flown by `law` in that weather, with those sensors (`latency_s`: the
+    preset's latency replaced), on inner loop `loop` (ArduCopter's loop on ArduCopter vehicles)."""
     env = Environment(wind_mps=wind, wind_dir_deg=(seed * 73.0) % 360.0, turbulence=turb, seed=seed)
-    return replace(base, law="logn" if law == "none" else law, protocol=law != "none", environment=env,
-                   sensors=Sensors(preset=sensors), radii_m=(1.0, 0.5, 0.1))
+    m = replace(base, law="logn" if law == "none" else law, protocol=law != "none", environment=env,
+                sensors=Sensors(preset=sensors, latency_s=latency_s), radii_m=(1.0, 0.5, 0.1))
+    if loop == "ideal":
+        return m
+    if loop == "ardupilot":
+        m = replace(m, vehicles=tuple(replace(v, autopilot="ardupilot") for v in m.vehicles))
+    return overrides.apply(m, inner_loop=loop)
 
 
 class MeasuredFleet(Fleet):
@@ -197,7 +209,14 @@ def with_settings(m: Mission, settings: list[str]) -> Mission:
 
 
 def _key(r: dict) -> tuple:
-    return r["scenario"], r["law"], r["wind_mps"], r["turbulence"], r["sensors"]
+    return (r["scenario"], r.get("inner_loop", "ideal"), r.get("latency_s"), r["law"], r["wind_mps"],
+            r["turbulence"], r["sensors"])
+
+
+def _title(scen: str, loop: str, latency_s: float | None) -> str:
+    """A table's scenario, with its inner loop and latency when they are not the defaults."""
+    return scen + ("" if loop == "ideal" else f", {loop}") + ("" if latency_s is None else
+                                                               f", latency {latency_s * 1000:g} ms")
 
 
 def _write(path: Path, kept: list[dict], rows: list[dict], wall_s: float, partial: bool) -> None:
@@ -212,12 +231,13 @@ def markdown(rows: list[dict]) -> str:
     it, logn against no protocol, and how many missions got every UAV inside 0.1 m (logn)."""
     by = {_key(r): r for r in rows}
     out = []
-    for scen in dict.fromkeys(r["scenario"] for r in rows):
-        out += [f"| {scen}: spread at 1 m, ms | paper | logn | no protocol | floor | logn / floor | "
-                "logn / no protocol | logn arrived at 0.1 m |", "|---" * 8 + "|"]
-        cells = dict.fromkeys((r["wind_mps"], r["turbulence"], r["sensors"]) for r in rows if r["scenario"] == scen)
+    for scen, loop, lat in dict.fromkeys(_key(r)[:3] for r in rows):
+        out += [f"| {_title(scen, loop, lat)}: spread at 1 m, ms | paper | logn | no protocol | floor | "
+                "logn / floor | logn / no protocol | logn arrived at 0.1 m |", "|---" * 8 + "|"]
+        cells = dict.fromkeys((r["wind_mps"], r["turbulence"], r["sensors"]) for r in rows
+                              if _key(r)[:3] == (scen, loop, lat))
         for w, t, sn in cells:
-            p, lg, no = (by.get((scen, law, w, t, sn)) for law in LAWS)
+            p, lg, no = (by.get((scen, loop, lat, law, w, t, sn)) for law in LAWS)
             if lg is None:
                 continue
 
@@ -244,6 +264,9 @@ def main() -> None:
     ap.add_argument("--append", action="store_true", help="merge into the JSON file instead of replacing it")
     ap.add_argument("--engine", choices=("batch", "fleet"), default="batch",
                     help="batch: one in-memory stack per mission; fleet: all missions as arrays (mission/fleet)")
+    ap.add_argument("--inner-loops", default="ideal", help="inner loops to fly, e.g. ideal,px4,ardupilot")
+    ap.add_argument("--latencies", default=None,
+                    help="telemetry latencies [s] replacing the presets', e.g. 0,0.02,0.05,0.1 (default: the presets')")
     ap.add_argument("--quick", action="store_true", help="paper scenario only, 2 seeds")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "weather.json")
     ap.add_argument("--markdown", type=Path, metavar="FILE",
@@ -268,12 +291,15 @@ def main() -> None:
         r.update({f"floor_{mx.radius_key(x)}_s": floor_s(r, x) for x in RADII})
     rows = []
     t0 = time.perf_counter()
-    print(f"{'scenario':9} {'law':6} {'wind':>4} {'turb':9} {'sensors':8} {'arr':>5} "
+    print(f"{'scenario':28} {'law':6} {'wind':>4} {'turb':9} {'sensors':8} {'arr':>5} "
           f"{'spread@1m':>10} {'floor@1m':>9} {'spread@0.1':>10} {'floor@0.1':>9} {'mean s':>7} {'min sep':>7}")
-    for name, base_of in scenarios:
+    loops = a.inner_loops.split(",")
+    latencies = [None] if a.latencies is None else [float(x) for x in a.latencies.split(",")]
+    for (name, base_of), loop, lat in ((sc, lp, la) for sc in scenarios for lp in loops for la in latencies):
         base = base_of(1)
         cells = [(w, t, sn, law) for w, t, sn in grid for law in LAWS]
-        jobs = {c: [mission_for(base_of(seed), c[3], *c[:3], seed) for seed in range(1, seeds + 1)] for c in cells}
+        jobs = {c: [mission_for(base_of(seed), c[3], *c[:3], seed, loop, lat) for seed in range(1, seeds + 1)]
+                for c in cells}
         flown: dict[tuple, list[Flight]] = {}
         if a.engine == "fleet":  # every cell of the scenario in one set of fleets
             everything = fly_all([m for c in cells for m in jobs[c]], "fleet")
@@ -282,11 +308,11 @@ def main() -> None:
             wind, turb, sensors, law = c
             flights = flown[c] if c in flown else fly_all(jobs[c], "batch")
             r = cell(law, wind, turb, sensors, flights, len(base.vehicles), base.gains.k1)
-            r |= {"scenario": name, "seeds": seeds, "engine": a.engine}
+            r |= {"scenario": name, "seeds": seeds, "engine": a.engine, "inner_loop": loop, "latency_s": lat}
             rows.append(r)
             mean = "-" if r["mean_arrival_s"] is None else f"{r['mean_arrival_s']:.2f}"
             sep = "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.2f}"
-            print(f"{name:9} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
+            print(f"{_title(name, loop, lat)[:28]:28} {law:6} {wind:4.0f} {turb:9} {sensors:8} "
                   f"{r['arrived_0.1']:>2}/{r['missions']:<2} {fmt_ms(r['spread_1_s']):>10} "
                   f"{fmt_ms(r['floor_1_s']):>9} {fmt_ms(r['spread_0.1_s']):>10} "
                   f"{fmt_ms(r['floor_0.1_s']):>9} {mean:>7} {sep:>7}", flush=True)
