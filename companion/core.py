@@ -33,6 +33,7 @@ from companion.clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, wire_ms
 from companion.conflicts import ConflictLog
 from companion.control import flight
 from companion.control import hover as hv
+from companion.control import predict as pred
 from companion.control import rendezvous as rv
 from companion.control.translation import AttitudeThrust, TranslationGains, VehicleModel
 from companion.gate import TickGate
@@ -82,6 +83,9 @@ class CompanionConfig:
     logn: rv.LognParams = field(default_factory=rv.LognParams)
     kdot: bool = True  # logn: dK_r/dt in the reference acceleration ([gains] reference_kdot)
     rho_filter_pole_radps: float = 0.0  # the distance filter's double pole; 0: off, rho as measured
+    telemetry_latency_s: float = 0.0  # the state estimate's age, predicted over (control/predict.py); 0: off
+    attitude_k: tuple[float, float] = (150.0, 25.0)  # the vehicle's attitude loop as the predictor models it:
+    # phi'' = K1 (phi_d - phi) - K2 phi' [1/s^2, 1/s] ([gains] predictor_attitude_k; the ideal loop's (10, 15) poles)
     peer_timeout_s: float = 1.0
     lockstep: bool = False  # wait (bounded) for the peers' distances of the same tick: reproducible runs
     peer_wait_s: float = 1.0  # wall-clock bound of that wait (long enough for a loaded machine, paid once per
@@ -151,6 +155,10 @@ class Companion:
         # time base: the vehicle's boot clock mapped to UTC (peer stamps, aging, the start); companion/clock.py
         self.time = TimeKeeper(cfg.time_base(), cfg.vehicle_id, COMPANION_COMPONENT, cfg.peer_ids, clock_utc)
         self._next_heartbeat_wall = -math.inf
+        # late telemetry: the vehicle's state predicted over its age (None: no latency, the state as measured, bit
+        # for bit); `_state` is what this tick's controllers read
+        self.predictor = self._new_predictor()
+        self._state: flight.VehicleState | None = None
 
     @property
     def gain(self) -> float:
@@ -269,10 +277,30 @@ class Companion:
         t.heartbeat_wall = now_wall
         self._to(self.acq.on_heartbeat(self.phase, t))
 
+    def _new_predictor(self) -> pred.Predictor | None:
+        cfg = self.cfg
+        return pred.predictor(cfg.telemetry_latency_s, 1.0 / cfg.control_rate_hz, cfg.attitude_k)
+
+    def _vehicle_state(self) -> flight.VehicleState:
+        """The vehicle's state as the controllers use it: predicted over the telemetry's latency, or measured."""
+        return self.tel.vehicle_state() if self._state is None else self._state
+
+    def _predict(self, p: pred.Predictor) -> None:
+        """The model advanced to this sample and the state predicted from it (control/predict.py); restarted at
+        the measured attitude while the vehicle does not fly our setpoints."""
+        t = self.tel
+        att = (t.phi_rad, t.theta_rad, t.psi_rad)
+        p = pred.advance(p, t.stamp_ms, att, self._law.model) if t.actuated else pred.restart(p, att, t.stamp_ms)
+        obs = self.flight.observer if self.flight is not None else self.acq.observer
+        self.predictor = p
+        self._state = pred.predict(p, t.vehicle_state(), obs.dist_mps2 if obs is not None else pred.ZERO3)
+
     def _on_position(self, now_wall: float) -> None:
         """A position sample: our distance to the peers (and the monitor link), then a tick for the gate."""
         t = self.tel
-        rho_m = self.progress.measure(t.pos_m, t.stamp_ms)
+        if self.predictor is not None:
+            self._predict(self.predictor)
+        rho_m = self.progress.measure(self._vehicle_state().pos_m, t.stamp_ms)
         utc = self.utc_ms
         frame = None
         if utc is not None:  # stamped in UTC (companion/clock.py); nothing to say before we know it
@@ -309,6 +337,7 @@ class Companion:
             m = self.cfg.model
             self.hover = hv.start(self.cfg.hover_estimator, hv.model_hover(m.mass_kg, m.g_mps2, m.max_thrust_n))
             self._set_model(None)
+            self.predictor, self._state = self._new_predictor(), None
         self._to(Phase.STREAMING)
 
     def _to(self, phase: Phase | None) -> None:
@@ -387,10 +416,13 @@ class Companion:
         if self.phase == Phase.LANDING and not t.armed:
             self._to(Phase.DONE)
         self._learn_hover(now_ms)
-        att = self._fly(now_ms) if self.phase.flying else self.acq.hold(self._law, t, now_ms)
+        att = self._fly(now_ms) if self.phase.flying else self.acq.hold(self._law, self._vehicle_state(),
+                                                                         t.actuated, now_ms)
         if not self.out.setpoint(now_ms, att):  # SET_ATTITUDE_TARGET stamped with the tick; never NaN/inf
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
             return
+        if self.predictor is not None:  # what the vehicle flies until the next sample
+            self.predictor = pred.sent(self.predictor, att, self._law.model)
         self.hover = hv.sent(self.hover, now_ms, att.thrust_norm)
         self.gate.answered(now_ms)
         self.acq.sent(now_ms)
@@ -444,7 +476,7 @@ class Companion:
 
     def _start(self, now_ms: int) -> None:
         """The mission start: the flight begins where the UAV is (the hold's observer carried into it)."""
-        pos = self.tel.pos_m
+        pos = self._vehicle_state().pos_m
         self.flight = flight.start((pos[0], pos[1]), self.cfg.goal_xy_m, self.cfg.heading_rad, now_ms,
                                    self.acq.observer)
         self._ever_started = True
@@ -459,7 +491,7 @@ class Companion:
         p = self.progress
         utc = self.utc_ms  # peers are held, and aged, in UTC
         fresh = {} if utc is None else self.peers.fresh_with_age(utc)
-        self.flight, att = flight.tick(self.flight, self._law, self.tel.vehicle_state(), p.rho_m,
+        self.flight, att = flight.tick(self.flight, self._law, self._vehicle_state(), p.rho_m,
                                        fresh, now_ms, peer_previous={} if utc is None else self.peers.previous(utc),
                                        rho_log_rate=p.rho_log_rate, actuated=self.tel.actuated)
         p.crossed(now_ms, self.flight.start_ms, self.events)

@@ -216,3 +216,43 @@ def test_fleet_wind_is_the_simulators_wind_per_vehicle() -> None:
             w.time_s = t
             w.step(0.001, (s[X, i], -s[Y, i], -s[Z, i]), (s[VX, i], -s[VY, i], -s[VZ, i]))
             close(fleet.wind_nwu[:, i] * [1, -1, -1], w.velocity_ned_mps)
+
+
+@pytest.mark.parametrize("periods", [2, 6])
+def test_state_predictor(periods: int) -> None:
+    """companion.control.predict on arrays of vehicles (the fleet's predictor) against it on floats: random
+    attitudes, setpoints (yaw across the wrap), per-vehicle attitude models and windows of 1..4 periods (partly
+    filled after 2 periods, trimmed after 6), random measured states and disturbance estimates."""
+    from companion.control import predict as pr
+    from companion.control.flight import VehicleState
+
+    rng = np.random.default_rng(7)
+    model = tr.VehicleModel()
+    n = 60
+    ticks = rng.integers(1, 5, n)
+    k1, k2 = rng.uniform(50.0, 250.0, n), rng.uniform(10.0, 35.0, n)
+    att0 = rng.uniform(-0.6, 0.6, (3, n))
+    fleet = pr.restart(pr.Predictor(ticks, int(ticks.max()), k1, k2), tuple(att0), 1000)
+    scalar = [pr.restart(pr.Predictor(int(ticks[i]), int(ticks[i]), float(k1[i]), float(k2[i])),
+                         tuple(float(a) for a in att0[:, i]), 1000) for i in range(n)]
+    for k in range(periods):
+        sp = rng.uniform(-0.5, 0.5, (3, n))
+        sp[2] += rng.choice([0.0, 3.0], n)
+        thrust = rng.uniform(0.2, 0.8, n)
+        fleet = pr.advance(pr.sent(fleet, tr.AttitudeThrust(sp[0], sp[1], sp[2], thrust), model), 1020 + 20 * k,
+                           tuple(att0), model, np)
+        for i in range(n):
+            a = tr.AttitudeThrust(float(sp[0, i]), float(sp[1, i]), float(sp[2, i]), float(thrust[i]))
+            scalar[i] = pr.advance(pr.sent(scalar[i], a, model), 1020 + 20 * k, tuple(att0[:, i]), model)
+    pos, vel = rng.uniform(-20, 20, (3, n)), rng.uniform(-5, 5, (3, n))
+    att, dist = rng.uniform(-0.6, 0.6, (3, n)), rng.uniform(-3, 3, (3, n))
+    got = pr.predict(fleet, VehicleState(tuple(pos), tuple(vel), *att), tuple(dist), np)
+    for i in range(n):
+        p = scalar[i]
+        assert len(p.periods) == min(periods, int(ticks[i]))
+        close(np.array(fleet.att)[:, i], p.att)
+        close(np.array(fleet.rate)[:, i], p.rate)
+        want = pr.predict(p, VehicleState(tuple(pos[:, i]), tuple(vel[:, i]), *att[:, i]), tuple(dist[:, i]))
+        close(np.array(got.pos_m)[:, i], want.pos_m)
+        close(np.array(got.vel_mps)[:, i], want.vel_mps)
+        close([got.phi_rad[i], got.theta_rad[i], got.psi_rad[i]], (want.phi_rad, want.theta_rad, want.psi_rad))

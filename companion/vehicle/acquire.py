@@ -136,12 +136,13 @@ class Acquirer:
             return Phase.OFFBOARD
         return None
 
-    def hold(self, law: flight.FlightLaw, tel: VehicleView, now_ms: int) -> AttitudeThrust:
-        """The setpoint of a tick outside the flight: hold where the UAV is at the first such tick after the
-        acquisition (re)started (the disturbance observer runs from there, and is carried into the flight)."""
+    def hold(self, law: flight.FlightLaw, state: flight.VehicleState, actuated: bool, now_ms: int) -> AttitudeThrust:
+        """The setpoint of a tick outside the flight: hold where the UAV is (`state`, as the controllers use it) at
+        the first such tick after the acquisition (re)started (the disturbance observer runs from there while
+        `actuated`, and is carried into the flight)."""
         if self.hold_m is None:
-            self.hold_m = tel.pos_m
-        self.observer, att = flight.hold(law, tel.vehicle_state(), self.hold_m, self.observer, now_ms, tel.actuated)
+            self.hold_m = state.pos_m
+        self.observer, att = flight.hold(law, state, self.hold_m, self.observer, now_ms, actuated)
         return att
 
     def sent(self, stamp_ms: int) -> None:

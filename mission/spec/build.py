@@ -9,7 +9,7 @@ from companion.control.rendezvous import LognParams, UnicycleGains
 from companion.control.translation import TranslationGains, VehicleModel
 from companion.core import CompanionConfig
 from companion.link.keys import load_key
-from mission.spec.schema import Mission
+from mission.spec.schema import SENSOR_PRESET_LATENCY_S, Mission, VehicleSpec, inner_loop_of
 
 # What the auto (-1) weather gains of [gains] become (companion/control/translation.py,
 # companion/control/filters.py): the
@@ -17,6 +17,11 @@ from mission.spec.schema import Mission
 # the distance filter's at 2.5x the logn consensus rate of a pair (k1 c N/(N-1) = 2 rad/s).
 OBSERVER_POLE_RADPS = 4.0
 RHO_FILTER_POLE_RADPS = 5.0
+# The predictor's attitude model per inner loop ([gains] predictor_attitude_k auto; docs/laws.md "Late telemetry"):
+# phi'' = K1 (phi_d - phi) - K2 phi' fitted (least squares, 1 kHz, 0.8 s) to the simulated loops' roll step response
+# at hover, 10 deg (PX4: t90 262 ms, no overshoot, 1 % short after 0.6 s; ArduCopter: t90 348 ms, 4.9 % overshoot,
+# slower for larger steps: its acceleration limits). "ideal" is the feedback linearization's own (attitude_poles).
+PREDICTOR_ATTITUDE_K = {"px4": (231.6, 31.0), "ardupilot": (76.2, 12.4)}
 
 
 def observer_pole(m: Mission) -> float:
@@ -43,6 +48,29 @@ def rho_filter_pole(m: Mission) -> float:
     if given is not None:
         return given
     return RHO_FILTER_POLE_RADPS if noisy_position(m) else 0.0
+
+
+def telemetry_latency(m: Mission) -> float:
+    """The telemetry latency the companions predict over: as given, or auto: the mission's [sensors] latency
+    (latency_s as given, else its preset's), so a mission without latency has no predictor (bit for bit)."""
+    given = m.gains.telemetry_latency_s
+    if given is not None:
+        return given
+    s = m.sensors
+    return s.latency_s if s.latency_s is not None else SENSOR_PRESET_LATENCY_S[s.preset]
+
+
+def predictor_attitude_k(m: Mission, v: VehicleSpec) -> tuple[float, float]:
+    """The predictor's model of vehicle v's attitude loop (K1, K2): as given, or auto from its inner loop (the
+    mission's statement of what the autopilot flies; a real autopilot's companion is told nothing else)."""
+    given = m.gains.predictor_attitude_k
+    if given is not None:
+        return given
+    loop = inner_loop_of(m, v)
+    if loop in PREDICTOR_ATTITUDE_K:
+        return PREDICTOR_ATTITUDE_K[loop]
+    d1, d2 = m.gains.attitude_poles
+    return d1 * d2, d1 + d2
 
 
 def signing_key(m: Mission) -> bytes | None:
@@ -81,6 +109,8 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         logn=LognParams(c=m.logn_c, k_min=m.logn_k_min, k_max=m.logn_k_max, aging=m.logn_aging),
         kdot=m.gains.reference_kdot,
         rho_filter_pole_radps=rho_filter_pole(m),
+        telemetry_latency_s=telemetry_latency(m),
+        attitude_k=predictor_attitude_k(m, v),
         peer_timeout_s=m.peer_timeout_s,
         lockstep=(m.clock == "lockstep") if lockstep is None else lockstep,
         peer_wait_s=m.peer_wait_s,

@@ -68,6 +68,8 @@ class VehicleSpec:
 
 _AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
 _AUTO_RHO_FILTER = "auto, 5 rad/s when [sensors] adds position noise, 0 (off) otherwise"
+_AUTO_LATENCY = "auto, the [sensors] latency (latency_s as given, else its preset's)"
+_AUTO_ATTITUDE_K = "auto, the inner loop's: ideal from attitude_poles, px4 and ardupilot as fitted"
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,12 @@ class Gains:
     observer_pole: float | None = toml_key("gains", Unset(Num(0.0, 100.0), _AUTO_OBSERVER), default=None)
     rho_filter_pole: float | None = toml_key("gains", Unset(Num(0.0, 100.0), _AUTO_RHO_FILTER), default=None)
     reference_kdot: bool = toml_key("gains", Bool(), default=True)
+    # late telemetry (companion/control/predict.py): the estimate's age the companion predicts its state over (0:
+    # no prediction), and its model of the vehicle's attitude loop, [K1 1/s^2, K2 1/s] of phi'' = K1 (phi_d - phi)
+    # - K2 phi': the user's statement of the autopilot's response (the companion is not told its internals)
+    telemetry_latency_s: float | None = toml_key("gains", Unset(Num(0.0, 10.0), _AUTO_LATENCY), default=None)
+    predictor_attitude_k: tuple[float, float] | None = toml_key("gains", Unset(Vec(2, positive=True), _AUTO_ATTITUDE_K),
+                                                                 default=None)
 
 
 @dataclass(frozen=True)
@@ -101,6 +109,9 @@ class Rates:
 # not import simlink: `rendezvous companion` loads no simulator; tests/test_weather_run.py keeps them equal).
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
 SENSOR_PRESETS = ("perfect", "mocap", "rtk", "gps")
+# their latency [s] (simlink.environment.sensors.PRESETS' latency_s; tests/test_latency.py keeps them equal): what
+# the companion predicts over by default ([gains] telemetry_latency_s auto)
+SENSOR_PRESET_LATENCY_S = {"perfect": 0.0, "mocap": 0.010, "rtk": 0.050, "gps": 0.100}
 
 
 @dataclass(frozen=True)

@@ -191,7 +191,9 @@ class Unset(Rule):
     meaning: str
 
     def read(self, d: dict, key: str, path: str, default: Any) -> Any:
-        if key in d and _finite_number(d[key]) and d[key] == -1:
+        if key not in d:
+            return default
+        if _finite_number(d[key]) and d[key] == -1:
             return None
         try:
             return self.inner.read(d, key, path, default)
