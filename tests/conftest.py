@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -205,3 +206,69 @@ def mission_ms(stamp_ms: int, epoch_utc_ms: int = 1_767_225_600_000) -> int:
     from companion.clock import unwrap_ms
 
     return unwrap_ms(stamp_ms, epoch_utc_ms) - epoch_utc_ms
+
+
+# ------------------------------------------------------------------------------------------------ shared flights
+# Flights more than one test module reads, each flown once per session (`rendezvous run` in lockstep and the batch
+# engine are deterministic, so a test reading a shared flight sees what its own would have flown). A test that
+# alters a run's files works on a copy (test_replay.copy_run); nothing writes into a shared run directory.
+PAPER_COMPARE = ("--compare", "--law", "paper")  # the paper law with the no-protocol baseline; not --quiet: its
+# stderr carries both halves' live progress (tests/test_cli_runs.py)
+LOGN = ("--law", "logn", "--quiet")  # the embedded paper mission with its default law
+SHORT = ("--time-limit", "3", "--quiet")  # the default mission stopped 3 s after the start (exit 1: time limit)
+N4 = ("--uavs", "4", "--seed", "1", "--time-limit", "3", "--quiet")  # 4 random UAVs, stopped at 3 s (exit 1)
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One `rendezvous run ARGS --out OUT` of the session: where it wrote, its exit code and what it printed."""
+
+    out: Path
+    returncode: int
+    stdout: str
+    stderr: str
+
+    def metrics(self, sub: str = "") -> dict:
+        """metrics.json of the run (of its `sub` directory, e.g. "protocol" of a --compare run): a fresh dict."""
+        return json.loads((self.out / sub / "metrics.json").read_text())
+
+    def expect(self, code: int = 0) -> Flight:
+        """The flight, once its exit code is `code` (else fail, showing its output)."""
+        assert self.returncode == code, (self.returncode, self.stdout + self.stderr)
+        return self
+
+
+@pytest.fixture(scope="session")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Flight]:
+    """Factory: `rendezvous run *args` flown once per session per (args, instance); instance > 0 flies the same
+    arguments again, for a test comparing two runs of one mission. Read it; never write into its directory."""
+    done: dict[tuple[tuple[str, ...], int], Flight] = {}
+
+    def fly(*args: str, instance: int = 0, timeout_s: float = 400.0) -> Flight:
+        if (args, instance) not in done:
+            out = tmp_path_factory.mktemp("flight")
+            proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", *args, "--out", str(out)],
+                                  capture_output=True, text=True, timeout=timeout_s, cwd=REPO,
+                                  stdin=subprocess.DEVNULL)
+            done[args, instance] = Flight(out, proc.returncode, proc.stdout, proc.stderr)
+        return done[args, instance]
+
+    return fly
+
+
+@pytest.fixture(scope="session")
+def batch_flight() -> Callable[..., tuple[Any, dict]]:
+    """Factory: (the Batch, a copy of its metrics) of a mission flown once per session by the batch engine, per
+    (mission, protocol); the Batch (its traces, cores) is shared: read it only."""
+    from mission.engines.batch import Batch
+
+    done: dict[tuple[Any, bool], tuple[Batch, dict]] = {}
+
+    def fly(mission: Any, protocol: bool = True) -> tuple[Batch, dict]:
+        if (mission, protocol) not in done:
+            b = Batch(mission, protocol=protocol)
+            done[mission, protocol] = b, b.run()
+        b, metrics = done[mission, protocol]
+        return b, copy.deepcopy(metrics)
+
+    return fly

@@ -15,8 +15,14 @@ project's, so that a mistake in either shows up when the tests compare the two:
   linearization of eqs 25-27 (errata: K1 = d1 d2, K2 = d1 + d2) sampled at 500 Hz and held, as the reference
   parameter set's rates say (RefParams.attitude_hz = 0 closes it continuously instead: that alone moves rho by up
   to ~4 mm early in the flight, when the tilt saturates, and arrivals by ~10 us);
-- outer loop sampled at the control rate with zero-order hold (as a 50 Hz companion does): eq 30 corrected
-  (z up), eqs 31-32, exact inversion of eq 4 with psi_d, arcsine arguments and tilt clipped, thrust in [0, 2 m g];
+- outer loop sampled at the control rate with zero-order hold (as a 50 Hz companion does), as a thrust vector
+  (`outer_loop`): each axis' desired acceleration (eqs 30-32: feed-forward and the pole-placed PD, gravity
+  compensated) times m is the desired force; the thrust U1 is its vertical part over the vertical component of
+  the measured axis R e3 (eq 30 corrected, R built as Rz Ry Rx), saturated to [0, 2 m g]; the new axis carries
+  the horizontal force with that thrust, and seen from the desired heading (Rz(psi_d)^T) a ZYX axis is
+  (cos phi sin theta, -sin phi, cos phi cos theta): roll from its lateral component, pitch from the forward one
+  over what roll leaves, each sine saturated at 1, each angle clipped at the tilt limit (docs/laws.md); the
+  project inverts eq 4's closed form instead;
 - the rendezvous gain of each agent from every agent's measured horizontal distance at the same sample instant,
   held over the sample interval.
 Integration: scipy's solve_ivp (RK45, rtol 1e-10) over each attitude sample (plants) and control interval
@@ -34,6 +40,7 @@ from scipy.integrate import solve_ivp
 
 TWO_PI = 2.0 * math.pi
 Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
 Command = tuple[float, float, float, float]
 _TOL = {"method": "RK45", "rtol": 1e-10, "atol": 1e-12}  # DOP853: the same rho to 4e-14 m, 1.8x slower
 
@@ -171,26 +178,66 @@ def _reference(u: np.ndarray, k: float, goal: Vec2, delta_near: float, p: RefPar
     return (float(u[0]), float(u[1])), (v * e[0], v * e[1]), acc
 
 
-def _outer(x: np.ndarray, ref: tuple[Vec2, Vec2, Vec2], z_ref: float, p: RefParams) -> Command:
-    """Translational FL (eq 30 corrected, eqs 31-32) and the exact inversion of eq 4; returns (U1, phi_d, theta_d,
-    psi_d)."""
-    pos, vel, acc = ref
-    k11, k12 = p.alt_d[0] * p.alt_d[1], p.alt_d[0] + p.alt_d[1]
-    kx1, kx2 = p.xy_d[0] * p.xy_d[1], p.xy_d[0] + p.xy_d[1]
-    # eq 30 (errata): U1 = m (g + r_z'' - K11 e_z - K12 e_z') / (cos phi cos theta), r_z'' = 0; guarded, saturated
-    u1 = p.m * (p.g - k11 * (x[6] - z_ref) - k12 * x[7]) / max(math.cos(x[0]) * math.cos(x[2]), 0.1)
-    u1 = min(max(u1, 0.0), 2.0 * p.m * p.g)
-    if u1 <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    ux = p.m / u1 * (acc[0] - kx1 * (x[8] - pos[0]) - kx2 * (x[9] - vel[0]))  # eq 31
-    uy = p.m / u1 * (acc[1] - kx1 * (x[10] - pos[1]) - kx2 * (x[11] - vel[1]))  # eq 32
-    psi_d = 0.0
-    sin_phi = ux * math.sin(psi_d) - uy * math.cos(psi_d)
-    phi_d = math.asin(min(max(sin_phi, -1.0), 1.0))
-    sin_th = (ux * math.cos(psi_d) + uy * math.sin(psi_d)) / math.cos(phi_d)
-    th_d = math.asin(min(max(sin_th, -1.0), 1.0))
+def _rot_x(a: float) -> np.ndarray:
+    """Rotation by `a` about x (the ZYX convention's roll)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    """Rotation by `a` about y (pitch)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    """Rotation by `a` about z (yaw)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _pd(gains: tuple[float, float], e: float, e_dot: float) -> float:
+    """A second-order loop with poles at -d1, -d2: its characteristic polynomial (s + d1)(s + d2) gives
+    e'' = -d1 d2 e - (d1 + d2) e'."""
+    d1, d2 = gains
+    return -d1 * d2 * e - (d1 + d2) * e_dot
+
+
+def outer_loop(pos: Vec3, vel: Vec3, att: Vec3, ref: tuple[Vec2, Vec2, Vec2], z_ref: float, psi_d: float,
+               p: RefParams = RefParams()) -> Command:
+    """The outer loop as a thrust vector (paper frame, z up): (U1, phi_d, theta_d, psi_d) for the measured position,
+    velocity and attitude (phi, theta, psi) tracking the unicycle reference at altitude z_ref.
+
+    The desired acceleration is each axis' loop (eqs 30-32: feed-forward plus the pole-placed PD) plus gravity
+    compensation; the desired force is F = m a. Eq 30 asks the thrust along the *measured* thrust axis
+    b = R(phi, theta, psi) e3 to deliver F's vertical part: U1 = F_z / b_z, saturated to [0, 2 m g]. Eqs 31-32 then
+    ask the new thrust axis to carry F's horizontal part with that thrust: its horizontal components are
+    F_xy / U1. Seen from the desired heading, Rz(psi_d)^T, a ZYX axis is Ry(theta) Rx(phi) e3 =
+    (cos phi sin theta, -sin phi, cos phi cos theta): roll is what the lateral component asks (sin phi_d = -c_y),
+    pitch what the forward one asks of what roll leaves (cos phi_d sin theta_d = c_x), each sine saturated at 1
+    (a demand the thrust cannot meet is met as far as it can be: docs/laws.md, eqs 31-32), then each angle clipped
+    at the tilt limit. No thrust (U1 = 0) gives no direction: level."""
+    m = p.m
+    a = np.array([acc + _pd(p.xy_d, x - r, v - rv) for acc, x, r, v, rv in
+                  zip(ref[2], pos[:2], ref[0], vel[:2], ref[1], strict=True)] + [p.g + _pd(p.alt_d, pos[2] - z_ref,
+                                                                                            vel[2])])
+    force = m * a
+    axis_now = _rot_z(att[2]) @ _rot_y(att[1]) @ _rot_x(att[0]) @ np.array([0.0, 0.0, 1.0])
+    u1 = float(np.clip(force[2] / axis_now[2], 0.0, 2.0 * m * p.g))
+    if u1 == 0.0:
+        return 0.0, 0.0, 0.0, psi_d
+    c = _rot_z(psi_d).T @ np.array([force[0] / u1, force[1] / u1, 0.0])  # the new axis' horizontal part, heading frame
+    phi = math.asin(float(np.clip(-c[1], -1.0, 1.0)))
+    room = math.cos(phi)  # the forward reach of a unit axis rolled by phi
+    theta = math.copysign(math.pi / 2, c[0]) if abs(c[0]) >= room else math.asin(c[0] / room)
     lim = p.tilt_max
-    return u1, min(max(phi_d, -lim), lim), min(max(th_d, -lim), lim), psi_d
+    return u1, min(max(phi, -lim), lim), min(max(theta, -lim), lim), psi_d
+
+
+def _outer(x: np.ndarray, ref: tuple[Vec2, Vec2, Vec2], z_ref: float, p: RefParams) -> Command:
+    """outer_loop on the 12-state vector of eq 2 (x, y, z at 8, 10, 6; rates at 9, 11, 7; phi, theta, psi at 0, 2,
+    4), at the paper's psi_d = 0."""
+    return outer_loop((x[8], x[10], x[6]), (x[9], x[11], x[7]), (x[0], x[2], x[4]), ref, z_ref, 0.0, p)
 
 
 def gains_paper(rhos: list[float], protocol: bool) -> list[float]:

@@ -43,11 +43,11 @@ def paper_batch() -> FlightResult:
     (["--uavs", "3", "--seed", "2", "--wind", "3@90", "--time-limit", "60"],
      {"uavs": 3, "seed": 2, "wind": "3@90", "time_limit_s": 60}),
 ])
-def test_batch_is_rendezvous_run_batch_key_for_key(tmp_path: Path, flags: list[str], overrides: dict) -> None:
-    """Batch is deterministic: the API's metrics are metrics.json of `run --batch` with the same flags, every key
-    and value but the wall time (the overrides mean what the flags mean)."""
-    cli("run", "--batch", "--quiet", "--out", str(tmp_path), *flags)
-    theirs = json.loads((tmp_path / "metrics.json").read_text())
+def test_batch_is_rendezvous_run_batch_key_for_key(flight, flags: list[str], overrides: dict) -> None:
+    """Batch is deterministic: the API's metrics are metrics.json of `run --batch` with the same flags (flown once
+    per session, tests/conftest.py), every key and value but the wall time (the overrides mean what the flags
+    mean)."""
+    theirs = flight("--batch", *flags).expect(0).metrics()
     ours = fly(load_mission("paper"), **overrides)
     assert ours.engine == "batch" and ours.metrics["clock"] == "batch"
     assert same(ours.metrics) == same(theirs)

@@ -12,8 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import pytest
-from conftest import assert_clean_lockstep, free_udp_port
+from conftest import LOGN, Flight, assert_clean_lockstep, free_udp_port
 from pymavlink import mavutil
 from test_sim_interop import LineReader, mavproxy_exe, need_mavsdk, until
 
@@ -44,23 +43,23 @@ def _fly(tmp_path: Path, name: str, kinds: tuple[str, str]) -> dict:
     return metrics | {"dir": str(out), "stdout": proc.stdout}
 
 
-def test_mixed_px4_and_arducopter_stack_arrives_as_all_px4(tmp_path: Path) -> None:
+def test_mixed_px4_and_arducopter_stack_arrives_as_all_px4(tmp_path: Path, flight: Callable[..., Flight]) -> None:
     """Vehicle 1 PX4, vehicle 2 ArduCopter, over UDP in lockstep: the same arrivals as the all-PX4 run.
 
-    Tolerance: the ArduCopter companion's thrust model comes from MOT_THST_HOVER = m g / (2 m g) = 0.5, exact in
-    float32, so both companions command the same thrust for the same state; the only difference left is when
-    each vehicle is armed (ArduCopter's set-up round trips against PX4's 5-setpoint stream), which happens held
-    by the crane at rest and so cannot change the flight. The stack's own float32 floor (tests/test_run.py) is
-    1 us; measured: equal to the last bit. `verify` regenerates every setpoint of both companions bitwise, the
-    ArduCopter one included (its PARAM_VALUEs are in its vehicle-link log)."""
-    px4 = _fly(tmp_path, "px4", ("px4", "px4"))
+    Tolerance: none. The ArduCopter companion's thrust model comes from MOT_THST_HOVER = m g / (2 m g) = 0.5,
+    exact in float32, so both companions command the same thrust for the same state; the only difference left is
+    when each vehicle is armed (ArduCopter's set-up round trips against PX4's 5-setpoint stream), which happens
+    held by the crane at rest and so cannot change the flight: a lockstep run is deterministic, so arrivals and
+    spreads are equal to the last bit (measured so). The all-PX4 run is the embedded mission's (PX4 is every
+    vehicle's default autopilot): the session's shared flight. `verify` regenerates every setpoint of both
+    companions bitwise, the ArduCopter one included (its PARAM_VALUEs are in its vehicle-link log)."""
+    assert {v.autopilot for v in load(None).vehicles} == {"px4"}
+    px4 = flight(*LOGN).expect(0).metrics()
+    assert_clean_lockstep(px4)
     mixed = _fly(tmp_path, "mixed", ("px4", "ardupilot"))
     assert mixed["arrived_all"] and not mixed["failures"]
-    for rad, per in px4["arrival_s"].items():
-        for uav, t in per.items():
-            assert mixed["arrival_s"][rad][uav] == pytest.approx(t, abs=1e-6), (rad, uav)
-    for rad, spread in px4["spread_s"].items():
-        assert mixed["spread_s"][rad] == pytest.approx(spread, abs=1e-6)
+    assert mixed["arrival_s"] == px4["arrival_s"]
+    assert mixed["spread_s"] == px4["spread_s"]
     sitl2 = mavutil.mavlink_connection(str(Path(mixed["dir"]) / "sitl_v2.tlog"))
     hb = sitl2.recv_match(type="HEARTBEAT", condition="HEARTBEAT.custom_mode == 20")
     assert hb is not None and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA

@@ -2,30 +2,26 @@
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
+from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
+from typing import Any
 
-from conftest import assert_clean_lockstep
+from conftest import PAPER_COMPARE, Flight, assert_clean_lockstep
 
 from mission.analysis import metrics as mx
-from mission.engines.batch import Batch
 from mission.spec.schema import load
 
 
-def test_batch_k_r_trace_equals_the_stack_monitor_log(tmp_path: Path) -> None:
+def test_batch_k_r_trace_equals_the_stack_monitor_log(flight: Callable[..., Flight],
+                                                       batch_flight: Callable[..., tuple[Any, dict]]) -> None:
     """Same mission, same cores: batch records exactly the K_r samples (stamps and float32 values) that the
     lockstep stack's companions sent on their monitor links. (Batch used to peek at bytes and also take the
-    "rho" frames, recording K_r twice per tick, once with the previous tick's value.)"""
-    out = tmp_path / "stack"
-    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--law", "paper", "--quiet", "--out",
-                           str(out)], capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert_clean_lockstep(json.loads((out / "metrics.json").read_text()))
-    batch = Batch(replace(load(None), law="paper"))
-    batch.run()
+    "rho" frames, recording K_r twice per tick, once with the previous tick's value.) The stack run is the
+    paper-law half of the session's `run --compare --law paper` (what `run --law paper` flies)."""
+    run = flight(*PAPER_COMPARE).expect(0)
+    out = run.out / "protocol"
+    assert_clean_lockstep(run.metrics("protocol"))
+    batch, _ = batch_flight(replace(load(None), law="paper"))
     for vid in (1, 2):
         stack = mx.Trace()
         mx.read_gains(out / f"companion_v{vid}_monitor.tlog", vid, stack)

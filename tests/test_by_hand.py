@@ -18,7 +18,6 @@ from conftest import free_udp_port, wait_json
 
 from mission.cli.companion import START_TOLERANCE_M, far_from_start
 from mission.cli.main import _sitl_standalone, build_parser
-from mission.engines.batch import Batch
 from mission.spec.schema import load
 
 PY = [sys.executable, "-m", "mission.cli"]
@@ -70,7 +69,7 @@ def test_far_from_start_is_horizontal_and_beyond_the_tolerance() -> None:
     assert far_from_start((START_TOLERANCE_M + 0.01, 0.0, 0.0), (0.0, 0.0, 0.0), 2) is not None
 
 
-def test_the_by_hand_recipe_flies_the_paper_scenario_in_real_time(tmp_path: Path) -> None:
+def test_the_by_hand_recipe_flies_the_paper_scenario_in_real_time(tmp_path: Path, batch_flight) -> None:
     """`sitl --vehicles 2` + `companion --id 1` + `companion --id 2` (each its own process, real time, the
     embedded mission) arrive as the lockstep paper run does. The tolerance: the embedded mission's start instant
     (2026-01-01T00:00:02Z) is in the past on the real-time simulator's clock (UTC), so each companion starts as
@@ -79,7 +78,7 @@ def test_the_by_hand_recipe_flies_the_paper_scenario_in_real_time(tmp_path: Path
     time from its own start differs from the lockstep run's by at most d, plus real-time jitter: a datagram late
     by a 20 ms tick here and there, and the events' 10 ms resolution: d + 0.1 s. Measured: d 0.22 s, +0.13 and
     -0.09 s at 0.1 m, both UAVs within 0.1 m on the same tick."""
-    ref = Batch(load(None)).run()  # the lockstep paper run (batch is the stack's lockstep run to 1e-6 s)
+    _, ref = batch_flight(load(None))  # the lockstep paper run (batch is the stack's lockstep run to 1e-6 s)
     assert ref["arrived_all"]
     ports_file = tmp_path / "sitl_ports.json"
     procs: list[subprocess.Popen] = []

@@ -19,10 +19,11 @@ import statistics
 import struct
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import assert_clean_lockstep, mission_ms
+from conftest import PAPER_COMPARE, Flight, assert_clean_lockstep, mission_ms
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import Codec
@@ -103,29 +104,31 @@ def positions(path: Path, vid: int) -> dict[int, tuple[float, float, float]]:
 
 # ------------------------------------------------------------------------------------------------ shared runs
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """`run --law paper` (protocol on, lockstep, quiet): the README's laws-table row."""
-    out = tmp_path_factory.mktemp("paper")
-    ok(cli("run", "--law", "paper", "--quiet", "--out", str(out)))
-    return out
+def compare_run(flight: Callable[..., Flight]) -> Flight:
+    """`run --compare --law paper` (lockstep, not --quiet), the session's shared flight (tests/conftest.py): the
+    paper law (`protocol/`) and its no-protocol baseline (`no_protocol/`), each the run `run --law paper` and
+    `run --law paper --no-protocol` fly (the same Launcher in lockstep), with both halves' live progress."""
+    return flight(*PAPER_COMPARE).expect(0)
 
 
 @pytest.fixture(scope="module")
-def no_protocol_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
-    """`run --law paper --no-protocol` alone, not --quiet (its stderr carries the live progress)."""
-    out = tmp_path_factory.mktemp("noproto")
-    return out, ok(cli("run", "--law", "paper", "--no-protocol", "--out", str(out)))
+def paper_run(compare_run: Flight) -> Path:
+    """`run --law paper` (protocol on, lockstep): the README's laws-table row."""
+    return compare_run.out / "protocol"
 
 
 @pytest.fixture(scope="module")
-def batch_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[bool, tuple[Path, subprocess.CompletedProcess]]:
-    """`run --batch --law paper`, with and without the protocol."""
-    runs = {}
-    for protocol in (True, False):
-        out = tmp_path_factory.mktemp("batch")
-        runs[protocol] = out, ok(cli("run", "--batch", "--law", "paper", "--out", str(out),
-                                     *([] if protocol else ["--no-protocol"])))
-    return runs
+def no_protocol_run(compare_run: Flight) -> tuple[Path, Flight]:
+    """`run --law paper --no-protocol`: its directory, and the run that printed it."""
+    return compare_run.out / "no_protocol", compare_run
+
+
+@pytest.fixture(scope="module")
+def batch_runs(flight: Callable[..., Flight]) -> dict[bool, tuple[Path, Flight]]:
+    """`run --batch --law paper`, with and without the protocol (session-shared: tests/test_api.py reads the
+    first)."""
+    return {protocol: (f.out, f) for protocol in (True, False)
+            for f in [flight("--batch", "--law", "paper", *([] if protocol else ["--no-protocol"])).expect(0)]}
 
 
 @pytest.fixture(scope="module")
@@ -144,15 +147,16 @@ def user_run(tmp_path_factory: pytest.TempPathFactory, user_file: Path) -> tuple
 
 
 # ----------------------------------------------------------------------------------------- run --no-protocol
-def test_no_protocol_alone_flies_k_equal_one_and_spreads_as_the_readme_says(no_protocol_run):
-    """`run --no-protocol` by itself (not via --compare): metrics say protocol false, every K_r the companions
-    report is exactly 1, and the arrivals are the README's baseline (560.9 ms spread at 0.1 m)."""
-    out, proc = no_protocol_run
+def test_no_protocol_flies_k_equal_one_and_spreads_as_the_readme_says(no_protocol_run):
+    """`run --no-protocol` (the baseline half of the shared --compare run; that `--no-protocol` alone writes
+    straight into --out is checked on `run --batch --no-protocol`, the same variant code): metrics say protocol
+    false, every K_r the companions report is exactly 1, and the arrivals are the README's baseline (560.9 ms
+    spread at 0.1 m)."""
+    out, run = no_protocol_run
     m = metrics(out)
     assert_clean_lockstep(m)
     assert (m["protocol"], m["law"], m["clock"], m["uavs"]) == (False, "paper", "lockstep", [1, 2])
-    assert not (out / "no_protocol").exists() and not (out / "protocol").exists()  # one run, straight into --out
-    assert "paper (no protocol, law paper, lockstep)" in proc.stdout
+    assert "paper (no protocol, law paper, lockstep)" in run.stdout
     for r, per_uav in README_NO_PROTOCOL.items():
         assert m["arrival_s"][r] == pytest.approx(per_uav, abs=ARRIVAL_ROUNDING_S)  # measured 27.926, 28.487 at 0.1
         assert m["spread_s"][r] == pytest.approx(README_NO_PROTOCOL_SPREAD_MS[r] / 1000, abs=SPREAD_ROUNDING_S)
@@ -167,34 +171,55 @@ _PROGRESS = re.compile(r"t=\s*(-?\d+\.\d\d)s((?:\s+rho\d+=\s*\d+\.\d\d(?: K\d+=\
 _CELL = re.compile(r"rho(\d+)=\s*(\d+\.\d\d)(?: K\d+=(\d+\.\d{3}))?")
 
 
-def test_run_without_quiet_prints_live_progress_t_rho_and_k(no_protocol_run):
-    """Live progress on stderr (not a tty: one line per update): `t=...s  rho1=... K1=...  rho2=... K2=...`, with
-    the mission time, each UAV's distance as its log records it at that time, and K_r (1.000 without the protocol)."""
-    out, proc = no_protocol_run
-    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("t=")]
-    assert lines and all(_PROGRESS.fullmatch(ln) for ln in lines), proc.stderr
-    truth = {vid: positions(out / f"sitl_v{vid}.tlog", vid) for vid in (1, 2)}
-    times, flying = [], 0
-    for ln in lines:
+def _progress_halves(stderr: str) -> list[list[str]]:
+    """The live progress lines of a --compare run, one list per variant flown: each run's mission time only grows,
+    so a time smaller than the line before's starts the next run's lines."""
+    halves: list[list[str]] = [[]]
+    last_t = -math.inf
+    for ln in stderr.splitlines():
         match = _PROGRESS.fullmatch(ln)
-        assert match is not None
+        if not ln.startswith("t=") or match is None:
+            assert not ln.startswith("t="), ln  # every progress line has the documented form
+            continue
         t = float(match.group(1))
-        times.append(t)
-        cells = _CELL.findall(match.group(2))
-        if len(cells) == 2 and all(k for _, _, k in cells):
-            flying += 1
-        for vid, rho, k in cells:
-            assert k in ("", "1.000")
-            # the printed rho is the newest the launcher heard from that UAV, which reports its distance at most
-            # every MONITOR_PERIOD_S of vehicle time (and the printed t is the newest of any UAV): it is the truth
-            # (perfect sensors) of one tick in the window [t - period - one tick, t], to the 2-decimal rounding
-            # (0.005) plus float32 (~1e-6 m at 20 m)
-            now_ms = round((t + 2.0) * 1000)
-            window = range(now_ms - round(MONITOR_PERIOD_S * 1000) - 20, now_ms + 1, 20)
-            near = [math.hypot(*truth[int(vid)][ms][:2]) for ms in window if ms in truth[int(vid)]]
-            assert near and min(abs(float(rho) - r) for r in near) <= 0.0051, (ln, near)
-    assert times == sorted(times) and times[0] >= -2.0 and times[-1] <= metrics(out)["sim_time_s"]
-    assert flying >= 1  # a line with every UAV's rho and K_r while they fly (printed every 0.5 s of wall time)
+        if t < last_t:
+            halves.append([])
+        halves[-1].append(ln)
+        last_t = t
+    return halves
+
+
+def test_run_without_quiet_prints_live_progress_t_rho_and_k(compare_run):
+    """Live progress on stderr (not a tty: one line per update): `t=...s  rho1=... K1=...  rho2=... K2=...`, with
+    the mission time, each UAV's distance as its log records it at that time, and K_r (1.000 without the protocol),
+    for each variant the run flies (protocol first, then the baseline)."""
+    halves = _progress_halves(compare_run.stderr)
+    assert len(halves) == 2 and all(halves), compare_run.stderr
+    for variant, lines in zip(("protocol", "no_protocol"), halves, strict=True):
+        out = compare_run.out / variant
+        truth = {vid: positions(out / f"sitl_v{vid}.tlog", vid) for vid in (1, 2)}
+        times, flying = [], 0
+        for ln in lines:
+            match = _PROGRESS.fullmatch(ln)
+            assert match is not None
+            t = float(match.group(1))
+            times.append(t)
+            cells = _CELL.findall(match.group(2))
+            if len(cells) == 2 and all(k for _, _, k in cells):
+                flying += 1
+            for vid, rho, k in cells:
+                if variant == "no_protocol":
+                    assert k in ("", "1.000")
+                # the printed rho is the newest the launcher heard from that UAV, which reports its distance at
+                # most every MONITOR_PERIOD_S of vehicle time (and the printed t is the newest of any UAV): it is
+                # the truth (perfect sensors) of one tick in the window [t - period - one tick, t], to the
+                # 2-decimal rounding (0.005) plus float32 (~1e-6 m at 20 m)
+                now_ms = round((t + 2.0) * 1000)
+                window = range(now_ms - round(MONITOR_PERIOD_S * 1000) - 20, now_ms + 1, 20)
+                near = [math.hypot(*truth[int(vid)][ms][:2]) for ms in window if ms in truth[int(vid)]]
+                assert near and min(abs(float(rho) - r) for r in near) <= 0.0051, (variant, ln, near)
+        assert times == sorted(times) and times[0] >= -2.0 and times[-1] <= metrics(out)["sim_time_s"]
+        assert flying >= 1, variant  # a line with every UAV's rho and K_r while they fly (every 0.5 s of wall time)
 
 
 # ----------------------------------------------------------------------------- run --law paper: the laws table
@@ -232,6 +257,7 @@ def test_batch_run_is_the_same_run_as_the_full_stack(batch_runs, paper_run, no_p
     assert batch["clock"] == "batch" and batch["protocol"] is protocol and batch["law"] == "paper"
     assert f"({'protocol' if protocol else 'no protocol'}, law paper, batch)" in proc.stdout
     assert not list(out.glob("*.tlog"))  # in memory: no sockets, no logs
+    assert not (out / "no_protocol").exists() and not (out / "protocol").exists()  # one run, straight into --out
     for r in stack["arrival_s"]:
         assert batch["arrival_s"][r] == pytest.approx(stack["arrival_s"][r], abs=1e-6)
         assert batch["spread_s"][r] == pytest.approx(stack["spread_s"][r], abs=2e-6)

@@ -33,11 +33,12 @@ def _n5() -> Mission:
 
 
 @pytest.fixture(scope="module")
-def equal_boot() -> dict[str, dict]:
-    """Batch metrics of the paper scenario (both laws) and the N = 5 mission with every boot time equal."""
+def equal_boot(batch_flight) -> dict[str, dict]:
+    """Batch metrics of the paper scenario (both laws) and the N = 5 mission with every boot time equal (the
+    session's shared batch flights, tests/conftest.py)."""
     paper = load(None)
-    return {"paper": batch_mod.Batch(paper).run(), "paper-law": batch_mod.Batch(replace(paper, law="paper")).run(),
-            "n5": batch_mod.Batch(_n5()).run()}
+    return {"paper": batch_flight(paper)[1], "paper-law": batch_flight(replace(paper, law="paper"))[1],
+            "n5": batch_flight(_n5())[1]}
 
 
 @pytest.mark.parametrize("name", ["paper", "paper-law", "n5"])
@@ -69,7 +70,7 @@ def test_boot_time_stamping_would_have_broken_it(equal_boot: dict[str, dict], mo
     assert all(n > 1000 for n in rejected), rejected  # each companion: most of every peer's stream
 
 
-def test_ready_rule_starts_every_companion_at_one_utc_instant() -> None:
+def test_ready_rule_starts_every_companion_at_one_utc_instant(equal_boot: dict[str, dict]) -> None:
     """`start_after_ready_s = 1`: every companion starts at the same UTC instant, 1 s after the last one was
     ready, whatever its boot clock; from that start the flight is the default rule's run (the UAVs held at rest
     at their starts either way): arrivals after the start within 1 ns of it."""
@@ -80,7 +81,7 @@ def test_ready_rule_starts_every_companion_at_one_utc_instant() -> None:
     readies = [c.time.ready.own_ready_ms for c in b.companions]
     assert len(starts) == 1 and starts == {max(readies) + 1000}
     start_s = (starts.pop() - m.epoch_utc_ms) / 1000.0
-    default = batch_mod.Batch(_n5()).run()
+    default = equal_boot["n5"]
     for r in m.radii_m:
         for v, tr in b.traces.items():
             t = first_crossing(tr.t_s, tr.rho_m, r, start_s)

@@ -1,6 +1,7 @@
 """`rendezvous sweep --engine fleet`: the fleet as a sweep engine on the local Dask cluster. Its rows equal the
-batch engine's (arrivals within the 1 ms of tests/test_fleet.py: a spread or a mean of two arrivals is within
-2 ms). The 2000-mission sweep of 1000 seeds is `python bench/fleet_sweep.py` (70-100 s: a benchmark)."""
+batch engine's (every arrival within tests/test_fleet.py's SAME_LOOP_S = 10 us, 20x the float32 gap measured
+between the two engines: a mean of arrivals is within 10 us, a spread, the difference of two, within 20 us). The
+2000-mission sweep of 1000 seeds is `python bench/fleet_sweep.py` (70-100 s: a benchmark)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+from test_fleet import SAME_LOOP_S
 
 
 def sweep(*args: str, timeout_s: float) -> subprocess.CompletedProcess:
@@ -31,4 +34,6 @@ def test_fleet_engine_rows_equal_the_batch_engines(tmp_path: Path) -> None:
     for f, b in zip(fleet, batch):
         assert (f["job"], f["name"], f["arrived_all"], f["failures"], f["sim_time_s"], f["error"]) == \
             (b["job"], b["name"], b["arrived_all"], b["failures"], b["sim_time_s"], b["error"])
-        assert abs(f["spread_s"] - b["spread_s"]) <= 2e-3 and abs(f["mean_arrival_s"] - b["mean_arrival_s"]) <= 2e-3
+        assert abs(f["spread_s"] - b["spread_s"]) <= 2 * SAME_LOOP_S, (f["name"], f["spread_s"], b["spread_s"])
+        assert abs(f["mean_arrival_s"] - b["mean_arrival_s"]) <= SAME_LOOP_S, (f["name"], f["mean_arrival_s"],
+                                                                              b["mean_arrival_s"])

@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from conftest import assert_clean_lockstep, wait_for_frames
+from conftest import PAPER_COMPARE, Flight, assert_clean_lockstep, wait_for_frames
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import MAV, Codec
@@ -223,11 +223,10 @@ def test_a_signed_mission_is_immune_to_forged_and_replayed_frames(signed: tuple[
 
 
 @pytest.fixture(scope="module")
-def unsigned_clean(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("unsigned") / "clean"
-    code, _, err = _finish(_launch(d))
-    assert code == 0, err
-    return d
+def unsigned_clean(flight: Callable[..., Flight]) -> Path:
+    """A clean unsigned lockstep run of the paper law: the paper-law half of the session's shared
+    `run --compare --law paper` (what `_launch` flies, `run --law paper`)."""
+    return flight(*PAPER_COMPARE).expect(0).out / "protocol"
 
 
 def _heartbeat_burst(ports: set[int], n: int = 5) -> None:

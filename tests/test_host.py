@@ -13,10 +13,9 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
-from conftest import TAIL_DEPENDENT, assert_clean_lockstep, free_udp_port, wait_for_frames, wait_json
+from conftest import N4, TAIL_DEPENDENT, assert_clean_lockstep, free_udp_port, wait_for_frames, wait_json
 from test_perf import _streamed_payloads
 
 from companion.link.codec import MAV, Codec
@@ -28,21 +27,15 @@ UAVS = 4
 SETPOINT = MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 
 
-def _run(out: Path, k: int) -> dict:
-    argv = PY + ["run", "--quiet", "--uavs", str(UAVS), "--time-limit", "3", "--out", str(out),
-                 "--companions-per-process", str(k)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=180)
-    assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1: the time limit (3 s) is reached
-    return json.loads((out / "metrics.json").read_text())
-
-
 @pytest.fixture(scope="module")
-def hosted_runs(tmp_path_factory):
-    """The same N = 4 lockstep mission with one process per companion and with K = 3 (hosts of 3 and 1)."""
+def hosted_runs(flight):
+    """The same N = 4 lockstep mission with one process per companion (the session's shared flight) and with K = 3
+    (hosts of 3 and 1): each exits 1, the time limit (3 s after the start: no arrival), a fixed outcome in
+    lockstep."""
     runs = {}
     for k in (1, 3):
-        out = tmp_path_factory.mktemp(f"k{k}")
-        runs[k] = (out, _run(out, k))
+        f = flight(*N4, *(() if k == 1 else ("--companions-per-process", str(k)))).expect(1)
+        runs[k] = (f.out, f.metrics())
         assert_clean_lockstep(runs[k][1])  # a starved run is a different run: say so instead of diffing it
     return runs
 

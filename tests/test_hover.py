@@ -254,9 +254,9 @@ def _altitude_gap(b: Batch, nominal: Batch, from_s: float) -> dict[int, float]:
 
 
 @pytest.fixture(scope="module")
-def nominal() -> tuple[Batch, dict]:
-    b = Batch(PAPER)
-    return b, b.run()
+def nominal(batch_flight) -> tuple[Batch, dict]:
+    """The paper-law batch flight (the session's shared one, tests/conftest.py): read it only."""
+    return batch_flight(PAPER)
 
 
 def test_companion_learns_a_vehicle_hovering_at_0_62(nominal: tuple[Batch, dict]) -> None:

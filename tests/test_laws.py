@@ -72,9 +72,10 @@ def test_logn_disagreement_decays_at_k1_c_n_over_n_minus_1(deltas: tuple[float, 
 
 
 @pytest.fixture(scope="module")
-def paper_scenario() -> dict[str, dict]:
-    """The paper scenario flown by the project's cores (mission.batch: World, VehicleCore, Companion), per law."""
-    return {law: Batch(replace(load(), law=law)).run() for law in ("paper", "logn")}
+def paper_scenario(batch_flight) -> dict[str, dict]:
+    """The paper scenario flown by the project's cores (mission.batch: World, VehicleCore, Companion), per law:
+    the session's shared batch flights (tests/conftest.py)."""
+    return {law: batch_flight(replace(load(), law=law))[1] for law in ("paper", "logn")}
 
 
 @pytest.mark.parametrize("law", ["paper", "logn"])

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import json
 import struct
-import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import TAIL_DEPENDENT, assert_clean_lockstep
+from conftest import N4, SHORT, TAIL_DEPENDENT, assert_clean_lockstep
 
 from companion.link.tlog import read_tlog
 from mission.engines.batch import Batch
@@ -28,13 +27,6 @@ STREAMED = {30: "ATTITUDE", 31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED",
 # it the simulator got is a race by design. Up to one tick before the limit every frame was sent and consumed
 # (lockstep only advanced past a tick once every setpoint for it had been received).
 LAST_MS = 5000 - 20
-
-
-def _run(out: Path) -> dict:
-    argv = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--time-limit", "3", "--out", str(out)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
-    assert proc.returncode in (0, 1), proc.stdout + proc.stderr  # 1: the time limit (3 s) is reached
-    return json.loads((out / "metrics.json").read_text())
 
 
 def _streamed_payloads(path: Path) -> list[tuple[int, bytes]]:
@@ -61,12 +53,16 @@ def _streamed_payloads(path: Path) -> list[tuple[int, bytes]]:
 
 
 @pytest.fixture(scope="module")
-def two_runs(tmp_path_factory):
-    a, b = tmp_path_factory.mktemp("run_a"), tmp_path_factory.mktemp("run_b")
-    runs = (a, _run(a)), (b, _run(b))
+def two_runs(flight):
+    """`run --time-limit 3` twice (the first is the session's shared flight, tests/conftest.py): each exits 1, the
+    time limit (3 s after the start, 12 m and more from the goal: no arrival), a fixed outcome in lockstep."""
+    runs = []
+    for instance in (0, 1):
+        f = flight(*SHORT, instance=instance).expect(1)
+        runs.append((f.out, f.metrics()))
     for _, m in runs:
         assert_clean_lockstep(m)  # a starved run is a different run: say so instead of diffing it
-    return runs
+    return tuple(runs)
 
 
 def test_two_lockstep_runs_give_identical_metrics(two_runs):
@@ -127,15 +123,12 @@ def test_fast_telemetry_framing_matches_pymavlink():
 
 
 @pytest.fixture(scope="module")
-def radio_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("radio")
-    argv = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--uavs", "4", "--seed", "1", "--time-limit",
-            "3", "--out", str(out)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=180)
-    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
-    m = json.loads((out / "metrics.json").read_text())
+def radio_run(flight):
+    """`run --uavs 4 --seed 1 --time-limit 3` (the session's shared flight): exit 1, the time limit."""
+    f = flight(*N4).expect(1)
+    m = f.metrics()
     assert_clean_lockstep(m)
-    return out, m
+    return f.out, m
 
 
 def test_peer_radio_sends_one_datagram_per_companion_per_tick(radio_run):

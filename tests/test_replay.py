@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import LOGN
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink2
@@ -80,12 +81,10 @@ def fields_except(metrics: dict, *skip: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    """One fresh lockstep paper-scenario run (protocol on), recorded by `rendezvous run`."""
-    out = tmp_path_factory.mktemp("logrun")
-    proc = cli("run", "--quiet", "--out", str(out), timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out
+def run_dir(flight) -> Path:
+    """One lockstep paper-scenario run (protocol on, the default law), recorded by `rendezvous run`: the session's
+    shared flight (tests/conftest.py), so a test that alters its files works on a `copy_run`."""
+    return flight(*LOGN).expect(0).out
 
 
 def copy_run(src: Path, dst: Path) -> Path:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_clean_lockstep, mission_ms, wait_for_frames
+from conftest import LOGN, PAPER_COMPARE, Flight, assert_clean_lockstep, mission_ms, wait_for_frames
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
@@ -39,12 +39,13 @@ RHO_TOL_M = 3e-6  # measured 1.09 um; float32 bound 1.35 um
 Z_TOL_M = 7e-7  # measured 0.24 um (N = 5, altitudes 2-3 m: one float32 ulp), 0.12 um for the paper pair
 
 # name -> `rendezvous run` arguments; "paper/protocol" and "paper/no_protocol" are the two halves of one --compare run
+# (the session's shared flights, tests/conftest.py)
 SCENARIOS: dict[str, tuple[str, ...]] = {
-    "paper/protocol": ("--compare", "--law", "paper"),
-    "paper/no_protocol": ("--compare", "--law", "paper"),
-    "paper-logn": ("--law", "logn"),
-    "n5-paper": ("--uavs", "5", "--seed", "3", "--law", "paper"),
-    "n5-logn": ("--uavs", "5", "--seed", "3", "--law", "logn"),
+    "paper/protocol": PAPER_COMPARE,
+    "paper/no_protocol": PAPER_COMPARE,
+    "paper-logn": LOGN,
+    "n5-paper": ("--uavs", "5", "--seed", "3", "--law", "paper", "--quiet"),
+    "n5-logn": ("--uavs", "5", "--seed", "3", "--law", "logn", "--quiet"),
 }
 
 
@@ -55,19 +56,12 @@ def run_cli(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], tuple[Path, str]]:
-    """Factory: the lockstep run directory and stdout of a scenario, each `rendezvous run` flown once per module."""
-    done: dict[tuple[str, ...], tuple[Path, str]] = {}
+def stack(flight: Callable[..., Flight]) -> Callable[[str], tuple[Path, str]]:
+    """Factory: the lockstep run directory and stdout of a scenario, each `rendezvous run` flown once per session."""
 
     def get(name: str) -> tuple[Path, str]:
-        args = SCENARIOS[name]
-        if args not in done:
-            out = tmp_path_factory.mktemp(name.split("/")[0])
-            proc = run_cli("run", *args, "--quiet", "--out", str(out), timeout=400)
-            assert proc.returncode == 0, proc.stdout + proc.stderr
-            done[args] = (out, proc.stdout)
-        out, stdout = done[args]
-        return (out / name.split("/")[1] if "/" in name else out), stdout
+        f = flight(*SCENARIOS[name]).expect(0)
+        return (f.out / name.split("/")[1] if "/" in name else f.out), f.stdout
 
     return get
 

@@ -10,6 +10,7 @@ import sys
 import time
 
 import pytest
+from conftest import LOGN, assert_clean_lockstep
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
@@ -124,16 +125,21 @@ def test_companion_accepts_only_signed_distances_from_mission_ids():
     assert c.codec.dropped["unsigned"] == 1 and c.peers.dropped["unknown_sender"] == 1
 
 
-def test_signed_run_signs_every_link_and_rejects_unsigned(tmp_path):
+def test_signed_run_signs_every_link_and_rejects_unsigned(tmp_path, flight):
     """A full signed run arrives; every frame recorded on every link is signed; an unsigned ARM sent to the
-    running simulator is not acknowledged."""
+    running simulator is not acknowledged. Signing changes the bytes, not the flight: a lockstep run is
+    deterministic, so its arrivals and spreads are the unsigned run's (the session's shared flight) exactly."""
     key = keygen(tmp_path / "key")
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", "--quiet", "--key", str(key), "--out",
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "run", *LOGN, "--key", str(key), "--out",
                            str(out)], capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     m = json.loads((out / "metrics.json").read_text())
-    assert m["arrived_all"] and m["spread_s"]["0.1"] <= 0.001
+    unsigned = flight(*LOGN).expect(0).metrics()
+    for run in (m, unsigned):
+        assert_clean_lockstep(run)
+    assert m["arrived_all"]
+    assert (m["arrival_s"], m["spread_s"]) == (unsigned["arrival_s"], unsigned["spread_s"])
     counted = 0
     for log in out.glob("*.tlog"):
         records, skipped = read_tlog(log)
@@ -198,9 +204,10 @@ def test_running_signed_simulator_ignores_unsigned_commands(tmp_path):
         p.wait(timeout=10)
 
 
-def test_signed_batch_run_drops_nothing(tmp_path):
+def test_signed_batch_run_drops_nothing(tmp_path, batch_flight):
     """Every frame is packed in sending order, so no signed stream ever goes backwards: a signed flight loses
-    nothing to the replay check (frames queued during a step used to overtake, and be overtaken by, newer ones)."""
+    nothing to the replay check (frames queued during a step used to overtake, and be overtaken by, newer ones),
+    and flies the unsigned batch run exactly (batch is deterministic)."""
     from dataclasses import replace
 
     from mission.engines.batch import Batch
@@ -208,6 +215,8 @@ def test_signed_batch_run_drops_nothing(tmp_path):
 
     b = Batch(replace(load(), key_file=str(keygen(tmp_path / "k"))))
     r = b.run()
-    assert r["arrived_all"] and r["spread_s"]["0.1"] <= 0.001
+    _, unsigned = batch_flight(load())
+    assert r["arrived_all"]
+    assert (r["arrival_s"], r["spread_s"]) == (unsigned["arrival_s"], unsigned["spread_s"])
     assert all(not c.codec.dropped for c in b.companions)
     assert all(not v.codec.dropped for v in b.vehicles)

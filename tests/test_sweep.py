@@ -6,15 +6,26 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 
-def test_sweep_runs_every_mission_and_summarises_per_law(tmp_path):
+@pytest.fixture(scope="module")
+def small_sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """`sweep --uavs 3 --seeds 1-2 --law paper,logn --compare --batch --jobs 1 --keep`, flown once for the tests
+    that read it (batch jobs are deterministic: --jobs and --keep change where they run and what is kept, not a
+    row); its output directory and the finished command."""
+    out = tmp_path_factory.mktemp("sweep")
     proc = subprocess.run([sys.executable, "-m", "mission.cli", "sweep", "--uavs", "3", "--seeds", "1-2",
-                           "--law", "paper,logn", "--compare", "--batch", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300)
+                           "--law", "paper,logn", "--compare", "--batch", "--jobs", "1", "--keep",
+                           "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, proc
+
+
+def test_sweep_runs_every_mission_and_summarises_per_law(small_sweep):
+    tmp_path, proc = small_sweep
     d = json.loads((tmp_path / "sweep.json").read_text())
     runs = d["runs"]
     assert len(runs) == 8 and all(r["arrived_all"] for r in runs)  # 2 laws x 2 seeds x with/without protocol
@@ -43,11 +54,8 @@ logn   yes         2       2             0.00 ms   0.00 ms   0.00 ms   0.00 ms  
 logn   no          2       2          4093.98 ms 4093.98 ms 4156.97 ms 4163.97 ms      26.619 s   0.078"""
 
 
-def test_small_sweep_table_is_unchanged_by_the_reshape(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "mission.cli", "sweep", "--uavs", "3", "--seeds", "1-2",
-                           "--law", "paper,logn", "--compare", "--batch", "--jobs", "1", "--keep",
-                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def test_small_sweep_table_is_unchanged_by_the_reshape(small_sweep):
+    tmp_path, proc = small_sweep
     assert proc.stdout.startswith(TABLE_BEFORE_RESHAPE + "\n"), proc.stdout
     runs = json.loads((tmp_path / "sweep.json").read_text())["runs"]
     names = [f"{law}_{p}_s{s}" for law in ("paper", "logn") for p in ("p", "np") for s in (1, 2)]

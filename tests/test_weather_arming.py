@@ -156,7 +156,7 @@ def test_windy_mission_starting_at_t0_is_the_same_run_twice(tmp_path: Path) -> N
     mission = write_mission(tmp_path / "t0.toml", start_s=0.0, time_limit_s=1.5, environment=env,
                             sensors=Sensors(preset="rtk"))
     for name in ("a", "b"):
-        _, m = run_stack(tmp_path / name, str(mission))
+        m = run_stack(tmp_path / name, str(mission), expect=1)  # 1: the 1.5 s time limit, far from the goal
         assert_clean_lockstep(m)
         for vid in (1, 2):
             assert _armed_tick_ms(tmp_path / name / f"sitl_v{vid}.tlog") == ARMED_TICK_MS

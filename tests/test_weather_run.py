@@ -17,7 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import TAIL_DEPENDENT, Gcs, assert_clean_lockstep
+from conftest import SHORT, TAIL_DEPENDENT, Gcs, assert_clean_lockstep
 
 from companion import frames
 from companion.link.codec import MAV, Codec
@@ -72,12 +72,13 @@ def write_mission(path: Path, **changes: object) -> Path:
     return path
 
 
-def run_stack(out: Path, *args: str) -> tuple[int, dict]:
-    """`rendezvous run --quiet ARGS --out OUT` as a subprocess: (exit code, metrics.json)."""
+def run_stack(out: Path, *args: str, expect: int) -> dict:
+    """`rendezvous run --quiet ARGS --out OUT` as a subprocess, which must exit `expect` (0: every UAV arrived;
+    1: a failure, e.g. the time limit); its metrics.json."""
     argv = [sys.executable, "-m", "mission.cli", "run", "--quiet", "--out", str(out), *args]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=180)
-    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
-    return proc.returncode, json.loads((out / "metrics.json").read_text())
+    assert proc.returncode == expect, proc.stdout + proc.stderr
+    return json.loads((out / "metrics.json").read_text())
 
 
 def streamed(path: Path, last_ms: int) -> list[tuple[int, bytes]]:
@@ -319,27 +320,29 @@ def test_batch_flies_the_weather_deterministically_and_the_seed_matters() -> Non
 
 
 # ------------------------------------------------------------------------------------------------ full stack
-def test_perfect_sensors_and_still_air_fly_todays_telemetry_bit_for_bit(tmp_path: Path) -> None:
+def test_perfect_sensors_and_still_air_fly_todays_telemetry_bit_for_bit(tmp_path: Path, flight) -> None:
     """A mission that spells out every weather default (still air, perfect sensors, auto drag) flies the very
-    telemetry and setpoints of the unchanged default mission, and keeps no truth log."""
+    telemetry and setpoints of the unchanged default mission (the session's shared `run --time-limit 3`), and
+    keeps no truth log. Both exit 1: the time limit, 3 s after the start, far from the goal."""
     explicit = write_mission(tmp_path / "explicit.toml", environment=Environment(seed=99),
                              sensors=Sensors(preset="perfect"))
     assert "[environment]" in explicit.read_text() and 'preset = "perfect"' in explicit.read_text()
-    _, ma = run_stack(tmp_path / "default", "--time-limit", "3")
-    _, mb = run_stack(tmp_path / "explicit", str(explicit), "--time-limit", "3")
+    default = flight(*SHORT).expect(1)
+    ma = default.metrics()
+    mb = run_stack(tmp_path / "explicit", str(explicit), "--time-limit", "3", expect=1)
     for m in (ma, mb):
         assert_clean_lockstep(m)
     for vid in (1, 2):
-        pa = streamed(tmp_path / "default" / f"sitl_v{vid}.tlog", 5000 - 20)
+        pa = streamed(default.out / f"sitl_v{vid}.tlog", 5000 - 20)
         pb = streamed(tmp_path / "explicit" / f"sitl_v{vid}.tlog", 5000 - 20)
         assert len(pa) > 500 and pa == pb
-    assert not list(tmp_path.glob("*/*_truth.tlog"))
+    assert not list(tmp_path.glob("*/*_truth.tlog")) and not list(default.out.glob("*_truth.tlog"))
 
 
 def test_weather_lockstep_run_is_the_same_run_twice(tmp_path: Path) -> None:
     """Turbulence, a gust and rtk noise, full stack, twice: the same metrics, telemetry and truth."""
     mission = write_mission(tmp_path / "w.toml", **WEATHER)
-    runs = [run_stack(tmp_path / name, str(mission), "--time-limit", "3")[1] for name in ("a", "b")]
+    runs = [run_stack(tmp_path / name, str(mission), "--time-limit", "3", expect=1) for name in ("a", "b")]
     for m in runs:
         assert_clean_lockstep(m)
         m.pop("wall_time_s")
@@ -363,8 +366,8 @@ def test_rtk_telemetry_is_the_truth_plus_noise_of_the_presets_size_and_metrics_u
     the mean error (the bias, std 2 cm) within 4 std. The metrics are those of the truth, not of the link."""
     mission = write_mission(tmp_path / "rtk.toml", radii_m=(5.0, 4.0), time_limit_s=15.0,
                             sensors=Sensors(preset="rtk"))
-    code, metrics = run_stack(tmp_path / "r", str(mission))
-    assert code == 0 and metrics["arrived_all"]
+    metrics = run_stack(tmp_path / "r", str(mission), expect=0)
+    assert metrics["arrived_all"]
     assert_clean_lockstep(metrics)
     spec, lag_ms = PRESETS["rtk"], 60
     pooled: dict[str, list[float]] = {"pos": [], "att": []}
@@ -407,10 +410,10 @@ def test_rtk_telemetry_is_the_truth_plus_noise_of_the_presets_size_and_metrics_u
 def test_realtime_clock_flies_a_windy_mission(tmp_path: Path) -> None:
     """`--clock realtime` with wind: the simulator paces by the wall clock, the vehicles fly in the wind and the
     truth log records it."""
-    code, metrics = run_stack(tmp_path / "rt", "--clock", "realtime", "--speedup", "4", "--wind", "4@90",
-                              "--time-limit", "3")
+    metrics = run_stack(tmp_path / "rt", "--clock", "realtime", "--speedup", "4", "--wind", "4@90",
+                        "--time-limit", "3", expect=1)
     assert metrics["clock"] == "realtime" and metrics["sim_time_s"] >= 2.5
-    assert metrics["failures"] == ["time limit of 3 s (simulated) reached"] and code == 1
+    assert metrics["failures"] == ["time limit of 3 s (simulated) reached"]
     for vid in (1, 2):
         truth = samples(tmp_path / "rt" / f"sitl_v{vid}_truth.tlog", vid)
         winds = {w for t, w in truth["wind"].items() if t > 2000}  # the steps after the mission start

@@ -35,9 +35,9 @@ BIASED = dict(radii_m=RADII, time_limit_s=45.0, environment=Environment(seed=2),
 
 def test_noisy_full_stack_run_stops_on_the_truth_and_reports_both_arrivals(tmp_path: Path) -> None:
     mission = write_mission(tmp_path / "biased.toml", **BIASED)
-    code, m = run_stack(tmp_path / "r", str(mission))
+    m = run_stack(tmp_path / "r", str(mission), expect=0)
     assert_clean_lockstep(m)
-    assert code == 0 and m["arrived_all"] and m["failures"] == []
+    assert m["arrived_all"] and m["failures"] == []
     truth, est = m["arrival_s"], m["estimates"]["arrival_s"]
     assert list(truth) == list(est) == ["5", "2", "1", "0.5", "0.1"]
     # the case the old stop rule got wrong: some UAV's truth crossed the smallest radius more than the tail after
