@@ -418,7 +418,7 @@ class Companion:
         self._learn_hover(now_ms)
         att = self._fly(now_ms) if self.phase.flying else self.acq.hold(self._law, self._vehicle_state(),
                                                                          t.actuated, now_ms)
-        if not self.out.setpoint(now_ms, att):  # SET_ATTITUDE_TARGET stamped with the tick; never NaN/inf
+        if not self.out.setpoint(now_ms, self._as_sent(att)):  # SET_ATTITUDE_TARGET with the tick; never NaN/inf
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
             return
         if self.predictor is not None:  # what the vehicle flies until the next sample
@@ -426,6 +426,17 @@ class Companion:
         self.hover = hv.sent(self.hover, now_ms, att.thrust_norm)
         self.gate.answered(now_ms)
         self.acq.sent(now_ms)
+
+    def _as_sent(self, att: AttitudeThrust) -> AttitudeThrust:
+        """The setpoint as the dialect wants it on the wire: in flight ArduCopter's throttle is compensated for its
+        angle boost (vehicle/dialect.py; on the ground and in the hold the vehicle is level and it is left as
+        it is, so when the vehicle's answer arrives changes nothing); the predictor and the estimators keep the
+        collective."""
+        if not self.phase.flying:
+            return att
+        v = self._vehicle_state()
+        sent = self.dialect.throttle_sent(att.thrust_norm, math.cos(v.phi_rad) * math.cos(v.theta_rad))
+        return att if sent == att.thrust_norm else replace(att, thrust_norm=sent)
 
     def _learn_hover(self, now_ms: int) -> None:
         """The hover thrust estimator on this tick's sample (control/hover.py): fused while the vehicle flies our

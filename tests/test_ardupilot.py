@@ -129,7 +129,10 @@ def test_parameters_over_the_param_protocol(gcs: Gcs) -> None:
     send(v, gcs.frame(gcs.mav.param_request_list_encode(1, 1)))
     listed = {p.param_id: p for p in out_msgs(v, gcs, "PARAM_VALUE")}
     assert set(listed) == {"GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-                           "SIM_MASS", "SIM_THRUST_MAX"}
+                           "SIM_MASS", "SIM_THRUST_MAX", "ATC_ANGLE_BOOST"}
+    boost = listed["ATC_ANGLE_BOOST"]
+    assert (boost.param_value, boost.param_type) == (0.0, mav.MAV_PARAM_TYPE_INT8)
+    assert param(v, gcs, "ATC_ANGLE_BOOST", 1).param_value == 0.0  # the ideal loop boosts nothing: read only
     assert listed["GUID_OPTIONS"].param_type == mav.MAV_PARAM_TYPE_INT32
     assert (listed["GUID_OPTIONS"].param_value, listed["GUID_TIMEOUT"].param_value) == (0.0, 3.0)
     assert listed["MOT_THST_HOVER"].param_value == 0.5  # paper airframe: max thrust 2 m g
@@ -140,7 +143,7 @@ def test_parameters_over_the_param_protocol(gcs: Gcs) -> None:
     assert param(v, gcs, "MOT_THST_HOVER", 0.3).param_value == 0.5  # derived from the airframe
     assert param(v, gcs, "SIM_THRUST_MAX", 4 * 0.65 * G).param_value == pytest.approx(4 * 0.65 * G)
     assert param(v, gcs, "MOT_THST_HOVER").param_value == pytest.approx(0.25)
-    assert v.dropped["bad_param_set"] == 3
+    assert v.dropped["bad_param_set"] == 4  # GUID_OPTIONS 2.5, GUID_TIMEOUT 7, MOT_THST_HOVER, ATC_ANGLE_BOOST
 
 
 # ------------------------------------------------------------------------------- GUIDED attitude control
@@ -249,8 +252,9 @@ def test_dialect_recognised_from_the_heartbeat() -> None:
 
 def test_arducopter_setup_sequence_and_hover_model() -> None:
     """Streams at the control rate, GUID_OPTIONS read then set with bit 3 kept with the bits already set,
-    MOT_THST_HOVER read, each retried every retry_s until answered and not before; then GUIDED_NOGPS; the
-    thrust model's max thrust is m g / hover."""
+    MOT_THST_HOVER and ATC_ANGLE_BOOST read, each retried every retry_s until answered and not before; then
+    GUIDED_NOGPS; the thrust model's max thrust is m g / hover; with the angle boost on, the throttle sent is the
+    collective times the cosine of the tilt (ArduCopter divides by it), floored at 0.1 as ArduCopter's."""
     d = dialect.ArduCopter(control_rate_hz=50.0, retry_s=0.5)
     mav_ = Codec(1, 191).mav
     vehicle = Codec(1, 1).mav
@@ -277,7 +281,15 @@ def test_arducopter_setup_sequence_and_hover_model() -> None:
     model = VehicleModel(mass_kg=0.65, g_mps2=G, max_thrust_n=2 * 0.65 * G)
     assert d.model(model) == model
     assert d.on_message(vehicle.param_value_encode(b"MOT_THST_HOVER", 0.4, mav.MAV_PARAM_TYPE_REAL32, 7, 2))
-    assert d.ready_for_mode(0, 5) and sent(5.0) == [] and d.next_wake() == math.inf
+    (m,) = sent(1.0)
+    assert m.param_id == "ATC_ANGLE_BOOST" and not d.ready_for_mode(0, 5)
+    assert sent(1.4) == [] and [x.param_id for x in sent(1.5)] == ["ATC_ANGLE_BOOST"]  # retried after retry_s
+    d.on_message(vehicle.param_value_encode(b"ATC_ANGLE_BOOST", 1.0, mav.MAV_PARAM_TYPE_INT8, 8, 7))
+    assert d.ready_for_mode(0, 5) and sent(5.0) == [] and d.next_wake() == math.inf and d.angle_boost is True
+    # ArduCopter divides the throttle by max(cos tilt, 0.1): the companion sends the collective times it
+    assert d.throttle_sent(0.6, 0.9) == 0.6 * 0.9 and d.throttle_sent(0.6, 0.05) == 0.6 * 0.1
+    d.on_message(vehicle.param_value_encode(b"ATC_ANGLE_BOOST", 0.0, mav.MAV_PARAM_TYPE_INT8, 7, 3))
+    assert d.throttle_sent(0.6, 0.9) == 0.6
     assert d.model(model).max_thrust_n == pytest.approx(0.65 * G / np.float32(0.4), rel=1e-15)
     assert d.mode_params(armed=False) == (CUSTOM, 20.0, 0.0)
     assert d.controlling(20) and not d.controlling(4)

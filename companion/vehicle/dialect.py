@@ -9,9 +9,13 @@
 - ArduCopter (HEARTBEAT autopilot ARDUPILOTMEGA; docs/ardupilot.md): before the mode switch,
   in order, each retried until answered: SET_MESSAGE_INTERVAL of LOCAL_POSITION_NED and ATTITUDE at the control
   rate (ArduCopter's stream groups default to 0 Hz), read GUID_OPTIONS and set bit 3 (thrust is a throttle, not
-  a climb rate) confirmed from PARAM_VALUE, read MOT_THST_HOVER; then DO_SET_MODE GUIDED_NOGPS (param2 = 20),
-  which needs no setpoint stream first, then arm. The hover throttle gives the thrust model: with thrust linear
-  in the throttle, max thrust = m g / MOT_THST_HOVER (the mission's mass and g).
+  a climb rate) confirmed from PARAM_VALUE, read MOT_THST_HOVER and ATC_ANGLE_BOOST; then DO_SET_MODE
+  GUIDED_NOGPS (param2 = 20), which needs no setpoint stream first, then arm. The hover throttle gives the thrust
+  model: with thrust linear in the throttle, max thrust = m g / MOT_THST_HOVER (the mission's mass and g). With
+  ATC_ANGLE_BOOST 1 (ArduCopter's default) GUIDED_NOGPS puts the thrust through AC_AttitudeControl's angle boost
+  (mode_guided.cpp: set_throttle_out(thrust, true)), which divides it by the cosine of the vehicle's tilt; the
+  companion's thrust is already the collective along the tilted body axis, so in flight it sends it times
+  cos(roll) cos(pitch) (`throttle_sent`): the boost gives back the collective meant instead of tilting it twice.
 PARAM_VALUEs are taken whenever they come (a fact, asked for or not), so replaying the logs (`verify`) learns
 the same values in the same order whatever the replay's wall clock. Either hover parameter is the prior of the
 companion's hover thrust estimator (companion/control/hover.py), which learns the rest in flight.
@@ -23,6 +27,7 @@ import math
 from dataclasses import replace
 from typing import Any
 
+from companion.control.arrays import SCALAR
 from companion.control.translation import VehicleModel
 from companion.link.codec import MAV, MAVLinkMessage
 
@@ -37,6 +42,12 @@ def param_name(raw: Any) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).rstrip("\x00").strip()
+
+
+def boost_compensated(thrust_norm: Any, cos_tilt: Any, xp: Any = SCALAR) -> Any:
+    """The throttle that ArduCopter's angle boost (x 1 / max(cos tilt, 0.1) up to 84 deg of tilt) turns back into
+    `thrust_norm`, cos_tilt = cos(roll) cos(pitch) of the vehicle (one vehicle or a fleet: `xp`)."""
+    return thrust_norm * xp.maximum(cos_tilt, 0.1)
 
 
 class Px4:
@@ -69,6 +80,10 @@ class Px4:
         """DO_SET_MODE param1..3 of the mode the companion flies in."""
         base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         return float(base), float(PX4_MAIN_OFFBOARD), 0.0
+
+    def throttle_sent(self, thrust_norm: float, cos_tilt: float) -> float:
+        """What SET_ATTITUDE_TARGET carries for a collective `thrust_norm`: PX4 flies it as it is."""
+        return thrust_norm
 
     def model(self, mission_model: VehicleModel) -> VehicleModel:
         """The thrust model the flight uses: the mission's, linear through MPC_THR_HOVER once known."""
@@ -120,13 +135,13 @@ class ArduCopter:
         self.streams_acked = 0  # SET_MESSAGE_INTERVAL commands answered, in SETUP_STREAMS order
         self.guid_options: int | None = None  # as the vehicle last reported it
         self.hover_thrust: float | None = None  # MOT_THST_HOVER
+        self.angle_boost: bool | None = None  # ATC_ANGLE_BOOST as the vehicle reported it
         self._next_wall = -math.inf
         self._step: str | None = None  # what was last sent (a new step is sent at once)
 
     @property
     def configured(self) -> bool:
-        return (self.streams_acked >= len(SETUP_STREAMS) and self.guid_options is not None
-                and bool(self.guid_options & GUID_OPTIONS_THRUST) and self.hover_thrust is not None)
+        return self._due_step() is None
 
     def speaks(self, autopilot: int) -> bool:
         return autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -158,7 +173,14 @@ class ArduCopter:
         elif name == "MOT_THST_HOVER" and 0.0 < value < 1.0 and value != self.hover_thrust:
             self.hover_thrust = value
             return True
+        elif name == "ATC_ANGLE_BOOST" and math.isfinite(value):
+            self.angle_boost = value != 0.0
         return False
+
+    def throttle_sent(self, thrust_norm: float, cos_tilt: float) -> float:
+        """What SET_ATTITUDE_TARGET carries for a collective `thrust_norm` at tilt cos_tilt: compensated for the
+        angle boost when the vehicle said it has it."""
+        return boost_compensated(thrust_norm, cos_tilt) if self.angle_boost else thrust_norm
 
     def _due_step(self) -> str | None:
         if self.streams_acked < len(SETUP_STREAMS):
@@ -169,6 +191,8 @@ class ArduCopter:
             return "set GUID_OPTIONS"
         if self.hover_thrust is None:
             return "read MOT_THST_HOVER"
+        if self.angle_boost is None:
+            return "read ATC_ANGLE_BOOST"
         return None
 
     def poll(self, now_wall: float, mav: Any, vehicle_id: int) -> list[MAVLinkMessage]:

@@ -72,6 +72,7 @@ IDENTITY = replace(px4.IDENTITY, flight_sw_version=VERSION, middleware_sw_versio
 # the ArduCopter personality's parameters, in PARAM index order (their values and ranges: simlink/endpoint/params.py)
 PARAM_NAMES = ("GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "SIM_MASS",
                "SIM_THRUST_MAX")
+IDEAL_PARAMS = ("ATC_ANGLE_BOOST",)
 # REQUEST_DATA_STREAM groups -> the messages of ours that ArduCopter streams in them (GCS_Mavlink.cpp STREAM_*)
 STREAM_GROUPS = {
     MAV.MAV_DATA_STREAM_EXTENDED_STATUS: (MAV.MAVLINK_MSG_ID_SYS_STATUS,),
@@ -144,7 +145,9 @@ class ArduCopter(ModeMachine[CopterMode]):
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        return PARAM_NAMES + self._inner_params  # the inner loop's by ArduPilot's names (inner_loop "ardupilot")
+        # the inner loop's by ArduPilot's names (inner_loop "ardupilot"; ATC_ANGLE_BOOST among them), else the ideal
+        # loop's ATC_ANGLE_BOOST 0: it boosts nothing (the companion reads it: companion/vehicle/dialect.py)
+        return PARAM_NAMES + (self._inner_params or IDEAL_PARAMS)
 
     def configure(self, cfg: VehicleConfig) -> None:
         self.params = cfg.ardupilot

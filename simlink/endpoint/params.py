@@ -2,7 +2,8 @@
 
 The PX4 personality has three REAL32 parameters: COM_OF_LOSS_T (PX4's offboard-loss timeout), SIM_MASS and
 SIM_THRUST_MAX (the airframe); the ArduCopter one has GUID_OPTIONS (INT32), GUID_TIMEOUT, MOT_THST_HOVER (read
-only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scale) and the two SIM_ ones.
+only: the airframe's hover thrust), WPNAV_SPEED_UP/DN (cm/s, the climb-rate scale), the two SIM_ ones and, on the
+ideal loop, ATC_ANGLE_BOOST 0 (read only: that loop boosts nothing; ArduCopter's own loop serves its own).
 MAVProxy asks over FTP first and falls back to PARAM_REQUEST_LIST once FTP is NAKed. Pure: values in, new configs
 and message fields out. Which parameters a vehicle has, in which index order, is its personality's
 (`Personality.param_names`: simlink/autopilot/px4.py's and ardupilot.py's PARAM_NAMES); this module knows what
@@ -24,6 +25,7 @@ from simlink.config import VehicleConfig
 
 POSITIVE_PARAMS = ("COM_OF_LOSS_T", "SIM_MASS", "SIM_THRUST_MAX")  # PX4's and the SIM_ ones: any positive value
 INT32_PARAMS = ("GUID_OPTIONS",)  # sent as MAV_PARAM_TYPE_INT32 with the value C-cast to float, as ArduPilot
+INT8_PARAMS = ("ATC_ANGLE_BOOST",)  # the ideal loop's read-only 0 (ArduCopter's own loop serves its own)
 FTP_NAK = 129
 FTP_PAYLOAD_LEN = 251
 FTP_ERR_UNKNOWN_COMMAND = 7
@@ -65,7 +67,8 @@ def value(cfg: VehicleConfig, name: str) -> float:
     values = {"COM_OF_LOSS_T": lambda: cfg.offboard_loss_timeout_s, "SIM_MASS": lambda: cfg.airframe.mass_kg,
               "SIM_THRUST_MAX": lambda: cfg.airframe.max_thrust_n, "GUID_OPTIONS": lambda: float(ap.guid_options),
               "GUID_TIMEOUT": lambda: ap.guid_timeout_s, "MOT_THST_HOVER": lambda: hover_thrust(cfg),
-              "WPNAV_SPEED_UP": lambda: ap.wpnav_speed_up_cms, "WPNAV_SPEED_DN": lambda: ap.wpnav_speed_dn_cms}
+              "WPNAV_SPEED_UP": lambda: ap.wpnav_speed_up_cms, "WPNAV_SPEED_DN": lambda: ap.wpnav_speed_dn_cms,
+              "ATC_ANGLE_BOOST": lambda: 0.0}  # the ideal loop boosts nothing (ArduCopter's own loop: its value)
     return values[name]()
 
 
@@ -109,7 +112,7 @@ def param_value(mav: Any, cfg: VehicleConfig, table: tuple[str, ...], idx: int) 
     name = table[idx]
     inner = cfg.inner_param(name)
     ptype = inner[1] if inner is not None else MAV.MAV_PARAM_TYPE_INT32 if name in INT32_PARAMS \
-        else MAV.MAV_PARAM_TYPE_REAL32
+        else MAV.MAV_PARAM_TYPE_INT8 if name in INT8_PARAMS else MAV.MAV_PARAM_TYPE_REAL32
     return mav.param_value_encode(name.encode(), value(cfg, name), ptype, len(table), idx)
 
 

@@ -33,6 +33,7 @@ from companion.control.filters import log_guarded
 from companion.control.flight import VehicleState
 from companion.control.translation import AttitudeThrust, attitude_thrust
 from companion.frames import euler_nwu_to_ned
+from companion.vehicle.dialect import boost_compensated
 from mission.analysis import metrics as mx
 from mission.engines.fleet import laws as lw
 from mission.engines.fleet.control import LogTrack, Observer, filter_rho, observe, thrust_axis
@@ -65,6 +66,8 @@ class Fleet:
         spawn = np.array([v.spawn_pos_nwu_m for v in fs.vehicles], dtype=float).T
         s0, landed0 = at_rest(spawn, np.array([v.spawn_yaw_rad for v in fs.vehicles])), spawn[2] <= 0.0
         self.plant = Plant(plant_params(fs), s0, landed0, fs.dt, fs.inner_every, inner_loops(fs, s0, landed0))
+        # ArduCopter's angle boost: its companions compensate it in flight (companion/vehicle/dialect.py)
+        self.angle_boost = fs.inner_loop == "ardupilot" and bool(fs.vehicles[0].ap_params.ATC_ANGLE_BOOST)
         (self.tr, self.model), self.uni, self.logn = translation(fs), unicycle(fs), logn(fs)
         self.goal = (per(lambda c: c.goal_xy_m[0]), per(lambda c: c.goal_xy_m[1]))
         self.alt = per(lambda c: c.altitude_m)
@@ -197,6 +200,8 @@ class Fleet:
         if self.pred is not None:
             self.pred = pred.sent(self.pred, AttitudeThrust(phi_d, th_d, psi_d, thrust), self.model)
         self.gain, self.rho_prev = k, rho
+        if self.angle_boost:  # the throttle on the wire; the observer and the predictor keep the collective
+            thrust = boost_compensated(thrust, np.cos(s[PHI]) * np.cos(s[THETA]), np)
         return phi_d, th_d, psi_d, thrust
 
     def _record(self, col: int) -> None:
