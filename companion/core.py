@@ -32,10 +32,9 @@ from dataclasses import dataclass, field, replace
 from companion.clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, wire_ms
 from companion.conflicts import ConflictLog
 from companion.control import flight
-from companion.control import hover as hv
-from companion.control import predict as pred
 from companion.control import rendezvous as rv
 from companion.control.translation import AttitudeThrust, TranslationGains, VehicleModel
+from companion.estimates import Estimates
 from companion.gate import TickGate
 from companion.link.claims import SystemClaims
 from companion.link.codec import MAV, Codec, MAVLinkMessage, telemetry_frames
@@ -57,7 +56,6 @@ CONTROL_RATE_MESSAGES = (MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_P
                          MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET)
 GROUND_STATION_HZ = {MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0, MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0}
 HOVER_NAME = b"hover"  # the hover thrust on the monitor link (NAMED_VALUE_FLOAT; mission/analysis/metrics.py reads it)
-HOVER_REPORT_MS = 1000  # ... at most this often in vehicle time (and when it converges or is engaged)
 HOVER_LEARNING = (Phase.READY, Phase.FLYING, Phase.ARRIVED)  # phases whose intervals the estimator may fuse
 
 
@@ -119,46 +117,17 @@ class CompanionConfig:
                                 self.model, self.protocol, self.law, self.logn, self.kdot)
 
 
-class Companion:
-    """One UAV's flight software, I/O-free: the router between its links and its parts (module docstring).
+class Readout:
+    """What the shells, the batch engine and the metrics read of a companion, read only: K_r, the reference, the
+    start, the distance, the arrival, the lockstep waits, the UTC clock, the start refusal (`Companion`'s state)."""
 
-    Injected by the shell: `clock_utc` (UTC seconds: the signing clock, our TIMESYNC clock), `session_id` (a
-    random number per process, sent as our HEARTBEAT's custom_mode, free for an onboard controller: a log reader
-    tells a restarted companion from a sequence wrap-around by it). The shell restores and persists the signing
-    clock (`codec.signer.last_stamp`)."""
-
-    def __init__(self, cfg: CompanionConfig, *, clock_utc: UtcClock | None = None, session_id: int = 0) -> None:
-        self.cfg = cfg
-        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key, clock=clock_utc,
-                           first_stamp=cfg.signing_first_stamp, fleet_ids=frozenset({cfg.vehicle_id, *cfg.peer_ids}))
-        self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
-        self.tel = VehicleView()
-        self.phase: Phase = Phase.CONNECTING
-        self.events: list[tuple[float, str]] = []
-        self.gate = TickGate(cfg.lockstep, cfg.peer_wait_s, cfg.control_rate_hz)  # lockstep: when a tick runs
-        self.out = Outbox(self.codec, cfg.vehicle_id, session_id)  # every frame we send, encoded there
-        self.acq = Acquirer(cfg.command_retry_s, cfg.request_intervals)  # stream, mode, arm, hold; the command
-        self.interval_acks = self.acq.interval_acks  # MAV_RESULT -> how many SET_MESSAGE_INTERVAL replies said it
-        self._law = cfg.flight_law()
-        self.flight: flight.Flight | None = None  # the rendezvous flight, from the mission start on
-        self.progress = Progress(cfg.goal_xy_m, cfg.rho_filter_pole_radps, cfg.report_radii_m, cfg.arrival_radius_m)
-        self.session_id = session_id
-        self.dialect: dialect.Dialect = dialect.Px4(cfg.command_retry_s)  # how to speak to it: from its HEARTBEAT
-        m = cfg.model
-        self.hover = hv.start(cfg.hover_estimator, hv.model_hover(m.mass_kg, m.g_mps2, m.max_thrust_n))
-        self._hover_flown: float | None = None  # what `hover.in_use` gave for the thrust model (None: the prior)
-        self._hover_report_ms = -HOVER_REPORT_MS
-        self.peer_link = PeerLink(cfg.vehicle_id)  # peer heartbeats (vehicle time), who speaks for which id
-        self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
-        self.conflicts = ConflictLog(self.vehicle_claims, self.peer_link.claims)
-        self._ever_started = False  # the flight started once (duplicate ids no longer refuse the start)
-        # time base: the vehicle's boot clock mapped to UTC (peer stamps, aging, the start); companion/clock.py
-        self.time = TimeKeeper(cfg.time_base(), cfg.vehicle_id, COMPANION_COMPONENT, cfg.peer_ids, clock_utc)
-        self._next_heartbeat_wall = -math.inf
-        # late telemetry: the vehicle's state predicted over its age (None: no latency, the state as measured, bit
-        # for bit); `_state` is what this tick's controllers read
-        self.predictor = self._new_predictor()
-        self._state: flight.VehicleState | None = None
+    flight: flight.Flight | None
+    progress: Progress
+    gate: TickGate
+    time: TimeKeeper
+    tel: VehicleView
+    conflicts: ConflictLog
+    _ever_started: bool
 
     @property
     def gain(self) -> float:
@@ -198,6 +167,43 @@ class Companion:
         refuses to start: exit 2); None once flying (conflicts are then logged and counted, the owner kept)."""
         return None if self._ever_started else self.conflicts.first_conflict()
 
+
+class Companion(Readout):
+    """One UAV's flight software, I/O-free: the router between its links and its parts (module docstring).
+
+    Injected by the shell: `clock_utc` (UTC seconds: the signing clock, our TIMESYNC clock), `session_id` (a
+    random number per process, sent as our HEARTBEAT's custom_mode, free for an onboard controller: a log reader
+    tells a restarted companion from a sequence wrap-around by it). The shell restores and persists the signing
+    clock (`codec.signer.last_stamp`)."""
+
+    def __init__(self, cfg: CompanionConfig, *, clock_utc: UtcClock | None = None, session_id: int = 0) -> None:
+        self.cfg = cfg
+        self.codec = Codec(cfg.vehicle_id, COMPANION_COMPONENT, cfg.signing_key, clock=clock_utc,
+                           first_stamp=cfg.signing_first_stamp, fleet_ids=frozenset({cfg.vehicle_id, *cfg.peer_ids}))
+        self.peers = PeerTable(cfg.peer_ids, cfg.peer_timeout_s)
+        self.tel = VehicleView()
+        self.phase: Phase = Phase.CONNECTING
+        self.events: list[tuple[float, str]] = []
+        self.gate = TickGate(cfg.lockstep, cfg.peer_wait_s, cfg.control_rate_hz)  # lockstep: when a tick runs
+        self.out = Outbox(self.codec, cfg.vehicle_id, session_id)  # every frame we send, encoded there
+        self.acq = Acquirer(cfg.command_retry_s, cfg.request_intervals)  # stream, mode, arm, hold; the command
+        self.interval_acks = self.acq.interval_acks  # MAV_RESULT -> how many SET_MESSAGE_INTERVAL replies said it
+        self._law = cfg.flight_law()
+        self.flight: flight.Flight | None = None  # the rendezvous flight, from the mission start on
+        self.progress = Progress(cfg.goal_xy_m, cfg.rho_filter_pole_radps, cfg.report_radii_m, cfg.arrival_radius_m)
+        self.session_id = session_id
+        self.dialect: dialect.Dialect = dialect.Px4(cfg.command_retry_s)  # how to speak to it: from its HEARTBEAT
+        # the state predicted over the telemetry's latency, the hover thrust learned (estimates.py)
+        self.est = Estimates(cfg.telemetry_latency_s, 1.0 / cfg.control_rate_hz, cfg.attitude_k, cfg.hover_estimator,
+                             cfg.model)
+        self.peer_link = PeerLink(cfg.vehicle_id)  # peer heartbeats (vehicle time), who speaks for which id
+        self.vehicle_claims = SystemClaims(f"vehicle link of companion {cfg.vehicle_id}", cfg.link_timeout_s)
+        self.conflicts = ConflictLog(self.vehicle_claims, self.peer_link.claims)
+        self._ever_started = False  # the flight started once (duplicate ids no longer refuse the start)
+        # time base: the vehicle's boot clock mapped to UTC (peer stamps, aging, the start); companion/clock.py
+        self.time = TimeKeeper(cfg.time_base(), cfg.vehicle_id, COMPANION_COMPONENT, cfg.peer_ids, clock_utc)
+        self._next_heartbeat_wall = -math.inf
+
     # ----------------------------------------------------------------- input
     def on_vehicle_datagram(self, data: bytes, now_wall: float, addr: object = None) -> list[bytes]:
         """Telemetry, heartbeats and ACKs from the vehicle (at `addr`, if the shell knows it: a second system
@@ -224,9 +230,8 @@ class Companion:
             used.append(bytes(m.get_msgbuf()))
             mid = m.get_msgId()
             if self.dialect.on_message(m):  # MPC_THR_HOVER, MOT_THST_HOVER: the prior of the hover thrust
-                base = self.dialect.model(self.cfg.model)
-                self.hover = hv.with_prior(self.hover, hv.model_hover(base.mass_kg, base.g_mps2, base.max_thrust_n))
-                self._set_model(self._hover_flown)
+                self.est.new_prior(self.dialect.model(self.cfg.model))
+                self._set_model()
             if mid in READ_TELEMETRY:
                 self._on_telemetry(mid, wire_fields(m), now_wall)
             elif mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
@@ -277,29 +282,13 @@ class Companion:
         t.heartbeat_wall = now_wall
         self._to(self.acq.on_heartbeat(self.phase, t))
 
-    def _new_predictor(self) -> pred.Predictor | None:
-        cfg = self.cfg
-        return pred.predictor(cfg.telemetry_latency_s, 1.0 / cfg.control_rate_hz, cfg.attitude_k)
-
     def _vehicle_state(self) -> flight.VehicleState:
-        """The vehicle's state as the controllers use it: predicted over the telemetry's latency, or measured."""
-        return self.tel.vehicle_state() if self._state is None else self._state
-
-    def _predict(self, p: pred.Predictor) -> None:
-        """The model advanced to this sample and the state predicted from it (control/predict.py); restarted at
-        the measured attitude while the vehicle does not fly our setpoints."""
-        t = self.tel
-        att = (t.phi_rad, t.theta_rad, t.psi_rad)
-        p = pred.advance(p, t.stamp_ms, att, self._law.model) if t.actuated else pred.restart(p, att, t.stamp_ms)
-        obs = self.flight.observer if self.flight is not None else self.acq.observer
-        self.predictor = p
-        self._state = pred.predict(p, t.vehicle_state(), obs.dist_mps2 if obs is not None else pred.ZERO3)
+        return self.est.vehicle_state(self.tel)
 
     def _on_position(self, now_wall: float) -> None:
         """A position sample: our distance to the peers (and the monitor link), then a tick for the gate."""
         t = self.tel
-        if self.predictor is not None:
-            self._predict(self.predictor)
+        self.est.on_sample(t, self._law.model, self.flight.observer if self.flight is not None else self.acq.observer)
         rho_m = self.progress.measure(self._vehicle_state().pos_m, t.stamp_ms)
         utc = self.utc_ms
         frame = None
@@ -334,10 +323,8 @@ class Companion:
             self.tel.forget()
             self.dialect = dialect.for_autopilot(self.dialect.autopilot, self.cfg.control_rate_hz,
                                                  self.cfg.command_retry_s)  # its parameters are set again
-            m = self.cfg.model
-            self.hover = hv.start(self.cfg.hover_estimator, hv.model_hover(m.mass_kg, m.g_mps2, m.max_thrust_n))
-            self._set_model(None)
-            self.predictor, self._state = self._new_predictor(), None
+            self.est.restart(self.cfg.model)
+            self._set_model()
         self._to(Phase.STREAMING)
 
     def _to(self, phase: Phase | None) -> None:
@@ -418,64 +405,30 @@ class Companion:
         self._learn_hover(now_ms)
         att = self._fly(now_ms) if self.phase.flying else self.acq.hold(self._law, self._vehicle_state(),
                                                                          t.actuated, now_ms)
-        if not self.out.setpoint(now_ms, self._as_sent(att)):  # SET_ATTITUDE_TARGET with the tick; never NaN/inf
+        wire = self.dialect.as_sent(att, self._vehicle_state()) if self.phase.flying else att  # ArduCopter's boost
+        if not self.out.setpoint(now_ms, wire):  # SET_ATTITUDE_TARGET stamped with the tick; never NaN/inf
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
             return
-        if self.predictor is not None:  # what the vehicle flies until the next sample
-            self.predictor = pred.sent(self.predictor, att, self._law.model)
-        self.hover = hv.sent(self.hover, now_ms, att.thrust_norm)
+        self.est.sent(att, self._law.model, now_ms)  # what the vehicle flies until the next sample
         self.gate.answered(now_ms)
         self.acq.sent(now_ms)
 
-    def _as_sent(self, att: AttitudeThrust) -> AttitudeThrust:
-        """The setpoint as the dialect wants it on the wire: in flight ArduCopter's throttle is compensated for its
-        angle boost (vehicle/dialect.py; on the ground and in the hold the vehicle is level and it is left as
-        it is, so when the vehicle's answer arrives changes nothing); the predictor and the estimators keep the
-        collective."""
-        if not self.phase.flying:
-            return att
-        v = self._vehicle_state()
-        sent = self.dialect.throttle_sent(att.thrust_norm, math.cos(v.phi_rad) * math.cos(v.theta_rad))
-        return att if sent == att.thrust_norm else replace(att, thrust_norm=sent)
-
     def _learn_hover(self, now_ms: int) -> None:
-        """The hover thrust estimator on this tick's sample (control/hover.py): fused while the vehicle flies our
-        setpoints (armed, in control; holding or flying, not landing) in the air (not on the ground by its
-        EXTENDED_SYS_STATE); the thrust model follows what it says to
-        fly (only once it is engaged: until then the model stays exactly as it was). Events when it converges and
-        when it is engaged; its value to the monitor link ("hover", at most every HOVER_REPORT_MS of vehicle time,
-        stamped in UTC as "kr")."""
+        """The hover thrust estimator on this tick's sample (estimates.py), fused while the vehicle flies our
+        setpoints in the air (EXTENDED_SYS_STATE); its events, the thrust model, its value to the monitor link."""
         t = self.tel
-        ln = self.hover
-        if ln.mode == "off":
-            return
-        gated = t.actuated and t.airborne and self.phase in HOVER_LEARNING
-        new = hv.sample(ln, now_ms, t.vel_mps, math.cos(t.phi_rad) * math.cos(t.theta_rad), gated,
-                        self._law.model.g_mps2)
-        if new is ln:
-            return
-        self.hover = new
-        news = False
-        if new.converged and not ln.converged:
-            self.events.append((now_ms / 1000.0, f"hover thrust estimate {new.current:.3f} "
-                                                 f"(+-{new.sigma:.3f}; prior {new.prior:.3f})"))
-            news = True
-        if new.engaged_ms is not None and ln.engaged_ms is None:
-            self.events.append((now_ms / 1000.0, f"hover thrust {new.current:.3f} learned in flight, not "
-                                                 f"{new.prior:.3f}: flying it"))
-            news = True
-        flown = new.in_use(now_ms)
-        if flown != self._hover_flown:
-            self._set_model(flown)
-        if new.ekf is not None and (news or now_ms - self._hover_report_ms >= HOVER_REPORT_MS):
-            self._hover_report_ms = now_ms
-            self.out.value(HOVER_NAME, self.utc_ms or now_ms, new.current)
+        events, changed, report = self.est.learn(t, now_ms, t.actuated and t.airborne and self.phase in HOVER_LEARNING,
+                                                 self._law.model.g_mps2)
+        self.events += [(now_ms / 1000.0, e) for e in events]
+        if changed:
+            self._set_model()
+        if report is not None:
+            self.out.value(HOVER_NAME, self.utc_ms or now_ms, report)
 
-    def _set_model(self, flown: float | None) -> None:
+    def _set_model(self) -> None:
         """The flight's thrust model: the dialect's (the mission's, or through the vehicle's hover parameter), or
-        linear through the hover thrust `flown` (None: the dialect's, as is)."""
-        self._hover_flown = flown
-        self._law = replace(self._law, model=dialect.hover_model(self.dialect.model(self.cfg.model), flown))
+        linear through the hover thrust learned in flight (estimates.py)."""
+        self._law = replace(self._law, model=self.est.model(self.dialect.model(self.cfg.model)))
 
     def _note_peers(self, now_ms: int) -> None:
         """Events when a peer's distance goes stale or fresh again (progress.py); a note of each to the monitor

@@ -292,3 +292,11 @@ def test_the_vehicle_keeps_one_personality_and_never_asks_which():
                   and n.func.id in ("isinstance", "type") and classes & {x.id for x in ast.walk(n) if
                                                                        isinstance(x, ast.Name)}]
     assert not type_tests, type_tests
+
+
+def test_the_companion_is_a_router_of_at_most_300_lines():
+    """`Companion` (companion/core.py) routes between its links and its parts; a job that grows it past 300 lines
+    asks for a part of its own (vehicle/, estimates.py, gate.py, progress.py, outbox.py, ...)."""
+    tree = ast.parse((ROOT / "companion" / "core.py").read_text())
+    (cls,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Companion"]
+    assert cls.end_lineno - cls.lineno + 1 <= 300

@@ -272,7 +272,7 @@ def test_companion_learns_a_vehicle_hovering_at_0_62(nominal: tuple[Batch, dict]
     nom_b, nom = nominal
     off = _hovering_at(Batch(PAPER), TRUE_HOVER)
     for c in off.companions:
-        c.hover = hv.start("off", c.hover.prior)
+        c.est.hover = hv.start("off", c.est.hover.prior)
     r_off = off.run()
     sag = (TRUE_HOVER / 0.5 - 1.0) * G / 6.0
     for v in PAPER.vehicles:
@@ -293,8 +293,8 @@ def test_companion_learns_a_vehicle_hovering_at_0_62(nominal: tuple[Batch, dict]
         texts = [str(e) for _, e in c.events]
         assert any("learned in flight, not 0.500: flying it" in e for e in texts), texts
         assert any(e.startswith("hover thrust estimate 0.6") for e in texts), texts
-        assert c.hover.engaged_ms is not None and c._law.model.max_thrust_n == pytest.approx(
-            0.65 * G / c.hover.estimate)
+        assert c.est.hover.engaged_ms is not None and c._law.model.max_thrust_n == pytest.approx(
+            0.65 * G / c.est.hover.estimate)
         # the monitor link: "hover" NAMED_VALUE_FLOAT at most once a second, stamped in UTC as "kr" (metrics
         # reads it as the stack's monitor tlog holds it)
         trace = mx.Trace()
@@ -317,8 +317,8 @@ def test_a_vehicle_answering_mpc_thr_hover_is_flown_with_it_from_the_start(nomin
     assert r["arrived_all"]
     for c in b.companions:
         assert isinstance(c.dialect, dialect.Px4) and c.dialect.hover_thrust == pytest.approx(TRUE_HOVER)
-        assert c.hover.prior == pytest.approx(TRUE_HOVER) and c.hover.engaged_ms is None
-        assert c.hover.estimate == pytest.approx(TRUE_HOVER, rel=0.01)
+        assert c.est.hover.prior == pytest.approx(TRUE_HOVER) and c.est.hover.engaged_ms is None
+        assert c.est.hover.estimate == pytest.approx(TRUE_HOVER, rel=0.01)
         assert c._law.model.max_thrust_n == pytest.approx(0.65 * G / TRUE_HOVER)
     assert max(_altitude_gap(b, nom_b, 0.0).values()) < 1e-5
     for radius, per in nom["arrival_s"].items():
@@ -334,11 +334,11 @@ def test_the_paper_run_is_bitwise_the_run_without_the_estimator(nominal: tuple[B
     nom_b, nom = nominal
     off = Batch(PAPER)
     for c in off.companions:
-        c.hover = hv.start("off", c.hover.prior)
+        c.est.hover = hv.start("off", c.est.hover.prior)
     r_off = off.run()
     for c in nom_b.companions:
-        assert c.hover.mode == "auto" and c.hover.engaged_ms is None and c.hover.departed_ms is None
-        assert abs(c.hover.estimate - 0.5) < 1e-4
+        assert c.est.hover.mode == "auto" and c.est.hover.engaged_ms is None and c.est.hover.departed_ms is None
+        assert abs(c.est.hover.estimate - 0.5) < 1e-4
         assert c._law.model is c.cfg.model
     assert nom["arrival_s"] == r_off["arrival_s"] and nom["spread_s"] == r_off["spread_s"]
     for vid, tr in nom_b.traces.items():

@@ -36,13 +36,13 @@ def test_preset_latencies_are_simlinks() -> None:
 
 
 def test_latency_is_auto_from_the_sensors_and_off_without_latency() -> None:
-    assert telemetry_latency(BASE) == 0.0 and Companion(companion_config(BASE, 1)).predictor is None
+    assert telemetry_latency(BASE) == 0.0 and Companion(companion_config(BASE, 1)).est.predictor is None
     rtk = replace(BASE, sensors=Sensors(preset="rtk"))
     assert telemetry_latency(rtk) == 0.05
     assert telemetry_latency(replace(rtk, sensors=Sensors(preset="rtk", latency_s=0.02))) == 0.02
     off = replace(rtk, gains=replace(rtk.gains, telemetry_latency_s=0.0))
-    assert telemetry_latency(off) == 0.0 and Companion(companion_config(off, 1)).predictor is None
-    p = Companion(companion_config(rtk, 1)).predictor
+    assert telemetry_latency(off) == 0.0 and Companion(companion_config(off, 1)).est.predictor is None
+    p = Companion(companion_config(rtk, 1)).est.predictor
     assert p is not None and p.ticks == 3 and (p.k1, p.k2) == (150.0, 25.0)  # the ideal loop's poles 10, 15
 
 

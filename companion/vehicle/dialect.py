@@ -28,7 +28,8 @@ from dataclasses import replace
 from typing import Any
 
 from companion.control.arrays import SCALAR
-from companion.control.translation import VehicleModel
+from companion.control.flight import VehicleState
+from companion.control.translation import AttitudeThrust, VehicleModel
 from companion.link.codec import MAV, MAVLinkMessage
 
 PX4_MAIN_OFFBOARD = 6
@@ -84,6 +85,10 @@ class Px4:
     def throttle_sent(self, thrust_norm: float, cos_tilt: float) -> float:
         """What SET_ATTITUDE_TARGET carries for a collective `thrust_norm`: PX4 flies it as it is."""
         return thrust_norm
+
+    def as_sent(self, att: AttitudeThrust, state: VehicleState) -> AttitudeThrust:
+        """A flight setpoint as it goes on the wire: as it is."""
+        return att
 
     def model(self, mission_model: VehicleModel) -> VehicleModel:
         """The thrust model the flight uses: the mission's, linear through MPC_THR_HOVER once known."""
@@ -181,6 +186,12 @@ class ArduCopter:
         """What SET_ATTITUDE_TARGET carries for a collective `thrust_norm` at tilt cos_tilt: compensated for the
         angle boost when the vehicle said it has it."""
         return boost_compensated(thrust_norm, cos_tilt) if self.angle_boost else thrust_norm
+
+    def as_sent(self, att: AttitudeThrust, state: VehicleState) -> AttitudeThrust:
+        """A flight setpoint as it goes on the wire, its throttle compensated for the boost at the vehicle's tilt
+        (the predictor and the estimators keep the collective: core.py)."""
+        sent = self.throttle_sent(att.thrust_norm, math.cos(state.phi_rad) * math.cos(state.theta_rad))
+        return att if sent == att.thrust_norm else replace(att, thrust_norm=sent)
 
     def _due_step(self) -> str | None:
         if self.streams_acked < len(SETUP_STREAMS):
