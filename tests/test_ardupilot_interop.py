@@ -17,6 +17,7 @@ from pymavlink import mavutil
 from test_sim_interop import LineReader, mavproxy_exe, need_mavsdk, until
 
 from mission.spec.schema import load, to_toml
+from simlink.autopilot.ardupilot import IDEAL_PARAMS, PARAM_NAMES
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -69,7 +70,7 @@ def test_mixed_px4_and_arducopter_stack_arrives_as_all_px4(tmp_path: Path, fligh
 
 # ---------------------------------------------------------------------------------------------- MAVProxy
 def test_mavproxy_shows_arducopter_mode_names(sitl: Callable[..., SitlProcess], tmp_path: Path) -> None:
-    """MAVProxy on an ArduCopter-personality vehicle: it shows STABILIZE, loads the 7 parameters, switches
+    """MAVProxy on an ArduCopter-personality vehicle: it shows STABILIZE, loads the 8 parameters, switches
     modes with its own `mode` command (ArduCopter names), arms in GUIDED_NOGPS, and every name it prints is
     pymavlink's mode_string_v10 of the vehicle's HEARTBEAT as our own listener decodes it."""
     exe = mavproxy_exe()
@@ -95,7 +96,7 @@ def test_mavproxy_shows_arducopter_mode_names(sitl: Callable[..., SitlProcess], 
         else:
             raise AssertionError("three probed GCS ports were all taken before MAVProxy bound them")
         out.wait_for("Mode STABILIZE", 5.0)
-        out.wait_for("Received 7 parameters", 10.0)
+        out.wait_for(f"Received {len(PARAM_NAMES + IDEAL_PARAMS)} parameters", 10.0)  # 8: ATC_ANGLE_BOOST too
         assert proc.stdin is not None
         listener = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sim.ports[0]}", source_system=200)
         try:
