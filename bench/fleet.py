@@ -28,18 +28,26 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+if __name__ == "__main__" and not __package__:
+    # `python bench/fleet.py` is `python -m bench.fleet` from the root (bench/run.py says why)
+    import runpy
 
-from companion.control import flight  # noqa: E402
-from mission.engines.batch import Batch  # noqa: E402
-from mission.engines.fleet import fly_fleet  # noqa: E402
-from mission.engines.fleet.engine import Fleet  # noqa: E402
-from mission.engines.fleet.setup import build  # noqa: E402
-from mission.spec import overrides  # noqa: E402
-from mission.spec.build import companion_config  # noqa: E402
-from mission.spec.schema import Environment, Sensors, load, random_mission  # noqa: E402
-from mission.sweep.runner import add_sweep_parser, plan_sweep  # noqa: E402
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
+    runpy.run_module("bench.fleet", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+
+from companion.control import flight
+from mission.engines.batch import Batch
+from mission.engines.fleet import fly_fleet
+from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.setup import build
+from mission.spec import overrides
+from mission.spec.build import companion_config
+from mission.spec.schema import Environment, Sensors, load, random_mission
+from mission.sweep.runner import add_sweep_parser, plan_sweep
+
+ROOT = Path(__file__).resolve().parent.parent
 
 BASE = load(None)
 WEATHER = {"environment": Environment(wind_mps=6.0, wind_dir_deg=270.0, turbulence="light", seed=1),

@@ -56,12 +56,19 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # `python bench/soak.py` as well as `python -m bench.soak`
-    sys.path.insert(0, str(ROOT))
+if __name__ == "__main__" and not __package__:
+    # `python bench/soak.py` is `python -m bench.soak` from the root (bench/run.py says why)
+    import runpy
 
-from companion.link import frame as wire  # noqa: E402
-from mission.spec.schema import Mission, load, random_mission  # noqa: E402
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
+    runpy.run_module("bench.soak", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+
+from companion.link import frame as wire
+from mission.spec.schema import Mission, load, random_mission
+
+ROOT = Path(__file__).resolve().parent.parent
 
 SET_ATTITUDE_TARGET = 82
 LOCAL_POSITION_NED = 32
