@@ -90,8 +90,9 @@ def restart(p: Predictor, att: Vec3, now_ms: int) -> Predictor:
 
 def sent(p: Predictor, att: AttitudeThrust, model: VehicleModel) -> Predictor:
     """The setpoint that went out: the model flies it from now to the next sample."""
-    return replace(p, setpoint=(att.phi_rad, att.theta_rad, att.psi_rad,
-                                att.thrust_norm * model.max_thrust_n / model.mass_kg))
+    return Predictor(p.ticks, p.size, p.k1, p.k2, p.att, p.rate, p.stamp_ms,
+                     (att.phi_rad, att.theta_rad, att.psi_rad, att.thrust_norm * model.max_thrust_n / model.mass_kg),
+                     p.periods)
 
 
 def _wrap(a: Any) -> Any:
@@ -117,7 +118,8 @@ def _plus(a: Vec3, h: Any, b: Vec3) -> Vec3:
 def model_step(att: Vec3, rate: Vec3, sp: tuple[Any, Any, Any, Any], k1: Any, k2: Any, g: Any, h: float,
                xp: Any = SCALAR) -> tuple[Vec3, Vec3, Vec3, Vec3]:
     """One RK4 step of h under setpoint sp: the model's attitude and rate after it, and the velocity and position
-    increments from rest (position from the stages' velocities 0, h/2 a1, h/2 a2, h a3)."""
+    increments from rest (position from the stages' velocities 0, h/2 a1, h/2 a2, h a3). Written out per axis:
+    it runs every control period of every vehicle with latency (a comprehension over zip costs twice as much)."""
     hh = 0.5 * h
     f = sp[3]
     r1, a1 = _ang_acc(att, rate, sp, k1, k2), _acc(att, f, g, xp)
@@ -128,11 +130,20 @@ def model_step(att: Vec3, rate: Vec3, sp: tuple[Any, Any, Any, Any], k1: Any, k2
     att4, w4 = _plus(att, h, w3), _plus(rate, h, r3)
     r4, a4 = _ang_acc(att4, w4, sp, k1, k2), _acc(att4, f, g, xp)
     c = h / 6.0
-    att_n = tuple(x + c * (u1 + 2.0 * u2 + 2.0 * u3 + u4) for x, u1, u2, u3, u4 in zip(att, rate, w2, w3, w4))
-    rate_n = tuple(x + c * (q1 + 2.0 * q2 + 2.0 * q3 + q4) for x, q1, q2, q3, q4 in zip(rate, r1, r2, r3, r4))
-    dv = tuple(c * (q1 + 2.0 * q2 + 2.0 * q3 + q4) for q1, q2, q3, q4 in zip(a1, a2, a3, a4))
-    dp = tuple(c * (2.0 * (hh * q1) + 2.0 * (hh * q2) + h * q3) for q1, q2, q3 in zip(a1, a2, a3))
-    return att_n, rate_n, dv, dp  # type: ignore[return-value]
+    att_n = (_rk4(att[0], c, rate[0], w2[0], w3[0], w4[0]), _rk4(att[1], c, rate[1], w2[1], w3[1], w4[1]),
+             _rk4(att[2], c, rate[2], w2[2], w3[2], w4[2]))
+    rate_n = (_rk4(rate[0], c, r1[0], r2[0], r3[0], r4[0]), _rk4(rate[1], c, r1[1], r2[1], r3[1], r4[1]),
+              _rk4(rate[2], c, r1[2], r2[2], r3[2], r4[2]))
+    dv = (c * (a1[0] + 2.0 * a2[0] + 2.0 * a3[0] + a4[0]), c * (a1[1] + 2.0 * a2[1] + 2.0 * a3[1] + a4[1]),
+          c * (a1[2] + 2.0 * a2[2] + 2.0 * a3[2] + a4[2]))
+    dp = (c * (2.0 * (hh * a1[0]) + 2.0 * (hh * a2[0]) + h * a3[0]),
+          c * (2.0 * (hh * a1[1]) + 2.0 * (hh * a2[1]) + h * a3[1]),
+          c * (2.0 * (hh * a1[2]) + 2.0 * (hh * a2[2]) + h * a3[2]))
+    return att_n, rate_n, dv, dp
+
+
+def _rk4(x: Any, c: Any, u1: Any, u2: Any, u3: Any, u4: Any) -> Any:
+    return x + c * (u1 + 2.0 * u2 + 2.0 * u3 + u4)
 
 
 def advance(p: Predictor, now_ms: int, att_meas: Vec3, model: VehicleModel, xp: Any = SCALAR) -> Predictor:
@@ -146,7 +157,8 @@ def advance(p: Predictor, now_ms: int, att_meas: Vec3, model: VehicleModel, xp: 
     if p.setpoint is None:
         return replace(p, stamp_ms=now_ms)
     att, rate, dv, dp = model_step(p.att, p.rate, p.setpoint, p.k1, p.k2, model.g_mps2, h, xp)
-    return replace(p, att=att, rate=rate, stamp_ms=now_ms, periods=(*p.periods, Period(dv, dp, h, p.att))[-p.size:])
+    return Predictor(p.ticks, p.size, p.k1, p.k2, att, rate, now_ms, p.setpoint,
+                     (*p.periods, Period(dv, dp, h, p.att))[-p.size:])  # the constructor: 3x dataclasses.replace
 
 
 def predict(p: Predictor, v: VehicleState, dist_mps2: Vec3 = ZERO3, xp: Any = SCALAR) -> VehicleState:
