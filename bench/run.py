@@ -58,8 +58,9 @@ LOCAL_POSITION_NED = 32
 
 
 def bench_missions(
-    ns: list[int | None], seed: int, repeats: int, timeout_s: float, tmp: Path, log
+    ns: list[int | None], seed: int, repeats: int, timeout_s: float, tmp: Path, log, extra_args: list[str] = ()
 ) -> list[dict]:
+    """Each mission through the lockstep full stack and batch, `extra_args` (e.g. `--inner-loop px4`) on both."""
     rows = []
     for n in ns:
         row: dict = {"mission": label(n), "uavs": 2 if n is None else n}
@@ -70,7 +71,7 @@ def bench_missions(
                 d = tmp / f"{mode}_{label(n).replace(' ', '_')}_{k}"
                 log(f"  {mode:5s} {label(n):12s} run {k + 1}/{reps} ...")
                 r = run_process(
-                    ["run", "--quiet", "--out", str(d), *mission_args(n, seed), *extra], d, timeout_s
+                    ["run", "--quiet", "--out", str(d), *mission_args(n, seed), *extra_args, *extra], d, timeout_s
                 )
                 m = r["metrics"]
                 sim = m.get("sim_time_s")
@@ -422,7 +423,8 @@ def table(res: dict) -> str:
         f"rendezvous benchmarks  ({res['machine']}, {res['date']}, repeats {res['repeats']}, medians)",
         "",
     ]
-    lines.append("lockstep, real-time factor (sim s / wall s); whole process | flight loop only")
+    lines.append("lockstep, real-time factor (sim s / wall s); whole process | flight loop only"
+                 + (f"; inner loop {res['inner_loop']}" if res.get("inner_loop") else ""))
     lines.append(
         f"{'mission':14s} {'sim s':>6s} {'full stack':>17s} {'batch':>17s} {'batch/full':>10s} "
         f"{'spread@0.1m':>11s} {'peak MiB sim/comp/launch':>25s}"
@@ -438,6 +440,8 @@ def table(res: dict) -> str:
             f"{fmt(b['rtf_flight'], '.1f', 'x'):>6s} {fmt(r['batch_over_full'], '.1f', 'x'):>10s} "
             f"{fmt(f['spread_0.1_ms'], '.2f', ' ms'):>11s} {mem:>25s}{ok}"
         )
+    if "physics" not in res:  # --missions-only
+        return "\n".join(lines)
     lines += ["", "physics per vehicle-step (1 kHz RK4 + 500 Hz inner loop, OFFBOARD), microseconds"]
     lines.append(
         f"{'N':>5s} {'simulator':>10s} {'px4 loop':>9s} {'numpy fleet':>12s} {'bare RK4 inlined':>17s} "
@@ -521,11 +525,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="also run an older checkout's `rendezvous run` alternating with this tree's (paper, N = 10)")
     ap.add_argument("--hosts", action="append", default=[], metavar="N:K,K,...",
                     help="only: N UAVs with K companions per process, each K alternating run by run (bench/hosts.py)")
+    ap.add_argument("--inner-loop", choices=("ideal", "px4", "ardupilot"),
+                    help="the missions fly this inner loop (run's --inner-loop; default: the mission's)")
+    ap.add_argument("--missions-only", action="store_true",
+                    help="only the missions (full stack and batch), e.g. `--missions-only --uavs '' --inner-loop px4`")
     args = ap.parse_args(argv)
     if args.hosts:
         return _main_hosts(args)
     repeats = args.repeats or (1 if args.quick else 3)
-    ns = [int(x) for x in (args.uavs or ("5,10" if args.quick else "5,10,20,50")).split(",") if x]
+    uavs = ("5,10" if args.quick else "5,10,20,50") if args.uavs is None else args.uavs  # '': the paper one only
+    ns = [int(x) for x in uavs.split(",") if x]
 
     def log(text: str) -> None:
         print(text, end="", file=sys.stderr, flush=True)
@@ -539,6 +548,13 @@ def main(argv: list[str] | None = None) -> int:
         "load_avg_start": os.getloadavg(),
         "baseline_dir": str(args.baseline) if args.baseline else None,
     }
+    loop_args = ["--inner-loop", args.inner_loop] if args.inner_loop else []
+    res["inner_loop"] = args.inner_loop
+    if args.missions_only:
+        res["missions"] = bench_missions([None, *ns], args.seed, repeats, args.timeout, tmp, log, loop_args)
+        print(table(res))
+        shutil.rmtree(tmp, ignore_errors=True) if not args.keep else None
+        return 0
     log("lockstep tick breakdown ...\n")
     res["ticks"] = bench_ticks([None, 10], TICK_CONFIGS, args.seed, tmp, log)
     if args.baseline:
@@ -556,7 +572,7 @@ def main(argv: list[str] | None = None) -> int:
     res["physics"] = bench_physics([1, 10, 100, 1000], 20000 if args.quick else 60000, repeats)
     res["telemetry"] = bench_telemetry(repeats)
     log("missions (lockstep full stack and batch) ...\n")
-    res["missions"] = bench_missions([None, *ns], args.seed, repeats, args.timeout, tmp, log)
+    res["missions"] = bench_missions([None, *ns], args.seed, repeats, args.timeout, tmp, log, loop_args)
     log("real time ...\n")
     res["realtime"] = bench_realtime(
         [2] if args.quick else [2, 10], 4.0 if args.quick else 8.0, args.seed, tmp, log
