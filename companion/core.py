@@ -403,9 +403,9 @@ class Companion(Readout):
         if self.phase == Phase.LANDING and not t.armed:
             self._to(Phase.DONE)
         self._learn_hover(now_ms)
-        att = self._fly(now_ms) if self.phase.flying else self.acq.hold(self._law, self._vehicle_state(),
-                                                                         t.actuated, now_ms)
-        wire = self.dialect.as_sent(att, self._vehicle_state()) if self.phase.flying else att  # ArduCopter's boost
+        state = self._vehicle_state()  # read once: the controllers and the wire see the same state
+        att = self._fly(now_ms, state) if self.phase.flying else self.acq.hold(self._law, state, t.actuated, now_ms)
+        wire = self.dialect.as_sent(att, state) if self.phase.flying else att  # ArduCopter's boost
         if not self.out.setpoint(now_ms, wire):  # SET_ATTITUDE_TARGET stamped with the tick; never NaN/inf
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))
             return
@@ -448,14 +448,14 @@ class Companion(Readout):
             self.out.intervals(self.cfg.message_intervals_us())
         self._to(Phase.FLYING)
 
-    def _fly(self, now_ms: int) -> AttitudeThrust:
+    def _fly(self, now_ms: int, state: flight.VehicleState) -> AttitudeThrust:
         """The flight tick, then what it means for the phase: radii reached, arrival, landing; K_r to the
         monitor link."""
         assert self.flight is not None
         p = self.progress
         utc = self.utc_ms  # peers are held, and aged, in UTC
         fresh = {} if utc is None else self.peers.fresh_with_age(utc)
-        self.flight, att = flight.tick(self.flight, self._law, self._vehicle_state(), p.rho_m,
+        self.flight, att = flight.tick(self.flight, self._law, state, p.rho_m,
                                        fresh, now_ms, peer_previous={} if utc is None else self.peers.previous(utc),
                                        rho_log_rate=p.rho_log_rate, actuated=self.tel.actuated)
         p.crossed(now_ms, self.flight.start_ms, self.events)
