@@ -272,3 +272,19 @@ def batch_flight() -> Callable[..., tuple[Any, dict]]:
         return b, copy.deepcopy(metrics)
 
     return fly
+
+
+SMALL_SWEEP = ("--uavs", "3", "--seeds", "1-2", "--law", "paper,logn", "--compare")  # 8 jobs
+
+
+@pytest.fixture(scope="session")
+def small_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+    """`sweep SMALL_SWEEP --batch --jobs 1 --keep`, flown once for the tests that read it (test_sweep, and
+    test_fleet_sweep's fleet rows against it; batch jobs are deterministic: --jobs and --keep change where they
+    run and what is kept, not a row); its output directory and the finished command."""
+    out = tmp_path_factory.mktemp("sweep")
+    proc = subprocess.run([sys.executable, "-m", "mission.cli", "sweep", *SMALL_SWEEP, "--batch", "--jobs", "1",
+                           "--keep", "--out", str(out)], capture_output=True, text=True, timeout=300, cwd=REPO,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, proc

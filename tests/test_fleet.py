@@ -96,13 +96,15 @@ def test_fleet_flies_the_missions_batch_flies(cases: list) -> None:
 
 
 def test_fleet_is_deterministic_and_missions_do_not_interact() -> None:
-    """Same inputs, same outputs (bit for bit but the wall time); a mission flown alone or among others: the same."""
-    cases = [STILL[1], STILL[5], WEATHER[0]]
+    """Same inputs, same outputs (bit for bit but the wall time); a mission flown alone or among others: the same.
+    The first 6, 10 and 8 s of three flights (a row's bits need no arrival; the missions end at different steps,
+    so one that ended must not move the others)."""
+    cases = [(replace(m, time_limit_s=t), p) for (m, p), t in zip((STILL[1], STILL[5], WEATHER[0]), (6.0, 10.0, 8.0))]
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
     once = strip(Fleet(build([m for m, _ in cases], [p for _, p in cases])).run())
     again = strip(Fleet(build([m for m, _ in cases], [p for _, p in cases])).run())
     assert once == again
-    alone = strip(Fleet(build([STILL[5][0]], [True])).run())
+    alone = strip(Fleet(build([cases[1][0]], [cases[1][1]])).run())
     assert alone == [once[1]]
 
 

@@ -22,7 +22,6 @@ import pytest
 
 from companion.frames import quat_from_euler
 from mission.analysis import metrics as mx
-from mission.engines.batch import Batch
 from mission.engines.fleet.engine import Fleet
 from mission.engines.fleet.setup import build, loop_key
 from mission.spec import overrides
@@ -44,15 +43,15 @@ def _on(m, loop: str):  # noqa: ANN001, ANN202
 
 
 @pytest.mark.parametrize("loop", ["px4", "ardupilot"])
-def test_fleet_flies_the_inner_loops_batch_flies(loop: str) -> None:
+def test_fleet_flies_the_inner_loops_batch_flies(loop: str, batch_flight) -> None:  # noqa: ANN001
     """Paper scenario and a random N = 4 logn mission on each autopilot's own loop, flown as one fleet: arrivals
     and every position sample as batch's (the ideal loop's bounds), the inner-loop metrics batch reports."""
     cases = [_on(BASE, loop), _on(replace(random_mission(BASE, 4, 13), law="logn"), loop)]
     fleet = Fleet(build(cases, [True, True]))
     rows = fleet.run()
     for i, m in enumerate(cases):
-        b = Batch(m)
-        br, f = b.run(), rows[i]
+        b, br = batch_flight(m)  # the paper flight on each loop is shared with test_inner_loop_flights
+        f = rows[i]
         assert f.keys() == br.keys() and f["arrived_all"] and br["arrived_all"]
         dt = max(abs(t - f["arrival_s"][r][v]) for r, per in br["arrival_s"].items() for v, t in per.items())
         dp = 0.0

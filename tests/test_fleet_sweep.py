@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import SMALL_SWEEP
 from test_fleet import SAME_LOOP_S
 
 
@@ -22,15 +23,13 @@ def rows_of(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "sweep.jsonl").read_text().splitlines()]
 
 
-def test_fleet_engine_rows_equal_the_batch_engines(tmp_path: Path) -> None:
-    args = ("--uavs", "2,3", "--seeds", "1-2", "--compare", "--time-limit", "40", "--workers", "1")
-    tables = {}
-    for engine in ("fleet", "batch"):
-        p = sweep(*args, "--engine", engine, "--out", str(tmp_path / engine), timeout_s=300.0)
-        assert p.returncode == 0, p.stdout + p.stderr
-        tables[engine] = rows_of(tmp_path / engine)
-    fleet, batch = tables["fleet"], tables["batch"]
-    assert len(fleet) == len(batch) == 16
+def test_fleet_engine_rows_equal_the_batch_engines(tmp_path: Path, small_sweep) -> None:  # noqa: ANN001
+    """`sweep --engine fleet` gives the batch sweep's rows (the shared one of conftest: 3 UAVs, seeds 1-2, both
+    laws with and without the protocol), arrivals within the fleet's bounds."""
+    p = sweep(*SMALL_SWEEP, "--engine", "fleet", "--workers", "1", "--out", str(tmp_path / "fleet"), timeout_s=300.0)
+    assert p.returncode == 0, p.stdout + p.stderr
+    fleet, batch = rows_of(tmp_path / "fleet"), rows_of(small_sweep[0])
+    assert len(fleet) == len(batch) == 8  # 2 missions x 2 laws x protocol on/off
     for f, b in zip(fleet, batch):
         assert (f["job"], f["name"], f["arrived_all"], f["failures"], f["sim_time_s"], f["error"]) == \
             (b["job"], b["name"], b["arrived_all"], b["failures"], b["sim_time_s"], b["error"])

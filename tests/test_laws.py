@@ -15,6 +15,7 @@ from conftest import assert_clean_lockstep
 from companion.control import rendezvous as rv
 from mission.engines.batch import Batch
 from mission.net.impair import Impairment
+from mission.spec import overrides
 from mission.spec.schema import load, random_mission
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -120,16 +121,16 @@ def _run(tmp: Path, *args: str) -> dict:
     return json.loads((tmp / "metrics.json").read_text())
 
 
-def test_full_stack_n10_each_law(tmp_path: Path) -> None:
-    """N = 10 (seed 2) lockstep over MAVLink, both laws. Measured: spread at 0.1 m logn 0.96 us (87 us before the
-    reference's dK_r/dt term), paper 392.3 ms; mean arrival logn 25.554 s, paper 27.031 s. Bounds: logn spread
-    <= 2.9 us (3x), paper spread in [131, 1177] ms (3x either way), each mean arrival within 10 ms of its measured
-    figure (a lockstep run is reproducible; the stack agrees with the batch cores to microseconds), logn
-    sooner."""
+def test_n10_each_law_logn_through_the_full_stack(tmp_path: Path) -> None:
+    """N = 10 (seed 2), both laws: logn lockstep over MAVLink, the paper law in batch (the stack's lockstep run
+    to 1e-6 s, tests/test_batch.py: flying it through the stack too would add a minute and no check). Measured:
+    spread at 0.1 m logn 0.96 us (87 us before the reference's dK_r/dt term), paper 392.3 ms; mean arrival logn
+    25.554 s, paper 27.031 s. Bounds: logn spread <= 2.9 us (3x), paper spread in [131, 1177] ms (3x either way),
+    each mean arrival within 10 ms of its measured figure (both runs are reproducible), logn sooner."""
     logn = _run(tmp_path / "logn", "--uavs", "10", "--seed", "2", "--law", "logn")
-    paper = _run(tmp_path / "paper", "--uavs", "10", "--seed", "2", "--law", "paper")
+    paper = Batch(overrides.apply(load(), uavs=10, seed=2, law="paper")).run()
+    assert_clean_lockstep(logn)
     for m in (logn, paper):
-        assert_clean_lockstep(m)
         assert m["uavs"] == list(range(1, 11)) and m["arrived_all"]
     assert logn["law"] == "logn" and paper["law"] == "paper"
     assert logn["spread_s"]["0.1"] <= 2.9e-6

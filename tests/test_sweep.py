@@ -6,22 +6,8 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-
-@pytest.fixture(scope="module")
-def small_sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
-    """`sweep --uavs 3 --seeds 1-2 --law paper,logn --compare --batch --jobs 1 --keep`, flown once for the tests
-    that read it (batch jobs are deterministic: --jobs and --keep change where they run and what is kept, not a
-    row); its output directory and the finished command."""
-    out = tmp_path_factory.mktemp("sweep")
-    proc = subprocess.run([sys.executable, "-m", "mission.cli", "sweep", "--uavs", "3", "--seeds", "1-2",
-                           "--law", "paper,logn", "--compare", "--batch", "--jobs", "1", "--keep",
-                           "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, proc
 
 
 def test_sweep_runs_every_mission_and_summarises_per_law(small_sweep):
