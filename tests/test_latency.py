@@ -138,12 +138,11 @@ def test_fifty_ms_of_latency_costs_nothing(law: str) -> None:
     within 1e-5 m of the truth: its arrival times move by less than 1e-5 s); with the prediction switched off
     ([gains] telemetry_latency_s = 0) logn's cycle is back."""
     m = replace(BASE, law=law, sensors=Sensors(latency_s=0.05))
-    zero = fly_missions([replace(m, sensors=Sensors())], [True])[0]
-    got = fly_missions([m], [True])[0]
+    off = replace(m, gains=replace(m.gains, telemetry_latency_s=0.0))
+    zero, got, unpredicted = fly_missions([replace(m, sensors=Sensors()), m, off], [True] * 3)  # one fleet
     if law == "logn":
         assert _spread_ms(got) < 5.0
-        off = replace(m, gains=replace(m.gains, telemetry_latency_s=0.0))
-        assert _spread_ms(fly_missions([off], [True])[0]) > 300.0
+        assert _spread_ms(unpredicted) > 300.0
     else:
         assert abs(_spread_ms(got) - _spread_ms(zero)) < 1e-2
 
