@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
-import os
 import subprocess
 import sys
 import time
@@ -12,9 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from conftest import LOGN, Flight, assert_clean_lockstep, free_udp_port
+from conftest import LOGN, Flight, assert_clean_lockstep
+from harness import mavproxy_on_gcs_port, mavsdk_autopilot, need_mavsdk, run_mavsdk_on_probed_port, until
 from pymavlink import mavutil
-from test_sim_interop import LineReader, mavproxy_exe, need_mavsdk, until
 
 from mission.spec.schema import load, to_toml
 from simlink.autopilot.ardupilot import IDEAL_PARAMS, PARAM_NAMES
@@ -73,28 +71,7 @@ def test_mavproxy_shows_arducopter_mode_names(sitl: Callable[..., SitlProcess], 
     """MAVProxy on an ArduCopter-personality vehicle: it shows STABILIZE, loads the 8 parameters, switches
     modes with its own `mode` command (ArduCopter names), arms in GUIDED_NOGPS, and every name it prints is
     pymavlink's mode_string_v10 of the vehicle's HEARTBEAT as our own listener decodes it."""
-    exe = mavproxy_exe()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc: subprocess.Popen | None = None
-    try:
-        for _attempt in range(3):  # MAVProxy binds the probed port itself: if taken meanwhile, take another
-            gcs_port = free_udp_port()
-            sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port), "--autopilot", "ardupilot")
-            proc = subprocess.Popen(
-                [sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env=env)
-            out = LineReader(proc)
-            try:
-                out.wait_for("Detected vehicle 1:1", 15.0)
-                break
-            except AssertionError:
-                if not any("Address already in use" in ln for ln in out.lines):
-                    raise
-                proc.kill()
-                proc.wait(timeout=5.0)
-                sim.proc.terminate()
-        else:
-            raise AssertionError("three probed GCS ports were all taken before MAVProxy bound them")
+    with mavproxy_on_gcs_port(sitl, tmp_path, "--clock", "realtime", "--autopilot", "ardupilot") as (sim, proc, out):
         out.wait_for("Mode STABILIZE", 5.0)
         out.wait_for(f"Received {len(PARAM_NAMES + IDEAL_PARAMS)} parameters", 10.0)  # 8: ATC_ANGLE_BOOST too
         assert proc.stdin is not None
@@ -120,29 +97,18 @@ def test_mavproxy_shows_arducopter_mode_names(sitl: Callable[..., SitlProcess], 
                     out.wait_for("ARMED", 5.0)
         finally:
             listener.close()
-    finally:
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.communicate(input=b"", timeout=10.0)  # stdin EOF: MAVProxy exits
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5.0)
 
 
 # ------------------------------------------------------------------------------------------------ MAVSDK
 async def mavsdk_sees_ardupilot(port: int, report: dict) -> None:
     """Discover: autopilot type ArduPilot, quadrotor, version 4.x; flight modes decoded with ArduCopter's table
     (STABILIZE -> STABILIZED, MAVSDK's hold -> BRAKE -> HOLD, land -> LAND, RTL -> RETURN_TO_LAUNCH)."""
-    from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle
+    from mavsdk.asyncio import Autopilot, Vehicle
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.info import InfoAsync
     from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_autopilot(f"udpin://127.0.0.1:{port}") as system:
         report["autopilot"] = await system.autopilot_type()
         assert report["autopilot"] == Autopilot.ARDUPILOT
         assert await system.vehicle_type() == Vehicle.MULTICOPTER
@@ -165,19 +131,7 @@ async def mavsdk_sees_ardupilot(port: int, report: dict) -> None:
 def test_mavsdk_discovers_an_arducopter(sitl: Callable[..., SitlProcess]) -> None:
     """MAVSDK-Python finds the vehicle as ArduPilot and maps its modes by ArduCopter's numbers."""
     need_mavsdk()
-    from mavsdk.asyncio.exceptions import MavsdkConnectionError
-
     report: dict = {}
-    for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
-        port = free_udp_port()
-        sim = sitl("--clock", "realtime", "--base-port", str(port), "--autopilot", "ardupilot")
-        try:
-            asyncio.run(asyncio.wait_for(mavsdk_sees_ardupilot(port, report), timeout=60.0))
-            break
-        except MavsdkConnectionError as exc:
-            if "BIND_ERROR" not in str(exc):
-                raise
-            sim.proc.terminate()
-    else:
-        raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+    run_mavsdk_on_probed_port(sitl, lambda port: mavsdk_sees_ardupilot(port, report), "--clock", "realtime",
+                              "--autopilot", "ardupilot")
     print(f"MAVSDK: {report}")

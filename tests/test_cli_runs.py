@@ -16,7 +16,6 @@ import re
 import shutil
 import socket
 import statistics
-import struct
 import subprocess
 import sys
 from collections.abc import Callable
@@ -24,7 +23,7 @@ from pathlib import Path
 
 import pytest
 from conftest import PAPER_COMPARE, Flight, assert_clean_lockstep, mission_ms
-from pymavlink.dialects.v20 import common as mavlink2
+from harness import kill_if_running, rewrite_one_record, write_tlog
 
 from companion.link.codec import Codec
 from companion.link.keys import load_key
@@ -36,7 +35,6 @@ from mission.stack.launch import MONITOR_PERIOD_S
 
 REPO = Path(__file__).resolve().parent.parent
 TICK_MS = 20  # control period of every mission here (50 Hz)
-_STAMP = struct.Struct(">Q")
 
 # README, "Rendezvous laws" and `rendezvous run --law paper --compare`: arrival [s] per radius and UAV, spread [ms]
 README_PROTOCOL = {"1": {"1": 16.336, "2": 16.361}, "0.5": {"1": 19.944, "2": 19.963},
@@ -480,24 +478,13 @@ def _copy_run(src: Path, dst: Path) -> Path:
 
 def _nudge_recorded_thrust(path: Path, vid: int, stamp_ms: int, delta: float) -> float:
     """Rewrite the thrust of the setpoint companion `vid` recorded for `stamp_ms` (valid frame, same seq)."""
-    records, skipped = read_tlog(path)
-    assert skipped == 0
-    codec = Codec(255, 0)
-    for k, (us, frame) in enumerate(records):
-        msgs = codec.parse(frame)
-        if not msgs:
-            continue
-        sp = msgs[0]
-        if sp.get_type() == "SET_ATTITUDE_TARGET" and sp.get_srcSystem() == vid and sp.time_boot_ms == stamp_ms:
-            enc = mavlink2.MAVLink(None, srcSystem=vid, srcComponent=sp.get_srcComponent())
-            enc.seq = sp.get_seq()
-            new = enc.set_attitude_target_encode(stamp_ms, sp.target_system, sp.target_component, sp.type_mask,
-                                                 sp.q, sp.body_roll_rate, sp.body_pitch_rate, sp.body_yaw_rate,
-                                                 sp.thrust + delta)
-            records[k] = (us, bytes(new.pack(enc)))
-            path.write_bytes(b"".join(_STAMP.pack(s) + f for s, f in records))
-            return float(new.thrust) - sp.thrust
-    raise AssertionError(f"no setpoint of {vid} at {stamp_ms} ms in {path}")
+    sp, new = rewrite_one_record(
+        path, f"setpoint of {vid} at {stamp_ms} ms",
+        lambda m: m.get_type() == "SET_ATTITUDE_TARGET" and m.get_srcSystem() == vid and m.time_boot_ms == stamp_ms,
+        lambda sp, enc: enc.set_attitude_target_encode(stamp_ms, sp.target_system, sp.target_component, sp.type_mask,
+                                                       sp.q, sp.body_roll_rate, sp.body_pitch_rate, sp.body_yaw_rate,
+                                                       sp.thrust + delta))
+    return float(new.thrust) - sp.thrust
 
 
 def test_verify_tolerance_passes_within_and_fails_beyond(paper_run, tmp_path):
@@ -543,9 +530,7 @@ def _receive_replay(tlog: Path, *args: str, expect: int) -> tuple[list[bytes], s
                 except TimeoutError:
                     break
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=5)
+            kill_if_running(proc)
     return got, subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
@@ -556,7 +541,7 @@ def test_replay_from_sends_only_that_sources_frames(paper_run, tmp_path, sender)
     records = scan_tlog(paper_run / "companion_v1_vehicle.tlog").records[:600]
     assert {frame_header(f)[:2] for _, f in records} == {(1, 1), (1, 191)}
     short = tmp_path / "both.tlog"
-    short.write_bytes(b"".join(_STAMP.pack(s) + f for s, f in records))
+    write_tlog(short, records)
     sysid, compid = (int(x) for x in sender.split(":"))
     want = [f for _, f in records if frame_header(f)[:2] == (sysid, compid)]
     got, proc = _receive_replay(short, "--from", sender, expect=len(want))

@@ -7,14 +7,13 @@ from __future__ import annotations
 from typing import Any
 
 from conftest import Gcs
+from harness import GET_INTERVAL, SET_INTERVAL
 
 from companion.link.codec import MAV, Codec, TimesyncV2
 from simlink.config import LOCKSTEP_EPOCH_UTC_US
 from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 from simlink.world import ClockConfig, World
 
-SET_INTERVAL = MAV.MAV_CMD_SET_MESSAGE_INTERVAL
-GET_INTERVAL = MAV.MAV_CMD_GET_MESSAGE_INTERVAL
 SYSTEM_TIME = MAV.MAVLINK_MSG_ID_SYSTEM_TIME
 
 

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from conftest import wait_json
+from harness import kill_if_running
 
 from companion.clock import SIM_EPOCH_UTC_MS, unwrap_ms
 from companion.link.codec import Codec
@@ -79,10 +80,7 @@ def _fly(tmp_path: Path, *extra: str) -> list[str]:
         assert comp.returncode == 0
         return out.splitlines()
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=5)
+        kill_if_running(*procs)
         mon.close()
         peer.close()
 

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import pytest
 from conftest import free_udp_port, wait_json
+from harness import kill_if_running, mavsdk_autopilot
 
 from companion.link.codec import MAV, Codec
 from companion.peers import encode_distance
@@ -69,9 +70,7 @@ def _refused(proc: subprocess.Popen, send: Callable[[], None], timeout_s: float 
         assert proc.returncode == 2, (proc.returncode, err)
         return err
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5.0)
+        kill_if_running(proc)
 
 
 def test_companion_refuses_two_peers_with_one_id(tmp_path: Path, senders: Callable[[], socket.socket]) -> None:
@@ -170,14 +169,9 @@ def test_simulator_after_arming_logs_the_duplicate_and_keeps_the_first(
 
 # ------------------------------------------------------------------------------ MAVSDK: who is the vehicle
 async def _mavsdk_identity(port: int) -> tuple[tuple[int, int, int], str]:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.info import InfoAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_autopilot(f"udpin://127.0.0.1:{port}") as system:
         info = InfoAsync(system)
         deadline = time.monotonic() + 10.0
         while True:  # MAVSDK answers from what AUTOPILOT_VERSION told it; until then the call raises

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import pytest
 from conftest import PAPER_COMPARE, Flight, assert_clean_lockstep, wait_for_frames
+from harness import kill_if_running
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.link.codec import MAV, Codec
@@ -113,9 +114,7 @@ def _finish(proc: subprocess.Popen) -> tuple[int, str, str]:
     try:
         out, err = proc.communicate(timeout=180)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        kill_if_running(proc, timeout_s=10)
     return proc.returncode, out, err
 
 

@@ -12,6 +12,7 @@ import sys
 import time
 
 from conftest import wait_json
+from harness import kill_if_running
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.clock import wire_ms
@@ -127,10 +128,7 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
         assert summary.endswith("peers held none"), summary
         assert kr_values and set(kr_values) == {1.0}, sorted(set(kr_values))[:5]
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=5)
+        kill_if_running(*procs)
         mon.close()
         fuzz.close()
 

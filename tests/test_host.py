@@ -16,6 +16,7 @@ import time
 
 import pytest
 from conftest import N4, TAIL_DEPENDENT, assert_clean_lockstep, free_udp_port, wait_for_frames, wait_json
+from harness import interrupt, kill_if_running
 from test_perf import _streamed_payloads
 
 from companion.link.codec import MAV, Codec
@@ -95,12 +96,9 @@ def test_ctrl_c_of_a_hosted_run_leaves_every_companion_log_complete(tmp_path):
                          text=True)
     try:
         wait_for_frames(p, out / "sitl_v3.tlog", 1500)  # mid-flight: setpoints streaming
-        p.send_signal(signal.SIGINT)
-        text, _ = p.communicate(timeout=30)
+        text = interrupt(p)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(timeout=10)
+        kill_if_running(p, timeout_s=10)
     assert p.returncode == 130, text
     pids = json.loads((out / "pids.json").read_text())
     for name, pid in pids.items():
@@ -158,9 +156,7 @@ def test_a_hosted_refusal_is_its_line_the_others_fly_on_and_the_host_exits_2(tmp
     finally:
         genuine.close()
         forged.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)
+        kill_if_running(proc)
     lines = err_path.read_text().splitlines()
     assert lines.count(want) == 1 and any(ln.startswith("companion v2: phase") for ln in lines)
     assert not any(ln.startswith("companion v1: phase") for ln in lines)  # refused: no summary, as alone
@@ -199,9 +195,7 @@ def test_a_dead_host_is_reported_with_the_companions_it_ran(tmp_path):
         os.kill(pids["companion_host2"], signal.SIGKILL)
         text, _ = p.communicate(timeout=120)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(timeout=10)
+        kill_if_running(p, timeout_s=10)
     assert p.returncode == 1, text
     m = json.loads((out / "metrics.json").read_text())
     assert "companion_host2 (companion_v3) exited early with code -9" in m["failures"], m["failures"]

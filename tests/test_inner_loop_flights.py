@@ -6,25 +6,26 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import random
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
 
 import pytest
-from conftest import Gcs, SitlProcess, assert_clean_lockstep, free_udp_port
+from conftest import Gcs, SitlProcess, assert_clean_lockstep
+from harness import mavproxy_on_gcs_port
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.control.translation import TranslationGains
 from companion.frames import quat_from_euler
 from mission.analysis import metrics as mx
 from mission.engines.batch import Batch
 from mission.spec import overrides, schema
+from mission.spec.build import companion_config
 from mission.spec.schema import MissionError, load
 from mission.spec.simbuild import vehicle_configs
 from simlink import config as simconfig
@@ -168,6 +169,53 @@ def test_the_paper_scenario_arrives_on_the_autopilots_own_inner_loop(flights: di
     for vid, z in res["final_altitude_m"].items():
         assert z == pytest.approx(flights["ideal"]["final_altitude_m"][vid], abs=0.01)
     assert "inner loop: attitude error rms" in mx.table(res)
+
+
+@pytest.mark.parametrize("loop", ["px4", "ardupilot"])
+def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(loop: str):
+    """Ten UAVs (seed 5: the worst of seeds 1-5 on either loop), still air, exact values. With the paper's clips
+    (thrust_max 1, tilt per angle) the start saturates the mixer: a motor at 0 or 1 in 3.86 % (px4) / 2.98 %
+    (ardupilot) of the worst UAV's rate-loop steps, thrust_norm 1 and a bang-bang pitch for the first second
+    (docs/laws.md "Outer-loop limits"). With the auto limits of an autopilot's own loop (collective <= 0.9, tilt
+    limited on the thrust vector): 0.19 % / 0.39 % (seeds 1-5: at most 0.19 % / 0.39 %), the same rendezvous
+    (logn spread at 0.1 m < 0.01 ms, separation >= 0.49 m), the commanded tilt at most 30 deg."""
+    base = schema.random_mission(load(None), 10, 5)
+    if loop == "ardupilot":
+        base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
+    m = overrides.apply(base, inner_loop=loop)
+    assert {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
+            for v in m.vehicles} == {(0.9, True)}
+    clips = Batch(overrides.apply(m, thrust_max=1.0, tilt_limit="angles")).run()
+    limited = Batch(m).run()
+    before, after = clips["motor_saturation_fraction"], limited["motor_saturation_fraction"]
+    assert max(before.values()) > 0.02, before  # what the limits are for
+    assert max(after.values()) < 0.005, after  # the acceptance target is 1 %
+    for res in (clips, limited):
+        assert res["arrived_all"] and not res["failures"]
+        assert res["spread_s"]["0.1"] < 1e-5 and res["min_separation"]["m"] >= 0.45
+    assert max(limited["max_tilt_deg"].values()) < 34.0 < max(clips["max_tilt_deg"].values())
+    for vid, t in limited["arrival_s"]["0.1"].items():  # the rendezvous is the same within the first second's change
+        assert t == pytest.approx(clips["arrival_s"]["0.1"][vid], abs=0.02)
+
+
+def test_the_outer_limits_follow_the_inner_loop_unless_given():
+    """[gains] thrust_max / tilt_limit auto: the paper's clips on the ideal loop (the embedded mission's companions
+    are what they were), the ceiling and the vector limit on an autopilot's own; given values win; bad ones are one
+    line naming the key."""
+    def limits(m: schema.Mission) -> set[tuple[float, bool]]:
+        return {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
+                for v in m.vehicles}
+
+    assert limits(load(None)) == {(1.0, False)} == {(TranslationGains().thrust_max, TranslationGains().tilt_vector)}
+    assert limits(paper("px4")) == limits(paper("ardupilot")) == {(0.9, True)}
+    assert limits(overrides.apply(paper("px4"), thrust_max=0.8, tilt_limit="angles")) == {(0.8, False)}
+    assert limits(overrides.apply(load(None), tilt_limit="vector")) == {(1.0, True)}
+    mixed = replace(load(None), vehicles=(replace(load(None).vehicles[0], inner_loop="px4"), load(None).vehicles[1]))
+    assert [companion_config(mixed, i).translation.thrust_max for i in (1, 2)] == [0.9, 1.0]
+    with pytest.raises(MissionError, match=r"^gains\.thrust_max: must be <= 1\.0, got 1\.5"):
+        overrides.apply(load(None), thrust_max=1.5)
+    with pytest.raises(MissionError, match=r"^gains\.tilt_limit: must be one of auto, angles, vector"):
+        overrides.apply(load(None), tilt_limit="cone")
 
 
 def test_the_ideal_loop_adds_no_saturation_and_keeps_its_table(flights: dict[str, dict]):
@@ -318,74 +366,15 @@ def test_sitl_process_serves_the_inner_loops_parameters(sitl: Callable[..., Sitl
         sock.close()
 
 
-class _Lines:
-    """A subprocess's stdout lines, collected in a thread; a bounded wait for a text."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.lines: list[str] = []
-        self._cv = threading.Condition()
-        threading.Thread(target=self._run, args=(proc,), daemon=True).start()
-
-    def _run(self, proc: subprocess.Popen) -> None:
-        assert proc.stdout is not None
-        try:
-            for raw in proc.stdout:
-                with self._cv:
-                    self.lines.append(raw.decode(errors="replace").rstrip())
-                    self._cv.notify_all()
-        except (ValueError, OSError):  # the pipe closed under us at the end (communicate)
-            pass
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            while True:
-                hit = next((ln for ln in self.lines if text in ln), None)
-                if hit is not None:
-                    return hit
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"no {text!r} within {timeout_s} s:\n" + "\n".join(self.lines[-40:]))
-                self._cv.wait(left)
-
-
 def test_mavproxy_param_show_mc_roll_p(sitl: Callable[..., SitlProcess], tmp_path: Path):
     """MAVProxy fetches the table (FTP NAKed, PARAM_REQUEST_LIST) and `param show MC_ROLL_P` prints 6.5."""
-    exe = Path(sys.executable).parent / "mavproxy.py"
-    assert exe.exists(), "MAVProxy is not installed (it is in the test extra): pip install -e '.[test]'"
-    proc = None
-    try:
-        for _attempt in range(3):  # MAVProxy binds the GCS port itself: a probed port may be taken meanwhile
-            gcs_port = free_udp_port()
-            sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port), "--inner-loop", "px4")
-            proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
-                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    cwd=tmp_path, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-            out = _Lines(proc)
-            try:
-                out.wait_for("Detected vehicle 1:1", 15.0)
-                break
-            except AssertionError:
-                if not any("Address already in use" in ln for ln in out.lines):
-                    raise
-                proc.kill()
-                proc.wait(timeout=5.0)
-                sim.proc.terminate()
-        else:
-            raise AssertionError("three probed GCS ports were all taken before MAVProxy bound them")
+    with mavproxy_on_gcs_port(sitl, tmp_path, "--clock", "realtime", "--inner-loop", "px4") as (_sim, proc, out):
         out.wait_for("Received 34 parameters", 20.0)
         assert proc.stdin is not None
         proc.stdin.write(b"param show MC_ROLL_P\n")
         proc.stdin.flush()
         line = out.wait_for("MC_ROLL_P ", 5.0)
         assert float(line.split()[-1]) == pytest.approx(6.5), line
-    finally:
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.communicate(input=b"", timeout=10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5.0)
 
 
 # ------------------------------------------------------------------ mission files

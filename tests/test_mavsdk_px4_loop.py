@@ -8,13 +8,12 @@ The rotors' lag (12.5 ms) shifts the climb in time and leaves v^2 = 2 a h as it 
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import Callable
 from dataclasses import asdict
 
 import pytest
-from conftest import SitlProcess, free_udp_port
-from test_sim_interop import need_mavsdk, until
+from conftest import SitlProcess
+from harness import mavsdk_autopilot, need_mavsdk, run_mavsdk_on_probed_port, until
 
 from mission.api import load_mission
 from simlink.physics.motors import Rotors, hover_command, omega_command
@@ -36,17 +35,12 @@ def expected_climb_accel_mps2() -> float:
 
 async def px4_offboard_climb(port: int, report: dict[str, float]) -> None:
     """Discover, arm, OFFBOARD attitude (level, THRUST), read the climb's acceleration, stop, land, disarm."""
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_autopilot(f"udpin://127.0.0.1:{port}") as system:
         tel, act, off, par = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system), ParamAsync(system)
         await until(tel.health_all_ok, lambda ok: ok is True, 5.0, "health_all_ok")
         report["MPC_THR_HOVER"] = await par.get_param_float("MPC_THR_HOVER")
@@ -76,21 +70,9 @@ def test_mavsdk_offboard_attitude_flies_the_px4_loop(sitl: Callable[..., SitlPro
     """MAVSDK reads the px4 vehicle's parameters by name and flies it in OFFBOARD attitude: the climb accelerates
     as the rotor model says (3 %), level within 0.5 deg, no drift; then it lands and disarms."""
     need_mavsdk()
-    from mavsdk.asyncio.exceptions import MavsdkConnectionError
-
     report: dict[str, float] = {}
-    for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
-        port = free_udp_port()
-        sim = sitl("--clock", "realtime", "--base-port", str(port), "--spawn", "3,-4,0", "--inner-loop", "px4")
-        try:
-            asyncio.run(asyncio.wait_for(px4_offboard_climb(port, report), timeout=60.0))
-            break
-        except MavsdkConnectionError as exc:
-            if "BIND_ERROR" not in str(exc):
-                raise
-            sim.proc.terminate()
-    else:
-        raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+    run_mavsdk_on_probed_port(sitl, lambda port: px4_offboard_climb(port, report), "--clock", "realtime",
+                              "--spawn", "3,-4,0", "--inner-loop", "px4")
     print(f"MAVSDK px4 flight: {report}")
     a = load_mission("paper").airframe
     assert report["MPC_THR_HOVER"] == pytest.approx(hover_command(paper_rotors(), a.mass_kg, a.g_mps2), abs=1e-6)

@@ -17,13 +17,14 @@ from pathlib import Path
 
 import pytest
 from conftest import LOGN
+from harness import kill_if_running, rewrite_one_record, write_tlog
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.clock import SIM_EPOCH_UTC_MS, wire_ms
 from companion.link.codec import MAV, Codec
-from companion.link.tlog import TlogWriter, read_tlog, scan_bytes, scan_tlog
+from companion.link.tlog import TlogWriter, scan_bytes, scan_tlog
 from mission.analysis.report import metrics_from_logs, read_logs, sources_in
 from mission.replay.stream import InputError, choose_pace, frame_header, sim_schedule, time_boot_ms, wall_schedule
 from mission.stack.rundir import COMPANION_LINKS, SITL_PROCESS, RunDir, TlogName, classify, companion_process
@@ -50,11 +51,6 @@ def error_line(proc: subprocess.CompletedProcess) -> str:
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1, proc.stderr
     return lines[0]
-
-
-def write_tlog(path: Path, records: list[tuple[int, bytes]]) -> None:
-    """Write records as a tlog without the writer (exact stamps)."""
-    path.write_bytes(b"".join(_STAMP.pack(s) + f for s, f in records))
 
 
 CUT_INTO_FRAME = 5  # bytes of the cut record's frame that `_cut_inside_record` keeps
@@ -186,23 +182,11 @@ def test_verify_passes_on_a_fresh_lockstep_run(run_dir: Path) -> None:
 
 def _alter_peer_distance(path: Path, sender: int, stamp_ms: int, delta_m: float) -> None:
     """Rewrite one received distance (valid CRC, same sequence number) in a peer tlog."""
-    records, skipped = read_tlog(path)
-    assert skipped == 0
-    codec = Codec(255, 0)
-    for k, (us, frame) in enumerate(records):
-        msgs = codec.parse(frame)
-        if not msgs:
-            continue
-        m = msgs[0]
-        if (m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == sender
-                and m.time_boot_ms == stamp_ms):
-            enc = mavlink2.MAVLink(None, srcSystem=sender, srcComponent=m.get_srcComponent())
-            enc.seq = m.get_seq()
-            new = bytes(enc.named_value_float_encode(stamp_ms, b"rho", m.value + delta_m).pack(enc))
-            records[k] = (us, new)
-            write_tlog(path, records)
-            return
-    raise AssertionError(f"no distance of {sender} at {stamp_ms} ms in {path}")
+    rewrite_one_record(
+        path, f"distance of {sender} at {stamp_ms} ms",
+        lambda m: (m.get_msgId() == MAV.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT and m.get_srcSystem() == sender
+                   and m.time_boot_ms == stamp_ms),
+        lambda m, enc: enc.named_value_float_encode(stamp_ms, b"rho", m.value + delta_m))
 
 
 def test_verify_names_the_time_of_an_altered_peer_distance(run_dir: Path, tmp_path: Path) -> None:
@@ -389,9 +373,7 @@ def test_sigkill_of_a_companion_loses_at_most_the_flush_period(tmp_path: Path) -
         t_after = time.time()
         proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        kill_if_running(proc, timeout_s=10)
     scan = scan_tlog(log)
     assert scan.tail == 0 and scan.skipped == 0  # writes are whole records: no partial record either
     lpn = (1, 1, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
@@ -530,9 +512,7 @@ def _replay_udpin(tlog: Path, *args: str, n: int, give_up_s: float) -> tuple[flo
             got = _recv_all(gcs, n, timeout_s=give_up_s)
         out, err = proc.communicate(timeout=10)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)
+        kill_if_running(proc)
     assert proc.returncode == 0, line + err
     return t_hello, got, line + out
 
@@ -599,9 +579,7 @@ def test_replay_udpout_sends_every_frame_in_order(run_dir: Path) -> None:
             got = _recv_all(sink, len(records), timeout_s=30)
             out, err = proc.communicate(timeout=10)
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=5)
+            kill_if_running(proc)
     assert proc.returncode == 0, err
     assert [d for _, d in got] == [f for _, f in records]
     assert f"replayed {len(records)} of {len(records)} frames" in out
@@ -629,9 +607,7 @@ def test_replay_stops_on_ctrl_c(run_dir: Path, tmp_path: Path) -> None:
             proc.send_signal(signal.SIGINT)
             out, err = proc.communicate(timeout=5)  # gives up: at x0.01 the log would take minutes
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=5)
+            kill_if_running(proc)
         got += _recv_all(sink, 2000, timeout_s=0.2)  # the process is gone: only what it already sent
     assert proc.returncode == 130 and "Traceback" not in err
     sent = int(out.split("interrupted after ")[1].split(" of 2000 frames")[0])

@@ -6,7 +6,6 @@ import json
 import math
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import LOGN, PAPER_COMPARE, Flight, assert_clean_lockstep, mission_ms, wait_for_frames
+from harness import interrupt, kill_if_running
 
 from companion.link.codec import MAV, Codec
 from companion.link.tlog import read_tlog
@@ -281,12 +281,9 @@ def test_ctrl_c_stops_everything_keeps_logs(tmp_path: Path) -> None:
         # real time keeps the default policy (SCHED_BATCH would add latency; mission/spawn.batch_policy)
         pids = json.loads((out / "pids.json").read_text())
         assert {n: os.sched_getscheduler(pid) for n, pid in pids.items()} == dict.fromkeys(pids, os.SCHED_OTHER)
-        p.send_signal(signal.SIGINT)
-        text, _ = p.communicate(timeout=30)
+        text = interrupt(p)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(timeout=10)
+        kill_if_running(p, timeout_s=10)
     assert p.returncode == 130, text
     pids = json.loads((out / "pids.json").read_text())
     assert len(pids) == 3, pids

@@ -9,6 +9,7 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import pytest
+from harness import ACCEPTED, REQUEST
 from pymavlink.dialects.v20 import common as mav
 
 from companion.link import frame as wire
@@ -20,8 +21,7 @@ from simlink.endpoint.vehicle import VehicleConfig, VehicleCore
 if TYPE_CHECKING:
     from conftest import Gcs
 
-ACCEPTED, UNSUPPORTED = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_UNSUPPORTED
-REQUEST = mav.MAV_CMD_REQUEST_MESSAGE
+UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
 ME = ("127.0.0.1", 6001)
 
 

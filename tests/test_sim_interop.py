@@ -4,19 +4,27 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
 import random
 import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import pytest
 from conftest import free_udp_port
+from harness import (
+    HOLD_WORD,
+    mavproxy_on_gcs_port,
+    mavsdk_autopilot,
+    need_mavsdk,
+    run_mavsdk_on_probed_port,
+    stamps_by_type,
+    until,
+)
 
 from companion.link.codec import Codec
 from companion.link.texts import LOCKSTEP_TIMEOUT_TEXT
@@ -25,46 +33,17 @@ from companion.link.tlog import read_tlog
 if TYPE_CHECKING:
     from conftest import Gcs, SitlProcess
 
-T = TypeVar("T")
 G = 9.81
-HOLD_WORD = (4 << 16) | (3 << 24)
-OFFBOARD_WORD = 6 << 16
-
-
-async def until(get: Callable[[], Awaitable[T]], ok: Callable[[T], bool], timeout_s: float, what: str) -> T:
-    """Poll an async getter every 50 ms until `ok(value)`; fail with `what` after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    last: Any = None
-    while time.monotonic() < deadline:
-        try:
-            last = await get()
-            if ok(last):
-                return last
-        except Exception as exc:  # a getter may raise until its first message arrived
-            last = exc
-        await asyncio.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; last value {last!r}")
 
 
 # ------------------------------------------------------------------------------------ MAVSDK
-def need_mavsdk() -> None:
-    """The MAVSDK-Python 4.x binding (with its embedded C++ core) must load: the test extra pins it, so a
-    missing or wrong version fails instead of silently skipping the interop check."""
-    import mavsdk.asyncio  # noqa: F401  (ImportError here = a broken test install)
-
-
 async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
     """Discover, read telemetry, arm, OFFBOARD attitude climb, stop, land, disarm."""
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
     from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_autopilot(f"udpin://127.0.0.1:{port}") as system:
         assert await system.get_system_id() == 1
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
 
@@ -118,34 +97,17 @@ async def mavsdk_flight(port: int, report: dict[str, float]) -> None:
 def test_mavsdk_discovers_and_flies_offboard_attitude(sitl: Callable[..., SitlProcess]) -> None:
     """MAVSDK-Python discovers the vehicle, reads telemetry, arms, climbs in OFFBOARD, lands, disarms."""
     need_mavsdk()
-    from mavsdk.asyncio.exceptions import MavsdkConnectionError
-
     report: dict[str, float] = {}
-    for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
-        port = free_udp_port()
-        sim = sitl("--clock", "realtime", "--base-port", str(port), "--spawn", "3,-4,0")
-        try:
-            asyncio.run(asyncio.wait_for(mavsdk_flight(port, report), timeout=60.0))
-            break
-        except MavsdkConnectionError as exc:
-            if "BIND_ERROR" not in str(exc):
-                raise
-            sim.proc.terminate()
-    else:
-        raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+    run_mavsdk_on_probed_port(sitl, lambda port: mavsdk_flight(port, report), "--clock", "realtime",
+                              "--spawn", "3,-4,0")
     print(f"MAVSDK flight: {report}")
 
 
 async def mavsdk_discover_udpout(port: int) -> None:
     """udpout: MAVSDK sends first (its heartbeat) to the vehicle's port; the vehicle answers the sender."""
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None
+    async with mavsdk_autopilot(f"udpout://127.0.0.1:{port}") as system:
         tel = TelemetryAsync(system)
         await until(tel.health_all_ok, lambda ok: ok is True, 5.0, "health_all_ok over udpout")
 
@@ -157,24 +119,6 @@ def test_mavsdk_udpout_to_the_vehicle_port(sitl: Callable[..., SitlProcess]) -> 
     asyncio.run(asyncio.wait_for(mavsdk_discover_udpout(sim.ports[0]), timeout=30.0))
 
 
-def _stamps_by_kind(sock: socket.socket, seconds: float) -> dict[str, list[int]]:
-    """For `seconds` of wall time: the time_boot_ms (simulation time) of every stamped message vehicle 1 sends to
-    the listener `sock`, by message type."""
-    codec = Codec(255, 0)
-    out: dict[str, list[int]] = {}
-    deadline = time.monotonic() + seconds
-    sock.settimeout(0.05)
-    while time.monotonic() < deadline:
-        try:
-            data, _ = sock.recvfrom(65535)
-        except TimeoutError:
-            continue
-        for m in codec.parse(data):
-            if m.get_srcSystem() == 1 and hasattr(m, "time_boot_ms"):
-                out.setdefault(m.get_type(), []).append(m.time_boot_ms)
-    return out
-
-
 def _rate_hz(stamps_ms: list[int]) -> tuple[float, int]:
     """(messages per second of simulation time, smallest gap in ms) of a stream's time_boot_ms stamps."""
     gaps = [b - a for a, b in zip(stamps_ms, stamps_ms[1:], strict=False)]
@@ -184,20 +128,15 @@ def _rate_hz(stamps_ms: list[int]) -> tuple[float, int]:
 async def mavsdk_set_rates(port: int, listener: socket.socket, report: dict[str, Any]) -> None:
     """MAVSDK sets position and position_velocity_ned to 5 Hz; the listener on the GCS port sees the streams
     before and after, judged by their simulation-time stamps."""
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_autopilot(f"udpin://127.0.0.1:{port}") as system:
         tel = TelemetryAsync(system)
         await until(tel.position_velocity_ned, lambda p: True, 5.0, "position_velocity_ned")
-        report["before"] = await asyncio.to_thread(_stamps_by_kind, listener, 1.0)
+        report["before"] = await asyncio.to_thread(stamps_by_type, listener, 1.0)
         await tel.set_rate_position_velocity_ned(5.0)  # raises unless the vehicle ACKs ACCEPTED
         await tel.set_rate_position(5.0)
-        after = await asyncio.to_thread(_stamps_by_kind, listener, 3.0)
+        after = await asyncio.to_thread(stamps_by_type, listener, 3.0)
         # what was queued or in flight before the vehicle took the new intervals (a loaded machine: tens of ms)
         # is not the new stream: judged from 300 ms of simulation time after the first stamp on
         t0 = min(t for stamps in after.values() for t in stamps)
@@ -211,24 +150,12 @@ def test_mavsdk_set_rate_changes_the_stream_rates(sitl: Callable[..., SitlProces
     LOCAL_POSITION_NED / GLOBAL_POSITION_INT, 200000 us) give 5 Hz streams in simulation time, from 50 Hz;
     ATTITUDE keeps 50 Hz. Rates are judged by the messages' time_boot_ms, not by when they arrived."""
     need_mavsdk()
-    from mavsdk.asyncio.exceptions import MavsdkConnectionError
-
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))
     report: dict[str, Any] = {}
     try:
-        for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
-            port = free_udp_port()
-            sim = sitl("--clock", "realtime", "--base-port", str(port), "--gcs-port", str(listener.getsockname()[1]))
-            try:
-                asyncio.run(asyncio.wait_for(mavsdk_set_rates(port, listener, report), timeout=60.0))
-                break
-            except MavsdkConnectionError as exc:
-                if "BIND_ERROR" not in str(exc):
-                    raise
-                sim.proc.terminate()
-        else:
-            raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+        run_mavsdk_on_probed_port(sitl, lambda port: mavsdk_set_rates(port, listener, report), "--clock", "realtime",
+                                  "--gcs-port", str(listener.getsockname()[1]))
     finally:
         listener.close()
     before, after = report["before"], report["after"]
@@ -247,74 +174,12 @@ def test_mavsdk_set_rate_changes_the_stream_rates(sitl: Callable[..., SitlProces
 
 
 # ---------------------------------------------------------------------------------- MAVProxy
-def mavproxy_exe() -> Path:
-    """The mavproxy.py script of this interpreter's environment."""
-    exe = Path(sys.executable).parent / "mavproxy.py"
-    assert exe.exists(), "MAVProxy is not installed (it is in the test extra): pip install -e '.[test]'"
-    return exe
-
-
-class LineReader:
-    """Collects a subprocess's stdout lines in a thread, with a bounded wait for a pattern."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.lines: list[str] = []
-        self._cv = threading.Condition()
-        self._t = threading.Thread(target=self._run, args=(proc,), daemon=True)
-        self._t.start()
-
-    def _run(self, proc: subprocess.Popen) -> None:
-        assert proc.stdout is not None
-        for raw in proc.stdout:
-            with self._cv:
-                self.lines.append(raw.decode(errors="replace").rstrip())
-                self._cv.notify_all()
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        """The first line containing `text`, waiting at most `timeout_s`."""
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            while True:
-                for line in self.lines:
-                    if text in line:
-                        return line
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(
-                        f"no {text!r} from MAVProxy within {timeout_s} s:\n" + "\n".join(self.lines)
-                    )
-                self._cv.wait(left)
-
-
 def test_mavproxy_connects_and_shows_the_mode(
     sitl: Callable[..., SitlProcess], tmp_path: Path, gcs: Gcs
 ) -> None:
     """MAVProxy connects on the GCS port, loads parameters, arms, and shows HOLD (as LOITER) then OFFBOARD."""
-    exe = mavproxy_exe()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    proc: subprocess.Popen | None = None
-    try:
-        # MAVProxy binds the GCS port itself: probe a free one, and if another process took it in between
-        # (MAVProxy then fails with EADDRINUSE), start over on a fresh one
-        for _attempt in range(3):
-            gcs_port = free_udp_port()
-            sim = sitl("--clock", "realtime", "--gcs-port", str(gcs_port))
-            proc = subprocess.Popen(
-                [sys.executable, str(exe), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env=env)
-            out = LineReader(proc)
-            try:
-                out.wait_for("Detected vehicle 1:1", 15.0)
-                break
-            except AssertionError:
-                if not any("Address already in use" in ln for ln in out.lines):
-                    raise
-                proc.kill()
-                proc.wait(timeout=5.0)
-                sim.proc.terminate()
-        else:
-            raise AssertionError("three probed GCS ports were all taken before MAVProxy bound them")
+    with (mavproxy_on_gcs_port(sitl, tmp_path, "--clock", "realtime") as (sim, proc, out),
+          socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock):
         out.wait_for("Mode LOITER", 5.0)  # pymavlink names PX4's AUTO/LOITER (Hold) "LOITER"
         out.wait_for("Received 3 parameters", 10.0)  # FTP NAKed, PARAM_REQUEST_LIST fallback
         assert proc.stdin is not None
@@ -335,14 +200,6 @@ def test_mavproxy_connects_and_shows_the_mode(
             sock.sendto(gcs.setpoint(thrust=0.3), vehicle)
             time.sleep(0.05)
         out.wait_for("Mode OFFBOARD", 0.1)
-    finally:
-        sock.close()
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.communicate(input=b"", timeout=10.0)  # stdin EOF: MAVProxy exits
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5.0)
 
 
 # ------------------------------------------------------------------------------------ fuzzing

@@ -7,6 +7,7 @@ import random
 from typing import TYPE_CHECKING, Any
 
 import pytest
+from harness import ACCEPTED, GET_INTERVAL, HOLD_WORD, LPN, OFFBOARD_WORD, REQUEST, SET_INTERVAL
 from pymavlink.dialects.v20 import common as mav
 
 from simlink.endpoint.vehicle import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, VehicleConfig, VehicleCore
@@ -15,14 +16,11 @@ from simlink.world import ClockConfig, World
 if TYPE_CHECKING:
     from conftest import Gcs
 
-ACCEPTED = mav.MAV_RESULT_ACCEPTED
 TEMP_REJECTED = mav.MAV_RESULT_TEMPORARILY_REJECTED
 UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
 ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mav.MAV_CMD_DO_SET_MODE
-HOLD_WORD = (4 << 16) | (3 << 24)
 LAND_WORD = (4 << 16) | (6 << 24)
-OFFBOARD_WORD = 6 << 16
 
 
 def out_msgs(v: VehicleCore, gcs: Gcs, kind: str | None = None) -> list[Any]:
@@ -513,10 +511,6 @@ def test_mode_land_via_do_set_mode(gcs: Gcs) -> None:
 
 
 # ------------------------------------------------------------------ message intervals and requests
-SET_INTERVAL = mav.MAV_CMD_SET_MESSAGE_INTERVAL
-GET_INTERVAL = mav.MAV_CMD_GET_MESSAGE_INTERVAL
-REQUEST = mav.MAV_CMD_REQUEST_MESSAGE
-LPN = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ESS = mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 DEFAULT_SAMPLE = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "ATTITUDE_TARGET", "LOCAL_POSITION_NED"]
 

@@ -12,7 +12,16 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import pytest
-from conftest import Gcs, free_udp_port
+from conftest import Gcs
+from harness import (
+    ACCEPTED,
+    GET_INTERVAL,
+    LPN,
+    SET_INTERVAL,
+    mavsdk_autopilot,
+    run_mavsdk_on_probed_port,
+    stamps_by_type,
+)
 from pymavlink.dialects.v20 import common as mav
 
 from companion.link.codec import Codec
@@ -25,11 +34,7 @@ from simlink.world import MAX_DATAGRAM, ClockConfig, World
 if TYPE_CHECKING:
     from conftest import SitlProcess
 
-ACCEPTED = mav.MAV_RESULT_ACCEPTED
-SET_INTERVAL = mav.MAV_CMD_SET_MESSAGE_INTERVAL
-GET_INTERVAL = mav.MAV_CMD_GET_MESSAGE_INTERVAL
 ATT = mav.MAVLINK_MSG_ID_ATTITUDE
-LPN = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 ATQ = mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
 ME = ("127.0.0.1", 5000)
@@ -326,22 +331,6 @@ def test_datagrams_stay_under_the_mtu(gcs: Gcs) -> None:
 
 
 # ------------------------------------------------------------------------------------- over loopback
-def _collect(sock: socket.socket, seconds: float, gcs: Gcs) -> dict[str, list[int]]:
-    """For `seconds` of wall time: the time_boot_ms of every stamped message system 1 sends to `sock`."""
-    out: dict[str, list[int]] = {}
-    deadline = time.monotonic() + seconds
-    sock.settimeout(0.05)
-    while time.monotonic() < deadline:
-        try:
-            data, _ = sock.recvfrom(65535)
-        except TimeoutError:
-            continue
-        for m in gcs.parse(data):
-            if m.get_srcSystem() == 1 and hasattr(m, "time_boot_ms"):
-                out.setdefault(m.get_type(), []).append(m.time_boot_ms)
-    return out
-
-
 def _ask(sock: socket.socket, port: int, gcs: Gcs, frame: bytes, kinds: tuple[str, ...],
          timeout_s: float = 3.0) -> list[Any]:
     """Send `frame` to the vehicle and return the first reply of each of `kinds`, in order (bounded wait)."""
@@ -377,7 +366,7 @@ def test_pymavlink_over_loopback_gets_the_rates_it_asked_for(sitl: Callable[...,
         for mid, us in ((ATT, 4000), (LPN, 33333), (GPI, 1000)):
             reply, ack = _ask(sock, port, gcs, gcs.command(GET_INTERVAL, mid), ("MESSAGE_INTERVAL", "COMMAND_ACK"))
             assert (reply.message_id, reply.interval_us, ack.result) == (mid, us, ACCEPTED)
-        got = _collect(sock, 2.8, gcs)
+        got = stamps_by_type(sock, 2.8, gcs.parse)
     finally:
         sock.close()
     att, lpn, gpi = got["ATTITUDE"], got["LOCAL_POSITION_NED"], got["GLOBAL_POSITION_INT"]
@@ -398,17 +387,12 @@ def started(ts: list[int], gaps: set[int]) -> int:
 
 
 async def _mavsdk_attitude_at_250_hz(port: int, listener: socket.socket, report: dict[str, Any]) -> None:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_autopilot(f"udpin://127.0.0.1:{port}") as system:
         tel = TelemetryAsync(system)
         await tel.set_rate_attitude_euler(250.0)  # SET_MESSAGE_INTERVAL(ATTITUDE, 4000 us): raises unless ACCEPTED
-        report["after"] = await asyncio.to_thread(_collect, listener, 2.6, Gcs())
+        report["after"] = await asyncio.to_thread(stamps_by_type, listener, 2.6, Gcs().parse)
         report["euler"] = await tel.attitude_euler()
 
 
@@ -416,24 +400,12 @@ def test_mavsdk_set_rate_attitude_gives_250_hz(sitl: Callable[..., SitlProcess])
     """MAVSDK `telemetry.set_rate_attitude_euler(250)` (ATTITUDE, 4000 us; the 4.x binding's name for
     set_rate_attitude): the ATTITUDE stream the ground-station port sees is 250 Hz by time_boot_ms, and
     GET_MESSAGE_INTERVAL then reports 4000."""
-    from mavsdk.asyncio.exceptions import MavsdkConnectionError
-
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))
     report: dict[str, Any] = {}
     try:
-        for _attempt in range(3):  # MAVSDK binds the probed port itself: if it was taken meanwhile, take another
-            port = free_udp_port()
-            sim = sitl("--clock", "realtime", "--base-port", str(port), "--gcs-port", str(listener.getsockname()[1]))
-            try:
-                asyncio.run(asyncio.wait_for(_mavsdk_attitude_at_250_hz(port, listener, report), timeout=60.0))
-                break
-            except MavsdkConnectionError as exc:
-                if "BIND_ERROR" not in str(exc):
-                    raise
-                sim.proc.terminate()
-        else:
-            raise AssertionError("three probed ports were all taken before MAVSDK bound them")
+        sim = run_mavsdk_on_probed_port(sitl, lambda port: _mavsdk_attitude_at_250_hz(port, listener, report),
+                                        "--clock", "realtime", "--gcs-port", str(listener.getsockname()[1]))
         other = Gcs(system_id=200)  # not MAVSDK's 245: a second address claiming it would be refused
         reply, ack = _ask(listener, sim.ports[0], other, other.command(GET_INTERVAL, ATT),
                           ("MESSAGE_INTERVAL", "COMMAND_ACK"))
