@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 
+import numpy as np
 import pytest
 from conftest import utc_ms
 
 from companion.control import flight as fl
 from companion.control import rendezvous as rv
-from companion.control.translation import TranslationGains, VehicleModel, control
+from companion.control.translation import TranslationGains, VehicleModel, attitude_thrust, control
 from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
 from companion.peers import PeerTable, encode_distance
@@ -204,6 +206,92 @@ def test_tilt_and_thrust_saturate():
     assert att.thrust_norm == 1.0
     att = control((0, 0, 50), (0, 0, 50), 0.0, 0.0, (0, 0), (0, 0), (0, 0), 1.0, 0.0, TG, MODEL)
     assert att.thrust_norm == 0.0 and math.isfinite(att.phi_rad)
+
+
+VECTOR = TranslationGains(thrust_max=0.9, tilt_vector=True)  # the outer-loop limits of an autopilot's own loop
+
+
+def _e3_xy(att) -> tuple[float, float]:  # noqa: ANN001
+    """The horizontal part of R e3 of a setpoint (thrust_axis, paper frame)."""
+    ph, th, ps = att.phi_rad, att.theta_rad, att.psi_rad
+    return (math.cos(ph) * math.sin(th) * math.cos(ps) + math.sin(ph) * math.sin(ps),
+            math.cos(ph) * math.sin(th) * math.sin(ps) - math.sin(ph) * math.cos(ps))
+
+
+def test_the_vector_tilt_limit_keeps_the_demands_direction_and_the_paper_clips_do_not():
+    """The start of a rendezvous: the reference leaves at 7 m/s east-ish while the UAV is at rest, the demand far
+    beyond the tilt limit. The paper's per-angle clips put theta_d at +-30 deg by the sign of a tiny pitch demand
+    (the arcsine's argument is divided by the cosine of the *unclipped* roll, near 0): the setpoint flips by 60 deg
+    when that sign does. The vector limit tilts by exactly the limit, towards the demand, and a tiny pitch demand
+    gives a tiny pitch."""
+    lim = math.radians(30.0)
+    for psi in (0.0, 0.7, -2.0):
+        for tiny in (-0.05, 0.05):
+            c, s = math.cos(psi), math.sin(psi)
+            # a demand along the body's y axis (pure roll) with a small part along its x axis (pitch)
+            acc = (25.0 * s + tiny * c, -25.0 * c + tiny * s)
+            paper = control((0, 0, 1), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, TG, MODEL)
+            assert abs(paper.theta_rad) == pytest.approx(lim) and math.copysign(1, paper.theta_rad) == \
+                math.copysign(1, tiny)  # bang-bang pitch
+            att = control((0, 0, 1), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, VECTOR, MODEL)
+            ex, ey = _e3_xy(att)
+            assert math.hypot(ex, ey) == pytest.approx(math.sin(lim), abs=1e-12)  # tilted by the limit exactly
+            assert math.atan2(ey, ex) == pytest.approx(math.atan2(acc[1], acc[0]), abs=1e-9)  # towards the demand
+            assert abs(att.theta_rad) < math.radians(0.2) and abs(att.phi_rad) == pytest.approx(lim, abs=1e-5)
+    rng = random.Random(9)
+    for _ in range(200):  # any demand: at most the limit, and the paper's angles (bitwise) wherever they are inside
+        acc = (rng.uniform(-30, 30), rng.uniform(-30, 30))
+        psi = rng.uniform(-3, 3)
+        vz = rng.uniform(-3, 3)
+        att = control((0, 0, 1), (0, 0, vz), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, VECTOR, MODEL)
+        tilt = math.acos(math.cos(att.phi_rad) * math.cos(att.theta_rad))
+        assert tilt <= lim + 1e-12
+        ex, ey = _e3_xy(att)
+        if math.hypot(ex, ey) > 1e-6:
+            assert math.atan2(ey, ex) == pytest.approx(math.atan2(acc[1], acc[0]), abs=1e-9)
+        unclipped = replace(VECTOR, tilt_vector=False, max_tilt_rad=math.pi / 2)
+        free = control((0, 0, 1), (0, 0, vz), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, unclipped, MODEL)
+        if math.acos(math.cos(free.phi_rad) * math.cos(free.theta_rad)) < lim - 1e-9:
+            assert (att.phi_rad, att.theta_rad, att.thrust_norm) == (free.phi_rad, free.theta_rad, free.thrust_norm)
+
+
+def test_the_thrust_ceiling_and_the_paper_defaults():
+    """thrust_max caps the collective (a margin for the mixer's torque); the defaults are the paper's clips, and
+    a ceiling of 1 is bitwise the model's maximum."""
+    climb = ((0, 0, 0), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), (0, 0), 10.0, 0.0)
+    assert control(*climb, VECTOR, MODEL).thrust_norm == pytest.approx(0.9, abs=1e-15)
+    assert control(*climb, TG, MODEL).thrust_norm == 1.0
+    assert TG.thrust_max == 1.0 and TG.tilt_vector is False
+    same = replace(TG, thrust_max=1.0)
+    rng = random.Random(3)
+    for _ in range(50):
+        args = ((0, 0, rng.uniform(0, 5)), (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-3, 3)),
+                rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), (rng.uniform(-9, 9), rng.uniform(-9, 9)),
+                (rng.uniform(-5, 5), rng.uniform(-5, 5)), (1.0, -1.0), 3.0, rng.uniform(-3, 3))
+        assert control(*args, same, MODEL) == control(*args, TG, MODEL)
+
+
+def test_the_limits_on_arrays_of_vehicles_are_the_scalar_ones():
+    """The fleet's form (numpy, a mode per vehicle) agrees with the companion's floats vehicle by vehicle."""
+    rng = np.random.default_rng(2)
+    n = 64
+    pos = (np.zeros(n), np.zeros(n), rng.uniform(0, 5, n))
+    vel = tuple(rng.uniform(-3, 3, n) for _ in range(3))
+    phi, theta, psi = rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-3, 3, n)
+    ref = (rng.uniform(-9, 9, n), rng.uniform(-9, 9, n))
+    vref = (rng.uniform(-7, 7, n), rng.uniform(-7, 7, n))
+    aref = (rng.uniform(-2, 2, n), rng.uniform(-2, 2, n))
+    vector = (np.arange(n) % 2).astype(float)
+    ceiling = np.where(vector > 0, 0.9, 1.0)
+    gains = replace(TG, thrust_max=ceiling, tilt_vector=vector)
+    out = attitude_thrust(pos, vel, phi, theta, ref, vref, aref, 3.0, psi, gains, MODEL, xp=np)
+    for i in range(n):
+        g = replace(TG, thrust_max=float(ceiling[i]), tilt_vector=bool(vector[i]))
+        one = attitude_thrust(tuple(float(x[i]) for x in pos), tuple(float(x[i]) for x in vel), float(phi[i]),
+                              float(theta[i]), (float(ref[0][i]), float(ref[1][i])),
+                              (float(vref[0][i]), float(vref[1][i])), (float(aref[0][i]), float(aref[1][i])), 3.0,
+                              float(psi[i]), g, MODEL)
+        assert [float(o[i]) for o in out] == pytest.approx(list(one), abs=1e-12)
 
 
 def test_altitude_has_no_steady_error():

@@ -134,9 +134,10 @@ def test_rotor_inputs_are_the_x_quad_wrench_in_the_papers_frame():
 
 # ------------------------------------------------------------------ the paper's flight on each inner loop
 @pytest.fixture(scope="module")
-def flights() -> dict[str, dict]:
-    """The paper scenario in batch, still air, perfect sensors, on each inner loop."""
-    return {loop: Batch(paper(loop)).run() for loop in ("ideal", "px4", "ardupilot")}
+def flights(batch_flight) -> dict[str, dict]:  # noqa: ANN001
+    """The paper scenario in batch, still air, perfect sensors, on each inner loop (the session's shared flights:
+    tests/test_fleet_inner_loops.py reads them too)."""
+    return {loop: batch_flight(paper(loop))[1] for loop in ("ideal", "px4", "ardupilot")}
 
 
 @pytest.mark.parametrize("loop", ["px4", "ardupilot"])
@@ -253,7 +254,7 @@ def test_the_stack_records_what_batch_measures(tmp_path: Path, loop: str):
     stack = json.loads((out / "metrics.json").read_text())
     assert_clean_lockstep(stack)
     assert (out / "sitl_v1_truth.tlog").exists()
-    batch = Batch(paper(loop)).run()
+    batch = flights[loop]
     assert stack["motor_saturation_fraction"] == batch["motor_saturation_fraction"]
     assert stack["hover_thrust"] == batch["hover_thrust"]
     for key in ("attitude_error_rms_deg", "max_tilt_deg"):

@@ -4,7 +4,8 @@ disturbance observer that lets it hold a point in steady wind. Pure.
 Paper frame (x north, y west, z up). Altitude: U1 = m (g + r_z'' - K11 e_z - K12 e_z' - d_z) / (cos phi cos theta).
 Horizontal: m x'' = Ux U1 with Ux, Uy from the PD-plus-feedforward law minus the disturbance estimate d; the
 desired angles come from the exact inversion of eq 4 (R e3 for ZYX angles) with the arcsine arguments clipped,
-then each angle is clipped to the tilt limit. Thrust saturates to [0, U1_max].
+then each angle is clipped to the tilt limit. Thrust saturates to [0, U1_max]. (The paper's clips; on a vehicle with
+motors the outer-loop limits below replace them.)
 
 Disturbance observer (`TranslationGains.observer_pole_radps` > 0; 0 = the paper's PD controller, d = 0). The PD
 loop alone leaves a constant disturbance acceleration a_d (wind drag: about 3 m/s^2 in a 6 m/s wind) as a steady
@@ -25,6 +26,27 @@ by the clips. The estimate is bounded to what the vehicle can compensate at all 
 U1_max sin(tilt limit) / m, vertically [-g, U1_max / m - g]), so a glitch cannot hold it beyond that.
 The observer runs only while the vehicle flies our setpoints (armed, OFFBOARD): on the ground, on a crane or
 under another controller its model does not hold; it starts again from d_hat = 0 whenever that ends.
+
+Outer-loop limits for a vehicle with motors (`TranslationGains.thrust_max`, `tilt_vector`). The paper's clips
+(thrust in [0, U1_max], each of phi_d and theta_d at the tilt limit: the defaults, bit for bit) suit its inner loop,
+a feedback linearization that delivers any torque at any thrust. An autopilot's own inner loop (PX4's, ArduCopter's)
+mixes thrust and torque into four motors each in [0, 1], and the paper's clips ask more of them than they have at
+the start of a rendezvous, where the reference leaves at several m/s and the altitude may step by metres: a
+collective of 1 leaves the mixer no room for any roll or pitch torque (every motor at the top), and the per-angle
+clips make the pitch setpoint bang-bang: theta_d is the arcsine of (ux cos psi + uy sin psi) / cos(phi_d) with the
+*unclipped* phi_d, so once the roll demand saturates (|phi_d| -> 90 deg, its cosine -> 0) theta_d sits at +-30 deg
+by the sign of a small pitch demand and flips with it (+-30 deg in 20 ms, pitch rates of 200 deg/s: a motor at 0
+and one at 1). Measured on ten UAVs (seeds 1-5, PX4's loop): a motor at a bound in 1.1 % of the rate-loop steps
+(3.9 % for the worst UAV), all within 1.5 s of the start, 81 % of them at thrust_norm 1. The limits a real
+autopilot's position controller applies instead (PX4's MPC_THR_MAX and ControlMath::limitTilt with MPC_TILTMAX_AIR):
+- `thrust_max`: the collective ceiling, a share of the model's thrust at command 1 (1: the paper's clip), which
+  leaves the mixer a margin for torque at full demand;
+- `tilt_vector`: the tilt limit acts on the thrust direction R e3 as a whole (its horizontal part, the sine of the
+  tilt, scaled down to sin(max tilt), its azimuth kept), then the inversion is exact: no angle is clipped on its
+  own, the commanded tilt is at most the limit (the per-angle clips allow 41 deg together) and points where the
+  demand points.
+mission/spec/build.py sets both by the vehicle's inner loop (the paper's clips for "ideal"); with both, the worst UAV
+above is at 0.19 % (PX4) and 0.39 % (ArduCopter).
 
 `thrust_axis`, `observer_update` and `attitude_thrust` are written over an array namespace `xp`
 (companion/control/arrays.py): floats here (SCALAR), arrays of vehicles in the fleet engine (numpy), with the
@@ -47,12 +69,16 @@ OBSERVER_MAX_GAP_S = 0.25  # a longer silence restarts the velocity estimate (th
 @dataclass(frozen=True)
 class TranslationGains:
     """Pole pairs (rad/s) of the altitude and x-y loops, the tilt limit, and the disturbance observer's double pole
-    (0: no observer, the paper's controller); K1 = d1 d2, K2 = d1 + d2."""
+    (0: no observer, the paper's controller); K1 = d1 d2, K2 = d1 + d2. The outer-loop limits (module docstring):
+    the collective ceiling as a share of the model's max thrust (1: the paper's), the tilt limit on the thrust
+    vector (True) or on each angle (False: the paper's)."""
 
     altitude_poles: tuple[float, float] = (2.0, 3.0)
     xy_poles: tuple[float, float] = (2.0, 2.0)
     max_tilt_rad: float = math.radians(30.0)
     observer_pole_radps: float = 0.0
+    thrust_max: float = 1.0
+    tilt_vector: bool = False
 
 
 @dataclass(frozen=True)
@@ -103,9 +129,10 @@ def observer_update(vel_mps: Vec3, dist_mps2: Vec3, thrust_n: float, e3_prev: Ve
     alpha, beta = alpha_beta_gains(gains.observer_pole_radps, h_s, xp)
     m, g = model.mass_kg, model.g_mps2
     k = thrust_n / m / 2.0
-    a_xy_max = model.max_thrust_n * xp.sin(gains.max_tilt_rad) / m
+    u1_max = gains.thrust_max * model.max_thrust_n  # the ceiling the controller commands (1 x: the model's, exactly)
+    a_xy_max = u1_max * xp.sin(gains.max_tilt_rad) / m
     lo = (-a_xy_max, -a_xy_max, -g)
-    hi = (a_xy_max, a_xy_max, model.max_thrust_n / m - g)
+    hi = (a_xy_max, a_xy_max, u1_max / m - g)
     vel, dist = [], []
     for i in range(3):
         a = k * (e3_prev[i] + e3[i])
@@ -153,17 +180,42 @@ def attitude_thrust(
     kx2 = gains.xy_poles[0] + gains.xy_poles[1]
     tilt = xp.cos(phi_rad) * xp.cos(theta_rad)
     u1 = m * (g - kz1 * (pos_m[2] - altitude_m) - kz2 * vel_mps[2] - dz) / xp.maximum(tilt, 0.1)
-    u1 = xp.clip(u1, 0.0, model.max_thrust_n)
+    u1 = xp.clip(u1, 0.0, gains.thrust_max * model.max_thrust_n)
     ax = ref_acc_xy_mps2[0] - kx1 * (pos_m[0] - ref_pos_xy_m[0]) - kx2 * (vel_mps[0] - ref_vel_xy_mps[0]) - dx
     ay = ref_acc_xy_mps2[1] - kx1 * (pos_m[1] - ref_pos_xy_m[1]) - kx2 * (vel_mps[1] - ref_vel_xy_mps[1]) - dy
     lift = u1 > 1e-9
     safe = xp.where(lift, u1, 1.0)
     ux, uy = xp.where(lift, m * ax / safe, 0.0), xp.where(lift, m * ay / safe, 0.0)
     sp, cp = xp.sin(psi_d_rad), xp.cos(psi_d_rad)
+    lim = gains.max_tilt_rad
+    vector = gains.tilt_vector
+    if isinstance(vector, (bool, int, float)):  # one mode for every vehicle (a parameter, not a state): one branch
+        phi_d, theta_d = (_tilt_vector if vector else _tilt_angles)(ux, uy, sp, cp, lim, xp)
+    else:  # a fleet mixing both
+        pv, tv = _tilt_vector(ux, uy, sp, cp, lim, xp)
+        pa, ta = _tilt_angles(ux, uy, sp, cp, lim, xp)
+        phi_d, theta_d = xp.where(vector, pv, pa), xp.where(vector, tv, ta)
+    return phi_d, theta_d, psi_d_rad, u1 / model.max_thrust_n
+
+
+def _tilt_angles(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple[Any, Any]:
+    """The paper's: the exact inversion with its arcsine arguments clipped, then each angle clipped to the limit."""
     phi_d = xp.arcsin(xp.clip(ux * sp - uy * cp, -1.0, 1.0))
     theta_d = xp.arcsin(xp.clip((ux * cp + uy * sp) / xp.cos(phi_d), -1.0, 1.0))
-    lim = gains.max_tilt_rad
-    return xp.clip(phi_d, -lim, lim), xp.clip(theta_d, -lim, lim), psi_d_rad, u1 / model.max_thrust_n
+    return xp.clip(phi_d, -lim, lim), xp.clip(theta_d, -lim, lim)
+
+
+def _tilt_vector(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple[Any, Any]:
+    """The tilt limit on the thrust direction: (ux, uy), the horizontal part of the desired R e3 (the sine of its
+    tilt), scaled to at most sin(lim) with its azimuth kept, then inverted exactly (the clips only guard rounding)."""
+    s_max = xp.sin(lim)
+    n = xp.hypot(ux, uy)
+    over = n > s_max
+    scale = xp.where(over, s_max / xp.where(over, n, 1.0), 1.0)
+    ux, uy = ux * scale, uy * scale
+    phi_d = xp.arcsin(xp.clip(ux * sp - uy * cp, -1.0, 1.0))
+    theta_d = xp.arcsin(xp.clip((ux * cp + uy * sp) / xp.cos(phi_d), -1.0, 1.0))
+    return phi_d, theta_d
 
 
 def control(

@@ -22,6 +22,14 @@ RHO_FILTER_POLE_RADPS = 5.0
 # at hover, 10 deg (PX4: t90 262 ms, no overshoot, 1 % short after 0.6 s; ArduCopter: t90 348 ms, 4.9 % overshoot,
 # slower for larger steps: its acceleration limits). "ideal" is the feedback linearization's own (attitude_poles).
 PREDICTOR_ATTITUDE_K = {"px4": (231.6, 31.0), "ardupilot": (76.2, 12.4)}
+# The outer loop's limits on an autopilot's own inner loop ([gains] thrust_max, tilt_limit auto; translation.py): the
+# collective at most 0.9 of the thrust at command 1 (a margin for the mixer's torque at full demand, as PX4's
+# MPC_THR_MAX below 1) and the tilt limit on the thrust vector (PX4's MPC_TILTMAX_AIR). Measured on ten UAVs, seeds
+# 1-5, the worst UAV's share of rate-loop steps with a motor at 0 or 1 (docs/laws.md "Outer-loop limits"): PX4
+# 2.12-3.86 % with the paper's clips, 1.28-3.24 % with the ceiling alone, 1.24-2.11 % with the vector limit alone,
+# 0.14-0.19 % with both (ceiling 0.95: 0.39-0.54 %); ArduCopter 1.35-2.98 % with the paper's clips, 0.23-0.39 % with
+# both. The ideal loop (a feedback linearization, no motors) keeps the paper's clips: the pinned runs, bit for bit.
+AUTOPILOT_THRUST_MAX = 0.9
 
 
 def observer_pole(m: Mission) -> float:
@@ -73,6 +81,17 @@ def predictor_attitude_k(m: Mission, v: VehicleSpec) -> tuple[float, float]:
     return d1 * d2, d1 + d2
 
 
+def outer_limits(m: Mission, v: VehicleSpec) -> tuple[float, bool]:
+    """Vehicle v's outer-loop limits (collective ceiling, tilt limit on the thrust vector): as given, or auto by its
+    inner loop: the paper's clips (1, per angle) for "ideal", whose attitude loop has no motors to saturate, the
+    ceiling and the vector limit for an autopilot's own (its mixer's motors are bounded)."""
+    motors = inner_loop_of(m, v) != "ideal"
+    g = m.gains
+    thrust_max = g.thrust_max if g.thrust_max is not None else AUTOPILOT_THRUST_MAX if motors else 1.0
+    vector = g.tilt_limit == "vector" if g.tilt_limit != "auto" else motors
+    return thrust_max, vector
+
+
 def signing_key(m: Mission) -> bytes | None:
     """The mission's signing key (None: signing off). Raises KeyFileError with one line."""
     return load_key(m.key_file) if m.key_file else None
@@ -102,7 +121,7 @@ def companion_config(m: Mission, vehicle_id: int, *, protocol: bool | None = Non
         control_rate_hz=m.rates.control_hz,
         unicycle=UnicycleGains(m.gains.k1, m.gains.k2, m.gains.k3),
         translation=TranslationGains(m.gains.altitude_poles, m.gains.xy_poles, math.radians(m.gains.max_tilt_deg),
-                                     observer_pole(m)),
+                                     observer_pole(m), *outer_limits(m, v)),
         model=VehicleModel(a.mass_kg, a.g_mps2, a.max_thrust_n),
         protocol=m.protocol if protocol is None else protocol,
         law=m.law,

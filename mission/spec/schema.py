@@ -70,6 +70,10 @@ _AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
 _AUTO_RHO_FILTER = "auto, 5 rad/s when [sensors] adds position noise, 0 (off) otherwise"
 _AUTO_LATENCY = "auto, the [sensors] latency (latency_s as given, else its preset's)"
 _AUTO_ATTITUDE_K = "auto, the inner loop's: ideal from attitude_poles, px4 and ardupilot as fitted"
+_AUTO_THRUST_MAX = "auto, by the inner loop: 1 for ideal (the paper's clip), 0.9 for px4 and ardupilot"
+# where the tilt limit acts (companion/control/translation.py): "angles" each of roll and pitch (the paper's),
+# "vector" the thrust direction's tilt; "auto" by the inner loop (angles for ideal, vector for px4 and ardupilot)
+TILT_LIMITS = ("auto", "angles", "vector")
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,10 @@ class Gains:
     telemetry_latency_s: float | None = toml_key("gains", Unset(Num(0.0, 10.0), _AUTO_LATENCY), default=None)
     predictor_attitude_k: tuple[float, float] | None = toml_key("gains", Unset(Vec(2, positive=True), _AUTO_ATTITUDE_K),
                                                                  default=None)
+    # the outer loop's limits for a vehicle with motors (companion/control/translation.py): the collective ceiling
+    # (a share of the thrust at command 1) and where max_tilt_deg acts; None / "auto": by the inner loop
+    thrust_max: float | None = toml_key("gains", Unset(Num(0.5, 1.0), _AUTO_THRUST_MAX), default=None)
+    tilt_limit: str = toml_key("gains", Str(TILT_LIMITS), default="auto")
 
 
 @dataclass(frozen=True)

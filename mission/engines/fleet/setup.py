@@ -156,7 +156,8 @@ def translation(fs: FleetSetup) -> tuple[TranslationGains, VehicleModel]:
     gains = TranslationGains(altitude_poles=(u(lambda c: t(c).altitude_poles[0]), u(lambda c: t(c).altitude_poles[1])),
                              xy_poles=(u(lambda c: t(c).xy_poles[0]), u(lambda c: t(c).xy_poles[1])),
                              max_tilt_rad=u(lambda c: t(c).max_tilt_rad),
-                             observer_pole_radps=u(lambda c: t(c).observer_pole_radps))
+                             observer_pole_radps=u(lambda c: t(c).observer_pole_radps),
+                             thrust_max=u(lambda c: t(c).thrust_max), tilt_vector=u(lambda c: t(c).tilt_vector))
     hovers = [hover_parameter(v) for v in fs.vehicles]  # the dialects' thrust model (companion/vehicle/dialect.py)
     max_thrust = [c.model.max_thrust_n if h is None else c.model.mass_kg * c.model.g_mps2 / h
                   for c, h in zip(cs, hovers)]
