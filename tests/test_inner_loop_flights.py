@@ -240,7 +240,7 @@ def test_the_ideal_mission_builds_the_vehicles_it_built():
 
 
 @pytest.mark.parametrize("loop", ["px4", "ardupilot"])
-def test_the_stack_records_what_batch_measures(tmp_path: Path, loop: str):
+def test_the_stack_records_what_batch_measures(tmp_path: Path, loop: str, flights: dict[str, dict]):
     """`rendezvous run` on each autopilot's loop (the full stack: simulator and companions over UDP): the truth log
     carries the inner loop's record (DEBUG_VECT "motors"), so the metrics from the logs alone are batch's
     (saturation exactly, the rest to float32 telemetry)."""
