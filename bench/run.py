@@ -552,6 +552,7 @@ def main(argv: list[str] | None = None) -> int:
     res["inner_loop"] = args.inner_loop
     if args.missions_only:
         res["missions"] = bench_missions([None, *ns], args.seed, repeats, args.timeout, tmp, log, loop_args)
+        args.json.write_text(json.dumps(res, indent=2))
         print(table(res))
         shutil.rmtree(tmp, ignore_errors=True) if not args.keep else None
         return 0

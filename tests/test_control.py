@@ -222,9 +222,10 @@ def test_the_vector_tilt_limit_keeps_the_demands_direction_and_the_paper_clips_d
     """The start of a rendezvous: the reference leaves at 7 m/s east-ish while the UAV is at rest, the demand far
     beyond the tilt limit. The paper's per-angle clips put theta_d at +-30 deg by the sign of a tiny pitch demand
     (the arcsine's argument is divided by the cosine of the *unclipped* roll, near 0): the setpoint flips by 60 deg
-    when that sign does. The vector limit tilts by exactly the limit, towards the demand, and a tiny pitch demand
-    gives a tiny pitch."""
+    when that sign does. The vector limit tilts by exactly its limit (the tilt both 30 deg clips allow together,
+    arccos cos^2 30 deg = 41.4 deg), towards the demand, and a tiny pitch demand gives a tiny pitch."""
     lim = math.radians(30.0)
+    vec_lim = math.acos(math.cos(lim) ** 2)
     for psi in (0.0, 0.7, -2.0):
         for tiny in (-0.05, 0.05):
             c, s = math.cos(psi), math.sin(psi)
@@ -235,9 +236,9 @@ def test_the_vector_tilt_limit_keeps_the_demands_direction_and_the_paper_clips_d
                 math.copysign(1, tiny)  # bang-bang pitch
             att = control((0, 0, 1), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, VECTOR, MODEL)
             ex, ey = _e3_xy(att)
-            assert math.hypot(ex, ey) == pytest.approx(math.sin(lim), abs=1e-12)  # tilted by the limit exactly
+            assert math.hypot(ex, ey) == pytest.approx(math.sin(vec_lim), abs=1e-12)  # tilted by the limit exactly
             assert math.atan2(ey, ex) == pytest.approx(math.atan2(acc[1], acc[0]), abs=1e-9)  # towards the demand
-            assert abs(att.theta_rad) < math.radians(0.2) and abs(att.phi_rad) == pytest.approx(lim, abs=1e-5)
+            assert abs(att.theta_rad) < math.radians(0.2) and abs(att.phi_rad) == pytest.approx(vec_lim, abs=1e-5)
     rng = random.Random(9)
     for _ in range(200):  # any demand: at most the limit, and the paper's angles (bitwise) wherever they are inside
         acc = (rng.uniform(-30, 30), rng.uniform(-30, 30))
@@ -245,13 +246,13 @@ def test_the_vector_tilt_limit_keeps_the_demands_direction_and_the_paper_clips_d
         vz = rng.uniform(-3, 3)
         att = control((0, 0, 1), (0, 0, vz), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, VECTOR, MODEL)
         tilt = math.acos(math.cos(att.phi_rad) * math.cos(att.theta_rad))
-        assert tilt <= lim + 1e-12
+        assert tilt <= vec_lim + 1e-12
         ex, ey = _e3_xy(att)
         if math.hypot(ex, ey) > 1e-6:
             assert math.atan2(ey, ex) == pytest.approx(math.atan2(acc[1], acc[0]), abs=1e-9)
         unclipped = replace(VECTOR, tilt_vector=False, max_tilt_rad=math.pi / 2)
         free = control((0, 0, 1), (0, 0, vz), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, unclipped, MODEL)
-        if math.acos(math.cos(free.phi_rad) * math.cos(free.theta_rad)) < lim - 1e-9:
+        if math.acos(math.cos(free.phi_rad) * math.cos(free.theta_rad)) < vec_lim - 1e-9:
             assert (att.phi_rad, att.theta_rad, att.thrust_norm) == (free.phi_rad, free.theta_rad, free.thrust_norm)
 
 

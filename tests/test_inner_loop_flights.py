@@ -178,8 +178,9 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     (thrust_max 1, tilt per angle) the start saturates the mixer: a motor at 0 or 1 in 3.86 % (px4) / 2.98 %
     (ardupilot) of the worst UAV's rate-loop steps, thrust_norm 1 and a bang-bang pitch for the first second
     (docs/laws.md "Outer-loop limits"). With the auto limits of an autopilot's own loop (collective <= 0.9, tilt
-    limited on the thrust vector): 0.19 % / 0.39 % (seeds 1-5: at most 0.19 % / 0.39 %), the same rendezvous
-    (logn spread at 0.1 m < 0.01 ms, separation >= 0.49 m), the commanded tilt at most 30 deg."""
+    limited on the thrust vector at the 41.4 deg the per-angle clips allow together): 0.34 % / 0.82 % (seeds 1-5:
+    at most the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms, separation
+    >= 0.45 m), the tilt flown below 45 deg (the limit plus the attitude loop's overshoot: 41.1 / 43.7 deg)."""
     base = schema.random_mission(load(None), 10, 5)
     if loop == "ardupilot":
         base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
@@ -190,11 +191,11 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     limited = Batch(m).run()
     before, after = clips["motor_saturation_fraction"], limited["motor_saturation_fraction"]
     assert max(before.values()) > 0.02, before  # what the limits are for
-    assert max(after.values()) < 0.005, after  # the acceptance target is 1 %
+    assert max(after.values()) < 0.01, after  # the acceptance target
     for res in (clips, limited):
         assert res["arrived_all"] and not res["failures"]
         assert res["spread_s"]["0.1"] < 1e-5 and res["min_separation"]["m"] >= 0.45
-    assert max(limited["max_tilt_deg"].values()) < 34.0 < max(clips["max_tilt_deg"].values())
+    assert max(limited["max_tilt_deg"].values()) < 45.0
     for vid, t in limited["arrival_s"]["0.1"].items():  # the rendezvous is the same within the first second's change
         assert t == pytest.approx(clips["arrival_s"]["0.1"][vid], abs=0.02)
 

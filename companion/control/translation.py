@@ -42,11 +42,12 @@ autopilot's position controller applies instead (PX4's MPC_THR_MAX and ControlMa
 - `thrust_max`: the collective ceiling, a share of the model's thrust at command 1 (1: the paper's clip), which
   leaves the mixer a margin for torque at full demand;
 - `tilt_vector`: the tilt limit acts on the thrust direction R e3 as a whole (its horizontal part, the sine of the
-  tilt, scaled down to sin(max tilt), its azimuth kept), then the inversion is exact: no angle is clipped on its
-  own, the commanded tilt is at most the limit (the per-angle clips allow 41 deg together) and points where the
-  demand points.
+  tilt, scaled down, its azimuth kept), then the inversion is exact: no angle is clipped on its own and the
+  setpoint points where the demand points. The vector's limit is the tilt the per-angle clips allow together,
+  arccos(cos^2 max tilt) (41.4 deg for 30): the same authority against wind (a limit of 30 deg on the vector
+  costs it: 6 m/s light turbulence rtk, logn, seeds 1-5, 436 ms at 1 m on PX4's loop against 298 ms).
 mission/spec/build.py sets both by the vehicle's inner loop (the paper's clips for "ideal"); with both, the worst UAV
-above is at 0.19 % (PX4) and 0.39 % (ArduCopter).
+above is at 0.34 % (PX4) and 0.82 % (ArduCopter).
 
 `thrust_axis`, `observer_update` and `attitude_thrust` are written over an array namespace `xp`
 (companion/control/arrays.py): floats here (SCALAR), arrays of vehicles in the fleet engine (numpy), with the
@@ -207,8 +208,11 @@ def _tilt_angles(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple
 
 def _tilt_vector(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple[Any, Any]:
     """The tilt limit on the thrust direction: (ux, uy), the horizontal part of the desired R e3 (the sine of its
-    tilt), scaled to at most sin(lim) with its azimuth kept, then inverted exactly (the clips only guard rounding)."""
-    s_max = xp.sin(lim)
+    tilt), scaled to at most the sine of the tilt the per-angle clips allow together (arccos cos^2 lim: 41.4 deg for
+    30 deg, the same authority against wind) with its azimuth kept, then inverted exactly (the clips only guard
+    rounding)."""
+    c2 = xp.cos(lim) * xp.cos(lim)
+    s_max = xp.sqrt(1.0 - c2 * c2)
     n = xp.hypot(ux, uy)
     over = n > s_max
     scale = xp.where(over, s_max / xp.where(over, n, 1.0), 1.0)
