@@ -177,16 +177,18 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     """Ten UAVs (seed 5: the worst of seeds 1-5 on either loop), still air, exact values. With the paper's clips
     (thrust_max 1, tilt per angle) the start saturates the mixer: a motor at 0 or 1 in 3.86 % (px4) / 2.98 %
     (ardupilot) of the worst UAV's rate-loop steps, thrust_norm 1 and a bang-bang pitch for the first second
-    (docs/laws.md "Outer-loop limits"). With the auto limits of an autopilot's own loop (collective <= 0.9, tilt
-    limited on the thrust vector at the 41.4 deg the per-angle clips allow together): 0.34 % / 0.82 % (seeds 1-5:
-    at most the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms, separation
-    >= 0.45 m), the tilt flown below 45 deg (the limit plus the attitude loop's overshoot: 41.1 / 43.7 deg)."""
+    (docs/laws.md "Outer-loop limits"). With the collective <= 0.9 and the tilt limited on the thrust vector at the
+    41.4 deg the per-angle clips allow together (PX4's auto limits; ArduCopter's auto keeps the per-angle clips,
+    which serve its rtk flights better, and flies the vector limit when the mission says so): 0.34 % / 0.82 %
+    (seeds 1-5: at most the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms,
+    separation >= 0.45 m), the tilt flown below 45 deg (the limit plus the attitude loop's overshoot)."""
     base = schema.random_mission(load(None), 10, 5)
     if loop == "ardupilot":
         base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
     m = overrides.apply(base, inner_loop=loop)
     assert {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
-            for v in m.vehicles} == {(0.9, True)}
+            for v in m.vehicles} == {(0.9, loop == "px4")}
+    m = overrides.apply(m, tilt_limit="vector")  # PX4's auto, bit for bit
     clips = Batch(overrides.apply(m, thrust_max=1.0, tilt_limit="angles")).run()
     limited = Batch(m).run()
     before, after = clips["motor_saturation_fraction"], limited["motor_saturation_fraction"]
@@ -202,14 +204,14 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
 
 def test_the_outer_limits_follow_the_inner_loop_unless_given():
     """[gains] thrust_max / tilt_limit auto: the paper's clips on the ideal loop (the embedded mission's companions
-    are what they were), the ceiling and the vector limit on an autopilot's own; given values win; bad ones are one
-    line naming the key."""
+    are what they were), the ceiling on an autopilot's own and the vector limit on PX4's; given values win; bad ones
+    are one line naming the key."""
     def limits(m: schema.Mission) -> set[tuple[float, bool]]:
         return {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
                 for v in m.vehicles}
 
     assert limits(load(None)) == {(1.0, False)} == {(TranslationGains().thrust_max, TranslationGains().tilt_vector)}
-    assert limits(paper("px4")) == limits(paper("ardupilot")) == {(0.9, True)}
+    assert limits(paper("px4")) == {(0.9, True)} and limits(paper("ardupilot")) == {(0.9, False)}
     assert limits(overrides.apply(paper("px4"), thrust_max=0.8, tilt_limit="angles")) == {(0.8, False)}
     assert limits(overrides.apply(load(None), tilt_limit="vector")) == {(1.0, True)}
     mixed = replace(load(None), vehicles=(replace(load(None).vehicles[0], inner_loop="px4"), load(None).vehicles[1]))

@@ -46,8 +46,8 @@ autopilot's position controller applies instead (PX4's MPC_THR_MAX and ControlMa
   setpoint points where the demand points. The vector's limit is the tilt the per-angle clips allow together,
   arccos(cos^2 max tilt) (41.4 deg for 30): the same authority against wind (a limit of 30 deg on the vector
   costs it: 6 m/s light turbulence rtk, logn, seeds 1-5, 436 ms at 1 m on PX4's loop against 298 ms).
-mission/spec/build.py sets both by the vehicle's inner loop (the paper's clips for "ideal"); with both, the worst UAV
-above is at 0.34 % (PX4) and 0.82 % (ArduCopter).
+mission/spec/build.py sets them by the vehicle's inner loop (the paper's clips for "ideal", both for PX4's, the
+ceiling for ArduCopter's); with both, the worst UAV above is at 0.34 % (PX4) and 0.82 % (ArduCopter).
 
 `thrust_axis`, `observer_update` and `attitude_thrust` are written over an array namespace `xp`
 (companion/control/arrays.py): floats here (SCALAR), arrays of vehicles in the fleet engine (numpy), with the

@@ -84,11 +84,14 @@ def predictor_attitude_k(m: Mission, v: VehicleSpec) -> tuple[float, float]:
 def outer_limits(m: Mission, v: VehicleSpec) -> tuple[float, bool]:
     """Vehicle v's outer-loop limits (collective ceiling, tilt limit on the thrust vector): as given, or auto by its
     inner loop: the paper's clips (1, per angle) for "ideal", whose attitude loop has no motors to saturate, the
-    ceiling and the vector limit for an autopilot's own (its mixer's motors are bounded)."""
-    motors = inner_loop_of(m, v) != "ideal"
+    ceiling for an autopilot's own (its mixer's motors are bounded), and the vector limit for PX4's. ArduCopter's
+    loop keeps the per-angle clips: with the vector limit its still-air rtk spread at 1 m grows by 47 +- 10 ms
+    (60 paired seeds, 191 -> 238 ms; docs/laws.md "Outer-loop limits")."""
+    loop = inner_loop_of(m, v)
+    motors = loop != "ideal"
     g = m.gains
     thrust_max = g.thrust_max if g.thrust_max is not None else AUTOPILOT_THRUST_MAX if motors else 1.0
-    vector = g.tilt_limit == "vector" if g.tilt_limit != "auto" else motors
+    vector = g.tilt_limit == "vector" if g.tilt_limit != "auto" else loop == "px4"
     return thrust_max, vector
 
 
