@@ -3,9 +3,11 @@ desaturation, ArduCopter's AP_MotorsMatrix mixer, PX4's THR_MDL_FAC model, ArduC
 linearization, each with its inverse. Pure.
 
 Written once against the array namespace `xp` (companion.control.arrays): floats for one vehicle, numpy arrays of
-N vehicles; four motors are a tuple of four, three axes a tuple of three (roll, pitch, yaw; FRD body). Parameters
-(airmode, factors, expo, spin range) are scalars shared by the vehicles. Only + - * / sqrt min max and selections
-per vehicle: a numpy call gives the scalar call's bits.
+N vehicles; four motors are a tuple of four, three axes a tuple of three (roll, pitch, yaw; FRD body). PX4's
+allocator computes on arrays on one (4, N) array of the four outputs (simlink.physics.motors `per_motor`: each
+per-output formula one numpy call for the four, its min and max over the outputs one reduction), the saturated
+vehicles only through its passes. Parameters (airmode, factors, expo, spin range) are scalars shared by the
+vehicles. Only + - * / sqrt min max and selections per vehicle: a numpy call gives the scalar call's bits.
 
 Motor order, positions and spin directions: PX4's and ArduCopter's quad X (simlink.physics.motors): 0 front right
 CCW, 1 rear left CCW, 2 front left CW, 3 rear right CW.
@@ -41,9 +43,11 @@ ArduCopter (AP_MotorsMatrix::output_armed_stabilizing, AP_Motors_Thrust_Lineariz
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Any
 
 from companion.control.arrays import SCALAR
+from simlink.physics.motors import as_given, per_motor, stacked
 
 Quad = tuple[Any, Any, Any, Any]
 Vec3 = tuple[Any, Any, Any]
@@ -55,46 +59,84 @@ PX4_PITCH = (S, -S, S, -S)
 PX4_YAW = (1.0, 1.0, -1.0, -1.0)
 PX4_THRUST = (1.0, 1.0, 1.0, 1.0)
 MINIMUM_YAW_MARGIN = 0.15  # PX4: yaw may push the top output 15 % of the range above the maximum
-SCALAR_BELOW = 24  # saturated vehicles up to this many are allocated on floats (numpy's per-call cost)
+# saturated vehicles up to this many are allocated on floats: numpy's passes cost ~60 us of calls however few the
+# vehicles (the four outputs of all of them in each call), the float ones ~20 us a vehicle
+SCALAR_BELOW = 2
 AP_ROLL = (-0.5, 0.5, 0.5, -0.5)
 AP_PITCH = (0.5, -0.5, 0.5, -0.5)
 AP_YAW = (0.5, 0.5, -0.5, -0.5)
 
 
 # ------------------------------------------------------------------ PX4 allocator
+# On arrays the four outputs are one (4, N) array (simlink.physics.motors `per_motor`: each per-output formula one
+# numpy call for the four outputs), the vehicles' collective and torques (N,) arrays.
+def _bound_gain(ui: Any, vi: Any, hi: float, xp: Any) -> Any:
+    """The gain along vi that puts output ui back on the bound of [0, hi] it violates: (bound - ui) / vi, the
+    bound the clip of ui to [0, hi] (exactly 0 or hi outside, ui itself inside, where the gain is then a zero,
+    +-0); on arrays of a (4, N) stack at once."""
+    return (xp.minimum(xp.maximum(ui, 0.0), hi) - ui) / vi
+
+
 def _desaturation_gain(u: Quad, v: Quad, hi: float, xp: Any) -> Any:
-    """PX4's computeDesaturationGain on [0, hi]: k_min + k_max over the saturated outputs (|v_i| >= 0.2 only)."""
-    k_min: Any = 0.0
-    k_max: Any = 0.0
-    for ui, vi in zip(u, v):
-        if abs(vi) < 0.2:
-            continue  # a weak actuator would need a large gain (never on an X quad)
-        k = xp.where(ui < 0.0, (0.0 - ui) / vi, 0.0)
-        k_min, k_max = xp.minimum(k_min, k), xp.maximum(k_max, k)
-        k = xp.where(ui > hi, (hi - ui) / vi, 0.0)
-        k_min, k_max = xp.minimum(k_min, k), xp.maximum(k_max, k)
-    return k_min + k_max
+    """PX4's computeDesaturationGain on [0, hi]: k_min + k_max over the saturated outputs (|v_i| >= 0.2 only),
+    k_min <= 0 <= k_max, both folded from 0 (a zero or NaN gain of an output inside leaves them: the scalar
+    minimum/maximum keep their first argument on a tie or a NaN second one). On arrays the four outputs' gains in
+    one call, then the min and max over the (4, N) rows folded from 0, ignoring NaN (fmin/fmax; min and max are
+    exact: the scalar fold's numbers, but for the sign of a zero gain, which moves no output)."""
+    if xp is SCALAR:
+        k_min: Any = 0.0
+        k_max: Any = 0.0
+        for ui, vi in zip(u, v):
+            if abs(vi) < 0.2:
+                continue  # a weak actuator would need a large gain (never on an X quad)
+            k = _bound_gain(ui, vi, hi, xp)
+            k_min, k_max = xp.minimum(k_min, k), xp.maximum(k_max, k)
+        return k_min + k_max
+    k = _bound_gain(u, stacked(v, xp), hi, xp)
+    weak = _weak(v)
+    if weak is not None:
+        k = xp.where(stacked(weak, xp) > 0.0, 0.0, k)
+    return xp.fmin.reduce(k, axis=0, initial=0.0) + xp.fmax.reduce(k, axis=0, initial=0.0)
+
+
+@lru_cache(maxsize=16)
+def _weak(v: Quad) -> Quad | None:
+    """1.0 for the outputs with |v_i| < 0.2 (no gain of theirs counts), None if there is none (an X quad)."""
+    return tuple(float(abs(vi) < 0.2) for vi in v) if min(abs(vi) for vi in v) < 0.2 else None
+
+
+def _moved(u: Quad, g: Any, v: Quad, xp: Any) -> Quad:
+    """u_i + g v_i of every output (on arrays a (4, N) array)."""
+    return per_motor(lambda ui, vi: ui + g * vi, xp, u, v)
 
 
 def _desaturate(u: Quad, v: Quad, xp: Any, lower_only: bool = False, hi: float = 1.0) -> Quad:
     """PX4's desaturateActuators along v: the full gain, then half of the remaining one. `lower_only` (the
-    collective that may only fall): a gain that would raise the outputs skips both passes."""
+    collective that may only fall): a gain that would raise the outputs skips both passes. On arrays, where no
+    vehicle has a gain the outputs are returned as they are (both passes would add exact zeros: u + 0 v = u)."""
     g = _desaturation_gain(u, v, hi, xp)
     if lower_only:
         skip = g > 0.0
         g = xp.where(skip, 0.0, g)
-    u1 = [ui + g * vi for ui, vi in zip(u, v)]
+    if xp is not SCALAR and not g.any():
+        return u
+    u1 = _moved(u, g, v, xp)
     g2 = 0.5 * _desaturation_gain(u1, v, hi, xp)
     if lower_only:
         g2 = xp.where(skip, 0.0, g2)
-    return u1[0] + g2 * v[0], u1[1] + g2 * v[1], u1[2] + g2 * v[2], u1[3] + g2 * v[3]
+    return _moved(u1, g2, v, xp)
 
 
 def _mix_yaw(u: Quad, tau_y: Any, xp: Any) -> Quad:
     """PX4's mixYaw: add yaw, let yaw give way (15 % headroom above the top), then lower the collective."""
-    u = (u[0] + tau_y * PX4_YAW[0], u[1] + tau_y * PX4_YAW[1], u[2] + tau_y * PX4_YAW[2], u[3] + tau_y * PX4_YAW[3])
+    u = _moved(u, tau_y, PX4_YAW, xp)
     u = _desaturate(u, PX4_YAW, xp, hi=1.0 + MINIMUM_YAW_MARGIN)
     return _desaturate(u, PX4_THRUST, xp, lower_only=True)
+
+
+def _roll_pitch_mix(c: Any, tr: Any, tp: Any, xp: Any) -> Quad:
+    """c + r_i tau_r + p_i tau_p of every output: the mix before yaw."""
+    return per_motor(lambda r, p: c + tr * r + tp * p, xp, PX4_ROLL, PX4_PITCH)
 
 
 def px4_mix(c: Any, torque: Vec3, xp: Any = SCALAR) -> Quad:
@@ -104,7 +146,8 @@ def px4_mix(c: Any, torque: Vec3, xp: Any = SCALAR) -> Quad:
 
 
 def px4_allocated(u: Quad) -> tuple[Any, Vec3]:
-    """(collective, (roll, pitch, yaw) torque) that outputs u deliver: the normalized mix's left inverse."""
+    """(collective, (roll, pitch, yaw) torque) that outputs u deliver: the normalized mix's left inverse (on arrays
+    over the rows of a (4, N) stack: four rows added cost less than numpy's sum over an axis)."""
     c = (u[0] + u[1] + u[2] + u[3]) * 0.25
     tr = (PX4_ROLL[0] * u[0] + PX4_ROLL[1] * u[1] + PX4_ROLL[2] * u[2] + PX4_ROLL[3] * u[3]) * 0.5
     tp = (PX4_PITCH[0] * u[0] + PX4_PITCH[1] * u[1] + PX4_PITCH[2] * u[2] + PX4_PITCH[3] * u[3]) * 0.5
@@ -112,42 +155,8 @@ def px4_allocated(u: Quad) -> tuple[Any, Vec3]:
     return c, (tr, tp, ty)
 
 
-def _px4_allocate_unsaturated(c: Any, torque: Vec3, xp: Any) -> tuple[Quad, Vec3]:
-    """`px4_allocate` (MC_AIRMODE 0) of arrays of vehicles, its bits: where every output is inside [0, 1] before
-    and after yaw is mixed in, every desaturation gain is an exact 0 (u + 0 v = u) and the clip the identity, so
-    the plain mix is the result; the general passes run only on the other vehicles."""
-    tr, tp, ty = torque
-    pre = [c + tr * r + tp * p for r, p in zip(PX4_ROLL, PX4_PITCH)]
-    u = [v + ty * y for v, y in zip(pre, PX4_YAW)]
-    ok = None
-    for v in (*pre, *u):
-        inside = (v >= 0.0) & (v <= 1.0)
-        ok = inside if ok is None else ok & inside
-    if not ok.all():
-        bad = ~ok
-        cs, trs, tps, tys = (xp.broadcast_to(x, ok.shape)[bad] for x in (c, tr, tp, ty))
-        if cs.size <= SCALAR_BELOW:  # a few vehicles: the same arithmetic on floats, cheaper than numpy's calls
-            rows = [px4_allocate(float(a), (float(b), float(d), float(e)))[0] for a, b, d, e in zip(cs, trs, tps, tys)]
-            sub = tuple(xp.array([r[i] for r in rows]) for i in range(4))
-        else:
-            sub, _ = px4_allocate(cs, (trs, tps, tys), 0, xp, shortcut=False)
-        u = [xp.where(ok, v, 0.0) for v in u]
-        for v, b in zip(u, sub):
-            v[bad] = b
-    out = (u[0], u[1], u[2], u[3])
-    _, (ar, ap, ay) = px4_allocated(out)
-    return out, (tr - ar, tp - ap, ty - ay)
-
-
-def px4_allocate(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR, shortcut: bool = True
-                 ) -> tuple[Quad, Vec3]:
-    """PX4's X-quad allocation of a collective c in [0, 1] and normalized torques: (outputs in [0, 1] = relative
-    thrusts, unallocated torque = commanded - delivered, per axis). `airmode` is MC_AIRMODE (0, 1, 2); on arrays
-    (airmode 0) the unsaturated vehicles skip the desaturation passes that change nothing of theirs (`shortcut`)."""
-    if shortcut and airmode == 0 and xp is not SCALAR:
-        return _px4_allocate_unsaturated(c, torque, xp)
-    tr, tp, ty = torque
-    u: Quad = tuple(c + tr * r + tp * p for r, p in zip(PX4_ROLL, PX4_PITCH))  # type: ignore[assignment]
+def _desaturated(u: Quad, ty: Any, airmode: int, xp: Any) -> Quad:
+    """PX4's desaturation by priority (MC_AIRMODE) of the roll/pitch mix u with the yaw torque ty, clipped."""
     if airmode == 0:
         u = _desaturate(u, PX4_THRUST, xp, lower_only=True)
         u = _desaturate(u, PX4_ROLL, xp)
@@ -157,22 +166,57 @@ def px4_allocate(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR, short
         u = _desaturate(u, PX4_THRUST, xp)
         u = _mix_yaw(u, ty, xp)
     elif airmode == 2:
-        u = (u[0] + ty * PX4_YAW[0], u[1] + ty * PX4_YAW[1], u[2] + ty * PX4_YAW[2], u[3] + ty * PX4_YAW[3])
+        u = _moved(u, ty, PX4_YAW, xp)
         u = _desaturate(u, PX4_THRUST, xp)
         u = _desaturate(u, PX4_YAW, xp)
     else:
         raise ValueError(f"MC_AIRMODE must be 0, 1 or 2, got {airmode!r}")
-    u = (xp.clip(u[0], 0.0, 1.0), xp.clip(u[1], 0.0, 1.0), xp.clip(u[2], 0.0, 1.0), xp.clip(u[3], 0.0, 1.0))
+    return per_motor(lambda ui: xp.minimum(xp.maximum(ui, 0.0), 1.0), xp, u)  # the clip, a third of np.clip's cost
+
+
+def px4_allocate_outputs(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR, shortcut: bool = True
+                         ) -> tuple[Quad, Vec3]:
+    """`px4_allocate` with the outputs in the namespace's form (on arrays a (4, N) array: its rows the motors). On
+    arrays with airmode 0 (`shortcut`), the vehicles whose every output is inside [0, 1] before and after yaw is
+    mixed in take the plain mix: there every desaturation gain is an exact 0 (u + 0 v = u) and the clip the
+    identity, so the mix is the result, its bits; the passes run on the others only, as one (4, M) stack
+    (saturated vehicles are few: a fraction of a fleet), or on floats for one or two (`SCALAR_BELOW`)."""
+    tr, tp, ty = torque
+    pre = _roll_pitch_mix(c, tr, tp, xp)
+    if not (shortcut and airmode == 0 and xp is not SCALAR):
+        u = _desaturated(pre, ty, airmode, xp)
+    else:
+        both = xp.concatenate((pre, _moved(pre, ty, PX4_YAW, xp)))  # the mix before and after yaw: (8, N)
+        ok = (both.min(axis=0) >= 0.0) & (both.max(axis=0) <= 1.0)
+        u = both[4:]
+        if not ok.all():
+            bad = xp.flatnonzero(~ok)
+            ty_bad = xp.broadcast_to(ty, ok.shape)[bad]
+            if bad.size <= SCALAR_BELOW:  # one or two: the same passes on floats, cheaper than numpy's calls
+                for i, ty_i in zip(bad.tolist(), ty_bad.tolist()):
+                    u[:, i] = _desaturated(tuple(pre[:, i].tolist()), ty_i, 0, SCALAR)
+            else:
+                u[:, bad] = _desaturated(pre[:, bad], ty_bad, 0, xp)
     _, (ar, ap, ay) = px4_allocated(u)
     return u, (tr - ar, tp - ap, ty - ay)
 
 
-def saturation(unallocated: Vec3) -> tuple[Vec3, Vec3]:
+def px4_allocate(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR, shortcut: bool = True
+                 ) -> tuple[Quad, Vec3]:
+    """PX4's X-quad allocation of a collective c in [0, 1] and normalized torques: (outputs in [0, 1] = relative
+    thrusts, unallocated torque = commanded - delivered, per axis). `airmode` is MC_AIRMODE (0, 1, 2); on arrays
+    (airmode 0) the unsaturated vehicles skip the desaturation passes that change nothing of theirs (`shortcut`).
+    On arrays the outputs are a tuple of four arrays (the rows of one (4, N) array)."""
+    u, unallocated = px4_allocate_outputs(c, torque, airmode, xp, shortcut)
+    return as_given(u, (), xp), unallocated
+
+
+def saturation(unallocated: Vec3, xp: Any = SCALAR) -> tuple[Vec3, Vec3]:
     """(positive, negative) saturation per axis from the unallocated torque, as MulticopterRateControl reads
-    control_allocator_status: more (less) torque was asked than delivered by more than FLT_EPSILON."""
-    pos = (unallocated[0] > FLT_EPSILON, unallocated[1] > FLT_EPSILON, unallocated[2] > FLT_EPSILON)
-    neg = (unallocated[0] < -FLT_EPSILON, unallocated[1] < -FLT_EPSILON, unallocated[2] < -FLT_EPSILON)
-    return pos, neg
+    control_allocator_status: more (less) torque was asked than delivered by more than FLT_EPSILON (on arrays the
+    three axes in one call each: (3, N) arrays)."""
+    return (per_motor(lambda u: u > FLT_EPSILON, xp, unallocated),
+            per_motor(lambda u: u < -FLT_EPSILON, xp, unallocated))
 
 
 # ------------------------------------------------------------------ PX4 thrust model

@@ -6,7 +6,10 @@ as small frozen dataclasses; no clock, no I/O.
 Every function is written once against the array namespace `xp` (companion.control.arrays): Python floats for one
 vehicle (`xp = SCALAR`, the default), numpy arrays of N vehicles (`xp = numpy`, the fleet engine), with no loop
 over vehicles. A 3-vector is a tuple of three floats or arrays (roll, pitch, yaw axes), a quaternion a tuple
-(w, x, y, z), four motors a tuple of four. Parameters (`Px4Params`, dt) are scalars shared by the vehicles;
+(w, x, y, z), four motors a tuple of four. On arrays the gyro filters and the rate law compute the three axes
+at once, the motors' four at once (one numpy call each, not three or four: numpy's cost is per call at a fleet's
+sizes): the law of one axis is written once and applied to each axis's floats, or to (3, N) / (4, N) stacks
+(simlink.physics.motors `per_motor`, `stacked`). Parameters (`Px4Params`, dt) are scalars shared by the vehicles;
 coefficients that depend on them alone are computed with `math`. The rate loop and the filters use + - * / sqrt
 min max and selections only, so a numpy call gives the scalar call's bits; the attitude controller also needs
 acos/asin/sin/cos per vehicle (numpy's may differ from libm's in the last bit).
@@ -53,7 +56,8 @@ from functools import lru_cache
 from typing import Any
 
 from companion.control.arrays import SCALAR
-from simlink.autopilot.allocation import Quad, px4_allocate, px4_thrust_to_command, saturation
+from simlink.autopilot.allocation import Quad, px4_allocate_outputs, px4_thrust_to_command, saturation
+from simlink.physics.motors import as_given, per_motor, stacked
 
 Vec3 = tuple[Any, Any, Any]
 Quat = tuple[Any, Any, Any, Any]
@@ -127,6 +131,12 @@ def px4_param_table(p: Px4Params) -> dict[str, tuple[float, int]]:
                      else MAV_PARAM_TYPE_REAL32) for f in fields(p)}
 
 
+def _clip(x: Any, lo: float, hi: float, xp: Any) -> Any:
+    """x clipped to [lo, hi] as minimum(maximum(x, lo), hi): on floats the bits of `xp.clip` (NaN and a signed zero
+    kept as it keeps them), on arrays two ufunc calls, a third of np.clip's cost (its Python wrapper)."""
+    return xp.minimum(xp.maximum(x, lo), hi)
+
+
 # ------------------------------------------------------------------ quaternions (w, x, y, z), Hamilton
 def q_mul(a: Quat, b: Quat) -> Quat:
     """Hamilton product a b."""
@@ -150,12 +160,12 @@ def q_normalized(q: Quat, xp: Any = SCALAR) -> Quat:
 
 
 def q_canonical(q: Quat, xp: Any = SCALAR) -> Quat:
-    """PX4's canonical(): q times the sign of its first component larger than FLT_EPSILON in magnitude."""
+    """PX4's canonical(): q times the sign of its first component larger than FLT_EPSILON in magnitude (+1 if
+    none is): that component picked, then its sign (below -FLT_EPSILON: negative, as it is larger in magnitude)."""
     w, x, y, z = q
-    s = xp.where(xp.abs(w) > FLT_EPSILON, xp.sign(w),
-                 xp.where(xp.abs(x) > FLT_EPSILON, xp.sign(x),
-                          xp.where(xp.abs(y) > FLT_EPSILON, xp.sign(y),
-                                   xp.where(xp.abs(z) > FLT_EPSILON, xp.sign(z), 1.0))))
+    lead = xp.where(xp.abs(w) > FLT_EPSILON, w,
+                    xp.where(xp.abs(x) > FLT_EPSILON, x, xp.where(xp.abs(y) > FLT_EPSILON, y, z)))
+    s = xp.where(lead < -FLT_EPSILON, -1.0, 1.0)
     return w * s, x * s, y * s, z * s
 
 
@@ -188,17 +198,26 @@ def q_integrate(q: Quat, rate: Vec3, dt_s: float, xp: Any = SCALAR) -> Quat:
 
 
 # ------------------------------------------------------------------ attitude controller
-def px4_attitude(p: Px4Params, q: Quat, q_sp: Quat, yawspeed_sp: Any = 0.0, xp: Any = SCALAR) -> Vec3:
+def px4_attitude_setpoint(q_sp: Quat, xp: Any = SCALAR) -> tuple[Quat, Vec3, Any]:
+    """What `px4_attitude` uses of the setpoint alone: (q_sp normalized, its thrust axis dcm_z, that axis's squared
+    norm), computed once when one setpoint is flown over many attitude steps (the fleet's control period)."""
+    qd = q_normalized(q_sp, xp)
+    dx, dy, dz = q_dcm_z(qd)
+    return qd, (dx, dy, dz), dx * dx + dy * dy + dz * dz
+
+
+def px4_attitude(p: Px4Params, q: Quat, q_sp: Quat, yawspeed_sp: Any = 0.0, xp: Any = SCALAR,
+                 setpoint: tuple[Quat, Vec3, Any] | None = None) -> Vec3:
     """AttitudeControl::update: the body rate setpoint [rad/s] (FRD) tracking attitude q_sp from attitude q, with
-    the yaw-rate feedforward `yawspeed_sp` about world z [rad/s] (0 without one; PX4 skips a NaN)."""
+    the yaw-rate feedforward `yawspeed_sp` about world z [rad/s] (0 without one; PX4 skips a NaN). `setpoint`:
+    `px4_attitude_setpoint(q_sp)` if the caller keeps it (the same numbers)."""
     w_yaw = min(max(p.MC_YAW_WEIGHT, 0.0), 1.0)
     k_yaw = p.MC_YAW_P / w_yaw if w_yaw > 1e-4 else p.MC_YAW_P
-    qd = q_normalized(q_sp, xp)
+    qd, (dx, dy, dz), dd = px4_attitude_setpoint(q_sp, xp) if setpoint is None else setpoint
     # reduced attitude: the shortest rotation from the current to the desired thrust axis, applied to q
     ex, ey, ez = q_dcm_z(q)
-    dx, dy, dz = q_dcm_z(qd)
     cx, cy, cz = ey * dz - ez * dy, ez * dx - ex * dz, ex * dy - ey * dx
-    rw = ex * dx + ey * dy + ez * dz + xp.sqrt((ex * ex + ey * ey + ez * ez) * (dx * dx + dy * dy + dz * dz))
+    rw = ex * dx + ey * dy + ez * dz + xp.sqrt((ex * ex + ey * ey + ez * ez) * dd)
     n = xp.sqrt(rw * rw + cx * cx + cy * cy + cz * cz)
     ok = n > 1e-6
     n_safe = xp.where(ok, n, 1.0)
@@ -209,8 +228,8 @@ def px4_attitude(p: Px4Params, q: Quat, q_sp: Quat, yawspeed_sp: Any = 0.0, xp: 
            xp.where(ok, red[3], qd[3]))
     # blend the yaw part in with the yaw weight
     mix = q_canonical(q_mul(q_conj(red), qd), xp)
-    m0 = xp.clip(mix[0], -1.0, 1.0)
-    m3 = xp.clip(mix[3], -1.0, 1.0)
+    m0 = _clip(mix[0], -1.0, 1.0, xp)
+    m3 = _clip(mix[3], -1.0, 1.0, xp)
     qd = q_mul(red, (xp.cos(w_yaw * xp.arccos(m0)), 0.0, 0.0, xp.sin(w_yaw * xp.arcsin(m3))))
     # error and proportional law
     qe = q_canonical(q_mul(q_conj(q), qd), xp)
@@ -219,7 +238,7 @@ def px4_attitude(p: Px4Params, q: Quat, q_sp: Quat, yawspeed_sp: Any = 0.0, xp: 
     zx, zy, zz = q_dcm_z(q_conj(q))
     rx, ry, rz = rx + zx * yawspeed_sp, ry + zy * yawspeed_sp, rz + zz * yawspeed_sp
     lr, lp, ly = math.radians(p.MC_ROLLRATE_MAX), math.radians(p.MC_PITCHRATE_MAX), math.radians(p.MC_YAWRATE_MAX)
-    return xp.clip(rx, -lr, lr), xp.clip(ry, -lp, lp), xp.clip(rz, -ly, ly)
+    return _clip(rx, -lr, lr, xp), _clip(ry, -lp, lp, xp), _clip(rz, -ly, ly, xp)
 
 
 # ------------------------------------------------------------------ filters
@@ -286,20 +305,26 @@ def px4_gyro_init(p: Px4Params, gyro: Vec3, dt_s: float) -> Px4GyroState:
                         prev=gyro)
 
 
-def px4_gyro_step(p: Px4Params, s: Px4GyroState, gyro: Vec3, dt_s: float) -> tuple[Px4GyroState, Vec3, Vec3]:
-    """One raw gyro sample [rad/s] (FRD) -> (state, filtered rate for P and I, filtered angular acceleration for D)."""
+def px4_gyro_step(p: Px4Params, s: Px4GyroState, gyro: Vec3, dt_s: float, xp: Any = SCALAR
+                  ) -> tuple[Px4GyroState, Vec3, Vec3]:
+    """One raw gyro sample [rad/s] (FRD) -> (state, filtered rate for P and I, filtered angular acceleration for D).
+    The filters of one axis are written once (`axis`): on floats for each axis in turn; on arrays once for the
+    three axes, the state's leaves as a (3, 2, N) array per filter and (3, N) arrays (tuples of rows are stacked;
+    the result is stacked: its rows the axes)."""
     f_rate, f_acc = _gyro_filters(p, dt_s)
     rate_hz = 1.0 / dt_s
-    rl, al, rates, accels = [], [], [], []
-    for i in range(3):
-        st, y = biquad_apply(f_rate, s.rate_lpf[i], gyro[i])
-        rl.append(st)
-        rates.append(y)
-        st, y = biquad_apply(f_acc, s.accel_lpf[i], (gyro[i] - s.prev[i]) * rate_hz)
-        al.append(st)
-        accels.append(y)
-    return (Px4GyroState((rl[0], rl[1], rl[2]), (al[0], al[1], al[2]), gyro),
-            (rates[0], rates[1], rates[2]), (accels[0], accels[1], accels[2]))
+
+    def axis(rate_lpf: tuple[Any, Any], accel_lpf: tuple[Any, Any], g: Any, prev: Any) -> tuple[Any, ...]:
+        rl, rate = biquad_apply(f_rate, rate_lpf, g)
+        al, acc = biquad_apply(f_acc, accel_lpf, (g - prev) * rate_hz)
+        return rl, al, rate, acc
+
+    if xp is SCALAR:
+        rl, al, rates, accels = zip(*map(axis, s.rate_lpf, s.accel_lpf, gyro, s.prev))
+        return Px4GyroState(rl, al, gyro), rates, accels  # type: ignore[arg-type]
+    r, a, g, prev = (stacked(x, xp) for x in (s.rate_lpf, s.accel_lpf, gyro, s.prev))
+    rl, al, rate, acc = axis((r[:, 0], r[:, 1]), (a[:, 0], a[:, 1]), g, prev)
+    return Px4GyroState(xp.stack(rl, axis=1), xp.stack(al, axis=1), g), rate, acc
 
 
 # ------------------------------------------------------------------ rate controller
@@ -311,46 +336,72 @@ class Px4RateState:
     yaw_torque: Any = 0.0
 
 
-def px4_rate_step(p: Px4Params, s: Px4RateState, rate_sp: Vec3, rate: Vec3, accel: Vec3, dt_s: float,
-                  sat_pos: Vec3 = (False, False, False), sat_neg: Vec3 = (False, False, False),
-                  landed: Any = False, xp: Any = SCALAR) -> tuple[Px4RateState, Vec3]:
-    """RateControl::update + the yaw torque low-pass: (state, normalized torque). `rate` and `accel` are the
-    filtered gyro and angular acceleration (px4_gyro_step); sat_pos/neg the allocator's last report (saturation)."""
+_RATE_GAINS: dict[int, tuple[Px4Params, tuple[tuple[float, ...], ...]]] = {}
+
+
+def _rate_gains(p: Px4Params) -> tuple[tuple[float, ...], ...]:
+    """The rate law's gains per axis (roll, pitch, yaw) as six triples: K P, K D, FF, K I, the integrator's limit
+    and its negative; kept per parameter set (by identity, the set held: the rate loop's every step asks)."""
+    hit = _RATE_GAINS.get(id(p))
+    if hit is not None and hit[0] is p:
+        return hit[1]
     axes = ((p.MC_ROLLRATE_P, p.MC_ROLLRATE_I, p.MC_ROLLRATE_D, p.MC_ROLLRATE_FF, p.MC_ROLLRATE_K, p.MC_RR_INT_LIM),
             (p.MC_PITCHRATE_P, p.MC_PITCHRATE_I, p.MC_PITCHRATE_D, p.MC_PITCHRATE_FF, p.MC_PITCHRATE_K,
              p.MC_PR_INT_LIM),
             (p.MC_YAWRATE_P, p.MC_YAWRATE_I, p.MC_YAWRATE_D, p.MC_YAWRATE_FF, p.MC_YAWRATE_K, p.MC_YR_INT_LIM))
-    torque, integral = [], []
-    for i, (kp, ki, kd, kff, k, lim) in enumerate(axes):
-        e = rate_sp[i] - rate[i]
-        integ = s.integral[i]
-        torque.append((k * kp) * e + integ - (k * kd) * accel[i] + kff * rate_sp[i])
-        ei = xp.where(sat_pos[i], xp.minimum(e, 0.0), e)
-        ei = xp.where(sat_neg[i], xp.maximum(ei, 0.0), ei)
+    gains = tuple(zip(*((k * kp, k * kd, kff, k * ki, lim, -lim) for kp, ki, kd, kff, k, lim in axes)))
+    if len(_RATE_GAINS) >= 64:
+        _RATE_GAINS.clear()
+    _RATE_GAINS[id(p)] = (p, gains)
+    return gains
+
+
+def px4_rate_step(p: Px4Params, s: Px4RateState, rate_sp: Vec3, rate: Vec3, accel: Vec3, dt_s: float,
+                  sat_pos: Vec3 = (False, False, False), sat_neg: Vec3 = (False, False, False),
+                  landed: Any = False, xp: Any = SCALAR) -> tuple[Px4RateState, Vec3]:
+    """RateControl::update + the yaw torque low-pass: (state, normalized torque). `rate` and `accel` are the
+    filtered gyro and angular acceleration (px4_gyro_step); sat_pos/neg the allocator's last report (saturation).
+    The law of one axis is written once (`axis`): on floats for each axis in turn, on arrays once for the three
+    axes ((3, N) stacks of the triples, the gains (3, 1) columns); the integrator comes back in the form it came
+    (a (3, N) array or a tuple), the torque as a tuple."""
+    gains = _rate_gains(p)
+
+    def axis(sp: Any, r: Any, acc: Any, integ: Any, pos: Any, neg: Any, kp: Any, kd: Any, kff: Any, ki: Any,
+             lim: Any, nlim: Any) -> tuple[Any, Any]:
+        e = sp - r
+        torque = kp * e + integ - kd * acc + kff * sp
+        ei = xp.where(pos, xp.minimum(e, 0.0), e)
+        ei = xp.where(neg, xp.maximum(ei, 0.0), ei)
         f = ei / I_FACTOR_RATE_RADPS
         i_factor = xp.maximum(0.0, 1.0 - f * f)
-        new = xp.clip(integ + i_factor * (k * ki) * ei * dt_s, -lim, lim)
-        integral.append(xp.where(landed, integ, new))
+        new = _clip(integ + i_factor * ki * ei * dt_s, nlim, lim, xp)
+        return torque, xp.where(landed, integ, new)
+
+    if xp is SCALAR:
+        torque, integral = zip(*map(axis, rate_sp, rate, accel, s.integral, sat_pos, sat_neg, *gains))
+    else:
+        torque, integral = axis(*(stacked(x, xp) for x in (rate_sp, rate, accel, s.integral, sat_pos, sat_neg)),
+                                *(stacked(g, xp) for g in gains))
+        integral = as_given(integral, s.integral, xp)
     y = s.yaw_torque
     if p.MC_YAW_TQ_CUTOFF > FLT_EPSILON:
         alpha = dt_s / (1.0 / (2.0 * math.pi * p.MC_YAW_TQ_CUTOFF) + dt_s)
         y = y + alpha * (torque[2] - y)
     else:
         y = torque[2] + 0.0 * y
-    return Px4RateState((integral[0], integral[1], integral[2]), y), (torque[0], torque[1], y)
+    return Px4RateState(integral, y), (torque[0], torque[1], y)  # type: ignore[arg-type]
 
 
 def px4_motor_commands(p: Px4Params, thrust: Any, torque: Vec3, xp: Any = SCALAR) -> tuple[Quad, Vec3]:
     """Allocator + thrust model: the collective `thrust` in [0, 1] (SET_ATTITUDE_TARGET's, unchanged by PX4) and
-    the normalized torque -> (motor commands s in [0, 1], unallocated torque for `saturation`)."""
-    u, unallocated = px4_allocate(xp.clip(thrust, 0.0, 1.0), torque, p.MC_AIRMODE, xp)
+    the normalized torque -> (motor commands s in [0, 1], unallocated torque for `saturation`). On arrays the
+    commands are one (4, N) array, its rows the motors (simlink.physics.motors `per_motor`)."""
+    u, unallocated = px4_allocate_outputs(_clip(thrust, 0.0, 1.0, xp), torque, p.MC_AIRMODE, xp)
     f = p.THR_MDL_FAC
-    s = (px4_thrust_to_command(u[0], f, xp), px4_thrust_to_command(u[1], f, xp),
-         px4_thrust_to_command(u[2], f, xp), px4_thrust_to_command(u[3], f, xp))
-    return s, unallocated
+    return per_motor(lambda ui: px4_thrust_to_command(ui, f, xp), xp, u), unallocated
 
 
 __all__ = ["ATTITUDE_LOOP_HZ", "RATE_LOOP_HZ", "Biquad", "Px4GyroState", "Px4Params", "Px4RateState",
-           "biquad_apply", "biquad_lowpass", "biquad_reset", "os4_params", "px4_attitude", "px4_gyro_init",
-           "px4_gyro_step", "px4_motor_commands", "px4_param_table", "px4_rate_step", "q_canonical", "q_conj",
-           "q_dcm_z", "q_integrate", "q_mul", "q_normalized", "q_rotate", "saturation"]
+           "biquad_apply", "biquad_lowpass", "biquad_reset", "os4_params", "px4_attitude", "px4_attitude_setpoint",
+           "px4_gyro_init", "px4_gyro_step", "px4_motor_commands", "px4_param_table", "px4_rate_step", "q_canonical",
+           "q_conj", "q_dcm_z", "q_integrate", "q_mul", "q_normalized", "q_rotate", "saturation"]

@@ -3,9 +3,13 @@ and drag torque, and the X geometry mapping four rotors to the collective thrust
 
 Every function is written once against the array namespace `xp` (companion.control.arrays): Python floats for
 one vehicle (`xp = SCALAR`, the default), numpy arrays of N vehicles (`xp = numpy`); four rotors are a tuple of
-four floats or arrays, a 3-vector a tuple of three. Parameters (`Rotors`, dt) are scalars shared by the
-vehicles; what depends on them alone (the lag's e^{-dt/tau}) is computed with `math`, so a numpy call does the
-same floating-point operations as the scalar one and gives the same bits.
+four floats, or on arrays a tuple of four arrays or one (4, N) array (its rows the rotors), a 3-vector a tuple
+of three. A per-rotor formula is written once, as a function of one rotor's values, and `per_motor` applies it:
+on floats to each rotor in turn, on arrays once to the (4, N) stack (one numpy call for the four rotors, not
+four: numpy's cost is per call), sums over the rotors as row arithmetic, in rotor order. Parameters
+(`Rotors`, dt) are scalars shared by the vehicles; what depends on them alone (the lag's e^{-dt/tau}) is
+computed with `math`, so a numpy call does the same floating-point operations as the scalar one and gives the
+same bits.
 
 Frames: PX4's and ArduPilot's body frame FRD (x forward, y right, z down). `frd_to_flu` converts a body vector to
 the paper's FLU body frame (a 180 deg rotation about x: y and z flip).
@@ -45,7 +49,9 @@ are the airframe's. The speed range gives a real quad's thrust-to-weight, derive
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 from companion.control.arrays import SCALAR
@@ -57,6 +63,52 @@ SQRT1_2 = math.sqrt(0.5)
 ROTOR_X = (SQRT1_2, -SQRT1_2, SQRT1_2, -SQRT1_2)  # forward position per unit arm length
 ROTOR_Y = (SQRT1_2, -SQRT1_2, -SQRT1_2, SQRT1_2)  # rightward position per unit arm length
 ROTOR_DIR = (1.0, 1.0, -1.0, -1.0)  # +1: CCW seen from above (its drag torque yaws the body +z, FRD)
+
+
+# ------------------------------------------------------------------ four rotors at once
+@lru_cache(maxsize=64)
+def _column(values: tuple[float, ...], xp: Any) -> Any:
+    """A constant per-rotor tuple as a (K, 1) array: it broadcasts over the vehicles of a (K, N) stack."""
+    return xp.array(values, dtype=float).reshape(len(values), 1)
+
+
+def stacked(q: Any, xp: Any = SCALAR) -> Any:
+    """Per-rotor (or per-axis: the autopilot's loops use it for three axes) values as `per_motor` computes on them:
+    on floats the tuple itself; on arrays one (K, N) array, its rows the rotors (a (K, N) array as is, a tuple of
+    arrays stacked, floats a constant (K, 1) column that broadcasts over the vehicles)."""
+    if xp is SCALAR or isinstance(q, xp.ndarray):
+        return q
+    if type(q) is tuple and type(q[0]) is float:
+        try:
+            return _column(q, xp)  # constants: made once
+        except TypeError:  # arrays of vehicles among the floats (unhashable): the floats broadcast over them
+            return xp.array(xp.broadcast_arrays(*q))
+    try:
+        a = xp.array(q)
+    except ValueError:  # arrays of vehicles and floats mixed: the floats broadcast over the vehicles
+        a = xp.array(xp.broadcast_arrays(*q))
+    return a.reshape(len(q), 1) if a.ndim == 1 else a
+
+
+def per_motor(f: Callable[..., Any], xp: Any, *quads: Any) -> Any:
+    """`f`, one rotor's (or axis's) formula of one value per quad, of every rotor: on floats f of each rotor's
+    values in turn (a tuple), on arrays f once of the (K, N) stacks (`stacked`; a (K, N) array back). The formula
+    is f, written once; numpy's element-wise call does the scalar call's operations, so it gives the same bits
+    (on floats it costs a call per rotor: used where the fleet gains from it)."""
+    if xp is SCALAR:
+        return tuple(map(f, *quads))
+    return f(*[stacked(q, xp) for q in quads])
+
+
+def as_given(out: Any, like: Any, xp: Any) -> Any:
+    """A (K, N) result in the form its input `like` came: a (K, N) array for one, else a tuple of its rows."""
+    return out if xp is SCALAR or isinstance(like, xp.ndarray) else tuple(out)
+
+
+def motor_any(q: Quad) -> Any:
+    """Any of four per-rotor flags (a bool, or one per vehicle: over the rows of a (4, N) stack, cheaper than
+    numpy's reduction over the axis)."""
+    return q[0] | q[1] | q[2] | q[3]
 
 
 @dataclass(frozen=True)
@@ -92,8 +144,10 @@ def frd_to_flu(v: Vec3) -> Vec3:
 
 # ------------------------------------------------------------------ static curves
 def omega_command(rotors: Rotors, s: Any, xp: Any = SCALAR) -> Any:
-    """Rotor speed commanded by a motor command s (clipped to [0, 1]): w_min + (w_max - w_min) s."""
-    return rotors.omega_min_radps + (rotors.omega_max_radps - rotors.omega_min_radps) * xp.clip(s, 0.0, 1.0)
+    """Rotor speed commanded by a motor command s (clipped to [0, 1]): w_min + (w_max - w_min) s. The clip as
+    minimum(maximum()), the same numbers (np.clip's wrapper costs three ufunc calls)."""
+    return rotors.omega_min_radps + (rotors.omega_max_radps - rotors.omega_min_radps) * xp.minimum(
+        xp.maximum(s, 0.0), 1.0)
 
 
 def command_for_omega(rotors: Rotors, omega: Any) -> Any:
@@ -138,14 +192,22 @@ def lag_coefficients(rotors: Rotors, dt_s: float) -> tuple[float, float]:
 
 def motor_step(rotors: Rotors, omega: Quad, s_cmd: Quad, dt_s: float, xp: Any = SCALAR) -> Quad:
     """Rotor speeds after dt_s with the commands held (exact ZOH solution of the first-order lag):
-    w+ = a w + (1 - a) w_cmd, a = e^{-dt/tau_up} if w_cmd > w else e^{-dt/tau_down} (Gazebo's choice)."""
+    w+ = a w + (1 - a) w_cmd, a = e^{-dt/tau_up} if w_cmd > w else e^{-dt/tau_down} (Gazebo's choice): `motor_lag`
+    toward the speeds commanded (`omega_command`). On arrays the four rotors in one call each (`per_motor`), in
+    the form omega came (a (4, N) array or a tuple)."""
+    return motor_lag(rotors, omega, per_motor(lambda s: omega_command(rotors, s, xp), xp, s_cmd), dt_s, xp)
+
+
+def motor_lag(rotors: Rotors, omega: Quad, w_cmd: Quad, dt_s: float, xp: Any = SCALAR) -> Quad:
+    """`motor_step` from the speed commands w_cmd themselves (a caller holding commands over many steps computes
+    them once)."""
     a_up, a_down = lag_coefficients(rotors, dt_s)
-    out = []
-    for w, s in zip(omega, s_cmd):
-        w_cmd = omega_command(rotors, s, xp)
-        a = xp.where(w_cmd > w, a_up, a_down)
-        out.append(a * w + (1.0 - a) * w_cmd)
-    return out[0], out[1], out[2], out[3]
+
+    def lag(w: Any, wc: Any) -> Any:
+        a = xp.where(wc > w, a_up, a_down)
+        return a * w + (1.0 - a) * wc
+
+    return as_given(per_motor(lag, xp, omega, w_cmd), omega, xp)
 
 
 def slew_step(s_prev: Quad, s_cmd: Quad, dt_s: float, slew_per_s: float, xp: Any = SCALAR) -> Quad:

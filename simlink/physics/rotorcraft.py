@@ -92,8 +92,11 @@ from simlink.physics.motors import (
     hover_command,
     hover_omega_radps,
     lag_coefficients,
+    motor_any,
+    motor_lag,
     motor_step,
     omega_command,
+    per_motor,
     slew_step,
     x_quad_wrench,
 )
@@ -138,19 +141,22 @@ def gyro_frd(s: dynamics.State) -> Vec3:
     return s[P], -s[Q], -s[R]
 
 
-def saturated(motors: Quad) -> Any:
-    """Any of four motor outputs in [0, 1] at a bound (a bool, or one per vehicle)."""
+def saturated(motors: Quad, xp: Any = SCALAR) -> Any:
+    """Any of four motor outputs in [0, 1] at a bound (a bool, or one per vehicle; on arrays the four at once)."""
     lo, hi = AT_BOUND, 1.0 - AT_BOUND
-    m0, m1, m2, m3 = motors
-    return (m0 <= lo) | (m0 >= hi) | (m1 <= lo) | (m1 >= hi) | (m2 <= lo) | (m2 >= hi) | (m3 <= lo) | (m3 >= hi)
+    return motor_any(per_motor(lambda m: (m <= lo) | (m >= hi), xp, motors))
 
 
 # ------------------------------------------------------------------ one tick of each chain, against xp
-def rotor_tick(rotors: Rotors, arm_m: float, omega: Quad, cmd: Quad, dt_s: float, xp: Any = SCALAR
-               ) -> tuple[Inputs, Quad]:
+def rotor_tick(rotors: Rotors, arm_m: float, omega: Quad, cmd: Quad, dt_s: float, xp: Any = SCALAR,
+               w_cmd: Quad | None = None) -> tuple[Inputs, Quad]:
     """PX4's rotors over one physics tick: (U1..U4 of the speeds at the start of the step, the speeds after it
-    through the first-order lag toward the held commands)."""
-    return rotor_inputs(rotors, arm_m, omega), motor_step(rotors, omega, cmd, dt_s, xp)
+    through the first-order lag toward the held commands). `w_cmd`: the commands' speeds (`omega_command`) if the
+    caller keeps them while the commands are held (the same numbers)."""
+    inputs = rotor_inputs(rotors, arm_m, omega)
+    if w_cmd is None:
+        return inputs, motor_step(rotors, omega, cmd, dt_s, xp)
+    return inputs, motor_lag(rotors, omega, w_cmd, dt_s, xp)
 
 
 def px4_rate_tick(p: Px4Params, gyro: Px4GyroState, rates: Px4RateState, rate_sp: Vec3, s: dynamics.State,
@@ -158,11 +164,11 @@ def px4_rate_tick(p: Px4Params, gyro: Px4GyroState, rates: Px4RateState, rate_sp
                   ) -> tuple[Px4GyroState, Px4RateState, Quad, Any, Any, Any]:
     """One rate-loop step of PX4's chain: gyro filters, rate PID (with the last allocation's saturation), the
     allocator and thrust model: (gyro, rates, motor commands, sat_pos, sat_neg, a motor at a bound)."""
-    gyro, rate, acc = px4_gyro_step(p, gyro, gyro_frd(s), rate_dt)
+    gyro, rate, acc = px4_gyro_step(p, gyro, gyro_frd(s), rate_dt, xp)
     rates, torque = px4_rate_step(p, rates, rate_sp, rate, acc, rate_dt, sat_pos, sat_neg, landed, xp)
     cmd, unallocated = px4_motor_commands(p, thrust, torque, xp)
-    sat_pos, sat_neg = saturation(unallocated)
-    return gyro, rates, cmd, sat_pos, sat_neg, saturated(cmd)
+    sat_pos, sat_neg = saturation(unallocated, xp)
+    return gyro, rates, cmd, sat_pos, sat_neg, saturated(cmd, xp)
 
 
 def ap_loop_tick(p: ApParams, gyro_state: Any, pid: ApPidState, target: Vec3, limit: Any, att: Any,
@@ -183,7 +189,7 @@ def ap_loop_tick(p: ApParams, gyro_state: Any, pid: ApPidState, target: Vec3, li
     cmd = tuple(ap_thrust_to_actuator(t, p.MOT_THST_EXPO, p.MOT_SPIN_MIN, p.MOT_SPIN_MAX, xp) for t in thrusts)
     att, _, target, thrust_angle = ap_input_quaternion(p, att, q_sp, (0.0, 0.0, 0.0), attitude_ned(s, xp), gyro[2],
                                                        loop_dt, xp)
-    return gyro_state, pid, cmd, (lims[0], lims[1], lims[2]), saturated(thrusts), att, target, thrust_angle
+    return gyro_state, pid, cmd, (lims[0], lims[1], lims[2]), saturated(thrusts, xp), att, target, thrust_angle
 
 
 def ap_rotor_tick(rotors: Rotors, arm_m: float, omega: Quad, slewed: Quad, cmd: Quad, dt_s: float,

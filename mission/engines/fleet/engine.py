@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from itertools import repeat
 
 import numpy as np
 
@@ -93,6 +94,8 @@ class Fleet:
         # quaternion flown over the period before; with an autopilot's own loop its counters (saturated, steps)
         self._att_traces = np.zeros((1024, 9 if self.plant.loops is not None else 7, n), dtype=np.float32)
         self.at_limit = np.zeros(n, dtype=bool)
+        self._t_s: list[float] = []  # the ticks' times (`_times`)
+        self._first = np.concatenate(([0], np.cumsum(fs.sizes)[:-1]))  # each mission's first vehicle
         self._hold_state()
         self.sp_q = np.array(quat_ned(0.0 * self.psi_d, 0.0 * self.psi_d, self.psi_d, np))  # the hold's: level
 
@@ -204,10 +207,14 @@ class Fleet:
             thrust = boost_compensated(thrust, np.cos(s[PHI]) * np.cos(s[THETA]), np)
         return phi_d, th_d, psi_d, thrust
 
+    def _columns(self) -> np.ndarray | slice:
+        """The active vehicles' columns of the traces: a slice while every vehicle flies (cheaper to assign)."""
+        return slice(None) if self.orig.size == self._traces.shape[2] else self.orig
+
     def _record(self, col: int) -> None:
         if col >= self._traces.shape[0]:
             self._traces = np.concatenate((self._traces, np.zeros_like(self._traces)), axis=0)
-        s, rows = self.plant.s, self.orig
+        s, rows = self.plant.s, self._columns()
         t = self._traces[col]
         t[0, rows], t[1, rows], t[2, rows] = s[X], s[Y], s[Z]
         t[3, rows] = np.degrees(np.arccos(np.clip(np.cos(s[PHI]) * np.cos(s[THETA]), -1.0, 1.0)))
@@ -280,7 +287,7 @@ class Fleet:
             self._record(col)
             self._meas = self._measure(k)
             phi_d, th_d, psi_d, thrust = self._control_tick(k == k0)
-            self._traces[col][5, self.orig] = self.rho_prev.astype(np.float32)  # batch's monitor "rho"
+            self._traces[col][5, self._columns()] = self.rho_prev.astype(np.float32)  # batch's monitor "rho"
             keep = self._finish(k, col)
             if not self.orig.size:
                 break
@@ -288,38 +295,56 @@ class Fleet:
                 phi_d, th_d, psi_d, thrust = phi_d[keep], th_d[keep], psi_d[keep], thrust[keep]
             self.at_limit = np.maximum(np.abs(phi_d), np.abs(th_d)) >= mx.TILT_LIMIT_RAD - 1e-4
             self.sp_q = np.array(quat_ned(phi_d, th_d, psi_d, np))
-            physics_tick = self.plant.fly(physics_tick, fs.steps_per_tick, thrust, phi_d, th_d, psi_d, self.air)
+            physics_tick = self.plant.fly(physics_tick, fs.steps_per_tick, thrust, phi_d, th_d, psi_d, self.air,
+                                          tuple(self.sp_q))  # the loops fly the setpoint recorded
             k += 1
             col += 1
         return self._metrics((time.perf_counter() - wall0) / len(fs.missions))
 
+    def _times(self, cols: int) -> list[float]:
+        """The first `cols` ticks' times [mission s] (batch's clock: the stamps rounded to the ms), kept as one list
+        for every mission of the run (a mission's are its prefix)."""
+        if len(self._t_s) < cols:
+            fs = self.fs
+            self._t_s = [round((self._k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)]
+        return self._t_s[:cols]
+
     def traces(self, i: int, attitude: bool = True) -> dict[int, mx.Trace]:
         """Mission i's traces from the start to its end, as batch records them (true state, 50 Hz); `attitude`
-        False: without the attitude and setpoint samples (`_metrics` computes their error on arrays)."""
+        False: without the attitude and setpoint samples (`_metrics` computes their error on arrays). Each
+        mission's block of samples is turned into lists at once (one tolist per mission, not per vehicle and record)."""
         fs = self.fs
         m = fs.missions[i]
-        first = int(np.sum(fs.sizes[:i]))
+        first = int(self._first[i])
         cols = int(self.end_col[i]) + 1
-        t_s = [round((self._k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)]
+        t_s = self._times(cols)
         gx, gy = m.goal_xy_m
         out = {}
         loops = self.plant.loops
+        n = len(m.vehicles)
+        rec = self._traces[:cols, :, first:first + n]
+        block = rec.transpose(2, 1, 0).tolist()  # vehicle, record, tick
+        # the offsets from the goal (the float subtraction math.hypot(x - gx, y - gy) would do) and the limit flags
+        off = (rec[:, :2] - np.array([[gx], [gy]])).transpose(2, 1, 0).tolist()
+        limits = (rec[:, 4] != 0.0).T.tolist()
+        rows = range(self._att_traces.shape[1]) if attitude else range(7, self._att_traces.shape[1])
+        att_block = self._att_traces[:cols, rows.start:rows.stop, first:first + n].astype(float).transpose(2, 1, 0)
+        att_block = att_block.tolist()
         for j, v in enumerate(m.vehicles):
-            x, y, z, tilt, lim, est = (self._traces[:cols, r, first + j].tolist() for r in range(6))
-            att = [self._att_traces[:cols, r, first + j].astype(float).tolist() if attitude or r >= 7 else []
-                   for r in range(self._att_traces.shape[1])]
-            tr = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)), rho_m=[math.hypot(a - gx, b - gy) for a, b in zip(x, y)],
-                          tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=[bool(b) for b in lim],
+            x, y, z, tilt, _, est = block[j]
+            att = [[] for _ in range(rows.start)] + att_block[j]
+            tr = mx.Trace(t_s=t_s, pos_m=list(zip(x, y, z)), rho_m=list(map(math.hypot, *off[j])),
+                          tilt_t_s=t_s, tilt_deg=tilt, limit_t_s=t_s, at_limit=limits[j],
                           est_t_s=t_s, est_rho_m=est, att_rpy=list(zip(*att[0:3])), sp_q=list(zip(*att[3:7])))
             if loops is not None:  # the truth log's "motors" record: (saturated steps, steps, true hover)
-                hover = float(self._hover[first + j])
-                tr.motor_t_s, tr.motor = t_s, [(a, b, hover) for a, b in zip(att[7], att[8])]
+                tr.motor_t_s, tr.motor = t_s, list(zip(att[7], att[8], repeat(float(self._hover[first + j]))))
             out[v.id] = tr
         return out
 
     def _metrics(self, wall_per_mission_s: float) -> list[dict]:
         fs = self.fs
         out = []
+        err = self._attitude_errors()
         for i, m in enumerate(fs.missions):
             failures = [f"time limit of {m.time_limit_s:g} s (simulated) reached"] if self.failed[i] else []
             res = mx.compute(self.traces(i, attitude=False), start_s=m.start_s, radii_m=m.radii_m,
@@ -328,23 +353,30 @@ class Fleet:
                              failures=failures, estimates=distances_estimated(m))
             sim_end = m.start_s + res["sim_time_s"]
             window = mx.flight_window(res["arrival_s"][mx.radius_key(min(m.radii_m))], m.start_s, sim_end)
-            res["attitude_error_rms_deg"] = self._attitude_error_rms(i, window)
+            res["attitude_error_rms_deg"] = self._attitude_error_rms(i, window, err)
             out.append(res)
         return out
 
-    def _attitude_error_rms(self, i: int, window: tuple[float, float]) -> dict[str, float | None]:
-        """mission.analysis.metrics' attitude_error_rms_deg of mission i on its arrays: the angle between the
-        setpoint and the true attitude (float32, as batch's telemetry has them), RMS over the samples in the window."""
-        fs = self.fs
-        first, n = int(np.sum(fs.sizes[:i])), int(fs.sizes[i])
-        cols = int(self.end_col[i]) + 1
-        t_s = np.array([round((self._k0 + c) * fs.period_s * 1000) / 1000.0 for c in range(cols)])
-        a = self._att_traces[:cols, :7, first:first + n].astype(float)[(t_s >= window[0]) & (t_s <= window[1])]
+    def _attitude_errors(self) -> np.ndarray:
+        """Per tick and vehicle (every vehicle of the run at once), the angle [deg] between the setpoint and the true
+        attitude (float32, as batch's telemetry has them); NaN where a vehicle's mission had ended (zeros)."""
+        cols = int(self.end_col.max()) + 1
+        a = self._att_traces[:cols, :7].astype(float)
         q = quat_ned(a[:, 0], -a[:, 1], -a[:, 2], np)  # quat_from_euler of the NED angles
         sp = a[:, 3:7].transpose(1, 0, 2)
-        d = np.abs(q[0] * sp[0] + q[1] * sp[1] + q[2] * sp[2] + q[3] * sp[3])
-        nq = np.sqrt((q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-                     * (sp[0] ** 2 + sp[1] ** 2 + sp[2] ** 2 + sp[3] ** 2))
-        err = np.degrees(2.0 * np.arccos(np.minimum(1.0, d / nq)))
-        rms = np.sqrt(np.sum(err * err, axis=0) / len(err)) if len(err) else [None] * n
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.abs(q[0] * sp[0] + q[1] * sp[1] + q[2] * sp[2] + q[3] * sp[3])
+            nq = np.sqrt((q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+                         * (sp[0] ** 2 + sp[1] ** 2 + sp[2] ** 2 + sp[3] ** 2))
+            return np.degrees(2.0 * np.arccos(np.minimum(1.0, d / nq)))
+
+    def _attitude_error_rms(self, i: int, window: tuple[float, float], err: np.ndarray) -> dict[str, float | None]:
+        """mission.analysis.metrics' attitude_error_rms_deg of mission i from `_attitude_errors`: RMS over the
+        samples in the window."""
+        fs = self.fs
+        first, n = int(self._first[i]), int(fs.sizes[i])
+        cols = int(self.end_col[i]) + 1
+        t_s = np.array(self._times(cols))
+        e = err[:cols][(t_s >= window[0]) & (t_s <= window[1])][:, first:first + n]
+        rms = np.sqrt(np.sum(e * e, axis=0) / len(e)) if len(e) else [None] * n
         return {str(v.id): None if r is None else float(r) for v, r in zip(fs.missions[i].vehicles, rms)}

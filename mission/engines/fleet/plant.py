@@ -25,11 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from simlink.autopilot.px4_loops import px4_attitude
+from simlink.autopilot.px4_loops import px4_attitude, px4_attitude_setpoint
 from simlink.physics import dynamics
 from simlink.physics import rotorcraft as rc
 from simlink.physics.attitude import attitude_inputs
 from simlink.physics.dynamics import PHI, PSI, THETA, VX, VY, VZ, X, Y, Z, derivative
+from simlink.physics.motors import omega_command
 from simlink.physics.plant import rests
 
 __all__ = ["PHI", "PSI", "THETA", "VX", "VY", "VZ", "X", "Y", "Z", "ApLoops", "Param", "Plant", "PlantParams",
@@ -84,6 +85,12 @@ class PlantParams:
         return any(_nonzero(c) for c in (self.k_lin, self.c_xy, self.c_dz))
 
 
+def _column3(prm: PlantParams) -> np.ndarray:
+    """(b1, b2, b3) as a (3, 1) column (one value for the fleet) or a (3, N) array: b U2..U4 in one product."""
+    b = np.array(np.broadcast_arrays(prm.b1, prm.b2, prm.b3), dtype=float)
+    return b.reshape(3, 1) if b.ndim == 1 else b
+
+
 def _rows(values: tuple, n: int) -> np.ndarray:
     """A (12, n) state from a state tuple of rows and scalars (simlink.physics.dynamics's constructors)."""
     out = np.empty((12, n))
@@ -114,12 +121,12 @@ def _stack(values: list[Any]) -> Any:
 
 
 def _pick(v: Any, keep: np.ndarray) -> Any:
-    """The columns `keep` of every array leaf."""
+    """The columns `keep` (vehicles: the last axis) of every array leaf."""
     if is_dataclass(v):
         return replace(v, **{f.name: _pick(getattr(v, f.name), keep) for f in fields(v)})
     if isinstance(v, tuple):
         return tuple(_pick(x, keep) for x in v)
-    return v[keep] if isinstance(v, np.ndarray) else v
+    return v[..., keep] if isinstance(v, np.ndarray) else v
 
 
 def _armed(loop: Any, state: np.ndarray, landed: np.ndarray) -> list[Any]:
@@ -134,7 +141,10 @@ def _armed(loop: Any, state: np.ndarray, landed: np.ndarray) -> list[Any]:
 
 class Px4Loops:
     """PX4's attitude and rate loops, allocator, thrust model and rotors of every vehicle (parameters shared by
-    the fleet: `Px4Rotorcraft`'s schedule and constants; arm length and hover per vehicle)."""
+    the fleet: `Px4Rotorcraft`'s schedule and constants; arm length and hover per vehicle). The four rotors' speeds
+    and commands are (4, N) arrays, the gyro filters' and the integrators' states per axis (3, 2, N) and (3, N)
+    arrays: the loops compute on them so (simlink.physics.motors `per_motor`, one call for the rotors or the
+    axes) and return them so."""
 
     STATE = ("omega", "cmd", "rate_sp", "sat_pos", "sat_neg", "gyro", "rates")
 
@@ -147,24 +157,37 @@ class Px4Loops:
         self.hover = np.array([r.hover for r in rs])
         for name in self.STATE:
             setattr(self, name, _stack([getattr(r, name) for r in rs]))
+        # stacked: the rotors' (4, N), the gyro filters' (3, 2, N) and the axes' (3, N) rows, as the loops return them
+        self.omega, self.cmd = np.array(self.omega), np.array(self.cmd)
+        g = self.gyro
+        self.gyro = replace(g, rate_lpf=np.array(g.rate_lpf), accel_lpf=np.array(g.accel_lpf), prev=np.array(g.prev))
+        self.rates = replace(self.rates, integral=np.array(self.rates.integral))
+        self.w_cmd = omega_command(self.rotors, self.cmd, np)  # the held commands' speeds (rotor_tick's w_cmd)
+        self._setpoint: tuple = (None, None)  # (q_sp, px4_attitude_setpoint of it): one per control period
         self.rate_steps = 0
         self.saturated_steps = np.zeros(len(rs), dtype=np.int64)
 
     def select(self, keep: np.ndarray) -> None:
-        for name in (*self.STATE, "hover", "saturated_steps", "arm_m"):
+        for name in (*self.STATE, "w_cmd", "hover", "saturated_steps", "arm_m"):
             setattr(self, name, _pick(getattr(self, name), keep))
+        self._setpoint = (None, None)
 
     def tick(self, tick: int, s: np.ndarray, landed: np.ndarray, q_sp: tuple, thrust: np.ndarray) -> tuple:
-        """`Px4Rotorcraft.step` of every vehicle: the loops due at `tick`, U1..U4 of the speeds at the start."""
+        """`Px4Rotorcraft.step` of every vehicle: the loops due at `tick`, U1..U4 of the speeds at the start. What
+        depends on the held setpoint or commands alone is kept while they are held (the setpoint's part of the
+        attitude controller, the commands' speeds), the same numbers."""
         if tick % self.att_every == 0:
-            self.rate_sp = px4_attitude(self.p, rc.attitude_ned(s, np), q_sp, xp=np)
+            if self._setpoint[0] is not q_sp:
+                self._setpoint = (q_sp, px4_attitude_setpoint(q_sp, np))
+            self.rate_sp = px4_attitude(self.p, rc.attitude_ned(s, np), q_sp, xp=np, setpoint=self._setpoint[1])
         if tick % self.rate_every == 0:
             self.gyro, self.rates, self.cmd, self.sat_pos, self.sat_neg, sat = rc.px4_rate_tick(
                 self.p, self.gyro, self.rates, self.rate_sp, s, thrust, self.sat_pos, self.sat_neg, landed,
                 self.rate_dt, np)
+            self.w_cmd = omega_command(self.rotors, self.cmd, np)
             self.rate_steps += 1
             self.saturated_steps += sat
-        inputs, self.omega = rc.rotor_tick(self.rotors, self.arm_m, self.omega, self.cmd, self.dt, np)
+        inputs, self.omega = rc.rotor_tick(self.rotors, self.arm_m, self.omega, self.cmd, self.dt, np, self.w_cmd)
         return inputs
 
 
@@ -223,6 +246,7 @@ class Plant:
         self.bu = np.zeros((3, n))  # b1 U2, b2 U3, b3 U4
         self.u1 = np.zeros(n)
         self._drag = prm.drag
+        self._b = _column3(prm)
 
     def select(self, keep: np.ndarray) -> None:
         """Keep only the vehicles `keep` (index array), in that order."""
@@ -236,6 +260,7 @@ class Plant:
             v = getattr(self.prm, name)
             if isinstance(v, np.ndarray):
                 setattr(self.prm, name, v[keep])
+        self._b = _column3(self.prm)
 
     def _inner(self, u1: np.ndarray, phi_d: np.ndarray, th_d: np.ndarray, psi_d: np.ndarray) -> None:
         """Eqs 25-27 on the current state: the inputs held until the next inner-loop tick."""
@@ -264,22 +289,23 @@ class Plant:
         self.s = s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     def fly(self, tick: int, steps: int, thrust_norm: np.ndarray, phi_d: np.ndarray, th_d: np.ndarray,
-            psi_d: np.ndarray, air: object | None = None) -> int:
+            psi_d: np.ndarray, air: object | None = None, q_sp: Any = None) -> int:
         """`steps` physics steps from physics tick `tick` tracking one setpoint per vehicle; returns the tick
-        after. `air` (fleet.weather.FleetAir): the wind advanced at each step's start, drag in the RK4."""
+        after. `air` (fleet.weather.FleetAir): the wind advanced at each step's start, drag in the RK4. `q_sp`:
+        the setpoint as a quaternion (rotorcraft.quat_ned of the angles) if the caller has it."""
         p_ = self.prm
         loops = self.loops
         if loops is None:
             u1 = np.clip(thrust_norm, 0.0, 1.0) * p_.max_thrust_n
-        else:
+        elif q_sp is None:
             q_sp = rc.quat_ned(phi_d, th_d, psi_d, np)  # the setpoint as the companion sends it
         drag = self._drag and air is not None
         for _ in range(steps):
             if loops is not None:
-                w1, w2, w3, w4 = loops.tick(tick, self.s, self.landed, q_sp, thrust_norm)
-                self.bu = np.array((p_.b1 * w2, p_.b2 * w3, p_.b3 * w4))
-                self.u1 = w1
-                self.f = w1 * p_.inv_m
+                u = loops.tick(tick, self.s, self.landed, q_sp, thrust_norm)  # U1..U4
+                self.bu = self._b * u[1:]  # b1 U2, b2 U3, b3 U4 in one call
+                self.u1 = u[0]
+                self.f = u[0] * p_.inv_m
             elif tick % self.inner_every == 0:
                 self._inner(u1, phi_d, th_d, psi_d)
             wind = None
