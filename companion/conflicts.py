@@ -24,6 +24,8 @@ class ConflictLog:
         lines = []
         for i, claims in enumerate(self.claims):
             conflicts, transients = self.logged[i]
+            if conflicts == len(claims.conflicts) and transients == len(claims.transients):
+                continue  # nothing new (the common case: read on every poll)
             lines += [f"duplicate system id: {line}" for line in claims.conflicts[conflicts:]]
             lines += [f"transient sender: {line}" for line in claims.transients[transients:]]
             self.logged[i] = (len(claims.conflicts), len(claims.transients))

@@ -75,6 +75,8 @@ RHO_MIN_M = 1e-3  # ln guard at the goal (as the logn law's)
 
 def log_guarded(rho_m: float, rho_min_m: float = RHO_MIN_M, xp: Any = SCALAR) -> float:
     """ln max(rho, rho_min): the log of a distance, guarded at the goal (the filter's and the logn law's)."""
+    if xp is SCALAR:  # the same bits as xp.maximum on floats, without its call (a few per peer per tick)
+        return math.log(rho_min_m if rho_min_m > rho_m else rho_m)
     return xp.log(xp.maximum(rho_m, rho_min_m))
 
 

@@ -61,8 +61,8 @@ Converged (an event, once per learner): sigma < 1 % of h and the estimate within
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 from companion.control.arrays import SCALAR
 
@@ -101,10 +101,9 @@ class HoverParams:
 HOVER = HoverParams()
 
 
-@dataclass(frozen=True)
-class HoverEkf:
+class HoverEkf(NamedTuple):
     """The filter's state: the estimate, its variance, the learned acceleration noise variance, the low-passed
-    residual and signed test ratio, and the last innovation test ratio."""
+    residual and signed test ratio, and the last innovation test ratio. (Immutable; a tuple, as `Learner`.)"""
 
     hover: float
     var: float
@@ -164,13 +163,14 @@ def ekf_fuse(f: HoverEkf, acc_z: float, thrust_z: float, scale: float, dt_s: flo
                                 dt_s, lo, hi, g, p))
 
 
-@dataclass(frozen=True)
-class Learner:
+class Learner(NamedTuple):
     """The hover thrust the companion flies, and what it learned (module docstring): the mode, the prior (the
     vehicle's hover parameter, else the model's), the filter (None until its first fused interval), the previous
     sample (stamp, vertical velocity up, vertical component of R e3, gated) and the thrust sent after it, and the
     rule's state: when the estimate began to depart from the prior, when it was engaged (and from which hover
-    the blend starts), where the convergence test stands."""
+    the blend starts), where the convergence test stands. Immutable; a tuple, not a frozen dataclass, because it
+    is rebuilt twice per control tick (`sample`, `sent`): a tuple is built positionally in a fraction of the time
+    `dataclasses.replace` takes (bench/run.py --quick, N = 10)."""
 
     mode: str
     prior: float
@@ -225,9 +225,8 @@ def with_prior(ln: Learner, prior: float, p: HoverParams = HOVER) -> Learner:
     if prior == ln.prior:
         return ln
     if ln.engaged_ms is None:
-        return replace(ln, prior=prior, ekf=None, first_ms=-1, departed_ms=None, anchor=math.nan,
-                       converged=False)
-    return replace(ln, prior=prior)
+        return ln._replace(prior=prior, ekf=None, first_ms=-1, departed_ms=None, anchor=math.nan, converged=False)
+    return ln._replace(prior=prior)
 
 
 def sample(ln: Learner, stamp_ms: int, vel_mps: tuple[float, float, float], e3z: float, gated: bool, g: float,
@@ -242,48 +241,53 @@ def sample(ln: Learner, stamp_ms: int, vel_mps: tuple[float, float, float], e3z:
     t = ln.thrust
     if not (gated and ln.last_gated and ln.last_ms >= 0 and 0.001 < dt <= p.max_gap_s and 0.0 < t < 1.0
             and e3z >= cos_max and ln.last_e3z >= cos_max):
-        return replace(ln, last_ms=stamp_ms, last_vz=vz, last_e3z=e3z, last_gated=gated, thrust=math.nan)
+        return Learner(ln.mode, ln.prior, ln.ekf, stamp_ms, vz, e3z, gated, math.nan, ln.first_ms, ln.departed_ms,
+                       ln.engaged_ms, ln.base, ln.anchor, ln.anchor_ms, ln.converged)
     f = ln.ekf if ln.ekf is not None else ekf_start(ln.prior, p)
     lo, hi = ekf_range(ln.prior, p)
     scale = noise_scale(vz, math.hypot(vel_mps[0], vel_mps[1]), p)
     f = ekf_fuse(f, (vz - ln.last_vz) / dt, t * (ln.last_e3z + e3z) / 2.0, scale, dt, lo, hi, g, p)
     first_ms = stamp_ms if ln.first_ms < 0 else ln.first_ms
-    return replace(ln, ekf=f, last_ms=stamp_ms, last_vz=vz, last_e3z=e3z, last_gated=gated, thrust=math.nan,
-                   first_ms=first_ms, **_convergence(ln, f, stamp_ms, p), **_rule(ln, f, first_ms, stamp_ms, p))
+    departed_ms, engaged_ms, base = _rule(ln, f, first_ms, stamp_ms, p)
+    return Learner(ln.mode, ln.prior, f, stamp_ms, vz, e3z, gated, math.nan, first_ms, departed_ms, engaged_ms, base,
+                   *_convergence(ln, f, stamp_ms, p))
 
 
-def _convergence(ln: Learner, f: HoverEkf, now_ms: int, p: HoverParams) -> dict:
-    """The convergence test's new fields (module docstring)."""
+def _convergence(ln: Learner, f: HoverEkf, now_ms: int, p: HoverParams) -> tuple[float, int, bool]:
+    """The convergence test's new (anchor, anchor_ms, converged) (module docstring)."""
     if ln.converged:
-        return {}
+        return ln.anchor, ln.anchor_ms, True
     if math.isnan(ln.anchor) or abs(f.hover - ln.anchor) > p.converged_rel_drift * f.hover:
-        return {"anchor": f.hover, "anchor_ms": now_ms}
+        return f.hover, now_ms, False
     if now_ms - ln.anchor_ms >= p.converged_ms and math.sqrt(f.var) < p.converged_rel_sd * f.hover:
-        return {"converged": True}
-    return {}
+        return ln.anchor, ln.anchor_ms, True
+    return ln.anchor, ln.anchor_ms, False
 
 
-def _rule(ln: Learner, f: HoverEkf, first_ms: int, now_ms: int, p: HoverParams) -> dict:
-    """The mode's rule's new fields: when the estimate departed from the prior, when it was engaged."""
+def _rule(ln: Learner, f: HoverEkf, first_ms: int, now_ms: int, p: HoverParams
+          ) -> tuple[int | None, int | None, float]:
+    """The mode's rule's new (departed_ms, engaged_ms, base): when the estimate departed from the prior, when it
+    was engaged and the hover the blend starts from."""
+    kept = ln.departed_ms, ln.engaged_ms, ln.base
     if ln.engaged_ms is not None:
-        return {}
+        return kept
     if ln.mode == "on":
-        return {"engaged_ms": now_ms, "base": ln.prior}
+        return ln.departed_ms, now_ms, ln.prior
     gap = abs(f.hover - ln.prior)
     if gap <= max(p.engage_rel * ln.prior, p.engage_sd * math.sqrt(f.var)):
-        return {"departed_ms": None}
+        return None, None, ln.base
     if ln.departed_ms is None:
-        return {"departed_ms": now_ms} if now_ms - first_ms <= p.engage_window_ms else {}
+        return (now_ms, None, ln.base) if now_ms - first_ms <= p.engage_window_ms else kept
     if now_ms - ln.departed_ms >= p.engage_hold_ms:
-        return {"engaged_ms": now_ms, "base": ln.prior}
-    return {}
+        return ln.departed_ms, now_ms, ln.prior
+    return kept
 
 
 def sent(ln: Learner, stamp_ms: int, thrust_norm: float) -> Learner:
     """A setpoint went out for the tick of the sample stamped `stamp_ms`: its thrust is flown until the next."""
     if ln.mode == "off" or stamp_ms != ln.last_ms:
         return ln
-    return replace(ln, thrust=thrust_norm)
+    return Learner(*ln[:7], thrust_norm, *ln[8:])  # `thrust` is field 7
 
 
 def model_hover(mass_kg: float, g_mps2: float, max_thrust_n: float) -> float:
