@@ -7,45 +7,21 @@ from __future__ import annotations
 
 import json
 import re
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from conftest import free_udp_port, wait_json
+from conftest import wait_json
+from realtime import events_of, stop
 
 from mission.cli.companion import START_TOLERANCE_M, far_from_start
 from mission.cli.main import _sitl_standalone, build_parser
 from mission.spec.schema import load
 
 PY = [sys.executable, "-m", "mission.cli"]
-EVENT = re.compile(r"^t=\s*(?P<t>[-\d.]+) s\s+v(?P<id>\d+) (?P<text>.*)$")
 WITHIN = re.compile(r"within (?P<r>[\d.]+) m of the goal, (?P<after>[\d.]+) s after the start")
-
-
-def _events(path: Path) -> list[tuple[float, int, str]]:
-    """(vehicle time s, vehicle id, text) of every event line a companion printed."""
-    out = []
-    for line in path.read_text().splitlines() if path.exists() else []:
-        m = EVENT.match(line)
-        if m:
-            out.append((float(m["t"]), int(m["id"]), m["text"]))
-    return out
-
-
-def _stop(procs: list[subprocess.Popen]) -> None:
-    """SIGTERM each by PID (companions first), SIGKILL a straggler."""
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=10)
 
 
 def test_standalone_sitl_spawns_where_the_companions_default_mission_starts() -> None:
@@ -69,47 +45,22 @@ def test_far_from_start_is_horizontal_and_beyond_the_tolerance() -> None:
     assert far_from_start((START_TOLERANCE_M + 0.01, 0.0, 0.0), (0.0, 0.0, 0.0), 2) is not None
 
 
-def test_the_by_hand_recipe_flies_the_paper_scenario_in_real_time(tmp_path: Path, batch_flight) -> None:
+def test_the_by_hand_recipe_flies_the_paper_scenario_in_real_time(batch_flight, realtime_flights) -> None:
     """`sitl --vehicles 2` + `companion --id 1` + `companion --id 2` (each its own process, real time, the
-    embedded mission) arrive as the lockstep paper run does. The tolerance: the embedded mission's start instant
-    (2026-01-01T00:00:02Z) is in the past on the real-time simulator's clock (UTC), so each companion starts as
-    soon as its vehicle is armed, its readiness skew d (their start events' vehicle times; one simulator, one
-    clock) apart; the consensus shares d out between the two (logn: they still arrive together), so each one's
-    time from its own start differs from the lockstep run's by at most d, plus real-time jitter: a datagram late
-    by a 20 ms tick here and there, and the events' 10 ms resolution: d + 0.1 s. Measured: d 0.22 s, +0.13 and
-    -0.09 s at 0.1 m, both UAVs within 0.1 m on the same tick."""
+    embedded mission; flown by tests/realtime.py beside the other real-time flights) arrive as the lockstep paper
+    run does. The tolerance: the embedded mission's start instant (2026-01-01T00:00:02Z) is in the past on the
+    real-time simulator's clock (UTC), so each companion starts as soon as its vehicle is armed, its readiness
+    skew d (their start events' vehicle times; one simulator, one clock) apart; the consensus shares d out between
+    the two (logn: they still arrive together), so each one's time from its own start differs from the lockstep
+    run's by at most d, plus real-time jitter: a datagram late by a 20 ms tick here and there, and the events'
+    10 ms resolution: d + 0.1 s. Measured: d 0.22 s, +0.13 and -0.09 s at 0.1 m, both UAVs within 0.1 m on the
+    same tick."""
     _, ref = batch_flight(load(None))  # the lockstep paper run (batch is the stack's lockstep run to 1e-6 s)
     assert ref["arrived_all"]
-    ports_file = tmp_path / "sitl_ports.json"
-    procs: list[subprocess.Popen] = []
-    try:
-        with open(tmp_path / "sitl.log", "wb") as log:
-            sim = subprocess.Popen([*PY, "sitl", "--vehicles", "2", "--local-port", "0", "--base-port", "0",
-                                    "--gcs-port", "0", "--ports-file", str(ports_file)], stdout=log, stderr=log,
-                                   stdin=subprocess.DEVNULL)
-        procs.append(sim)
-        vehicles = [v["port"] for v in wait_json(ports_file, sim)["vehicles"]]
-        peers = [free_udp_port(), free_udp_port()]
-        while peers[1] == peers[0]:
-            peers[1] = free_udp_port()
-        outs = [tmp_path / f"companion_v{i + 1}.out" for i in range(2)]
-        for i in range(2):
-            with open(outs[i], "wb") as out, open(tmp_path / f"companion_v{i + 1}.err", "wb") as err:
-                procs.insert(0, subprocess.Popen(
-                    [*PY, "companion", "--vehicle", f"udpout://127.0.0.1:{vehicles[i]}", "--id", str(i + 1),
-                     "--listen", f"127.0.0.1:{peers[i]}", "--peers", f"127.0.0.1:{peers[1 - i]}"],
-                    stdout=out, stderr=err, stdin=subprocess.DEVNULL))
-        deadline = time.monotonic() + 90.0  # the flight is 29 s of real time from the start
-        while time.monotonic() < deadline and any(p.poll() is None for p in procs):
-            if all(any("arrived" in e[2] for e in _events(o)) for o in outs):
-                break
-            time.sleep(0.2)
-        events = {i + 1: _events(outs[i]) for i in range(2)}
-    finally:
-        _stop(procs)
+    events, sitl_log = realtime_flights.get("by_hand")
     logs = {i: "\n".join(e[2] for e in ev) for i, ev in events.items()}
     for i, ev in events.items():
-        assert any("arrived" in text for _, _, text in ev), (i, logs, (tmp_path / "sitl.log").read_text())
+        assert any("arrived" in text for _, _, text in ev), (i, logs, sitl_log)
         assert not any("warning" in text for _, _, text in ev), logs[i]  # its vehicle is at its mission start
     starts = {i: next(t for t, _, text in ev if text.startswith("started")) for i, ev in events.items()}
     skew_s = abs(starts[1] - starts[2])
@@ -142,12 +93,12 @@ def test_a_companion_says_in_one_line_that_its_vehicle_is_far_from_its_mission_s
                                               "1"], stdout=fh, stderr=subprocess.DEVNULL,
                                              stdin=subprocess.DEVNULL))
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and not any("warning" in e[2] for e in _events(out)):
+        while time.monotonic() < deadline and not any("warning" in e[2] for e in events_of(out)):
             assert all(p.poll() is None for p in procs)
             time.sleep(0.1)
     finally:
-        _stop(procs)
-    warnings = [e for e in _events(out) if "warning" in e[2]]
+        stop(procs)
+    warnings = [e for e in events_of(out) if "warning" in e[2]]
     assert len(warnings) == 1, out.read_text()
     assert warnings[0][2].startswith("warning: vehicle 1 is at x=0.00 y=0.00 m, 20.40 m from its mission start "
                                      "x=4 y=-20 m (paper frame)"), warnings

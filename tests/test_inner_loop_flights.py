@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.control.translation import TranslationGains
 from companion.frames import quat_from_euler
 from mission.analysis import metrics as mx
-from mission.engines.batch import Batch
+from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.setup import build
 from mission.spec import overrides, schema
 from mission.spec.build import companion_config
 from mission.spec.schema import MissionError, load
@@ -181,7 +182,9 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     41.4 deg the per-angle clips allow together (PX4's auto limits; ArduCopter's auto keeps the per-angle clips,
     which serve its rtk flights better, and flies the vector limit when the mission says so): 0.34 % / 0.82 %
     (seeds 1-5: at most the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms,
-    separation >= 0.45 m), the tilt flown below 45 deg (the limit plus the attitude loop's overshoot)."""
+    separation >= 0.45 m), the tilt flown below 45 deg (the limit plus the attitude loop's overshoot). Both flown as
+    one fleet (its saturation counts are batch's, equal: tests/test_fleet_inner_loops.py; 2.7x faster here on
+    ArduCopter's loop, 1.5x on PX4's)."""
     base = schema.random_mission(load(None), 10, 5)
     if loop == "ardupilot":
         base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
@@ -189,8 +192,7 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     assert {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
             for v in m.vehicles} == {(0.9, loop == "px4")}
     m = overrides.apply(m, tilt_limit="vector")  # PX4's auto, bit for bit
-    clips = Batch(overrides.apply(m, thrust_max=1.0, tilt_limit="angles")).run()
-    limited = Batch(m).run()
+    clips, limited = Fleet(build([overrides.apply(m, thrust_max=1.0, tilt_limit="angles"), m], [True, True])).run()
     before, after = clips["motor_saturation_fraction"], limited["motor_saturation_fraction"]
     assert max(before.values()) > 0.02, before  # what the limits are for
     assert max(after.values()) < 0.01, after  # the acceptance target

@@ -14,6 +14,8 @@ from conftest import assert_clean_lockstep
 
 from companion.control import rendezvous as rv
 from mission.engines.batch import Batch
+from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.setup import build
 from mission.net.impair import Impairment
 from mission.spec import overrides
 from mission.spec.schema import load, random_mission
@@ -156,12 +158,13 @@ def test_lossy_delayed_peer_link_needs_aging() -> None:
 
 
 def test_logn_n10_spread_with_the_gain_rate_term() -> None:
-    """The target: logn N = 10, mean spread at 0.1 m over seeds 1-5 (batch, the project's cores) <= 10 us
-    with the reference's dK_r/dt term. Measured 0.87 us (per seed 0.90, 0.90, 0.90, 0.86, 0.79 us); without the
-    term 84.9 us (89.1, 86.9, 80.2, 80.0, 88.2 us). Bounds: mean <= 2.6 us (3x), and seed 1 without the term
-    >= 30 us (measured 89.1 us, the old code's figure bit for bit: the switch off restores it)."""
-    spreads = [Batch(replace(random_mission(load(), 10, s), law="logn")).run()["spread_s"]["0.1"] for s in range(1, 6)]
+    """The target: logn N = 10, mean spread at 0.1 m over seeds 1-5 <= 10 us with the reference's dK_r/dt term.
+    The six flights as one fleet (the law's own code on arrays; 4x faster than six batch runs): per seed 0.91, 0.87,
+    0.90, 0.82, 0.78 us, mean 0.86 (batch: 0.90, 0.90, 0.90, 0.86, 0.79); without the term seed 1 89.1 us (batch
+    89.1, the old code's figure bit for bit: the switch off restores it). Bounds: mean <= 2.6 us (3x), seed 1
+    without the term >= 30 us."""
+    ms = [replace(random_mission(load(), 10, s), law="logn") for s in range(1, 6)]
+    off = replace(ms[0], gains=replace(ms[0].gains, reference_kdot=False))
+    *spreads, off_spread = [r["spread_s"]["0.1"] for r in Fleet(build([*ms, off], [True] * 6)).run()]
     assert sum(spreads) / len(spreads) <= 2.6e-6, spreads
-    m = replace(random_mission(load(), 10, 1), law="logn")
-    off = Batch(replace(m, gains=replace(m.gains, reference_kdot=False))).run()["spread_s"]["0.1"]
-    assert off >= 30e-6, off
+    assert off_spread >= 30e-6, off_spread

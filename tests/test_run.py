@@ -330,12 +330,12 @@ def test_bad_mission_file_exits_2_naming_the_field(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()  # nothing started
 
 
-def test_realtime_1x_arrives_together(tmp_path: Path) -> None:
-    """Real time at 1x (about 31 s of wall time): spread at 0.1 m <= 50 ms."""
-    proc = run_cli("run", "--clock", "realtime", "--law", "paper", "--quiet", "--out", str(tmp_path / "rt"),
-                   timeout=200)
+def test_realtime_1x_arrives_together(realtime_flights) -> None:
+    """Real time at 1x (about 31 s of wall time; flown by tests/realtime.py beside the other real-time flights):
+    spread at 0.1 m <= 50 ms."""
+    proc, out = realtime_flights.get("realtime_run")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    m = _metrics(tmp_path / "rt")
+    m = _metrics(out)
     assert m["clock"] == "realtime"
     assert m["spread_s"]["0.1"] <= 0.050
     assert m["wall_time_s"] >= 28.0  # it really ran at the wall clock's pace

@@ -11,11 +11,8 @@ growth loose but finite (2 simulated minutes extrapolated to an hour: measured 0
 from __future__ import annotations
 
 import importlib.util
-import json
 import math
 import struct
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -31,13 +28,10 @@ _spec.loader.exec_module(soak)  # type: ignore[union-attr]
 
 
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str, int]:
-    """One `python bench/soak.py --quick` (its results file, its output, its exit code)."""
-    out = tmp_path_factory.mktemp("soak") / "soak.json"
-    proc = subprocess.run([sys.executable, str(SOAK), "--quick", "--json", str(out)], cwd=REPO,
-                          capture_output=True, text=True, timeout=300)
-    assert out.exists(), proc.stdout + proc.stderr
-    return json.loads(out.read_text()), proc.stdout + proc.stderr, proc.returncode
+def quick(realtime_flights) -> tuple[dict, str, int]:
+    """One `python bench/soak.py --quick` (its results file, its output, its exit code), flown by
+    tests/realtime.py beside the default test run's other real-time flights."""
+    return realtime_flights.get("quick_soak")
 
 
 def test_quick_soak_stays_flat(quick: tuple[dict, str, int]) -> None:
@@ -65,13 +59,14 @@ def test_quick_soak_stays_flat(quick: tuple[dict, str, int]) -> None:
     assert lk["setpoints_lost"] == 0 and lk["telemetry_lost"] == 0, lk  # loopback, 4 MiB buffers: none, ever
     assert run["hold_samples"] >= 20, run["hold_samples"]
     assert "| run | process |" in text  # the markdown summary
-    # it held, then landed: land_after_s ran out after the hold
-    assert all(abs(z) < 0.05 for z in run["final_altitude_m"].values()), run["final_altitude_m"]
     if run["events"]["failsafes"] or run["achieved_speedup"] < soak.PACED_SPEEDUP * run["speedup"]:
         # the machine did not give the processes the time real time needs (1 s of simulation without a setpoint
         # is 0.2 s of wall time at x5: the vehicle's offboard failsafe): the flight is then not the one measured
         pytest.skip(f"real time not kept: x{run['achieved_speedup']:.2f}, {run['events']['failsafes']} failsafes")
     assert run["peers_lost"] == 0, text
+    # it held, then landed: land_after_s ran out after the hold (asserted with real time kept: once, with this
+    # machine at a load of 8, two UAVs were still at their hold altitude when the run ended)
+    assert all(abs(z) < 0.05 for z in run["final_altitude_m"].values()), (run["final_altitude_m"], text)
     assert max(lk["hold_xy_m"], lk["hold_z_m"]) <= soak.QUICK_TARGETS["hold_error_m"], (lk, text)
 
 

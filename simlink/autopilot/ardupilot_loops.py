@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import cached_property
 from typing import Any
 
 from companion.control.arrays import SCALAR
@@ -130,11 +131,16 @@ class ApParams:
 
     def rate_gains(self, axis: int) -> tuple[float, float, float, float, float, float, float, float]:
         """(P, I, D, FF, IMAX, FLTT, FLTE, FLTD) of one rate PID (0 roll, 1 pitch, 2 yaw)."""
-        n = ("RLL", "PIT", "YAW")[axis]
-        return tuple(getattr(self, f"ATC_RAT_{n}_{k}")  # type: ignore[return-value]
-                     for k in ("P", "I", "D", "FF", "IMAX", "FLTT", "FLTE", "FLTD"))
+        return self._rate_gains[axis]
 
-    @property
+    @cached_property
+    def _rate_gains(self) -> tuple[tuple[float, ...], ...]:
+        """Every axis's rate gains, looked up by name once per parameter set (the rate loop reads them at 400 Hz;
+        the parameters are frozen: a PARAM_SET makes a new set)."""
+        return tuple(tuple(getattr(self, f"ATC_RAT_{n}_{k}") for k in ("P", "I", "D", "FF", "IMAX", "FLTT", "FLTE",
+                                                                          "FLTD")) for n in ("RLL", "PIT", "YAW"))
+
+    @cached_property
     def accel_max_radss(self) -> Vec3:
         """ATC_ACCEL_R/P/Y_MAX in rad/s^2 (0 = no limit)."""
         return (math.radians(self.ATC_ACCEL_R_MAX * 0.01), math.radians(self.ATC_ACCEL_P_MAX * 0.01),
