@@ -12,7 +12,7 @@ from conftest import utc_ms
 
 from companion.control import flight as fl
 from companion.control import rendezvous as rv
-from companion.control.translation import TranslationGains, VehicleModel, attitude_thrust, control
+from companion.control.translation import TILT_ANGLES, TranslationGains, VehicleModel, attitude_thrust, control
 from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
 from companion.peers import PeerTable, encode_distance
@@ -208,7 +208,7 @@ def test_tilt_and_thrust_saturate():
     assert att.thrust_norm == 0.0 and math.isfinite(att.phi_rad)
 
 
-VECTOR = TranslationGains(thrust_max=0.9, tilt_vector=True)  # the outer-loop limits of an autopilot's own loop
+VECTOR = TranslationGains(thrust_max=0.9, tilt_mode=True)  # the outer-loop limits of an autopilot's own loop
 
 
 def _e3_xy(att) -> tuple[float, float]:  # noqa: ANN001
@@ -250,7 +250,7 @@ def test_the_vector_tilt_limit_keeps_the_demands_direction_and_the_paper_clips_d
         ex, ey = _e3_xy(att)
         if math.hypot(ex, ey) > 1e-6:
             assert math.atan2(ey, ex) == pytest.approx(math.atan2(acc[1], acc[0]), abs=1e-9)
-        unclipped = replace(VECTOR, tilt_vector=False, max_tilt_rad=math.pi / 2)
+        unclipped = replace(VECTOR, tilt_mode=False, max_tilt_rad=math.pi / 2)
         free = control((0, 0, 1), (0, 0, vz), 0.0, 0.0, (0, 0), (0, 0), acc, 1.0, psi, unclipped, MODEL)
         if math.acos(math.cos(free.phi_rad) * math.cos(free.theta_rad)) < vec_lim - 1e-9:
             assert (att.phi_rad, att.theta_rad, att.thrust_norm) == (free.phi_rad, free.theta_rad, free.thrust_norm)
@@ -262,7 +262,7 @@ def test_the_thrust_ceiling_and_the_paper_defaults():
     climb = ((0, 0, 0), (0, 0, 0), 0.0, 0.0, (0, 0), (0, 0), (0, 0), 10.0, 0.0)
     assert control(*climb, VECTOR, MODEL).thrust_norm == pytest.approx(0.9, abs=1e-15)
     assert control(*climb, TG, MODEL).thrust_norm == 1.0
-    assert TG.thrust_max == 1.0 and TG.tilt_vector is False
+    assert TG.thrust_max == 1.0 and TG.tilt_mode == TILT_ANGLES
     same = replace(TG, thrust_max=1.0)
     rng = random.Random(3)
     for _ in range(50):
@@ -284,10 +284,10 @@ def test_the_limits_on_arrays_of_vehicles_are_the_scalar_ones():
     aref = (rng.uniform(-2, 2, n), rng.uniform(-2, 2, n))
     vector = (np.arange(n) % 2).astype(float)
     ceiling = np.where(vector > 0, 0.9, 1.0)
-    gains = replace(TG, thrust_max=ceiling, tilt_vector=vector)
+    gains = replace(TG, thrust_max=ceiling, tilt_mode=vector)
     out = attitude_thrust(pos, vel, phi, theta, ref, vref, aref, 3.0, psi, gains, MODEL, xp=np)
     for i in range(n):
-        g = replace(TG, thrust_max=float(ceiling[i]), tilt_vector=bool(vector[i]))
+        g = replace(TG, thrust_max=float(ceiling[i]), tilt_mode=bool(vector[i]))
         one = attitude_thrust(tuple(float(x[i]) for x in pos), tuple(float(x[i]) for x in vel), float(phi[i]),
                               float(theta[i]), (float(ref[0][i]), float(ref[1][i])),
                               (float(vref[0][i]), float(vref[1][i])), (float(aref[0][i]), float(aref[1][i])), 3.0,

@@ -20,7 +20,7 @@ from conftest import Gcs, SitlProcess, assert_clean_lockstep
 from harness import mavproxy_on_gcs_port
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.control.translation import TranslationGains
+from companion.control.translation import TILT_ANGLES, TILT_ROLL_FIRST, TILT_VECTOR, TranslationGains
 from companion.frames import quat_from_euler
 from mission.analysis import metrics as mx
 from mission.engines.fleet.engine import Fleet
@@ -178,20 +178,20 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     """Ten UAVs (seed 5: the worst of seeds 1-5 on either loop), still air, exact values. With the paper's clips
     (thrust_max 1, tilt per angle) the start saturates the mixer: a motor at 0 or 1 in 3.86 % (px4) / 2.98 %
     (ardupilot) of the worst UAV's rate-loop steps, thrust_norm 1 and a bang-bang pitch for the first second
-    (docs/laws.md "Outer-loop limits"). With the collective <= 0.9 and the tilt limited on the thrust vector at the
-    41.4 deg the per-angle clips allow together (PX4's auto limits; ArduCopter's auto keeps the per-angle clips,
-    which serve its rtk flights better, and flies the vector limit when the mission says so): 0.34 % / 0.82 %
-    (seeds 1-5: at most the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms,
-    separation >= 0.45 m), the tilt flown below 45 deg (the limit plus the attitude loop's overshoot). Both flown as
-    one fleet (its saturation counts are batch's, equal: tests/test_fleet_inner_loops.py; 2.7x faster here on
-    ArduCopter's loop, 1.5x on PX4's)."""
+    (docs/laws.md "Outer-loop limits"). With each loop's auto limits, PX4's (the collective <= 0.9, the tilt limited
+    on the thrust vector at the 41.4 deg the per-angle clips allow together) and ArduCopter's (the collective
+    <= 0.85, each angle clipped with the pitch inverted from the clipped roll): 0.34 % / 0.26 % (seeds 1-5: at most
+    the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms, separation >= 0.45 m),
+    the tilt flown below 45 deg (the limit plus the attitude loop's overshoot). Both flown as one fleet (its
+    saturation counts are batch's, equal: tests/test_fleet_inner_loops.py; 2.7x faster here on ArduCopter's loop,
+    1.5x on PX4's)."""
     base = schema.random_mission(load(None), 10, 5)
     if loop == "ardupilot":
         base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
     m = overrides.apply(base, inner_loop=loop)
-    assert {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
-            for v in m.vehicles} == {(0.9, loop == "px4")}
-    m = overrides.apply(m, tilt_limit="vector")  # PX4's auto, bit for bit
+    auto = {"px4": (0.9, TILT_VECTOR), "ardupilot": (0.85, TILT_ROLL_FIRST)}[loop]
+    assert {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_mode)
+            for v in m.vehicles} == {auto}
     clips, limited = Fleet(build([overrides.apply(m, thrust_max=1.0, tilt_limit="angles"), m], [True, True])).run()
     before, after = clips["motor_saturation_fraction"], limited["motor_saturation_fraction"]
     assert max(before.values()) > 0.02, before  # what the limits are for
@@ -206,16 +206,18 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
 
 def test_the_outer_limits_follow_the_inner_loop_unless_given():
     """[gains] thrust_max / tilt_limit auto: the paper's clips on the ideal loop (the embedded mission's companions
-    are what they were), the ceiling on an autopilot's own and the vector limit on PX4's; given values win; bad ones
-    are one line naming the key."""
-    def limits(m: schema.Mission) -> set[tuple[float, bool]]:
-        return {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_vector)
+    are what they were), PX4's ceiling with the vector limit, ArduCopter's lower ceiling with the roll-first clips;
+    given values win; bad ones are one line naming the key."""
+    def limits(m: schema.Mission) -> set[tuple[float, int]]:
+        return {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_mode)
                 for v in m.vehicles}
 
-    assert limits(load(None)) == {(1.0, False)} == {(TranslationGains().thrust_max, TranslationGains().tilt_vector)}
-    assert limits(paper("px4")) == {(0.9, True)} and limits(paper("ardupilot")) == {(0.9, False)}
-    assert limits(overrides.apply(paper("px4"), thrust_max=0.8, tilt_limit="angles")) == {(0.8, False)}
-    assert limits(overrides.apply(load(None), tilt_limit="vector")) == {(1.0, True)}
+    assert limits(load(None)) == {(1.0, TILT_ANGLES)} == {(TranslationGains().thrust_max,
+                                                           TranslationGains().tilt_mode)}
+    assert limits(paper("px4")) == {(0.9, TILT_VECTOR)} and limits(paper("ardupilot")) == {(0.85, TILT_ROLL_FIRST)}
+    assert limits(overrides.apply(paper("px4"), thrust_max=0.8, tilt_limit="angles")) == {(0.8, TILT_ANGLES)}
+    assert limits(overrides.apply(load(None), tilt_limit="vector")) == {(1.0, TILT_VECTOR)}
+    assert limits(overrides.apply(paper("px4"), tilt_limit="roll_first")) == {(0.9, TILT_ROLL_FIRST)}
     mixed = replace(load(None), vehicles=(replace(load(None).vehicles[0], inner_loop="px4"), load(None).vehicles[1]))
     assert [companion_config(mixed, i).translation.thrust_max for i in (1, 2)] == [0.9, 1.0]
     with pytest.raises(MissionError, match=r"^gains\.thrust_max: must be <= 1\.0, got 1\.5"):

@@ -27,7 +27,7 @@ U1_max sin(tilt limit) / m, vertically [-g, U1_max / m - g]), so a glitch cannot
 The observer runs only while the vehicle flies our setpoints (armed, OFFBOARD): on the ground, on a crane or
 under another controller its model does not hold; it starts again from d_hat = 0 whenever that ends.
 
-Outer-loop limits for a vehicle with motors (`TranslationGains.thrust_max`, `tilt_vector`). The paper's clips
+Outer-loop limits for a vehicle with motors (`TranslationGains.thrust_max`, `tilt_mode`). The paper's clips
 (thrust in [0, U1_max], each of phi_d and theta_d at the tilt limit: the defaults, bit for bit) suit its inner loop,
 a feedback linearization that delivers any torque at any thrust. An autopilot's own inner loop (PX4's, ArduCopter's)
 mixes thrust and torque into four motors each in [0, 1], and the paper's clips ask more of them than they have at
@@ -41,13 +41,16 @@ and one at 1). Measured on ten UAVs (seeds 1-5, PX4's loop): a motor at a bound 
 autopilot's position controller applies instead (PX4's MPC_THR_MAX and ControlMath::limitTilt with MPC_TILTMAX_AIR):
 - `thrust_max`: the collective ceiling, a share of the model's thrust at command 1 (1: the paper's clip), which
   leaves the mixer a margin for torque at full demand;
-- `tilt_vector`: the tilt limit acts on the thrust direction R e3 as a whole (its horizontal part, the sine of the
-  tilt, scaled down, its azimuth kept), then the inversion is exact: no angle is clipped on its own and the
-  setpoint points where the demand points. The vector's limit is the tilt the per-angle clips allow together,
-  arccos(cos^2 max tilt) (41.4 deg for 30): the same authority against wind (a limit of 30 deg on the vector
-  costs it: 6 m/s light turbulence rtk, logn, seeds 1-5, 436 ms at 1 m on PX4's loop against 298 ms).
-mission/spec/build.py sets them by the vehicle's inner loop (the paper's clips for "ideal", both for PX4's, the
-ceiling for ArduCopter's); with both, the worst UAV above is at 0.34 % (PX4) and 0.82 % (ArduCopter).
+- `tilt_mode` TILT_VECTOR: the tilt limit acts on the thrust direction R e3 as a whole (its horizontal part,
+  the sine of the tilt, scaled down, its azimuth kept), then the inversion is exact: no angle is clipped on its
+  own and the setpoint points where the demand points. The vector's limit is the tilt the per-angle clips allow
+  together, arccos(cos^2 max tilt) (41.4 deg for 30): the same authority against wind (a limit of 30 deg on the
+  vector costs it: 6 m/s light turbulence rtk, logn, seeds 1-5, 436 ms at 1 m on PX4's loop against 298 ms);
+- `tilt_mode` TILT_ROLL_FIRST: each angle at the limit as the paper's, the pitch inverted with the clipped roll
+  (no bang-bang pitch; each angle still stops at the limit, 30 deg, where the vector allows 41.4 on one axis).
+mission/spec/build.py sets them by the vehicle's inner loop (the paper's clips for "ideal", ceiling 0.9 and the
+vector for PX4's, ceiling 0.85 and roll-first for ArduCopter's): the worst UAV above at 0.34 % (PX4), 0.26 %
+(ArduCopter; docs/laws.md "Outer-loop limits").
 
 `thrust_axis`, `observer_update` and `attitude_thrust` are written over an array namespace `xp`
 (companion/control/arrays.py): floats here (SCALAR), arrays of vehicles in the fleet engine (numpy), with the
@@ -65,21 +68,23 @@ from companion.control.filters import alpha_beta_gains
 
 Vec3 = tuple[float, float, float]
 OBSERVER_MAX_GAP_S = 0.25  # a longer silence restarts the velocity estimate (the disturbance estimate is kept)
+TILT_ANGLES, TILT_VECTOR, TILT_ROLL_FIRST = 0, 1, 2  # `TranslationGains.tilt_mode`: where the tilt limit acts
 
 
 @dataclass(frozen=True)
 class TranslationGains:
     """Pole pairs (rad/s) of the altitude and x-y loops, the tilt limit, and the disturbance observer's double pole
     (0: no observer, the paper's controller); K1 = d1 d2, K2 = d1 + d2. The outer-loop limits (module docstring):
-    the collective ceiling as a share of the model's max thrust (1: the paper's), the tilt limit on the thrust
-    vector (True) or on each angle (False: the paper's)."""
+    the collective ceiling as a share of the model's max thrust (1: the paper's), and where the tilt limit acts:
+    `tilt_mode` TILT_ANGLES (each angle, the paper's), TILT_VECTOR (the thrust vector) or TILT_ROLL_FIRST (each
+    angle, the pitch inverted with the clipped roll); an array of codes in the fleet."""
 
     altitude_poles: tuple[float, float] = (2.0, 3.0)
     xy_poles: tuple[float, float] = (2.0, 2.0)
     max_tilt_rad: float = math.radians(30.0)
     observer_pole_radps: float = 0.0
     thrust_max: float = 1.0
-    tilt_vector: bool = False
+    tilt_mode: int = TILT_ANGLES
 
 
 @dataclass(frozen=True)
@@ -189,13 +194,15 @@ def attitude_thrust(
     ux, uy = xp.where(lift, m * ax / safe, 0.0), xp.where(lift, m * ay / safe, 0.0)
     sp, cp = xp.sin(psi_d_rad), xp.cos(psi_d_rad)
     lim = gains.max_tilt_rad
-    vector = gains.tilt_vector
-    if isinstance(vector, (bool, int, float)):  # one mode for every vehicle (a parameter, not a state): one branch
-        phi_d, theta_d = (_tilt_vector if vector else _tilt_angles)(ux, uy, sp, cp, lim, xp)
-    else:  # a fleet mixing both
-        pv, tv = _tilt_vector(ux, uy, sp, cp, lim, xp)
+    mode = gains.tilt_mode
+    if isinstance(mode, (bool, int, float)):  # one mode for every vehicle (a parameter, not a state): one branch
+        phi_d, theta_d = _TILT_MODES[int(mode)](ux, uy, sp, cp, lim, xp)
+    else:  # a fleet mixing modes
         pa, ta = _tilt_angles(ux, uy, sp, cp, lim, xp)
-        phi_d, theta_d = xp.where(vector, pv, pa), xp.where(vector, tv, ta)
+        pv, tv = _tilt_vector(ux, uy, sp, cp, lim, xp)
+        pr, tr = _tilt_roll_first(ux, uy, sp, cp, lim, xp)
+        vec, first = mode == TILT_VECTOR, mode == TILT_ROLL_FIRST
+        phi_d, theta_d = xp.where(vec, pv, xp.where(first, pr, pa)), xp.where(vec, tv, xp.where(first, tr, ta))
     return phi_d, theta_d, psi_d_rad, u1 / model.max_thrust_n
 
 
@@ -220,6 +227,19 @@ def _tilt_vector(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple
     phi_d = xp.arcsin(xp.clip(ux * sp - uy * cp, -1.0, 1.0))
     theta_d = xp.arcsin(xp.clip((ux * cp + uy * sp) / xp.cos(phi_d), -1.0, 1.0))
     return phi_d, theta_d
+
+
+def _tilt_roll_first(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple[Any, Any]:
+    """Each angle clipped to the limit as the paper's, but the pitch inverted with the *clipped* roll: once the roll
+    demand saturates, the paper's divides by the cosine of the unclipped roll (-> 0) and theta_d is bang-bang at
+    +-lim by the sign of a small pitch demand; here cos(phi_d) sin(theta_d) is the pitch demand until theta_d is at
+    the limit, continuous. The angles stay within the per-angle limit; inside it they are the paper's, bit for bit."""
+    phi_d = xp.clip(xp.arcsin(xp.clip(ux * sp - uy * cp, -1.0, 1.0)), -lim, lim)
+    theta_d = xp.arcsin(xp.clip((ux * cp + uy * sp) / xp.cos(phi_d), -1.0, 1.0))
+    return phi_d, xp.clip(theta_d, -lim, lim)
+
+
+_TILT_MODES = (_tilt_angles, _tilt_vector, _tilt_roll_first)  # by TILT_ANGLES, TILT_VECTOR, TILT_ROLL_FIRST
 
 
 def control(

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from companion.control.rendezvous import LognParams, UnicycleGains
-from companion.control.translation import TranslationGains, VehicleModel
+from companion.control.translation import TILT_ANGLES, TILT_ROLL_FIRST, TILT_VECTOR, TranslationGains, VehicleModel
 from companion.core import CompanionConfig
 from companion.link.keys import load_key
 from mission.spec.schema import SENSOR_PRESET_LATENCY_S, Mission, VehicleSpec, inner_loop_of
@@ -22,14 +22,18 @@ RHO_FILTER_POLE_RADPS = 5.0
 # at hover, 10 deg (PX4: t90 262 ms, no overshoot, 1 % short after 0.6 s; ArduCopter: t90 348 ms, 4.9 % overshoot,
 # slower for larger steps: its acceleration limits). "ideal" is the feedback linearization's own (attitude_poles).
 PREDICTOR_ATTITUDE_K = {"px4": (231.6, 31.0), "ardupilot": (76.2, 12.4)}
-# The outer loop's limits on an autopilot's own inner loop ([gains] thrust_max, tilt_limit auto; translation.py): the
-# collective at most 0.9 of the thrust at command 1 (a margin for the mixer's torque at full demand, as PX4's
-# MPC_THR_MAX below 1) and the tilt limit on the thrust vector (PX4's MPC_TILTMAX_AIR). Measured on ten UAVs, seeds
-# 1-5, the worst UAV's share of rate-loop steps with a motor at 0 or 1 (docs/laws.md "Outer-loop limits"): PX4
-# 2.12-3.86 % with the paper's clips, 1.28-3.24 % with the ceiling alone, 1.24-2.11 % with the vector limit alone,
-# 0.14-0.19 % with both (ceiling 0.95: 0.39-0.54 %); ArduCopter 1.35-2.98 % with the paper's clips, 0.23-0.39 % with
-# both. The ideal loop (a feedback linearization, no motors) keeps the paper's clips: the pinned runs, bit for bit.
-AUTOPILOT_THRUST_MAX = 0.9
+# The outer loop's limits on an autopilot's own inner loop ([gains] thrust_max, tilt_limit auto; translation.py): a
+# collective ceiling below the thrust at command 1 (a margin for the mixer's torque at full demand, as PX4's
+# MPC_THR_MAX below 1) and where the tilt limit acts. Measured on ten UAVs, seeds 1-5, the worst UAV's share of
+# rate-loop steps with a motor at 0 or 1 (docs/laws.md "Outer-loop limits"): PX4 2.12-3.86 % with the paper's clips,
+# 1.28-3.24 % with the ceiling 0.9 alone, 1.24-2.11 % with the vector limit alone, 0.19-0.34 % with both (PX4's
+# MPC_TILTMAX_AIR); ArduCopter 1.35-2.98 % with the paper's clips, 0.82-2.67 % with the ceiling 0.9 alone, 0.25-0.26 %
+# with the ceiling 0.85 and the per-angle clips inverted roll first (no bang-bang pitch; the vector limit costs its
+# still-air rtk spread, the roll-first clips do not). The ideal loop (a feedback linearization, no motors) keeps the
+# paper's clips: the pinned runs, bit for bit.
+AUTOPILOT_THRUST_MAX = {"px4": 0.9, "ardupilot": 0.85}
+AUTO_TILT_LIMIT = {"ideal": "angles", "px4": "vector", "ardupilot": "roll_first"}
+TILT_MODES = {"angles": TILT_ANGLES, "vector": TILT_VECTOR, "roll_first": TILT_ROLL_FIRST}  # [gains] tilt_limit
 
 
 def observer_pole(m: Mission) -> float:
@@ -81,18 +85,16 @@ def predictor_attitude_k(m: Mission, v: VehicleSpec) -> tuple[float, float]:
     return d1 * d2, d1 + d2
 
 
-def outer_limits(m: Mission, v: VehicleSpec) -> tuple[float, bool]:
-    """Vehicle v's outer-loop limits (collective ceiling, tilt limit on the thrust vector): as given, or auto by its
-    inner loop: the paper's clips (1, per angle) for "ideal", whose attitude loop has no motors to saturate, the
-    ceiling for an autopilot's own (its mixer's motors are bounded), and the vector limit for PX4's. ArduCopter's
-    loop keeps the per-angle clips: with the vector limit its still-air rtk spread at 1 m grows by 47 +- 10 ms
-    (60 paired seeds, 191 -> 238 ms; docs/laws.md "Outer-loop limits")."""
+def outer_limits(m: Mission, v: VehicleSpec) -> tuple[float, int]:
+    """Vehicle v's outer-loop limits (collective ceiling, tilt mode: `TranslationGains.tilt_mode`): as given, or
+    auto by its inner loop: the paper's clips (1, per angle) for "ideal", whose attitude loop has no motors to
+    saturate; for an autopilot's own (its mixer's motors are bounded) a ceiling and PX4's the vector limit (0.9),
+    ArduCopter's the per-angle clips inverted roll first (0.85): the vector limit costs its still-air rtk spread at
+    1 m 47 +- 10 ms over 60 paired seeds, the roll-first clips gain 11 +- 1 ms (docs/laws.md "Outer-loop limits")."""
     loop = inner_loop_of(m, v)
-    motors = loop != "ideal"
     g = m.gains
-    thrust_max = g.thrust_max if g.thrust_max is not None else AUTOPILOT_THRUST_MAX if motors else 1.0
-    vector = g.tilt_limit == "vector" if g.tilt_limit != "auto" else loop == "px4"
-    return thrust_max, vector
+    thrust_max = g.thrust_max if g.thrust_max is not None else AUTOPILOT_THRUST_MAX.get(loop, 1.0)
+    return thrust_max, TILT_MODES[AUTO_TILT_LIMIT[loop] if g.tilt_limit == "auto" else g.tilt_limit]
 
 
 def signing_key(m: Mission) -> bytes | None:

@@ -70,10 +70,11 @@ _AUTO_OBSERVER = "auto, 4 rad/s when [environment] has wind, 0 (off) otherwise"
 _AUTO_RHO_FILTER = "auto, 5 rad/s when [sensors] adds position noise, 0 (off) otherwise"
 _AUTO_LATENCY = "auto, the [sensors] latency (latency_s as given, else its preset's)"
 _AUTO_ATTITUDE_K = "auto, the inner loop's: ideal from attitude_poles, px4 and ardupilot as fitted"
-_AUTO_THRUST_MAX = "auto, by the inner loop: 1 for ideal (the paper's clip), 0.9 for px4 and ardupilot"
+_AUTO_THRUST_MAX = "auto, by the inner loop: 1 for ideal (the paper's clip), 0.9 for px4, 0.85 for ardupilot"
 # where the tilt limit acts (companion/control/translation.py): "angles" each of roll and pitch (the paper's),
-# "vector" the thrust direction's tilt; "auto" by the inner loop (angles for ideal, vector for px4 and ardupilot)
-TILT_LIMITS = ("auto", "angles", "vector")
+# "vector" the thrust direction's tilt, "roll_first" each angle with the pitch inverted with the clipped roll (no
+# bang-bang pitch); "auto" by the inner loop (angles for ideal, vector for px4, roll_first for ardupilot)
+TILT_LIMITS = ("auto", "angles", "vector", "roll_first")
 
 
 @dataclass(frozen=True)

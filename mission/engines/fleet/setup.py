@@ -157,7 +157,7 @@ def translation(fs: FleetSetup) -> tuple[TranslationGains, VehicleModel]:
                              xy_poles=(u(lambda c: t(c).xy_poles[0]), u(lambda c: t(c).xy_poles[1])),
                              max_tilt_rad=u(lambda c: t(c).max_tilt_rad),
                              observer_pole_radps=u(lambda c: t(c).observer_pole_radps),
-                             thrust_max=u(lambda c: t(c).thrust_max), tilt_vector=u(lambda c: t(c).tilt_vector))
+                             thrust_max=u(lambda c: t(c).thrust_max), tilt_mode=u(lambda c: t(c).tilt_mode))
     hovers = [hover_parameter(v) for v in fs.vehicles]  # the dialects' thrust model (companion/vehicle/dialect.py)
     max_thrust = [c.model.max_thrust_n if h is None else c.model.mass_kg * c.model.g_mps2 / h
                   for c, h in zip(cs, hovers)]
