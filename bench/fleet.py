@@ -82,9 +82,10 @@ def bench_xp(ticks: int, repeats: int) -> dict:
     def array(n_missions: int, one: bool) -> float:
         ms = [replace(m, vehicles=m.vehicles[:1]) if one else m for _ in range(n_missions)]
         fl = Fleet(build(ms, [True] * n_missions))
-        fl._meas = fl.plant.s
-        fl._control_tick(True)
-        return _best(lambda: [fl._control_tick(False) for _ in range(ticks)], repeats) / ticks / fl.orig.size
+        fl._meas = fl._raw = fl.plant.s
+        fl._control_tick(True, 0)
+        return _best(lambda: [fl._control_tick(False, 20 * (k + 1)) for k in range(ticks)], repeats) / ticks \
+            / fl.orig.size
 
     s = _best(scalar, repeats) / ticks
     one = array(1, True)

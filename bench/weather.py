@@ -106,8 +106,8 @@ class MeasuredFleet(Fleet):
         super().__init__(fs)
         self.rho_pairs: list[list[tuple[float, float, float]]] = [[] for _ in fs.missions]
 
-    def _control_tick(self, first: bool) -> tuple[np.ndarray, ...]:
-        out = super()._control_tick(first)
+    def _control_tick(self, first: bool, now_ms: int) -> tuple[np.ndarray, ...]:
+        out = super()._control_tick(first, now_ms)
         s = self.plant.s
         true = np.hypot(s[X] - self.goal[0], s[Y] - self.goal[1])
         near = np.flatnonzero(true < 2.0 * max(RADII))

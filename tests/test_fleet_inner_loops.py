@@ -22,7 +22,9 @@ import pytest
 
 from companion.frames import quat_from_euler
 from mission.analysis import metrics as mx
+from mission.engines.batch import Batch
 from mission.engines.fleet.engine import Fleet
+from mission.engines.fleet.hover import FIRST_GATED_MS
 from mission.engines.fleet.setup import build, loop_key
 from mission.spec import overrides
 from mission.spec.schema import MissionError, load, random_mission
@@ -31,6 +33,7 @@ from simlink.autopilot import allocation as AL
 from simlink.physics import rotorcraft as R
 
 SAME_LOOP_S, SAME_LOOP_M = 1e-5, 5e-5  # tests/test_fleet.py's bounds for the ideal loop
+HOVER_SAME = 1e-6  # the companions' hover reports (float32 of the estimate) fleet against batch
 ANGLE_DEG = 1e-3
 BASE = load(None)
 
@@ -62,9 +65,79 @@ def test_fleet_flies_the_inner_loops_batch_flies(loop: str, batch_flight) -> Non
         assert f["motor_saturation_fraction"] == br["motor_saturation_fraction"]
         assert {v: h["vehicle"] for v, h in f["hover_thrust"].items()} == \
             {v: h["vehicle"] for v, h in br["hover_thrust"].items()}
+        _same_hover_estimates(fleet, i, b, f, br)
+        # batch's companions fuse from the tick after the fleet's FIRST_GATED_MS (the hold replayed at rest)
+        assert {c.est.hover.first_ms for c in b.companions} == {FIRST_GATED_MS[loop] + 20}
         for key in ("attitude_error_rms_deg", "max_tilt_deg"):
             for vid, x in br[key].items():
                 assert f[key][vid] == pytest.approx(x, abs=ANGLE_DEG), (key, vid)
+
+
+def _same_hover_estimates(fleet: Fleet, i: int, b, f: dict, br: dict) -> None:  # noqa: ANN001
+    """The companions' last "hover" report (float32) as batch's within 1e-6 (measured: equal), and the metrics."""
+    for vid, tr in fleet.traces(i).items():
+        ref = b.traces[vid].hover_companion
+        assert ref is not None and tr.hover_companion == pytest.approx(ref, abs=HOVER_SAME), vid
+    assert f["hover_thrust"] == br["hover_thrust"]
+
+
+def test_fleet_flies_the_hover_estimate_batch_flies() -> None:
+    """The hover thrust estimator flown. "on" (PX4, the paper scenario and a random N = 4 mission): the estimate
+    is flown from the first fused interval, the flights as batch's within the ideal loop's bounds (measured
+    4.6e-8 s, 7.0e-7 m), the reports equal. A wrong MPC_THR_HOVER (0.5, PX4 hovering at 0.653) in "auto": in the
+    air it would move the vehicles in the hold before the start, which the fleet does not fly (refused); on the
+    ground (it stays there through the hold) the estimate engages once airborne and is flown: arrivals as batch's
+    within 1e-4 s (measured 3.0e-6 s; the wrong prior flown instead moves them by 7.6 ms), the engaged estimate
+    within 2 % of the true hover (measured 0.6532) and of batch's within 2e-5 (measured 2.1e-6). Positions are
+    not compared there: the fleet's PX4 takeoff from the ground is 2 cm off batch's with or without the estimator."""
+    from companion.control import hover as hv
+
+    px4 = _on(BASE, "px4")
+    cases = [px4, _on(replace(random_mission(BASE, 4, 13), law="logn"), "px4")]
+    fs = build(cases, [True, True])
+    fs.companions = [replace(c, hover_estimator="on") for c in fs.companions]
+    fleet = Fleet(fs)
+    rows = fleet.run()
+    for i, m in enumerate(cases):
+        b = Batch(m)
+        for c in b.companions:
+            c.est.hover_mode = "on"
+            c.est.hover = hv.start("on", c.est.hover.prior)
+        br = b.run()
+        assert rows[i]["arrived_all"] and br["arrived_all"]
+        dt, dp = _differences(fleet, i, b, rows[i], br)
+        assert dt <= SAME_LOOP_S and dp <= SAME_LOOP_M, (m.name, dt, dp)
+        _same_hover_estimates(fleet, i, b, rows[i], br)
+        assert {c.est.hover.engaged_ms for c in b.companions} == {FIRST_GATED_MS["px4"] + 20}
+    with pytest.raises(MissionError, match="MPC_THR_HOVER"):
+        build([replace(px4, px4_params=(("MPC_THR_HOVER", 0.5),))], [True])
+    r4 = cases[1]
+    m = replace(r4, px4_params=(("MPC_THR_HOVER", 0.5),),
+                vehicles=tuple(replace(v, start_m=(v.start_m[0], v.start_m[1], 0.0)) for v in r4.vehicles))
+    fleet = Fleet(build([m], [True]))
+    (f,) = fleet.run()
+    b = Batch(m)
+    br = b.run()
+    engaged = [c.est.hover.engaged_ms is not None for c in b.companions]
+    assert sum(engaged) >= 2, engaged
+    traces = fleet.traces(0)
+    for v, on in zip(m.vehicles, engaged):
+        if on:
+            true = br["hover_thrust"][str(v.id)]["vehicle"]  # the plant's (0.6532)
+            assert traces[v.id].hover_companion == pytest.approx(true, rel=0.02)
+            assert traces[v.id].hover_companion == pytest.approx(b.traces[v.id].hover_companion, abs=2e-5)
+            for r, per in br["arrival_s"].items():
+                assert f["arrival_s"][r][str(v.id)] == pytest.approx(per[str(v.id)], abs=1e-4)
+
+
+def _differences(fleet: Fleet, i: int, b, f: dict, br: dict) -> tuple[float, float]:  # noqa: ANN001
+    """The largest arrival [s] and position [m] differences of fleet mission i against batch."""
+    dt = max(abs(t - f["arrival_s"][r][v]) for r, per in br["arrival_s"].items() for v, t in per.items())
+    dp = 0.0
+    for vid, tr in fleet.traces(i).items():
+        ref = {round(t * 1000): p for t, p in zip(b.traces[vid].t_s, b.traces[vid].pos_m)}
+        dp = max(dp, *(math.dist(p, ref[round(t * 1000)]) for t, p in zip(tr.t_s, tr.pos_m)))
+    return dt, dp
 
 
 def test_the_fleets_attitude_error_is_the_metrics_one() -> None:
@@ -111,7 +184,7 @@ def test_fleet_refuses_what_it_cannot_fly_exactly() -> None:
     ardu_ideal = replace(BASE, vehicles=tuple(replace(v, autopilot="ardupilot") for v in BASE.vehicles))
     with pytest.raises(MissionError, match="PX4 vehicles only"):
         build([ardu_ideal], [True])
-    with pytest.raises(MissionError, match="MPC_THR_HOVER"):
+    with pytest.raises(MissionError, match="MPC_THR_HOVER"):  # it would move the vehicles in the hold
         build([replace(px4, px4_params=(("MPC_THR_HOVER", 0.5),))], [True])
     with pytest.raises(ValueError, match="one inner loop"):
         build([px4, BASE], [True, True])

@@ -347,3 +347,57 @@ def test_the_paper_run_is_bitwise_the_run_without_the_estimator(nominal: tuple[B
     assert [round(nom["arrival_s"]["0.1"][v], 3) for v in ("1", "2")] == [28.202, 28.212]
     assert round(nom["spread_s"]["0.1"] * 1000, 1) == 10.1
     assert {h["companion"] for h in nom["hover_thrust"].values()} == {0.5}
+
+
+# ------------------------------------------------------------------------ the same learner on arrays (fleet engine)
+def test_the_fleets_learners_are_the_scalar_ones() -> None:
+    """mission/engines/fleet/hover.py's learners (hover.py's formulas with numpy, the state machine on arrays)
+    against hover.sample / sent / in_use and Estimates.learn's report on floats, vehicle by vehicle, over random
+    samples reaching every branch (priors right and wrong, "auto" / "on" / "off", ungated, tilted, fast, clipped
+    thrust): every state and event as the scalar learner's, the numbers to 1e-12 (numpy's hypot in the noise
+    scale past 10 m/s may round apart from libm's by an ulp; measured 2e-16 relative)."""
+    import numpy as np
+
+    from companion.estimates import HOVER_REPORT_MS
+    from mission.engines.fleet.hover import FleetHover
+
+    rng = np.random.default_rng(11)
+    n = 48
+    modes = [("auto", "on", "off")[i % 3] for i in range(n)]
+    priors = np.where(np.arange(n) % 2 == 0, 0.62, rng.uniform(0.4, 0.8, n))
+    fleet = FleetHover(modes, priors, priors, np.zeros(n, dtype=bool), np.full(n, G), 0, [0])
+    scalar = [hv.start(m, float(h)) for m, h in zip(modes, priors)]
+    scalar = [hv.sent(hv.sample(ln, 0, (0.0, 0.0, 0.0), 1.0, False, G), 0, float(h)) for ln, h in zip(scalar, priors)]
+    fleet.sent(priors.copy())
+    report_ms, reported = [-HOVER_REPORT_MS] * n, [math.nan] * n
+    vz, thrust = np.zeros(n), priors.copy()
+    noise = np.where(np.arange(n) % 4 < 2, 0.001, 0.05)  # m/s per sample
+    for k in range(1, 400):
+        now = 20 * k
+        e3z = np.cos(np.where(rng.uniform(size=n) < 0.05, 0.4, rng.uniform(0.0, 0.1, n)))
+        vz = vz + 0.02 * (G * thrust * e3z / 0.62 - G) + rng.normal(0.0, 1.0, n) * noise  # hovering at 0.62
+        vx, vy = rng.normal(0.0, 6.0, n), rng.normal(0.0, 6.0, n)
+        gated = rng.uniform(size=n) > 0.05
+        flown = fleet.sample(now, (vx, vy, vz), e3z, gated)
+        thrust = np.clip(0.62 / e3z * (1.0 + rng.normal(0.0, 0.05, n)) - 0.2 * vz, 0.0, 1.0)
+        thrust[rng.uniform(size=n) < 0.02] = 1.0
+        fleet.sent(thrust)
+        for i in range(n):
+            ln = scalar[i]
+            new = hv.sample(ln, now, (float(vx[i]), float(vy[i]), float(vz[i])), float(e3z[i]), bool(gated[i]), G)
+            event = (new.converged and not ln.converged) or (new.engaged_ms is not None and ln.engaged_ms is None)
+            if new is not ln and new.ekf is not None and (event or now - report_ms[i] >= HOVER_REPORT_MS):
+                report_ms[i], reported[i] = now, float(np.float32(new.current))
+            use = new.in_use(now)
+            scalar[i] = hv.sent(new, now, float(thrust[i]))
+            got = math.nan if flown is None else float(flown[i])
+            assert (use is None and math.isnan(got)) or use == pytest.approx(got, rel=1e-12), (k, i)
+            if new.ekf is not None:
+                assert (new.ekf.hover, new.ekf.var, new.ekf.acc_var) == \
+                    pytest.approx((fleet.hover[i], fleet.var[i], fleet.acc_var[i]), rel=1e-12), (k, i)
+            assert (new.first_ms, -1 if new.departed_ms is None else new.departed_ms,
+                    -1 if new.engaged_ms is None else new.engaged_ms, new.converged, new.anchor_ms) == \
+                (fleet.first_ms[i], fleet.departed_ms[i], fleet.engaged_ms[i], fleet.converged[i],
+                 fleet.anchor_ms[i]), (k, i)
+            assert reported[i] == pytest.approx(fleet.reported[i], rel=1e-6, nan_ok=True)
+    assert (fleet.engaged_ms >= 0).any() and fleet.converged.any() and (fleet.departed_ms >= 0).any()

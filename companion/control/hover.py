@@ -61,7 +61,7 @@ Converged (an event, once per learner): sigma < 1 % of h and the estimate within
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from companion.control.arrays import SCALAR
@@ -96,6 +96,10 @@ class HoverParams:
     converged_rel_sd: float = 0.01  # converged: sigma below this fraction of h ...
     converged_rel_drift: float = 0.0025  # ... and the estimate within this fraction of it ...
     converged_ms: int = 1000  # ... for this long
+    cos_max_tilt: float = field(init=False)  # cos(max_tilt_rad), once
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cos_max_tilt", math.cos(self.max_tilt_rad))
 
 
 HOVER = HoverParams()
@@ -163,6 +167,44 @@ def ekf_fuse(f: HoverEkf, acc_z: float, thrust_z: float, scale: float, dt_s: flo
                                 dt_s, lo, hi, g, p))
 
 
+# The per-sample formulas of `sample`, `_convergence`, `_rule` and `Learner.in_use`, on floats (SCALAR) or arrays of
+# vehicles (numpy: the fleet engine, mission/engines/fleet/hover.py, which keeps the state machine on arrays).
+
+def interval(gated: Any, last_gated: Any, dt_s: Any, vz_mps: Any, last_vz_mps: Any, vx_mps: Any, vy_mps: Any,
+             thrust: Any, e3z: Any, last_e3z: Any, p: HoverParams = HOVER, xp: Any = SCALAR
+             ) -> tuple[Any, Any, Any, Any]:
+    """The interval of `dt_s` ending at this sample (module docstring): whether it qualifies (gated at both ends,
+    1 ms < dt <= the gap, a thrust sent after its first sample in (0, 1), nan: none, both ends level enough; `&`,
+    not `and`: no branch on a value), and its measurement for `ekf_update`: the vertical acceleration up [m/s^2],
+    the vertical normalized thrust along the mean R e3 z, the noise scale."""
+    cos_max = p.cos_max_tilt
+    return (gated & last_gated & (dt_s > 0.001) & (dt_s <= p.max_gap_s) & (thrust > 0.0) & (thrust < 1.0)
+            & (e3z >= cos_max) & (last_e3z >= cos_max), (vz_mps - last_vz_mps) / dt_s,
+            thrust * (last_e3z + e3z) / 2.0, noise_scale(vz_mps, xp.hypot(vx_mps, vy_mps), p, xp))
+
+
+def departs(hover: Any, var: Any, prior: Any, p: HoverParams = HOVER, xp: Any = SCALAR) -> Any:
+    """"auto": the estimate is away from the prior by more than max(engage_rel of it, engage_sd sigma)."""
+    return xp.abs(hover - prior) > xp.maximum(p.engage_rel * prior, p.engage_sd * xp.sqrt(var))
+
+
+def drifted(hover: Any, anchor: Any, p: HoverParams = HOVER, xp: Any = SCALAR) -> Any:
+    """The convergence test restarts: no anchor yet (nan), or the estimate moved off it by converged_rel_drift."""
+    return xp.isnan(anchor) | (xp.abs(hover - anchor) > p.converged_rel_drift * hover)
+
+
+def settled(hover: Any, var: Any, now_ms: Any, anchor_ms: Any, p: HoverParams = HOVER, xp: Any = SCALAR) -> Any:
+    """Converged: at the anchor for converged_ms, sigma below converged_rel_sd of the estimate."""
+    return (now_ms - anchor_ms >= p.converged_ms) & (xp.sqrt(var) < p.converged_rel_sd * hover)
+
+
+def blend(base: Any, hover: Any, now_ms: Any, engaged_ms: Any, p: HoverParams = HOVER, xp: Any = SCALAR) -> Any:
+    """The hover thrust flown `now_ms` after engaging at `engaged_ms`: ramped from `base` to the estimate over
+    blend_ms, then the estimate."""
+    w = (now_ms - engaged_ms) / p.blend_ms
+    return xp.where(w >= 1.0, hover, base + xp.maximum(w, 0.0) * (hover - base))
+
+
 class Learner(NamedTuple):
     """The hover thrust the companion flies, and what it learned (module docstring): the mode, the prior (the
     vehicle's hover parameter, else the model's), the filter (None until its first fused interval), the previous
@@ -207,10 +249,7 @@ class Learner(NamedTuple):
         thrust model stays as it is, bit for bit)."""
         if self.engaged_ms is None or self.ekf is None:
             return None
-        w = (now_ms - self.engaged_ms) / p.blend_ms
-        if w >= 1.0:
-            return self.ekf.hover
-        return self.base + max(w, 0.0) * (self.ekf.hover - self.base)
+        return blend(self.base, self.ekf.hover, now_ms, self.engaged_ms, p)
 
 
 def start(mode: str, prior: float) -> Learner:
@@ -237,16 +276,15 @@ def sample(ln: Learner, stamp_ms: int, vel_mps: tuple[float, float, float], e3z:
         return ln
     dt = (stamp_ms - ln.last_ms) / 1000.0
     vz = vel_mps[2]
-    cos_max = math.cos(p.max_tilt_rad)
     t = ln.thrust
-    if not (gated and ln.last_gated and ln.last_ms >= 0 and 0.001 < dt <= p.max_gap_s and 0.0 < t < 1.0
-            and e3z >= cos_max and ln.last_e3z >= cos_max):
+    ok, acc_z, thrust_z, scale = interval(gated, ln.last_gated, dt, vz, ln.last_vz, vel_mps[0], vel_mps[1], t, e3z,
+                                          ln.last_e3z, p)
+    if not (ok and ln.last_ms >= 0):
         return Learner(ln.mode, ln.prior, ln.ekf, stamp_ms, vz, e3z, gated, math.nan, ln.first_ms, ln.departed_ms,
                        ln.engaged_ms, ln.base, ln.anchor, ln.anchor_ms, ln.converged)
     f = ln.ekf if ln.ekf is not None else ekf_start(ln.prior, p)
     lo, hi = ekf_range(ln.prior, p)
-    scale = noise_scale(vz, math.hypot(vel_mps[0], vel_mps[1]), p)
-    f = ekf_fuse(f, (vz - ln.last_vz) / dt, t * (ln.last_e3z + e3z) / 2.0, scale, dt, lo, hi, g, p)
+    f = ekf_fuse(f, acc_z, thrust_z, scale, dt, lo, hi, g, p)
     first_ms = stamp_ms if ln.first_ms < 0 else ln.first_ms
     departed_ms, engaged_ms, base = _rule(ln, f, first_ms, stamp_ms, p)
     return Learner(ln.mode, ln.prior, f, stamp_ms, vz, e3z, gated, math.nan, first_ms, departed_ms, engaged_ms, base,
@@ -257,9 +295,9 @@ def _convergence(ln: Learner, f: HoverEkf, now_ms: int, p: HoverParams) -> tuple
     """The convergence test's new (anchor, anchor_ms, converged) (module docstring)."""
     if ln.converged:
         return ln.anchor, ln.anchor_ms, True
-    if math.isnan(ln.anchor) or abs(f.hover - ln.anchor) > p.converged_rel_drift * f.hover:
+    if drifted(f.hover, ln.anchor, p):
         return f.hover, now_ms, False
-    if now_ms - ln.anchor_ms >= p.converged_ms and math.sqrt(f.var) < p.converged_rel_sd * f.hover:
+    if settled(f.hover, f.var, now_ms, ln.anchor_ms, p):
         return ln.anchor, ln.anchor_ms, True
     return ln.anchor, ln.anchor_ms, False
 
@@ -273,8 +311,7 @@ def _rule(ln: Learner, f: HoverEkf, first_ms: int, now_ms: int, p: HoverParams
         return kept
     if ln.mode == "on":
         return ln.departed_ms, now_ms, ln.prior
-    gap = abs(f.hover - ln.prior)
-    if gap <= max(p.engage_rel * ln.prior, p.engage_sd * math.sqrt(f.var)):
+    if not departs(f.hover, f.var, ln.prior, p):
         return None, None, ln.base
     if ln.departed_ms is None:
         return (now_ms, None, ln.base) if now_ms - first_ms <= p.engage_window_ms else kept

@@ -73,7 +73,7 @@ def fly_fleet(jobs: Sequence[Job], chunk_vehicles: int = CHUNK_VEHICLES) -> list
     """The sweep engine (mission/sweep/engine.py): per job, in job order, its metrics (the keys of batch's
     metrics.json, clock "fleet") or the exception that stopped it (the mission cannot be built, or asks for
     what the fleet does not model: landing, link impairment, an ArduCopter vehicle on the ideal loop, a start
-    before 0.5 s, a hover parameter that would engage the hover thrust estimator).
+    before 0.5 s, a hover parameter that would move a vehicle in the hold before the start).
 
     Jobs are flown in fleets of up to `chunk_vehicles` vehicles, grouped by clock ([rates], start_s) and inner
     loop (setup.loop_key: the loop, its parameters and rotors); a

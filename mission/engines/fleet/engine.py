@@ -28,6 +28,7 @@ from itertools import repeat
 import numpy as np
 
 from companion.arrival import TAIL_MS
+from companion.control import hover as hv
 from companion.control import predict as pred
 from companion.control import rendezvous as rv
 from companion.control.filters import log_guarded
@@ -38,6 +39,7 @@ from companion.vehicle.dialect import boost_compensated
 from mission.analysis import metrics as mx
 from mission.engines.fleet import laws as lw
 from mission.engines.fleet.control import LogTrack, Observer, filter_rho, observe, thrust_axis
+from mission.engines.fleet.hover import FIRST_GATED_MS, FleetHover
 from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, Plant, X, Y, Z, at_rest, uniform
 from mission.engines.fleet.setup import (
     FleetSetup,
@@ -98,6 +100,7 @@ class Fleet:
         self._first = np.concatenate(([0], np.cumsum(fs.sizes)[:-1]))  # each mission's first vehicle
         self._hold_state()
         self.sp_q = np.array(quat_ned(0.0 * self.psi_d, 0.0 * self.psi_d, self.psi_d, np))  # the hold's: level
+        self._hold_hover(landed0)
 
     # ------------------------------------------------------------------ state at the start
     def _hold_state(self) -> None:
@@ -109,7 +112,7 @@ class Fleet:
         hold = attitude_thrust((s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ]), s[PHI], s[THETA], (s[X], s[Y]),
                                (zeros, zeros), (zeros, zeros), s[Z], self.psi_d, self.tr, self.model,
                                (zeros, zeros, zeros), np)
-        thrust = hold[3]
+        thrust = self._hold_thrust = hold[3]
         self._hold_predictor(hold)
         self.obs = Observer(np.zeros((3, n)), np.zeros((3, n)), thrust * self.model.max_thrust_n,
                             thrust_axis(s[PHI], s[THETA], s[PSI]))
@@ -138,6 +141,33 @@ class Fleet:
             p = pred.advance(p, self._stamp_ms(k), (s[PHI], s[THETA], s[PSI]), self.model, np)
         self.pred = p
 
+    def _hold_hover(self, landed: np.ndarray) -> None:
+        """The hover thrust estimators at the start tick, after the hold at rest from batch's first gated tick
+        (fleet/hover.py), and the thrust model of those that fly their estimate already."""
+        fs, cs = self.fs, self.fs.companions
+        k0 = math.ceil(round(fs.start_s * 1000) / (fs.period_s * 1000) - 1e-9)  # run()'s start tick
+        n = len(cs)
+        m = self.model
+        self._max_thrust_n = np.broadcast_to(m.max_thrust_n, n).copy()  # the dialect's model (no estimate flown)
+        mass_g = np.broadcast_to(m.mass_kg * m.g_mps2, n)
+        self.hover = FleetHover([c.hover_estimator for c in cs], mass_g / self._max_thrust_n, self._hold_thrust,
+                                ~landed, np.broadcast_to(m.g_mps2, n).astype(float),
+                                FIRST_GATED_MS["ardupilot" if fs.inner_loop == "ardupilot" else "px4"],
+                                [self._stamp_ms(k) for k in range(k0)])
+        self._hover_reported = np.full(n, math.nan)  # by vehicle index in fs: the last report of a mission ended
+        engaged = self.hover.engaged_ms >= 0
+        if engaged.any():
+            h = self.hover
+            self._fly_hover(np.where(engaged, hv.blend(h.base, h.hover, h.last_ms, h.engaged_ms, xp=np), math.nan))
+
+    def _fly_hover(self, flown: np.ndarray) -> None:
+        """The thrust model linear through the hover thrust flown where it is a number (dialect.hover_model), the
+        dialect's elsewhere."""
+        m = self.model
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.model = replace(m, max_thrust_n=np.where(np.isnan(flown), self._max_thrust_n,
+                                                          m.mass_kg * m.g_mps2 / flown))
+
     def _stamp_ms(self, k: int) -> int:
         """Tick k's telemetry stamp [ms] (batch's vehicle time)."""
         return int(round(k * self.fs.period_s * 1000.0))
@@ -146,7 +176,7 @@ class Fleet:
     def _measure(self, k: int) -> np.ndarray:
         """What every companion receives at tick k: (12, N) in the plant's rows, the truth or the estimate, then
         its state as the controllers use it: predicted over the latency (companion.core's `_predict`)."""
-        s = self.plant.s if self.sensors is None else self.sensors.measure(k, self.plant.s)
+        s = self._raw = self.plant.s if self.sensors is None else self.sensors.measure(k, self.plant.s)
         p = self.pred
         if p is None:
             return s
@@ -167,8 +197,15 @@ class Fleet:
         k = np.where(self.is_logn, rv.logn_gain_of(e, gam, self.logn, np), lw.paper_gain(rho, self.groups))
         return np.where(self.protocol, k, 1.0), e
 
-    def _control_tick(self, first: bool) -> tuple[np.ndarray, ...]:
+    def _control_tick(self, first: bool, now_ms: int) -> tuple[np.ndarray, ...]:
         s = self._meas
+        hover = self.hover
+        if hover.any_active:  # core.py `_learn_hover`: on the measured sample, gated in the air (fleet/hover.py)
+            raw = self._raw
+            flown = hover.sample(now_ms, (raw[VX], raw[VY], raw[VZ]), np.cos(raw[PHI]) * np.cos(raw[THETA]),
+                                 ~self.plant.landed)
+            if flown is not None:
+                self._fly_hover(flown)
         pos, vel = (s[X], s[Y], s[Z]), (s[VX], s[VY], s[VZ])
         gx, gy = self.goal
         rho = np.hypot(pos[0] - gx, pos[1] - gy)
@@ -200,6 +237,8 @@ class Fleet:
                                                      self.alt, self.psi_d, self.tr, self.model, self.obs.dist, np)
         psi_d = np.broadcast_to(psi_d, thrust.shape)
         self.obs.thrust_n = thrust * self.model.max_thrust_n
+        if hover.any_active:
+            hover.sent(thrust)
         if self.pred is not None:
             self.pred = pred.sent(self.pred, AttitudeThrust(phi_d, th_d, psi_d, thrust), self.model)
         self.gain, self.rho_prev = k, rho
@@ -248,13 +287,17 @@ class Fleet:
             return None
         self.end_col[missions[ending]] = col
         self.failed[missions[ending & ~done]] = True
-        keep = np.flatnonzero(np.repeat(~ending, g.sizes))
+        leaving = np.repeat(ending, g.sizes)
+        self._hover_reported[self.orig[leaving]] = self.hover.reported[leaving]
+        keep = np.flatnonzero(~leaving)
         self._select(keep)
         return keep
 
     def _select(self, keep: np.ndarray) -> None:
         self.orig, self.mission_of = self.orig[keep], self.mission_of[keep]
         self.plant.select(keep)
+        self.hover.select(keep)
+        self._max_thrust_n = self._max_thrust_n[keep]
         self.obs.select(keep)
         self.filt.select(keep)
         if self.pred is not None:
@@ -286,7 +329,7 @@ class Fleet:
         while self.orig.size:
             self._record(col)
             self._meas = self._measure(k)
-            phi_d, th_d, psi_d, thrust = self._control_tick(k == k0)
+            phi_d, th_d, psi_d, thrust = self._control_tick(k == k0, self._stamp_ms(k))
             self._traces[col][5, self._columns()] = self.rho_prev.astype(np.float32)  # batch's monitor "rho"
             keep = self._finish(k, col)
             if not self.orig.size:
@@ -338,6 +381,8 @@ class Fleet:
                           est_t_s=t_s, est_rho_m=est, att_rpy=list(zip(*att[0:3])), sp_q=list(zip(*att[3:7])))
             if loops is not None:  # the truth log's "motors" record: (saturated steps, steps, true hover)
                 tr.motor_t_s, tr.motor = t_s, list(zip(att[7], att[8], repeat(float(self._hover[first + j]))))
+            reported = float(self._hover_reported[first + j])  # the monitor link's last "hover" (float32)
+            tr.hover_companion = None if math.isnan(reported) else reported
             out[v.id] = tr
         return out
 

@@ -6,9 +6,10 @@ Inner loops: a fleet flies one inner loop ("ideal", "px4" or "ardupilot") with o
 parameters and rotors (the loops' functions take them as scalars; `loop_key` groups a sweep's jobs so); PX4's
 loop on PX4 vehicles, ArduCopter's on ArduCopter vehicles. The companion flies the thrust model its dialect gives
 it: through the hover parameter the vehicle reports (MPC_THR_HOVER, MOT_THST_HOVER: float32 on the wire) with an
-autopilot's own loop, the mission's model with the ideal loop (no such parameter). The fleet has no hover thrust
-estimator, so it refuses what would fly one: a hover parameter set by name away from the plant's true hover, or
-a companion whose estimator is always on."""
+autopilot's own loop, the mission's model with the ideal loop (no such parameter), or the hover thrust its
+estimator learns in flight (fleet/hover.py). The fleet begins at the start at rest, so it refuses a hover
+parameter that would move a vehicle in batch's hold before the start (away from the plant's true hover in the air,
+above it on the ground)."""
 
 from __future__ import annotations
 
@@ -68,10 +69,14 @@ def check(m: Mission) -> None:
     if "px4" in loops and "MPC_THR_HOVER" in dict(m.px4_params):
         cfg = vehicle_configs(m)[0]
         true = hover_command(cfg.rotors, cfg.airframe.mass_kg, cfg.airframe.g_mps2, cfg.px4_params.THR_MDL_FAC)
-        if abs(dict(m.px4_params)["MPC_THR_HOVER"] - true) > 1e-6:
-            raise MissionError(f"inner_loop.px4.MPC_THR_HOVER: the fleet engine has no hover thrust estimator, which "
-                               f"a hover parameter away from the plant's true hover ({true:.4f}) engages "
-                               f"(use --engine batch)")
+        told = dict(m.px4_params)["MPC_THR_HOVER"]
+        for v in m.vehicles:  # the fleet begins at the start at rest: batch's hold before it must be at rest too
+            if (v.start_m[2] > 0.0 and abs(told - true) > 1e-6) or told > true + 1e-6:
+                raise MissionError(f"inner_loop.px4.MPC_THR_HOVER: {told:g} away from the plant's true hover "
+                                   f"({true:.4f}) moves UAV {v.id} in the hold before the start, "
+                                   f"{'in the air' if v.start_m[2] > 0.0 else 'off the ground'}, which the fleet "
+                                   f"engine does not fly (it begins at the start at rest; use --engine batch, or "
+                                   f"start on the ground with a hover parameter below the true hover)")
     if m.start_after_ready_s is not None:  # the start_after_ready_s rule: batch flies the agreement
         raise MissionError("mission.start_after_ready_s: the fleet engine starts at start_s (use --engine batch)")
     if m.start_s < MIN_START_S:
@@ -93,8 +98,6 @@ def build(missions: list[Mission], protocols: list[bool]) -> FleetSetup:
     for m, protocol in zip(missions, protocols):
         companions += [companion_config(m, v.id, protocol=protocol, lockstep=True) for v in m.vehicles]
         vehicles += vehicle_configs(m)
-    if any(c.hover_estimator == "on" for c in companions):
-        raise MissionError("hover_estimator: the fleet engine has no hover thrust estimator (use --engine batch)")
     r = m0.rates
     steps = max(1, round(r.physics_hz / r.control_hz))
     return FleetSetup(missions, protocols, companions, vehicles, np.array([len(m.vehicles) for m in missions]),
