@@ -6,13 +6,12 @@ import math
 import random
 from dataclasses import replace
 
-import numpy as np
 import pytest
 from conftest import utc_ms
 
 from companion.control import flight as fl
 from companion.control import rendezvous as rv
-from companion.control.translation import TILT_ANGLES, TranslationGains, VehicleModel, attitude_thrust, control
+from companion.control.translation import TILT_ANGLES, TranslationGains, VehicleModel, control
 from companion.core import Companion, CompanionConfig
 from companion.link.codec import Codec
 from companion.peers import PeerTable, encode_distance
@@ -270,29 +269,6 @@ def test_the_thrust_ceiling_and_the_paper_defaults():
                 rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), (rng.uniform(-9, 9), rng.uniform(-9, 9)),
                 (rng.uniform(-5, 5), rng.uniform(-5, 5)), (1.0, -1.0), 3.0, rng.uniform(-3, 3))
         assert control(*args, same, MODEL) == control(*args, TG, MODEL)
-
-
-def test_the_limits_on_arrays_of_vehicles_are_the_scalar_ones():
-    """The fleet's form (numpy, a mode per vehicle) agrees with the companion's floats vehicle by vehicle."""
-    rng = np.random.default_rng(2)
-    n = 64
-    pos = (np.zeros(n), np.zeros(n), rng.uniform(0, 5, n))
-    vel = tuple(rng.uniform(-3, 3, n) for _ in range(3))
-    phi, theta, psi = rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-3, 3, n)
-    ref = (rng.uniform(-9, 9, n), rng.uniform(-9, 9, n))
-    vref = (rng.uniform(-7, 7, n), rng.uniform(-7, 7, n))
-    aref = (rng.uniform(-2, 2, n), rng.uniform(-2, 2, n))
-    vector = (np.arange(n) % 2).astype(float)
-    ceiling = np.where(vector > 0, 0.9, 1.0)
-    gains = replace(TG, thrust_max=ceiling, tilt_mode=vector)
-    out = attitude_thrust(pos, vel, phi, theta, ref, vref, aref, 3.0, psi, gains, MODEL, xp=np)
-    for i in range(n):
-        g = replace(TG, thrust_max=float(ceiling[i]), tilt_mode=bool(vector[i]))
-        one = attitude_thrust(tuple(float(x[i]) for x in pos), tuple(float(x[i]) for x in vel), float(phi[i]),
-                              float(theta[i]), (float(ref[0][i]), float(ref[1][i])),
-                              (float(vref[0][i]), float(vref[1][i])), (float(aref[0][i]), float(aref[1][i])), 3.0,
-                              float(psi[i]), g, MODEL)
-        assert [float(o[i]) for o in out] == pytest.approx(list(one), abs=1e-12)
 
 
 def test_altitude_has_no_steady_error():

@@ -66,7 +66,8 @@ def test_roll_first_keeps_the_per_angle_limit_and_the_paper_inside_it():
 
 
 def test_the_modes_on_arrays_of_vehicles_are_the_scalar_ones():
-    """The fleet's form (numpy, a float mode code per vehicle, as fleet/setup.py's `uniform` gives it)."""
+    """The fleet's form (numpy, a float mode code and a ceiling per vehicle, as fleet/setup.py's `uniform` gives
+    them) agrees with the companion's floats vehicle by vehicle."""
     rng = np.random.default_rng(4)
     n = 96
     pos = (np.zeros(n), np.zeros(n), rng.uniform(0, 5, n))
@@ -76,18 +77,19 @@ def test_the_modes_on_arrays_of_vehicles_are_the_scalar_ones():
     vref = (rng.uniform(-7, 7, n), rng.uniform(-7, 7, n))
     aref = (rng.uniform(-2, 2, n), rng.uniform(-2, 2, n))
     mode = (np.arange(n) % 3).astype(float)
-    gains = replace(TG, thrust_max=0.9, tilt_mode=mode)
+    ceiling = np.where(mode > 0, 0.9, 1.0)
+    gains = replace(TG, thrust_max=ceiling, tilt_mode=mode)
     out = attitude_thrust(pos, vel, phi, theta, ref, vref, aref, 3.0, psi, gains, MODEL, xp=np)
     for i in range(n):
-        g = replace(TG, thrust_max=0.9, tilt_mode=int(mode[i]))
+        g = replace(TG, thrust_max=float(ceiling[i]), tilt_mode=int(mode[i]))
         one = attitude_thrust(tuple(float(x[i]) for x in pos), tuple(float(x[i]) for x in vel), float(phi[i]),
                               float(theta[i]), (float(ref[0][i]), float(ref[1][i])),
                               (float(vref[0][i]), float(vref[1][i])), (float(aref[0][i]), float(aref[1][i])), 3.0,
                               float(psi[i]), g, MODEL)
         assert [float(o[i]) for o in out] == pytest.approx(list(one), abs=1e-12)
     for k in (TILT_ANGLES, TILT_VECTOR, TILT_ROLL_FIRST):  # one mode for all: its float code, as `uniform` gives
-        one = attitude_thrust(pos, vel, phi, theta, ref, vref, aref, 3.0, psi, replace(gains, tilt_mode=float(k)),
-                              MODEL, xp=np)
+        one = attitude_thrust(pos, vel, phi, theta, ref, vref, aref, 3.0, psi,
+                              replace(gains, tilt_mode=float(k)), MODEL, xp=np)
         sel = mode == k
         assert all(np.array_equal(np.asarray(a)[sel], np.asarray(b)[sel]) for a, b in zip(one, out))
 
