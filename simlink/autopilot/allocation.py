@@ -180,11 +180,19 @@ def px4_allocate_outputs(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALA
     arrays with airmode 0 (`shortcut`), the vehicles whose every output is inside [0, 1] before and after yaw is
     mixed in take the plain mix: there every desaturation gain is an exact 0 (u + 0 v = u) and the clip the
     identity, so the mix is the result, its bits; the passes run on the others only, as one (4, M) stack
-    (saturated vehicles are few: a fraction of a fleet), or on floats for one or two (`SCALAR_BELOW`)."""
+    (saturated vehicles are few: a fraction of a fleet), or on floats for one or two (`SCALAR_BELOW`). On floats
+    the same shortcut for outputs in (0, 1] (the generic path's every rate-loop step skips ten passes)."""
     tr, tp, ty = torque
     pre = _roll_pitch_mix(c, tr, tp, xp)
-    if not (shortcut and airmode == 0 and xp is not SCALAR):
+    if not (shortcut and airmode == 0):
         u = _desaturated(pre, ty, airmode, xp)
+    elif xp is SCALAR:  # one vehicle: the same shortcut, every output in (0, 1] (a -0.0 would come back +0.0)
+        u = _moved(pre, ty, PX4_YAW, xp)
+        p0, p1, p2, p3 = pre
+        u0, u1, u2, u3 = u
+        if not (0.0 < p0 <= 1.0 and 0.0 < p1 <= 1.0 and 0.0 < p2 <= 1.0 and 0.0 < p3 <= 1.0 and 0.0 < u0 <= 1.0
+                and 0.0 < u1 <= 1.0 and 0.0 < u2 <= 1.0 and 0.0 < u3 <= 1.0):
+            u = _desaturated(pre, ty, 0, xp)
     else:
         both = xp.concatenate((pre, _moved(pre, ty, PX4_YAW, xp)))  # the mix before and after yaw: (8, N)
         ok = (both.min(axis=0) >= 0.0) & (both.max(axis=0) <= 1.0)
@@ -204,8 +212,8 @@ def px4_allocate_outputs(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALA
 def px4_allocate(c: Any, torque: Vec3, airmode: int = 0, xp: Any = SCALAR, shortcut: bool = True
                  ) -> tuple[Quad, Vec3]:
     """PX4's X-quad allocation of a collective c in [0, 1] and normalized torques: (outputs in [0, 1] = relative
-    thrusts, unallocated torque = commanded - delivered, per axis). `airmode` is MC_AIRMODE (0, 1, 2); on arrays
-    (airmode 0) the unsaturated vehicles skip the desaturation passes that change nothing of theirs (`shortcut`).
+    thrusts, unallocated torque = commanded - delivered, per axis). `airmode` is MC_AIRMODE (0, 1, 2); with
+    airmode 0 the unsaturated vehicles skip the desaturation passes that change nothing of theirs (`shortcut`).
     On arrays the outputs are a tuple of four arrays (the rows of one (4, N) array)."""
     u, unallocated = px4_allocate_outputs(c, torque, airmode, xp, shortcut)
     return as_given(u, (), xp), unallocated

@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 from companion.control.arrays import SCALAR
@@ -117,6 +117,19 @@ class Px4Params:
             raise ValueError(f"MC_AIRMODE must be 0, 1 or 2, got {self.MC_AIRMODE!r}")
         if not 0.0 <= self.THR_MDL_FAC <= 1.0:
             raise ValueError(f"THR_MDL_FAC must be in [0, 1], got {self.THR_MDL_FAC!r}")
+
+    @cached_property
+    def _rate_gains(self) -> tuple[tuple[float, ...], ...]:
+        """The rate law's gains per axis (roll, pitch, yaw) as six triples: K P, K D, FF, K I, the integrator's
+        limit and its negative; computed once per parameter set (frozen: a PARAM_SET makes a new set), as
+        ApParams keeps its own."""
+        axes = ((self.MC_ROLLRATE_P, self.MC_ROLLRATE_I, self.MC_ROLLRATE_D, self.MC_ROLLRATE_FF, self.MC_ROLLRATE_K,
+                 self.MC_RR_INT_LIM),
+                (self.MC_PITCHRATE_P, self.MC_PITCHRATE_I, self.MC_PITCHRATE_D, self.MC_PITCHRATE_FF,
+                 self.MC_PITCHRATE_K, self.MC_PR_INT_LIM),
+                (self.MC_YAWRATE_P, self.MC_YAWRATE_I, self.MC_YAWRATE_D, self.MC_YAWRATE_FF, self.MC_YAWRATE_K,
+                 self.MC_YR_INT_LIM))
+        return tuple(zip(*((k * kp, k * kd, kff, k * ki, lim, -lim) for kp, ki, kd, kff, k, lim in axes)))
 
 
 def os4_params(hover: float = 0.65) -> Px4Params:
@@ -305,25 +318,31 @@ def px4_gyro_init(p: Px4Params, gyro: Vec3, dt_s: float) -> Px4GyroState:
                         prev=gyro)
 
 
+def _gyro_axis(f_rate: Biquad, f_acc: Biquad, rate_hz: float, rate_lpf: tuple[Any, Any], accel_lpf: tuple[Any, Any],
+               g: Any, prev: Any) -> tuple[Any, ...]:
+    """The filters of one axis (or of the three, stacked): (rate low-pass state, acceleration low-pass state,
+    filtered rate, filtered angular acceleration)."""
+    rl, rate = biquad_apply(f_rate, rate_lpf, g)
+    al, acc = biquad_apply(f_acc, accel_lpf, (g - prev) * rate_hz)
+    return rl, al, rate, acc
+
+
 def px4_gyro_step(p: Px4Params, s: Px4GyroState, gyro: Vec3, dt_s: float, xp: Any = SCALAR
                   ) -> tuple[Px4GyroState, Vec3, Vec3]:
     """One raw gyro sample [rad/s] (FRD) -> (state, filtered rate for P and I, filtered angular acceleration for D).
-    The filters of one axis are written once (`axis`): on floats for each axis in turn; on arrays once for the
-    three axes, the state's leaves as a (3, 2, N) array per filter and (3, N) arrays (tuples of rows are stacked;
-    the result is stacked: its rows the axes)."""
+    The filters of one axis are written once (`_gyro_axis`): on floats for each axis in turn; on arrays once for
+    the three axes, the state's leaves as a (3, 2, N) array per filter and (3, N) arrays (tuples of rows are
+    stacked; the result is stacked: its rows the axes)."""
     f_rate, f_acc = _gyro_filters(p, dt_s)
     rate_hz = 1.0 / dt_s
-
-    def axis(rate_lpf: tuple[Any, Any], accel_lpf: tuple[Any, Any], g: Any, prev: Any) -> tuple[Any, ...]:
-        rl, rate = biquad_apply(f_rate, rate_lpf, g)
-        al, acc = biquad_apply(f_acc, accel_lpf, (g - prev) * rate_hz)
-        return rl, al, rate, acc
-
-    if xp is SCALAR:
-        rl, al, rates, accels = zip(*map(axis, s.rate_lpf, s.accel_lpf, gyro, s.prev))
-        return Px4GyroState(rl, al, gyro), rates, accels  # type: ignore[arg-type]
+    if xp is SCALAR:  # the three axes in turn, called by hand (no map, zip or tuples of tuples per sample)
+        rl, al, prev = s.rate_lpf, s.accel_lpf, s.prev
+        r0, a0, f0, c0 = _gyro_axis(f_rate, f_acc, rate_hz, rl[0], al[0], gyro[0], prev[0])
+        r1, a1, f1, c1 = _gyro_axis(f_rate, f_acc, rate_hz, rl[1], al[1], gyro[1], prev[1])
+        r2, a2, f2, c2 = _gyro_axis(f_rate, f_acc, rate_hz, rl[2], al[2], gyro[2], prev[2])
+        return Px4GyroState((r0, r1, r2), (a0, a1, a2), gyro), (f0, f1, f2), (c0, c1, c2)
     r, a, g, prev = (stacked(x, xp) for x in (s.rate_lpf, s.accel_lpf, gyro, s.prev))
-    rl, al, rate, acc = axis((r[:, 0], r[:, 1]), (a[:, 0], a[:, 1]), g, prev)
+    rl, al, rate, acc = _gyro_axis(f_rate, f_acc, rate_hz, (r[:, 0], r[:, 1]), (a[:, 0], a[:, 1]), g, prev)
     return Px4GyroState(xp.stack(rl, axis=1), xp.stack(al, axis=1), g), rate, acc
 
 
@@ -336,24 +355,17 @@ class Px4RateState:
     yaw_torque: Any = 0.0
 
 
-_RATE_GAINS: dict[int, tuple[Px4Params, tuple[tuple[float, ...], ...]]] = {}
-
-
-def _rate_gains(p: Px4Params) -> tuple[tuple[float, ...], ...]:
-    """The rate law's gains per axis (roll, pitch, yaw) as six triples: K P, K D, FF, K I, the integrator's limit
-    and its negative; kept per parameter set (by identity, the set held: the rate loop's every step asks)."""
-    hit = _RATE_GAINS.get(id(p))
-    if hit is not None and hit[0] is p:
-        return hit[1]
-    axes = ((p.MC_ROLLRATE_P, p.MC_ROLLRATE_I, p.MC_ROLLRATE_D, p.MC_ROLLRATE_FF, p.MC_ROLLRATE_K, p.MC_RR_INT_LIM),
-            (p.MC_PITCHRATE_P, p.MC_PITCHRATE_I, p.MC_PITCHRATE_D, p.MC_PITCHRATE_FF, p.MC_PITCHRATE_K,
-             p.MC_PR_INT_LIM),
-            (p.MC_YAWRATE_P, p.MC_YAWRATE_I, p.MC_YAWRATE_D, p.MC_YAWRATE_FF, p.MC_YAWRATE_K, p.MC_YR_INT_LIM))
-    gains = tuple(zip(*((k * kp, k * kd, kff, k * ki, lim, -lim) for kp, ki, kd, kff, k, lim in axes)))
-    if len(_RATE_GAINS) >= 64:
-        _RATE_GAINS.clear()
-    _RATE_GAINS[id(p)] = (p, gains)
-    return gains
+def _rate_axis(xp: Any, dt_s: float, landed: Any, sp: Any, r: Any, acc: Any, integ: Any, pos: Any, neg: Any, kp: Any,
+               kd: Any, kff: Any, ki: Any, lim: Any, nlim: Any) -> tuple[Any, Any]:
+    """The rate law of one axis (or of the three, stacked): (torque, integrator after the step)."""
+    e = sp - r
+    torque = kp * e + integ - kd * acc + kff * sp
+    ei = xp.where(pos, xp.minimum(e, 0.0), e)
+    ei = xp.where(neg, xp.maximum(ei, 0.0), ei)
+    f = ei / I_FACTOR_RATE_RADPS
+    i_factor = xp.maximum(0.0, 1.0 - f * f)
+    new = _clip(integ + i_factor * ki * ei * dt_s, nlim, lim, xp)
+    return torque, xp.where(landed, integ, new)
 
 
 def px4_rate_step(p: Px4Params, s: Px4RateState, rate_sp: Vec3, rate: Vec3, accel: Vec3, dt_s: float,
@@ -361,27 +373,24 @@ def px4_rate_step(p: Px4Params, s: Px4RateState, rate_sp: Vec3, rate: Vec3, acce
                   landed: Any = False, xp: Any = SCALAR) -> tuple[Px4RateState, Vec3]:
     """RateControl::update + the yaw torque low-pass: (state, normalized torque). `rate` and `accel` are the
     filtered gyro and angular acceleration (px4_gyro_step); sat_pos/neg the allocator's last report (saturation).
-    The law of one axis is written once (`axis`): on floats for each axis in turn, on arrays once for the three
-    axes ((3, N) stacks of the triples, the gains (3, 1) columns); the integrator comes back in the form it came
-    (a (3, N) array or a tuple), the torque as a tuple."""
-    gains = _rate_gains(p)
-
-    def axis(sp: Any, r: Any, acc: Any, integ: Any, pos: Any, neg: Any, kp: Any, kd: Any, kff: Any, ki: Any,
-             lim: Any, nlim: Any) -> tuple[Any, Any]:
-        e = sp - r
-        torque = kp * e + integ - kd * acc + kff * sp
-        ei = xp.where(pos, xp.minimum(e, 0.0), e)
-        ei = xp.where(neg, xp.maximum(ei, 0.0), ei)
-        f = ei / I_FACTOR_RATE_RADPS
-        i_factor = xp.maximum(0.0, 1.0 - f * f)
-        new = _clip(integ + i_factor * ki * ei * dt_s, nlim, lim, xp)
-        return torque, xp.where(landed, integ, new)
-
-    if xp is SCALAR:
-        torque, integral = zip(*map(axis, rate_sp, rate, accel, s.integral, sat_pos, sat_neg, *gains))
+    The law of one axis is written once (`_rate_axis`): on floats for each axis in turn, on arrays once for the
+    three axes ((3, N) stacks of the triples, the gains (3, 1) columns); the integrator comes back in the form it
+    came (a (3, N) array or a tuple), the torque as a tuple."""
+    kp, kd, kff, ki, lim, nlim = p._rate_gains
+    if xp is SCALAR:  # the three axes in turn, called by hand (no map or zip per step)
+        integ = s.integral
+        t0, i0 = _rate_axis(xp, dt_s, landed, rate_sp[0], rate[0], accel[0], integ[0], sat_pos[0], sat_neg[0],
+                            kp[0], kd[0], kff[0], ki[0], lim[0], nlim[0])
+        t1, i1 = _rate_axis(xp, dt_s, landed, rate_sp[1], rate[1], accel[1], integ[1], sat_pos[1], sat_neg[1],
+                            kp[1], kd[1], kff[1], ki[1], lim[1], nlim[1])
+        t2, i2 = _rate_axis(xp, dt_s, landed, rate_sp[2], rate[2], accel[2], integ[2], sat_pos[2], sat_neg[2],
+                            kp[2], kd[2], kff[2], ki[2], lim[2], nlim[2])
+        torque: Any = (t0, t1, t2)
+        integral: Any = (i0, i1, i2)
     else:
-        torque, integral = axis(*(stacked(x, xp) for x in (rate_sp, rate, accel, s.integral, sat_pos, sat_neg)),
-                                *(stacked(g, xp) for g in gains))
+        torque, integral = _rate_axis(
+            xp, dt_s, landed, *(stacked(x, xp) for x in (rate_sp, rate, accel, s.integral, sat_pos, sat_neg)),
+            *(stacked(g, xp) for g in (kp, kd, kff, ki, lim, nlim)))
         integral = as_given(integral, s.integral, xp)
     y = s.yaw_torque
     if p.MC_YAW_TQ_CUTOFF > FLT_EPSILON:
@@ -389,7 +398,7 @@ def px4_rate_step(p: Px4Params, s: Px4RateState, rate_sp: Vec3, rate: Vec3, acce
         y = y + alpha * (torque[2] - y)
     else:
         y = torque[2] + 0.0 * y
-    return Px4RateState(integral, y), (torque[0], torque[1], y)  # type: ignore[arg-type]
+    return Px4RateState(integral, y), (torque[0], torque[1], y)
 
 
 def px4_motor_commands(p: Px4Params, thrust: Any, torque: Vec3, xp: Any = SCALAR) -> tuple[Quad, Vec3]:

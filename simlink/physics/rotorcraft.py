@@ -28,9 +28,11 @@ to rounding (tests/test_inner_loop_flights.py: 1e-12 over 1.2 s of random flight
 the body frame (the error E = q^-1 q_sp, the desired thrust axis dcm_z(E), the reduced rotation (1 + d_z, -d_y,
 d_x, 0) / n: PX4's reduced attitude and yaw blend, reassociated), with PX4's fallback (nearly opposite thrust
 axes) through `px4_attitude`; the Butterworth outputs as b0 (d0 + 2 d1 + d2); the integrator's and the wrench's
-constants folded; the unsaturated allocation (every output strictly inside (0, 1) after the mix, airmode 0, linear
-thrust model: PX4's desaturation passes then add exact zeros) without its passes, every other mix through
-`px4_motor_commands`. The choice of path is the same in the stack and batch, so both fly the same bits.
+constants folded; the unsaturated allocation (every output inside (AT_BOUND, 1 - AT_BOUND) before yaw is mixed in
+and after it, compared as computed, airmode 0, linear thrust model: PX4's desaturation passes then add exact zeros)
+without its passes, every other mix through `px4_motor_commands`. The choice of path is the same in the stack and
+batch, so both fly the same bits (and either path gives the allocation's bits). `step` keeps the held commands'
+rotor speeds between rate-loop steps (`_held_speeds`), as the fleet keeps its `w_cmd`.
 
 State per vehicle: rotor speeds, held motor commands, held rate setpoint / rate target, saturation or limit flags,
 the filters' and integrators' states; reset when the vehicle arms (`arm`): the rotors at the hover speed when the
@@ -247,6 +249,16 @@ class Px4Rotorcraft:
         # the true hover command of this plant: the collective that holds the weight (what MPC_THR_HOVER should be)
         self.hover = hover_command(rotors, airframe.mass_kg, airframe.g_mps2, params.THR_MDL_FAC)
         self._fused = _px4_constants(params, rotors, airframe, self.dt, self.rate_dt)
+        self._held: tuple[Quad, Quad] | None = None  # (motor commands, their speeds): `_held_speeds`
+
+    def _held_speeds(self, cmd: Quad) -> Quad:
+        """The speeds the motor commands `cmd` command (motor_step's omega_command per motor), kept while the same
+        commands are held: the generic tick's rotors lag toward them every tick, they change at the rate loop's."""
+        held = self._held
+        if held is None or held[0] is not cmd:
+            rotors = self.rotors
+            held = self._held = (cmd, per_motor(lambda s: omega_command(rotors, s), SCALAR, cmd))
+        return held[1]
 
     def _unpack(self) -> None:
         """The attributes from the fused loop's tuple."""
@@ -304,7 +316,8 @@ class Px4Rotorcraft:
                 self.rate_dt)
             self._rate_steps += 1
             self._saturated_steps += sat
-        inputs, self._omega = rotor_tick(self.rotors, self.airframe.arm_m, self._omega, self._cmd, self.dt)
+        inputs, self._omega = rotor_tick(self.rotors, self.airframe.arm_m, self._omega, self._cmd, self.dt, SCALAR,
+                                         self._held_speeds(self._cmd))
         return inputs
 
     def fly(self, plant: Plant, q_sp: Quat, thrust: float, steps: int, last_setpoint_s: float,
@@ -419,12 +432,21 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
     att_every, rate_every = ch.att_every, ch.rate_every
     next_att = tick + (-tick) % att_every
     next_rate = tick + (-tick) % rate_every
+    first_rate = next_rate  # (the rate-loop steps flown: counted from next_rate at the end)
     touched = False
-    while tick < end:
+    # (The tests below are written so that a short conditional jump follows each comparison: CPython 3.11
+    # specializes a comparison to its fast int/float form only then, not before a jump over a long block.)
+    while True:
+        if tick >= end:
+            break
         phi, pr, th, qr, psi, rr, z, vz, x, vx, y, vy = s
-        if tick == next_rate:  # (the attitude loop's ticks are rate-loop ticks: att_every is a multiple)
+        if tick != next_rate:
+            pass
+        else:  # a rate-loop tick (the attitude loop's ticks are rate-loop ticks: att_every is a multiple)
             next_rate += rate_every
-            if tick == next_att:
+            if tick != next_att:
+                pass
+            else:
                 next_att += att_every
                 # px4_attitude(p, attitude_ned(s), q_sp) in the body frame (module docstring): the full error
                 # E = q^-1 qd, q = qz(yaw) qy(pitch) qx(roll) of the NED Euler angles (phi, -theta, -psi), so
@@ -432,8 +454,8 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
                 # in the body frame d = dcm_z(E); the reduced rotation is then (1 + d_z, -d_y, d_x, 0) / n, the yaw
                 # part blended in as PX4 blends it
                 hr = phi * 0.5
-                hp = -th * 0.5
-                hy = -psi * 0.5
+                hp = th * -0.5  # (-th * 0.5, the same number: a sign is exact)
+                hy = psi * -0.5
                 cr = cos(hr)
                 sr = sin(hr)
                 cp = cos(hp)
@@ -452,9 +474,10 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
                 ex = cr * bx - sr * bw
                 ey = cr * by + sr * bz
                 ez = cr * bz - sr * by
-                bx_, by_ = 2.0 * (ew * ey + ex * ez), 2.0 * (ey * ez - ew * ex)
+                # (1 + d_z, -d_y, d_x), d = dcm_z(E); -d_y as 2 (ew ex - ey ez): -(2 (ey ez - ew ex)), the same number
                 ra = 1.0 + (ew * ew - ex * ex - ey * ey + ez * ez)
-                rb, rc = -by_, bx_
+                rb = 2.0 * (ew * ex - ey * ez)
+                rc = 2.0 * (ew * ey + ex * ez)
                 nn = sqrt(ra * ra + rb * rb + rc * rc)
                 if ra > 0.01 * nn:  # far from opposite thrust axes: PX4's reduced attitude is well defined
                     mw = (ra * ew + rb * ex + rc * ey) / nn  # mix = conj(reduced) E: its w and z
@@ -551,28 +574,22 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
             u_1 = cp_ - pa_
             u_2 = cp_ + pa_
             u_3 = cm_ - pa_
-            n_rate += 1
-            # inside (0, 1) by more than AT_BOUND before yaw (the extremes c -+ (|a| + |b|)) and after it (c + y -+
-            # |a - b|, c - y -+ |a + b|): the checks' own rounding is far below that margin
-            rp = (ra_ if ra_ > 0.0 else -ra_) + (pa_ if pa_ > 0.0 else -pa_)
-            if fast_mix and c_thr - rp > lo_b and c_thr + rp < hi_b:
-                u_0 += ytq  # + tau_y * (1, 1, -1, -1)
-                u_1 += ytq
-                u_2 -= ytq
-                u_3 -= ytq
-                dab, sab = ra_ - pa_, ra_ + pa_
-                dab, sab = dab if dab > 0.0 else -dab, sab if sab > 0.0 else -sab
-                cy0, cy1 = c_thr + ytq, c_thr - ytq
-                fast = cy0 - dab > lo_b and cy0 + dab < hi_b and cy1 - sab > lo_b and cy1 + sab < hi_b
-            else:
-                fast = False
-            if fast:  # inside (0, 1) by more than AT_BOUND: not saturated, and no clip
-                if sat_any:  # unallocated torque: rounding only (<< FLT_EPSILON), no axis saturated
+            # every output inside (AT_BOUND, 1 - AT_BOUND) before yaw is added and after it (airmode 0, linear thrust
+            # model): PX4's desaturation passes then add exact zeros and the clip is the identity, so the mix is the
+            # allocation's result, its bits; no motor at a bound, the unallocated torque rounding only (<< FLT_EPSILON)
+            fast = False
+            if (fast_mix and u_0 > lo_b and u_0 < hi_b and u_1 > lo_b and u_1 < hi_b and u_2 > lo_b and u_2 < hi_b
+                    and u_3 > lo_b and u_3 < hi_b):
+                m0 = u_0 + ytq  # + tau_y * (1, 1, -1, -1)
+                m1 = u_1 + ytq
+                m2 = u_2 - ytq
+                m3 = u_3 - ytq
+                if m0 > lo_b and m0 < hi_b and m1 > lo_b and m1 < hi_b and m2 > lo_b and m2 < hi_b and m3 > lo_b \
+                        and m3 < hi_b:  # (an `if`, not a boolean value: see the loop's head)
+                    fast = True
+            if fast:
+                if sat_any:  # no axis saturated
                     spx = spy = spz = snx = sny = snz = sat_any = False
-                m0 = u_0
-                m1 = u_1
-                m2 = u_2
-                m3 = u_3
                 wc0 = w_min + w_span * m0
                 wc1 = w_min + w_span * m1
                 wc2 = w_min + w_span * m2
@@ -636,6 +653,7 @@ def _px4_fly(ch: Px4Rotorcraft, plant: Plant, q_sp: Quat, thrust: float, steps: 
             touched = True
             break
     # the state back, as one tuple (Px4Rotorcraft._unpack turns it into the attributes when they are read)
+    n_rate += (next_rate - first_rate) // rate_every
     k = rate_hz if butter else 1.0
     ch._hot = (w0, w1, w2, w3, m0, m1, m2, m3, rsx, rsy, rsz, spx, spy, spz, snx, sny, snz, r0a, r0b, r1a, r1b,
                r2a, r2b, c0a * k, c0b * k, c1a * k, c1b * k, c2a * k, c2b * k, pgx, pgy, pgz, ig0, ig1, ig2, ytq,
