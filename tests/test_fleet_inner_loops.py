@@ -88,8 +88,9 @@ def test_fleet_flies_the_hover_estimate_batch_flies() -> None:
     air it would move the vehicles in the hold before the start, which the fleet does not fly (refused); on the
     ground (it stays there through the hold) the estimate engages once airborne and is flown: arrivals as batch's
     within 1e-4 s (measured 3.0e-6 s; the wrong prior flown instead moves them by 7.6 ms), the engaged estimate
-    within 2 % of the true hover (measured 0.6532) and of batch's within 2e-5 (measured 2.1e-6). Positions are
-    not compared there: the fleet's PX4 takeoff from the ground is 2 cm off batch's with or without the estimator."""
+    within 2 % of the true hover (measured 0.6532) and of batch's within 2e-5 (measured 2.1e-6), and the flights
+    as batch's within the ideal loop's bounds, the take-off from the ground included (measured 1.6e-7 s,
+    1.8e-7 m; tests/test_takeoff.py)."""
     from companion.control import hover as hv
 
     px4 = _on(BASE, "px4")
@@ -128,6 +129,8 @@ def test_fleet_flies_the_hover_estimate_batch_flies() -> None:
             assert traces[v.id].hover_companion == pytest.approx(b.traces[v.id].hover_companion, abs=2e-5)
             for r, per in br["arrival_s"].items():
                 assert f["arrival_s"][r][str(v.id)] == pytest.approx(per[str(v.id)], abs=1e-4)
+    dt, dp = _differences(fleet, 0, b, f, br)
+    assert dt <= SAME_LOOP_S and dp <= SAME_LOOP_M, (dt, dp)
 
 
 def _differences(fleet: Fleet, i: int, b, f: dict, br: dict) -> tuple[float, float]:  # noqa: ANN001

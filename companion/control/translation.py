@@ -219,14 +219,20 @@ def _tilt_vector(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple
     30 deg, the same authority against wind) with its azimuth kept, then inverted exactly (the clips only guard
     rounding)."""
     c2 = xp.cos(lim) * xp.cos(lim)
-    s_max = xp.sqrt(1.0 - c2 * c2)
+    phi_d, theta_d, _ = _horizontal_limited(ux, uy, xp.sqrt(1.0 - c2 * c2), sp, cp, xp)
+    return phi_d, theta_d
+
+
+def _horizontal_limited(ux: Any, uy: Any, s_max: Any, sp: Any, cp: Any, xp: Any) -> tuple[Any, Any, Any]:
+    """(phi_d, theta_d, over): (ux, uy), the horizontal part of R e3, scaled to at most `s_max` with its azimuth
+    kept, inverted exactly (the clips only guard rounding); `over` where it was scaled."""
     n = xp.hypot(ux, uy)
     over = n > s_max
     scale = xp.where(over, s_max / xp.where(over, n, 1.0), 1.0)
     ux, uy = ux * scale, uy * scale
     phi_d = xp.arcsin(xp.clip(ux * sp - uy * cp, -1.0, 1.0))
     theta_d = xp.arcsin(xp.clip((ux * cp + uy * sp) / xp.cos(phi_d), -1.0, 1.0))
-    return phi_d, theta_d
+    return phi_d, theta_d, over
 
 
 def _tilt_roll_first(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> tuple[Any, Any]:
@@ -240,6 +246,21 @@ def _tilt_roll_first(ux: Any, uy: Any, sp: Any, cp: Any, lim: Any, xp: Any) -> t
 
 
 _TILT_MODES = (_tilt_angles, _tilt_vector, _tilt_roll_first)  # by TILT_ANGLES, TILT_VECTOR, TILT_ROLL_FIRST
+
+
+LANDED_TILT_RAD = math.radians(12.0)  # PX4's MPC_TILTMAX_LND: the tilt allowed until the vehicle is in the air
+
+
+def landed_tilt(phi_rad: Any, theta_rad: Any, psi_rad: Any, lim: Any = LANDED_TILT_RAD, xp: Any = SCALAR
+                ) -> tuple[Any, Any]:
+    """(phi_d, theta_d) with the tilt of the thrust direction R e3 limited to `lim`, its azimuth kept (as
+    `_tilt_vector`): what goes on the wire while the vehicle says it is on the ground (PX4's position controller
+    limits the tilt to MPC_TILTMAX_LND until it has taken off). The ground holds the vehicle level, so a larger
+    tilt only makes the rate loop demand full torque, and the mixer (airmode off) cuts the collective for it
+    below the weight: the vehicle never leaves. Within the limit the angles are returned untouched, bit for bit."""
+    ux, uy, _ = thrust_axis(phi_rad, theta_rad, psi_rad, xp)
+    phi_d, theta_d, over = _horizontal_limited(ux, uy, xp.sin(lim), xp.sin(psi_rad), xp.cos(psi_rad), xp)
+    return xp.where(over, phi_d, phi_rad), xp.where(over, theta_d, theta_rad)
 
 
 def control(

@@ -77,6 +77,12 @@ class VehicleView:
         """Not on the ground nor landing, as far as the vehicle says (EXTENDED_SYS_STATE; never said: airborne)."""
         return self.landed_state not in (MAV.MAV_LANDED_STATE_ON_GROUND, MAV.MAV_LANDED_STATE_LANDING)
 
+    @property
+    def on_ground(self) -> bool:
+        """The vehicle says it is on the ground (EXTENDED_SYS_STATE MAV_LANDED_STATE_ON_GROUND): not taken off,
+        or touched down; the setpoint's tilt is limited then (core.py `_control_tick`)."""
+        return self.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND
+
     # ------------------------------------------------------ one reader per message (fields in wire order)
     def restarted(self, local_position: tuple[Any, ...]) -> bool:
         """LOCAL_POSITION_NED stamped well before the newest: the vehicle went back in time, it restarted."""

@@ -33,14 +33,14 @@ from companion.control import predict as pred
 from companion.control import rendezvous as rv
 from companion.control.filters import log_guarded
 from companion.control.flight import VehicleState
-from companion.control.translation import AttitudeThrust, attitude_thrust
+from companion.control.translation import LANDED_TILT_RAD, AttitudeThrust, attitude_thrust, landed_tilt
 from companion.frames import euler_nwu_to_ned
 from companion.vehicle.dialect import boost_compensated
 from mission.analysis import metrics as mx
 from mission.engines.fleet import laws as lw
 from mission.engines.fleet.control import LogTrack, Observer, filter_rho, observe, thrust_axis
 from mission.engines.fleet.hover import FIRST_GATED_MS, FleetHover
-from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, Plant, X, Y, Z, at_rest, uniform
+from mission.engines.fleet.plant import PHI, PSI, THETA, VX, VY, VZ, Plant, Px4Loops, X, Y, Z, at_rest, uniform
 from mission.engines.fleet.setup import (
     FleetSetup,
     heading,
@@ -53,6 +53,8 @@ from mission.engines.fleet.setup import (
 )
 from mission.engines.fleet.weather import FleetAir, FleetSensors
 from mission.stack.logtail import distances_estimated
+from simlink.autopilot.px4_loops import px4_motor_commands
+from simlink.physics.motors import omega_command
 from simlink.physics.rotorcraft import quat_ned
 
 
@@ -101,6 +103,7 @@ class Fleet:
         self._hold_state()
         self.sp_q = np.array(quat_ned(0.0 * self.psi_d, 0.0 * self.psi_d, self.psi_d, np))  # the hold's: level
         self._hold_hover(landed0)
+        self._hold_rotors(landed0)
 
     # ------------------------------------------------------------------ state at the start
     def _hold_state(self) -> None:
@@ -121,6 +124,19 @@ class Fleet:
         self.polar: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.gain = np.ones(n)
         self.rho_prev = rho
+
+    def _hold_rotors(self, landed: np.ndarray) -> None:
+        """PX4's rotors of the vehicles on the ground at the speeds the hold's thrust spins them to (at rest: no
+        torque), as batch's have run since arming, not at the idle speed of arming (`setup.check` keeps them on
+        the ground through the hold): the takeoff's first period as batch's."""
+        loops = self.plant.loops
+        if not isinstance(loops, Px4Loops) or not landed.any():
+            return
+        zeros = np.zeros_like(self._hold_thrust)
+        cmd, _ = px4_motor_commands(loops.p, self._hold_thrust, (zeros, zeros, zeros), np)
+        cmd = np.where(landed, np.array(cmd), loops.cmd)
+        w = omega_command(loops.rotors, cmd, np)
+        loops.cmd, loops.w_cmd, loops.omega = cmd, w, np.where(landed, w, loops.omega)
 
     def _hold_predictor(self, hold: tuple[np.ndarray, ...]) -> None:
         """The state predictors (None: no companion has latency), their window full of periods of the hold
@@ -236,6 +252,10 @@ class Fleet:
         phi_d, th_d, psi_d, thrust = attitude_thrust(pos, vel, s[PHI], s[THETA], (px, py), (vx, vy), (ax, ay),
                                                      self.alt, self.psi_d, self.tr, self.model, self.obs.dist, np)
         psi_d = np.broadcast_to(psi_d, thrust.shape)
+        ground = self.plant.landed  # core.py: EXTENDED_SYS_STATE joins the sample where the landed state changes
+        if ground.any():  # on the ground the tilt is limited (PX4's MPC_TILTMAX_LND), the thrust as computed
+            lp, lt = landed_tilt(phi_d, th_d, psi_d, LANDED_TILT_RAD, np)
+            phi_d, th_d = np.where(ground, lp, phi_d), np.where(ground, lt, th_d)
         self.obs.thrust_n = thrust * self.model.max_thrust_n
         if hover.any_active:
             hover.sent(thrust)

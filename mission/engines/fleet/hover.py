@@ -13,7 +13,7 @@ handshake's: FIRST_GATED_MS) to the start; the fleet begins at the start with ev
 hold is replayed at rest (vertical velocity 0, level, the hold's thrust) through the scalar learner itself (one
 replay per distinct prior, mode and thrust), and the fleet's arrays start from where it leaves them.
 `setup.check` refuses what would not hold at rest before the start (a hover parameter away from the plant's
-hover on a vehicle in the air, or above it on the ground).
+hover on a vehicle in the air, or not below it on the ground).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ it: through the hover parameter the vehicle reports (MPC_THR_HOVER, MOT_THST_HOV
 autopilot's own loop, the mission's model with the ideal loop (no such parameter), or the hover thrust its
 estimator learns in flight (fleet/hover.py). The fleet begins at the start at rest, so it refuses a hover
 parameter that would move a vehicle in batch's hold before the start (away from the plant's true hover in the air,
-above it on the ground)."""
+not below it on the ground, where the hold would lift it a hair), and ground spawns on ArduCopter's loop."""
 
 from __future__ import annotations
 
@@ -66,12 +66,23 @@ def check(m: Mission) -> None:
     if len(loops) > 1:
         raise MissionError(f"vehicles: the fleet engine flies one inner loop for every vehicle, got "
                            f"{', '.join(sorted(loops))} (use --engine batch)")
+    ground = [v.id for v in m.vehicles if v.start_m[2] <= 0.0]
+    if ground and "ardupilot" in loops:
+        raise MissionError(f"vehicles: the fleet engine does not fly ArduCopter's loop from the ground (UAVs "
+                           f"{', '.join(map(str, ground))} spawn at z = 0: batch's rotors spin up in the hold "
+                           f"before the start, the fleet's arm at the start; use --engine batch)")
+    if ground and "px4" in loops and dict(m.px4_params).get("MPC_THR_HOVER") is None:
+        raise MissionError(f"vehicles: the fleet engine flies PX4's loop from the ground only with "
+                           f"inner_loop.px4.MPC_THR_HOVER below the plant's true hover (UAVs "
+                           f"{', '.join(map(str, ground))} spawn at z = 0; at the true hover batch's hold lifts "
+                           f"them a hair off the ground before the start, which the fleet, beginning at the start "
+                           f"at rest, does not fly; use --engine batch)")
     if "px4" in loops and "MPC_THR_HOVER" in dict(m.px4_params):
         cfg = vehicle_configs(m)[0]
         true = hover_command(cfg.rotors, cfg.airframe.mass_kg, cfg.airframe.g_mps2, cfg.px4_params.THR_MDL_FAC)
         told = dict(m.px4_params)["MPC_THR_HOVER"]
         for v in m.vehicles:  # the fleet begins at the start at rest: batch's hold before it must be at rest too
-            if (v.start_m[2] > 0.0 and abs(told - true) > 1e-6) or told > true + 1e-6:
+            if (v.start_m[2] > 0.0 and abs(told - true) > 1e-6) or (v.start_m[2] <= 0.0 and told > true - 1e-6):
                 raise MissionError(f"inner_loop.px4.MPC_THR_HOVER: {told:g} away from the plant's true hover "
                                    f"({true:.4f}) moves UAV {v.id} in the hold before the start, "
                                    f"{'in the air' if v.start_m[2] > 0.0 else 'off the ground'}, which the fleet "
