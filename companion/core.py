@@ -33,7 +33,7 @@ from companion.clock import SIM_EPOCH_UTC_MS, TimeBase, TimeKeeper, wire_ms
 from companion.conflicts import ConflictLog
 from companion.control import flight
 from companion.control import rendezvous as rv
-from companion.control.translation import AttitudeThrust, TranslationGains, VehicleModel, landed_tilt
+from companion.control.translation import AttitudeThrust, TranslationGains, VehicleModel, on_ground
 from companion.estimates import Estimates
 from companion.gate import TickGate
 from companion.link.claims import SystemClaims
@@ -405,9 +405,7 @@ class Companion(Readout):
         self._learn_hover(now_ms)
         state = self._vehicle_state()  # read once: the controllers and the wire see the same state
         att = self._fly(now_ms, state) if self.phase.flying else self.acq.hold(self._law, state, t.actuated, now_ms)
-        if t.on_ground:  # PX4's MPC_TILTMAX_LND until it has taken off: the thrust as computed, the tilt limited
-            phi_rad, theta_rad = landed_tilt(att.phi_rad, att.theta_rad, att.psi_rad)
-            att = replace(att, phi_rad=phi_rad, theta_rad=theta_rad)
+        att = on_ground(att) if t.on_ground else att  # PX4's MPC_TILTMAX_LND until it has taken off
         wire = self.dialect.as_sent(att, state) if self.phase.flying else att  # ArduCopter's boost
         if not self.out.setpoint(now_ms, wire):  # SET_ATTITUDE_TARGET stamped with the tick; never NaN/inf
             self.events.append((now_ms / 1000.0, "non-finite setpoint suppressed"))

@@ -60,7 +60,7 @@ gains and the model holding one value or one per vehicle.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from companion.control.arrays import SCALAR
@@ -261,6 +261,13 @@ def landed_tilt(phi_rad: Any, theta_rad: Any, psi_rad: Any, lim: Any = LANDED_TI
     ux, uy, _ = thrust_axis(phi_rad, theta_rad, psi_rad, xp)
     phi_d, theta_d, over = _horizontal_limited(ux, uy, xp.sin(lim), xp.sin(psi_rad), xp.cos(psi_rad), xp)
     return xp.where(over, phi_d, phi_rad), xp.where(over, theta_d, theta_rad)
+
+
+def on_ground(att: AttitudeThrust) -> AttitudeThrust:
+    """The setpoint to send while the vehicle says it is on the ground: its tilt limited (`landed_tilt`), the
+    thrust as computed."""
+    phi_rad, theta_rad = landed_tilt(att.phi_rad, att.theta_rad, att.psi_rad)
+    return replace(att, phi_rad=phi_rad, theta_rad=theta_rad)
 
 
 def control(
