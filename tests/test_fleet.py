@@ -118,17 +118,17 @@ def _jobs(*argv: str) -> list[SweepJob]:
 def test_fly_fleet_gives_one_batch_row_per_job_in_order() -> None:
     """fly_fleet (the sweep engine): a result per job in job order, batch's keys; chunks do not change a row; a
     job the fleet cannot fly is its exception (refused before flying, or failing while the fleet is built), the
-    others fly."""
-    jobs = _jobs("--uavs", "2", "--seeds", "1-2", "--time-limit", "40")  # paper s1, s2, logn s1, s2
-    rows = fly_fleet(jobs)
-    small = fly_fleet(jobs, chunk_vehicles=2)
+    others fly. The chunks and the failures on the first 8 s of the flights (a row's bits need no arrival)."""
+    rows = fly_fleet(_jobs("--uavs", "2", "--seeds", "1-2", "--time-limit", "40"))  # paper s1, s2, logn s1, s2
     assert [(r["mission"], r["law"]) for r in rows] == [("random-n2-s1", "paper"), ("random-n2-s2", "paper"),
                                                           ("random-n2-s1", "logn"), ("random-n2-s2", "logn")]
     assert all(r["arrived_all"] and r["clock"] == "fleet" for r in rows)
+    jobs = _jobs("--uavs", "2", "--seeds", "1-2", "--time-limit", "8")
     strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rs]  # noqa: E731
-    assert strip(rows) == strip(small)
+    whole = fly_fleet(jobs)
+    assert strip(whole) == strip(fly_fleet(jobs, chunk_vehicles=2))
     batch = Batch(jobs[0].mission()).run()
-    assert rows[0].keys() == batch.keys()
+    assert rows[0].keys() == whole[0].keys() == batch.keys()
 
     class Landing(SweepJob):
         def mission(self):  # noqa: ANN202
@@ -143,7 +143,7 @@ def test_fly_fleet_gives_one_batch_row_per_job_in_order() -> None:
     assert isinstance(out[0], MissionError) and "land_after_s" in str(out[0])
     assert isinstance(out[2], OSError | ValueError) and "rendezvous.key" in str(out[2])
     assert isinstance(out[3], ValueError) and "impair" in str(out[3])
-    assert strip([out[1]]) == strip([rows[1]])
+    assert strip([out[1]]) == strip([whole[1]])
 
 
 def test_fleet_refuses_what_it_does_not_model() -> None:

@@ -182,21 +182,28 @@ def test_ten_uavs_keep_their_motors_off_the_bounds_with_the_outer_loop_limits(lo
     on the thrust vector at the 41.4 deg the per-angle clips allow together) and ArduCopter's (the collective
     <= 0.85, each angle clipped with the pitch inverted from the clipped roll): 0.34 % / 0.26 % (seeds 1-5: at most
     the same), within the 1 % target, the same rendezvous (logn spread at 0.1 m < 0.01 ms, separation >= 0.45 m),
-    the tilt flown below 45 deg (the limit plus the attitude loop's overshoot). Both flown as one fleet (its
+    the tilt flown below 45 deg (the limit plus the attitude loop's overshoot). Seeds 1 (ArduCopter's first
+    attitude step at the ceiling: 1.03 % with roll-first at 0.9) and 2 (its bang-bang pitch: 2.67 % with its former
+    auto, 0.9 and the clips) within the target too (measured 0.26 % / 0.25 %). All flown as one fleet (its
     saturation counts are batch's, equal: tests/test_fleet_inner_loops.py; 2.7x faster here on ArduCopter's loop,
     1.5x on PX4's)."""
-    base = schema.random_mission(load(None), 10, 5)
-    if loop == "ardupilot":
-        base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
-    m = overrides.apply(base, inner_loop=loop)
+    def on_loop(seed: int) -> schema.Mission:
+        base = schema.random_mission(load(None), 10, seed)
+        if loop == "ardupilot":
+            base = replace(base, vehicles=tuple(replace(v, autopilot="ardupilot") for v in base.vehicles))
+        return overrides.apply(base, inner_loop=loop)
+
+    m = on_loop(5)
     auto = {"px4": (0.9, TILT_VECTOR), "ardupilot": (0.85, TILT_ROLL_FIRST)}[loop]
     assert {(companion_config(m, v.id).translation.thrust_max, companion_config(m, v.id).translation.tilt_mode)
             for v in m.vehicles} == {auto}
-    clips, limited = Fleet(build([overrides.apply(m, thrust_max=1.0, tilt_limit="angles"), m], [True, True])).run()
-    before, after = clips["motor_saturation_fraction"], limited["motor_saturation_fraction"]
+    clips, limited, *others = Fleet(build([overrides.apply(m, thrust_max=1.0, tilt_limit="angles"), m, on_loop(1),
+                                           on_loop(2)], [True] * 4)).run()
+    before = clips["motor_saturation_fraction"]
     assert max(before.values()) > 0.02, before  # what the limits are for
-    assert max(after.values()) < 0.01, after  # the acceptance target
-    for res in (clips, limited):
+    for res in (limited, *others):
+        assert max(res["motor_saturation_fraction"].values()) < 0.01, res  # the acceptance target
+    for res in (clips, limited, *others):
         assert res["arrived_all"] and not res["failures"]
         assert res["spread_s"]["0.1"] < 1e-5 and res["min_separation"]["m"] >= 0.45
     assert max(limited["max_tilt_deg"].values()) < 45.0

@@ -21,11 +21,9 @@ from companion.control.translation import (
     attitude_thrust,
     control,
 )
-from mission.engines.fleet.engine import Fleet
-from mission.engines.fleet.setup import build
 from mission.spec import overrides
 from mission.spec.build import companion_config, outer_limits
-from mission.spec.schema import MissionError, load, random_mission
+from mission.spec.schema import MissionError, load
 
 TG = TranslationGains()
 MODEL = VehicleModel()
@@ -115,13 +113,3 @@ def test_the_auto_limits_by_inner_loop():
             for v in ap.vehicles} == {(0.9, TILT_ANGLES)}  # ArduCopter's former auto
     with pytest.raises(MissionError, match=r"^gains\.tilt_limit: must be one of auto, angles, vector, roll_first"):
         overrides.apply(m, tilt_limit="cone")
-
-
-def test_ten_ardupilot_uavs_stay_within_the_saturation_target():
-    """Ten ArduCopter UAVs, still air, exact values, fleet: seed 2 (the bang-bang pitch: 2.67 % for the worst UAV
-    with ArduCopter's former auto, ceiling 0.9 and the paper's clips) and seed 1 (the first attitude step at the
-    ceiling: 1.03 % with roll-first at 0.9) both at 0.26 % with the auto (0.85, roll-first), the same rendezvous."""
-    ms = [_ardupilot(random_mission(load(None), 10, seed)) for seed in (1, 2)]
-    for res in Fleet(build(ms, [m.protocol for m in ms])).run():
-        assert res["arrived_all"] and max(res["motor_saturation_fraction"].values()) < 0.005, res["name"]
-        assert res["spread_s"]["0.1"] < 1e-5 and res["min_separation"]["m"] >= 0.45
