@@ -53,14 +53,15 @@ WEATHER = [(replace(BASE, law="logn", environment=WINDY, sensors=Sensors(preset=
             False)]
 
 
-def _fly_both(cases: list) -> list[tuple[dict, dict, dict, dict]]:
-    """(batch metrics, fleet metrics, batch traces, fleet traces) per case; the fleet flies all cases at once."""
+def _fly_both(cases: list, batch_flight) -> list[tuple[dict, dict, dict, dict]]:  # noqa: ANN001
+    """(batch metrics, fleet metrics, batch traces, fleet traces) per case; the fleet flies all cases at once, batch
+    each once per session (the paper scenario's flights are shared with the tests that read them)."""
     fleet = Fleet(build([m for m, _ in cases], [p for _, p in cases]))
     rows = fleet.run()
     out = []
     for i, (m, protocol) in enumerate(cases):
-        b = Batch(m, protocol=protocol)
-        out.append((b.run(), rows[i], b.traces, fleet.traces(i)))
+        b, metrics = batch_flight(m, protocol)
+        out.append((metrics, rows[i], b.traces, fleet.traces(i)))
     return out
 
 
@@ -85,11 +86,11 @@ def _compare(b: dict, f: dict, bt: dict, ft: dict) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("cases", [STILL, WEATHER], ids=["still", "weather"])
-def test_fleet_flies_the_missions_batch_flies(cases: list) -> None:
+def test_fleet_flies_the_missions_batch_flies(cases: list, batch_flight) -> None:  # noqa: ANN001
     """Paper scenario (paper, logn, no protocol), random N = 2..5 missions (one with headings away from the
     goal), and in weather: windy (6 m/s, light Dryden, a gust) + rtk, gps (ground contact, time limit), windy +
     mocap N = 3 without the protocol: arrivals within 1 ms and positions within 1 cm of batch, sample for sample."""
-    for b, f, bt, ft in _fly_both(cases):
+    for b, f, bt, ft in _fly_both(cases, batch_flight):
         dt, dp = _compare(b, f, bt, ft)
         assert dt <= ISSUE_S and dp <= ISSUE_M
         assert dt <= SAME_LOOP_S and dp <= SAME_LOOP_M, (b["mission"], dt, dp)
