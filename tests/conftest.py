@@ -292,8 +292,9 @@ def small_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subproc
 
 @pytest.fixture(scope="session")
 def realtime_flights(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """The by-hand recipe, `run --clock realtime` and the quick soak, flown side by side once per session
-    (tests/realtime.py: each waits on the wall clock, so together they take the longest one's time)."""
+    """The by-hand recipe, `run --clock realtime`, an impaired vehicle link at x2 and the quick soak, flown side by
+    side once per session (tests/realtime.py: each waits on the wall clock, so together they take the longest
+    one's time)."""
     import realtime
 
     return realtime.fly_all(tmp_path_factory.mktemp("realtime"))

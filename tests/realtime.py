@@ -1,11 +1,12 @@
 """The default test run's real-time flights, flown at once: the by-hand recipe (tests/test_by_hand.py), `run
---clock realtime` at 1x (tests/test_run.py) and `bench/soak.py --quick` (tests/test_soak.py).
+--clock realtime` at 1x (tests/test_run.py), an impaired vehicle link at x2 (tests/test_fuzz.py) and
+`bench/soak.py --quick` (tests/test_soak.py).
 
-Each of them spends its wall time waiting for the wall clock (29 s, 31 s and ~45 s of it; together they keep
-about one of this machine's two cores busy), so flown one after the other they are ~110 s of a run that does
-little; flown side by side, ~50 s. `fly_all` starts the three in threads (each one a few child processes) and
-returns when all three have ended; nothing else of the test run runs meanwhile, so they share the machine with
-one another only. The first test that asks for them (the session fixture `realtime_flights`) waits for all three;
+Each of them spends its wall time waiting for the wall clock (29 s, 31 s, 15 s and ~45 s of it; together they
+keep about one of this machine's two cores busy), so flown one after the other they are ~125 s of a run that does
+little; flown side by side, ~45 s. `fly_all` starts them in threads (each one a few child processes) and
+returns when all have ended; nothing else of the test run runs meanwhile, so they share the machine with one
+another only. The first test that asks for them (the session fixture `realtime_flights`) waits for all of them;
 the others read theirs. What each test asserts stays in its own module.
 """
 
@@ -95,6 +96,16 @@ def fly_realtime_run(tmp: Path) -> tuple[subprocess.CompletedProcess, Path]:
     return proc, out
 
 
+def fly_impaired_vehicle_link(tmp: Path) -> tuple[subprocess.CompletedProcess, Path]:
+    """`rendezvous run --clock realtime --speedup 2` with every vehicle link impaired both ways (loss, delay, jitter,
+    duplication; tests/test_fuzz.py): its process and its run directory."""
+    out = tmp / "v"
+    proc = subprocess.run([*PY, "run", "--quiet", "--clock", "realtime", "--speedup", "2", "--out", str(out),
+                           "--impair", "vehicle:loss=0.05,delay=10ms,jitter=3ms,dup=0.02,seed=3"],
+                          capture_output=True, text=True, timeout=200)
+    return proc, out
+
+
 def fly_quick_soak(tmp: Path) -> tuple[dict, str, int]:
     """`python bench/soak.py --quick`: its results file, its output, its exit code."""
     out = tmp / "soak.json"
@@ -105,6 +116,7 @@ def fly_quick_soak(tmp: Path) -> tuple[dict, str, int]:
 
 
 FLIGHTS: dict[str, Callable[[Path], Any]] = {"by_hand": fly_by_hand, "realtime_run": fly_realtime_run,
+                                             "impaired_vehicle_link": fly_impaired_vehicle_link,
                                              "quick_soak": fly_quick_soak}
 
 
@@ -122,7 +134,7 @@ class Flown:
 
 
 def fly_all(tmp: Path) -> Flown:
-    """The three flights side by side, each in its own directory under `tmp`; returns once all have ended."""
+    """The flights side by side, each in its own directory under `tmp`; returns once all have ended."""
     def attempt(name: str) -> tuple[Any, BaseException | None]:
         d = tmp / name
         d.mkdir(parents=True, exist_ok=True)

@@ -133,17 +133,15 @@ def test_running_companion_survives_fuzz_and_keeps_flying(tmp_path):
         fuzz.close()
 
 
-def test_impaired_vehicle_link_still_arrives(tmp_path):
-    """Loss, delay, jitter and duplication on both directions of every vehicle link (real time x2): the relay
-    really impaired the traffic (its counters match the seeded rates) and the UAVs still arrive together.
+def test_impaired_vehicle_link_still_arrives(realtime_flights):
+    """Loss, delay, jitter and duplication on both directions of every vehicle link (real time x2, flown by
+    tests/realtime.py beside the other real-time flights): the relay really impaired the traffic (its counters
+    match the seeded rates) and the UAVs still arrive together.
 
     Measured here: ~5800 datagrams through the relay, 5.6 % lost, 2.6 % duplicated; spread at 0.1 m 246 and
     268 ms in two runs (0.0 ms without impairment: the 10 ms + 3 ms jitter delay costs it, loss and dup alone
     cost < 2 ms), so the bound is 0.5 s; rates within 4 binomial sigmas of the settings."""
-    out = tmp_path / "v"
-    proc = subprocess.run(PY + ["run", "--quiet", "--clock", "realtime", "--speedup", "2", "--out", str(out),
-                                "--impair", "vehicle:loss=0.05,delay=10ms,jitter=3ms,dup=0.02,seed=3"],
-                          capture_output=True, text=True, timeout=200)
+    proc, out = realtime_flights.get("impaired_vehicle_link")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["arrived_all"]
